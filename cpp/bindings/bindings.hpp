@@ -1,0 +1,8 @@
+// One registration function per stage group; module.cpp calls them in pipeline order.
+#pragma once
+
+#include <pybind11/pybind11.h>
+
+namespace soundmap::bindings {
+void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
+}  // namespace soundmap::bindings

@@ -1,0 +1,17 @@
+# C++ example executables. soundmap_example(NAME SMOKE_ARGS...) builds cpp/examples/NAME.cpp,
+# installs it on the venv's PATH and registers a ctest smoke run with the given arguments.
+function(soundmap_example name)
+  add_executable(${name} ${name}.cpp)
+  target_link_libraries(${name} PRIVATE soundmap_core)
+  target_compile_options(${name} PRIVATE ${SOUNDMAP_WARNINGS})
+  if(DEFINED SKBUILD)
+    install(TARGETS ${name} RUNTIME DESTINATION ${SKBUILD_SCRIPTS_DIR})
+  endif()
+  if(SOUNDMAP_BUILD_TESTS AND ARGN)
+    add_test(NAME example.${name} COMMAND ${name} ${ARGN}
+             WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
+  endif()
+endfunction()
+
+set(SOUNDMAP_DATA ${PROJECT_SOURCE_DIR}/python/soundmap/data)
+soundmap_example(stft_info ${SOUNDMAP_DATA}/arrays/circular8.json)

@@ -1,0 +1,55 @@
+// Short-time Fourier transform of multichannel frames (paper V-B: 1024 points, shift 512, 16 kHz).
+#pragma once
+
+#include <Eigen/Core>
+#include <complex>
+#include <memory>
+
+namespace soundmap {
+
+/// Complex spectra of one frame: one row per channel, one column per bin (0 .. frame/2).
+using Spectra = Eigen::Matrix<std::complex<float>, Eigen::Dynamic, Eigen::Dynamic>;
+
+struct StftParams {
+  int sample_rate = 16000;  ///< Hz; the whole pipeline runs at this rate
+  int frame_length = 1024;  ///< samples (64 ms)
+  int hop_length = 512;     ///< samples (32 ms)
+};
+
+/// Hann-windowed real FFT of a (channels × frame_length) block, FFTW3 underneath.
+/// Plans are made once per (channels, frame_length); `forward` is then allocation-free.
+class Stft {
+ public:
+  Stft(int channels, const StftParams& params = {});
+  ~Stft();
+  Stft(Stft&&) noexcept;
+  Stft& operator=(Stft&&) noexcept;
+  Stft(const Stft&) = delete;
+  Stft& operator=(const Stft&) = delete;
+
+  int channels() const { return channels_; }
+  int bins() const { return params_.frame_length / 2 + 1; }
+  const StftParams& params() const { return params_; }
+  /// Frequency of bin k in Hz.
+  double bin_frequency(int k) const {
+    return static_cast<double>(k) * params_.sample_rate / params_.frame_length;
+  }
+  const Eigen::VectorXf& window() const { return window_; }
+
+  /// frame: channels × frame_length samples (row-major view is fine). Output: channels × bins.
+  void forward(const Eigen::Ref<const Eigen::MatrixXf>& frame, Spectra& out) const;
+  Spectra forward(const Eigen::Ref<const Eigen::MatrixXf>& frame) const;
+
+  /// Inverse of one channel's spectrum (bins) to a windowed time frame (frame_length), for
+  /// overlap-add synthesis of separated signals (Hann at 50 % overlap sums to one).
+  Eigen::VectorXf inverse(const Eigen::Ref<const Eigen::VectorXcf>& spectrum) const;
+
+ private:
+  struct Plans;
+  int channels_;
+  StftParams params_;
+  Eigen::VectorXf window_;
+  std::unique_ptr<Plans> plans_;
+};
+
+}  // namespace soundmap

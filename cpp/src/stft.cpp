@@ -1,0 +1,114 @@
+#include "soundmap/stft.hpp"
+
+#include <fftw3.h>
+
+#include <cmath>
+#include <mutex>
+#include <stdexcept>
+#include <string>
+
+namespace soundmap {
+
+namespace {
+// FFTW's planner is not thread-safe; execution of a finished plan is.
+std::mutex& planner_mutex() {
+  static std::mutex m;
+  return m;
+}
+}  // namespace
+
+struct Stft::Plans {
+  int n = 0, channels = 0;
+  float* in = nullptr;               // channels × n, channel-contiguous
+  fftwf_complex* out = nullptr;      // channels × (n/2+1)
+  float* inv_out = nullptr;          // n
+  fftwf_complex* inv_in = nullptr;   // n/2+1
+  fftwf_plan fwd = nullptr, inv = nullptr;
+  std::mutex exec;  // the scratch buffers are shared by calls on one Stft
+
+  Plans(int n_, int ch) : n(n_), channels(ch) {
+    const int nb = n / 2 + 1;
+    std::lock_guard<std::mutex> lock(planner_mutex());
+    in = fftwf_alloc_real(static_cast<size_t>(n) * ch);
+    out = fftwf_alloc_complex(static_cast<size_t>(nb) * ch);
+    inv_out = fftwf_alloc_real(n);
+    inv_in = fftwf_alloc_complex(nb);
+    if (!in || !out || !inv_out || !inv_in) throw std::bad_alloc();
+    fwd = fftwf_plan_many_dft_r2c(1, &n, ch, in, nullptr, 1, n, out, nullptr, 1, nb,
+                                  FFTW_ESTIMATE);
+    inv = fftwf_plan_dft_c2r_1d(n, inv_in, inv_out, FFTW_ESTIMATE);
+    if (!fwd || !inv) throw std::runtime_error("FFTW could not plan a size-" + std::to_string(n) +
+                                               " transform");
+  }
+  ~Plans() {
+    std::lock_guard<std::mutex> lock(planner_mutex());
+    fftwf_destroy_plan(fwd);
+    fftwf_destroy_plan(inv);
+    fftwf_free(in);
+    fftwf_free(out);
+    fftwf_free(inv_out);
+    fftwf_free(inv_in);
+  }
+};
+
+Stft::Stft(int channels, const StftParams& params) : channels_(channels), params_(params) {
+  if (channels < 1) throw std::invalid_argument("Stft needs at least one channel");
+  if (params.frame_length < 16 || params.frame_length % 2 != 0) {
+    throw std::invalid_argument("frame_length must be even and >= 16, got " +
+                                std::to_string(params.frame_length));
+  }
+  if (params.hop_length < 1 || params.hop_length > params.frame_length) {
+    throw std::invalid_argument("hop_length must be in 1..frame_length");
+  }
+  if (params.sample_rate <= 0) throw std::invalid_argument("sample_rate must be positive");
+  const int n = params.frame_length;
+  // Periodic Hann: at hop n/2 the windows sum to exactly one (overlap-add synthesis).
+  window_ = (0.5 - 0.5 * (Eigen::ArrayXd::LinSpaced(n, 0, n - 1) * (2.0 * M_PI / n)).cos())
+                .cast<float>()
+                .matrix();
+  plans_ = std::make_unique<Plans>(n, channels);
+}
+
+Stft::~Stft() = default;
+Stft::Stft(Stft&&) noexcept = default;
+Stft& Stft::operator=(Stft&&) noexcept = default;
+
+void Stft::forward(const Eigen::Ref<const Eigen::MatrixXf>& frame, Spectra& out) const {
+  const int n = params_.frame_length;
+  if (frame.rows() != channels_ || frame.cols() != n) {
+    throw std::invalid_argument("Stft::forward expects " + std::to_string(channels_) + " x " +
+                                std::to_string(n) + " samples, got " +
+                                std::to_string(frame.rows()) + " x " +
+                                std::to_string(frame.cols()));
+  }
+  const int nb = bins();
+  std::lock_guard<std::mutex> lock(plans_->exec);
+  Eigen::Map<Eigen::MatrixXf> in(plans_->in, n, channels_);
+  in = (frame.transpose().array().colwise() * window_.array()).matrix();
+  fftwf_execute(plans_->fwd);
+  const Eigen::Map<const Eigen::Matrix<std::complex<float>, Eigen::Dynamic, Eigen::Dynamic>> res(
+      reinterpret_cast<const std::complex<float>*>(plans_->out), nb, channels_);
+  out = res.transpose();
+}
+
+Spectra Stft::forward(const Eigen::Ref<const Eigen::MatrixXf>& frame) const {
+  Spectra out;
+  forward(frame, out);
+  return out;
+}
+
+Eigen::VectorXf Stft::inverse(const Eigen::Ref<const Eigen::VectorXcf>& spectrum) const {
+  const int n = params_.frame_length;
+  if (spectrum.size() != bins()) {
+    throw std::invalid_argument("Stft::inverse expects " + std::to_string(bins()) + " bins");
+  }
+  std::lock_guard<std::mutex> lock(plans_->exec);
+  Eigen::Map<Eigen::VectorXcf>(reinterpret_cast<std::complex<float>*>(plans_->inv_in), bins()) =
+      spectrum;
+  fftwf_execute(plans_->inv);
+  // FFTW's c2r is unnormalised. The analysis window is not re-applied: Hann analysis at 50 %
+  // overlap already sums to one, so plain overlap-add of these frames restores the signal.
+  return Eigen::Map<const Eigen::VectorXf>(plans_->inv_out, n) / static_cast<float>(n);
+}
+
+}  // namespace soundmap

@@ -1,0 +1,1 @@
+"""Sub-commands of the ``soundmap`` CLI, one module each."""

@@ -1,0 +1,95 @@
+"""Robot poses: CSV with header ``t,x,y,theta`` — seconds from the first audio sample, metres and
+radians in the map frame — interpolated to frame times."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from soundmap.errors import InputError
+
+POSE_HEADER = ["t", "x", "y", "theta"]
+
+
+@dataclass
+class Poses:
+    """Timed poses; t strictly increasing (s), x, y (m), theta (rad, map frame)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        for name in ("x", "y", "theta"):
+            if len(getattr(self, name)) != n:
+                raise InputError(f"poses: column {name} has a different length from t")
+        if n == 0:
+            raise InputError("poses: no rows")
+        arr = np.stack([self.t, self.x, self.y, self.theta])
+        if not np.all(np.isfinite(arr)):
+            row = int(np.argwhere(~np.isfinite(arr))[0][1])
+            raise InputError(f"poses: row {row + 1} has a NaN or Inf value")
+        d = np.diff(self.t)
+        if np.any(d <= 0):
+            k = int(np.argmax(d <= 0))
+            raise InputError(
+                f"poses: times must increase strictly; row {k + 2} (t = {self.t[k + 1]}) "
+                f"is not after row {k + 1} (t = {self.t[k]}). Sort the file by t."
+            )
+
+    def interpolate(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), 3) poses at the given times; heading interpolated on the circle.
+        Times outside the pose range raise InputError naming the range."""
+        times = np.asarray(times, dtype=float)
+        if len(times) and (times.min() < self.t[0] - 1e-9 or times.max() > self.t[-1] + 1e-9):
+            raise InputError(
+                f"poses cover t = {self.t[0]:.3f}..{self.t[-1]:.3f} s but frames need "
+                f"t = {times.min():.3f}..{times.max():.3f} s"
+            )
+        th = np.unwrap(self.theta)
+        out = np.stack(
+            [np.interp(times, self.t, self.x), np.interp(times, self.t, self.y),
+             np.interp(times, self.t, th)],
+            axis=1,
+        )
+        out[:, 2] = np.angle(np.exp(1j * out[:, 2]))
+        return out
+
+
+def read_poses(path: str | Path) -> Poses:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"poses file {p} does not exist")
+    with p.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise InputError(f"{p} is empty; expected header {','.join(POSE_HEADER)}")
+    header = [h.strip() for h in rows[0]]
+    if header[:4] != POSE_HEADER:
+        raise InputError(f"{p}: header must start with {','.join(POSE_HEADER)}, got {rows[0]}")
+    body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
+    if not body:
+        raise InputError(f"{p} has a header but no poses")
+    try:
+        arr = np.array([[float(c) for c in r[:4]] for r in body])
+    except ValueError as e:
+        raise InputError(f"{p}: non-numeric value ({e})") from e
+    if arr.shape[1] != 4:
+        raise InputError(f"{p}: every row needs t,x,y,theta")
+    try:
+        return Poses(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
+    except InputError as e:
+        raise InputError(f"{p}: {e}") from e
+
+
+def write_poses(path: str | Path, poses: Poses) -> None:
+    with Path(path).open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(POSE_HEADER)
+        for row in zip(poses.t, poses.x, poses.y, poses.theta, strict=True):
+            w.writerow([f"{v:.6f}" for v in row])

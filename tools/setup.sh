@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# One set-up for every machine: Debian packages, a virtual environment, the package itself.
+#   bash tools/setup.sh demo [demo args...]   set up, then run `soundmap demo` (the main job)
+#   bash tools/setup.sh test                  set up with tests, then run ctest and pytest
+#   bash tools/setup.sh install               set up only
+# Environment: SOUNDMAP_VENV (default .venv in the checkout), SOUNDMAP_SKIP_APT=1 to skip apt.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$here"
+mode="${1:-install}"
+[ $# -gt 0 ] && shift
+venv="${SOUNDMAP_VENV:-$here/.venv}"
+jobs="$(nproc 2>/dev/null || echo 2)"
+
+say() { printf '\n== %s\n' "$*"; }
+
+apt_packages=(
+  build-essential pkg-config
+  libeigen3-dev libfftw3-dev
+  libompl-dev libboost-graph-dev libboost-serialization-dev libboost-filesystem-dev libboost-system-dev
+  libmrpt-slam-dev libmrpt-maps-dev libmrpt-obs-dev libmrpt-poses-dev libmrpt-bayes-dev
+  libgtest-dev
+  libsndfile1 libsndfile1-dev nlohmann-json3-dev
+)
+
+install_apt() {
+  if [ "${SOUNDMAP_SKIP_APT:-0}" = "1" ]; then return; fi
+  missing=()
+  for p in "${apt_packages[@]}"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  if [ ${#missing[@]} -eq 0 ]; then say "Debian packages: all present"; return; fi
+  say "Debian packages: installing ${missing[*]}"
+  sudo_cmd=""
+  [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  $sudo_cmd apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+}
+
+install_python() {
+  local with_tests="$1"
+  if [ ! -x "$venv/bin/python" ]; then
+    say "virtual environment: $venv"
+    python3 -m venv "$venv"
+  fi
+  "$venv/bin/python" -m pip install -q --upgrade pip
+  # Build requirements go in first so the package builds without isolation: a fixed build
+  # directory then keeps CMake's cache and rebuilds only what changed.
+  "$venv/bin/python" -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12" ninja cmake
+  local extras="" defines=()
+  if [ "$with_tests" = "1" ]; then
+    extras="[test]"
+    defines=(-Ccmake.define.SOUNDMAP_BUILD_TESTS=ON)
+  fi
+  say "building and installing soundmap$extras ($jobs jobs)"
+  CMAKE_BUILD_PARALLEL_LEVEL="$jobs" "$venv/bin/python" -m pip install -q --no-build-isolation \
+    -Cbuild-dir=build/py "${defines[@]}" -e ".$extras"
+}
+
+prepare_data() {
+  # Sound library and default PCMs models (deterministic; skipped when already prepared).
+  if "$venv/bin/soundmap" data --help >/dev/null 2>&1; then
+    say "sound library and default models"
+    "$venv/bin/soundmap" data prepare
+  fi
+}
+
+case "$mode" in
+  install)
+    install_apt; install_python 0; prepare_data ;;
+  demo)
+    install_apt; install_python 0; prepare_data
+    say "soundmap demo $*"
+    "$venv/bin/soundmap" demo "$@" ;;
+  test)
+    install_apt; install_python 1; prepare_data
+    say "ctest (C++ unit tests and example smoke runs)"
+    ctest --test-dir build/py --output-on-failure -j "$jobs"
+    say "pytest"
+    "$venv/bin/python" -m pytest -q tests/python "$@" ;;
+  *)
+    echo "usage: bash tools/setup.sh {install|demo|test} [args...]" >&2; exit 2 ;;
+esac
