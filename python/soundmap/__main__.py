@@ -1,0 +1,5 @@
+import sys
+
+from soundmap.cli import main
+
+sys.exit(main())

@@ -1,0 +1,80 @@
+"""``soundmap demo``: simulate one of the paper's scenes, map it, score it (the main job)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+DESCRIPTION = """\
+Simulate a built-in scenario of the paper (a moving robot with the 32-mic array in a
+reverberant room, loudspeakers playing sounds from the built-in library), localize the robot
+with the MRPT particle filter from simulated odometry and laser scans, run the audition chain
+(DSBF > MLF > FBS > PCMs > streams > RANSAC triangulation) and score the map like the paper's
+Table II.
+
+Scenarios: paper-mapping (11 loudspeakers, default), paper-triangulation, paper-exp4,
+paper-exp5; `soundmap sim list` shows them all.
+
+Writes to DIR: sim/ (audio.wav, poses.csv, truth.json), map.json, estimates.csv,
+observations.csv, poses.csv, metrics.json, map.png (map, path, speakers, estimates with 2-sigma
+ellipses, direction rays) and tracks.png (directions over time).
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="simulate a paper scenario, map it and score it",
+                       description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="paper-mapping",
+                   help="built-in scenario name or a scenario TOML file (default paper-mapping)")
+    p.add_argument("--duration", type=float, help="seconds of motion (default: the scenario's)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument("--config", type=Path, help="TOML/YAML/JSON overriding the paper defaults")
+    p.add_argument("--true-poses", action="store_true",
+                   help="use the simulator's true poses instead of the particle filter")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from soundmap.config import Config
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.io.audio import Audio
+    from soundmap.pipeline import GivenPoses
+    from soundmap.runner import load_models, run_pipeline, write_outputs
+    from soundmap.sim import Scenario, render
+
+    t_start = time.perf_counter()
+    cfg = Config.load(args.config) if args.config else Config()
+    scenario = Scenario.load(args.scenario)
+    models = load_models(None, cfg)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+
+    t0 = time.perf_counter()
+    sim = render(scenario, out_dir=out / "sim", duration=args.duration)
+    print(f"simulation: {sim.audio.shape[1] / sim.sample_rate:.1f} s of "
+          f"{sim.audio.shape[0]}-channel audio in {time.perf_counter() - t0:.1f} s "
+          f"(RT20 {sim.truth.get('rt20_s', float('nan')) * 1000:.0f} ms)")
+    geo = ArrayGeometry.load(scenario.array)
+    occupancy = None
+    if args.true_poses:
+        provider = GivenPoses(sim.poses)
+    else:
+        from soundmap.robot import localize_simulated
+
+        t0 = time.perf_counter()
+        provider, occ, pf_report = localize_simulated(scenario, sim.poses, cfg)
+        occupancy = occ.image_and_extent()
+        print(f"localization: {pf_report} in {time.perf_counter() - t0:.1f} s")
+    rec = run_pipeline(geo, models, provider, Audio(sim.audio, sim.sample_rate), cfg)
+    from soundmap.evaluate import load_truth
+
+    speakers = load_truth(sim.out_dir / "truth.json")
+    metrics = write_outputs(rec, out, speakers=speakers, occupancy=occupancy,
+                            true_poses=sim.poses, title=f"soundmap demo: {scenario.name}")
+    print()
+    print(metrics.table())
+    print(f"\nwrote {out}/ (map.png, tracks.png, metrics.json, map.json, estimates.csv) "
+          f"in {time.perf_counter() - t_start:.0f} s")
+    return 0

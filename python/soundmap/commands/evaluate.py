@@ -1,0 +1,38 @@
+"""``soundmap evaluate``: the paper's Table II metrics for any run folder."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="score a run folder against truth.json (Table II metrics)",
+        description="Compute per-speaker mean position error and correct/wrong/unknown "
+        "recognition rates of a run folder (written by `soundmap run` or `soundmap demo`) "
+        "against a truth file, print a table like the paper's Table II and write "
+        "DIR/metrics.json: {mean_distance_error_mm, recognition: {correct, wrong, unknown}, "
+        "speakers: [{id, label, distance_error_mm, correct, wrong, unknown, mapped}...]} "
+        "(rates 0-1).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="truth.json: {\"speakers\": [{\"id\": 1, \"label\": \"duck\", \"x\": 2.0, "
+        "\"y\": -1.0, \"active\": [[0, 60]]}, ...]} (map frame, metres, seconds)",
+    )
+    p.add_argument("dir", type=Path, help="run folder (map.json, estimates.csv, ...)")
+    p.add_argument("--truth", type=Path, required=True, help="truth.json of the scene")
+    p.add_argument("--bearing-gate", type=float, default=8.0,
+                   help="deg; a detection belongs to the speaker within this bearing (default 8)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from soundmap.evaluate import evaluate, load_truth, write_metrics
+    from soundmap.results import read_run
+
+    rec = read_run(args.dir)
+    m = evaluate(rec, load_truth(args.truth), bearing_gate_deg=args.bearing_gate)
+    print(m.table())
+    print(f"wrote {write_metrics(m, args.dir)}")
+    return 0

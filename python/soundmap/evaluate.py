@@ -1,0 +1,168 @@
+"""Table II metrics of a run against the truth: per speaker, mean position error and the
+correct / wrong / unknown rates of the frame-level identification of its detections.
+
+Association rules (stated so the numbers can be checked):
+- a detection belongs to the active speaker whose true map-frame bearing (from the frame's pose)
+  is nearest, if within ``bearing_gate_deg``; detections near two speakers (both within the gate)
+  are ambiguous and counted apart, detections near none are spurious;
+- a stream belongs to the speaker nearest on average to its position estimates; a stream whose
+  mean distance exceeds ``stream_gate_m`` is spurious. Every position estimate of a speaker's
+  streams counts toward its distance error (paper Fig. 13: all estimates during the run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from soundmap.errors import InputError
+from soundmap.results import RunRecord, frame_pose_array
+
+
+@dataclass
+class Speaker:
+    id: int
+    label: str
+    x: float
+    y: float
+    active: list[tuple[float, float]]
+
+    def is_active(self, t: float) -> bool:
+        return not self.active or any(a <= t <= b for a, b in self.active)
+
+
+@dataclass
+class SpeakerMetrics:
+    id: int
+    label: str
+    distance_error_mm: float | None
+    correct: float
+    wrong: float
+    unknown: float
+    mapped: bool
+    detections: int
+    position_estimates: int
+
+
+@dataclass
+class Metrics:
+    mean_distance_error_mm: float | None
+    recognition: dict[str, float]
+    speakers: list[SpeakerMetrics]
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        return d
+
+    def table(self) -> str:
+        """A table like the paper's Table II."""
+        lines = ["speaker  label              distance error mm   correct %  wrong %  unknown %",
+                 "-" * 78]
+        for s in self.speakers:
+            err = f"{s.distance_error_mm:8.0f}" if s.distance_error_mm is not None else "   (none)"
+            lines.append(f"{s.id:>7}  {s.label:<18} {err:>17}   {100 * s.correct:8.1f}  "
+                         f"{100 * s.wrong:7.1f}  {100 * s.unknown:9.1f}")
+        lines.append("-" * 78)
+        err = (f"{self.mean_distance_error_mm:8.0f}" if self.mean_distance_error_mm is not None
+               else "   (none)")
+        r = self.recognition
+        lines.append(f"{'average':>7}  {'':<18} {err:>17}   {100 * r['correct']:8.1f}  "
+                     f"{100 * r['wrong']:7.1f}  {100 * r['unknown']:9.1f}")
+        lines.append("(paper, Table II: 282 mm; 70.7 % correct, 8.8 % wrong, 20.4 % unknown)")
+        return "\n".join(lines)
+
+
+def load_truth(path: str | Path) -> list[Speaker]:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"truth file {p} does not exist")
+    try:
+        data = json.loads(p.read_text())
+        speakers = [Speaker(int(s["id"]), str(s["label"]), float(s["x"]), float(s["y"]),
+                            [(float(a), float(b)) for a, b in s.get("active", [])])
+                    for s in data["speakers"]]
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
+        raise InputError(f"{p}: expected {{\"speakers\": [{{\"id\", \"label\", \"x\", \"y\", "
+                         f"\"active\"}}...]}} ({e})") from e
+    if not speakers:
+        raise InputError(f"{p} lists no speakers")
+    return speakers
+
+
+def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float = 8.0,
+             stream_gate_m: float = 2.0) -> Metrics:
+    times, poses = frame_pose_array(rec)
+    if len(times) == 0:
+        raise InputError("the run has no frames")
+    spk_xy = np.array([[s.x, s.y] for s in speakers])
+    counts = {"detections": 0, "ambiguous": 0, "spurious_detections": 0,
+              "streams": 0, "spurious_streams": 0}
+    rec_counts = {s.id: {"correct": 0, "wrong": 0, "unknown": 0} for s in speakers}
+
+    # Frame-level recognition, by bearing association.
+    gate = math.radians(bearing_gate_deg)
+    for o in rec.observations:
+        counts["detections"] += 1
+        k = min(int(np.searchsorted(times, o.t)), len(times) - 1)
+        x, y, th = poses[k]
+        bearing = th + math.radians(o.azimuth_deg)
+        true_b = np.arctan2(spk_xy[:, 1] - y, spk_xy[:, 0] - x)
+        diff = np.abs(np.angle(np.exp(1j * (true_b - bearing))))
+        active = np.array([s.is_active(o.t) for s in speakers])
+        diff[~active] = np.inf
+        near = np.flatnonzero(diff < gate)
+        if len(near) == 0:
+            counts["spurious_detections"] += 1
+            continue
+        if len(near) > 1:
+            counts["ambiguous"] += 1
+            continue
+        s = speakers[int(near[0])]
+        key = "unknown" if o.label == "unknown" else ("correct" if o.label == s.label else "wrong")
+        rec_counts[s.id][key] += 1
+
+    # Stream-level position error.
+    by_stream: dict[int, list[tuple[float, float]]] = {}
+    for e in rec.estimates:
+        if e.kind == "position":
+            by_stream.setdefault(e.stream_id, []).append((e.x, e.y))
+    errors: dict[int, list[float]] = {s.id: [] for s in speakers}
+    for pts in by_stream.values():
+        counts["streams"] += 1
+        p = np.asarray(pts)
+        d = np.linalg.norm(p[:, None, :] - spk_xy[None, :, :], axis=-1)  # (n, speakers)
+        best = int(np.argmin(d.mean(axis=0)))
+        if d[:, best].mean() > stream_gate_m:
+            counts["spurious_streams"] += 1
+            continue
+        errors[speakers[best].id].extend(d[:, best].tolist())
+
+    out: list[SpeakerMetrics] = []
+    tot = {"correct": 0, "wrong": 0, "unknown": 0}
+    for s in speakers:
+        c = rec_counts[s.id]
+        n = sum(c.values())
+        for k in tot:
+            tot[k] += c[k]
+        err = errors[s.id]
+        out.append(SpeakerMetrics(
+            id=s.id, label=s.label,
+            distance_error_mm=1000.0 * float(np.mean(err)) if err else None,
+            correct=c["correct"] / n if n else 0.0, wrong=c["wrong"] / n if n else 0.0,
+            unknown=c["unknown"] / n if n else 0.0, mapped=bool(err), detections=n,
+            position_estimates=len(err)))
+    mapped = [m.distance_error_mm for m in out if m.distance_error_mm is not None]
+    n_tot = sum(tot.values())
+    recognition = {k: (v / n_tot if n_tot else 0.0) for k, v in tot.items()}
+    return Metrics(float(np.mean(mapped)) if mapped else None, recognition, out, counts)
+
+
+def write_metrics(metrics: Metrics, out_dir: Path) -> Path:
+    p = Path(out_dir) / "metrics.json"
+    p.write_text(json.dumps(metrics.to_json(), indent=1) + "\n")
+    return p

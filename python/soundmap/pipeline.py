@@ -1,0 +1,216 @@
+"""The whole chain of Fig. 1 plus Section IV, frame by frame:
+
+    pose(t) ─┐
+    audio hop ─► Frontend (DSBF ► MLF ► FBS) ─► PCMs ─► observations ─► SoundMapper
+                                                        (streams eq. 2-3, RANSAC Table I)
+
+Offline and online are the same loop: ``Pipeline.run`` only pushes a file's hops through
+``Pipeline.push``, so both give identical maps.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from soundmap.config import Config
+from soundmap.errors import InputError
+from soundmap.io.arrays import ArrayGeometry
+from soundmap.io.poses import Poses
+from soundmap.results import EstimateRow, ObservationRow, RunRecord
+
+
+class PoseProvider(ABC):
+    """Where the array was at time t (map frame). Causal: uses nothing after t."""
+
+    @abstractmethod
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        """(x, y, theta) of the array centre at time t."""
+
+
+class GivenPoses(PoseProvider):
+    """Poses from a file (t,x,y,theta), interpolated to frame times."""
+
+    def __init__(self, poses: Poses):
+        self.poses = poses
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        x, y, th = self.poses.interpolate(np.array([t]))[0]
+        return float(x), float(y), float(th)
+
+
+@dataclass
+class SensorStep:
+    """One odometry increment (robot frame, since the previous step) and laser scan at t."""
+
+    t: float
+    odometry: tuple[float, float, float]
+    ranges: np.ndarray
+
+
+class LocalizedPoses(PoseProvider):
+    """Poses from the MRPT particle filter (paper IV-A), fed odometry + laser steps.
+
+    Between filter steps the pose is extrapolated at the last estimated velocity, so a frame's
+    pose never depends on later sensor data (online == offline)."""
+
+    def __init__(self, localizer, steps: list[SensorStep] | None = None):
+        self.localizer = localizer
+        self._pending: list[SensorStep] = list(steps or [])
+        self._estimates: list[tuple[float, np.ndarray]] = []
+        self.covariances: list[np.ndarray] = []
+
+    def add(self, step: SensorStep) -> None:
+        if self._pending and step.t <= self._pending[-1].t:
+            raise InputError(f"sensor steps must come in time order (t = {step.t})")
+        self._pending.append(step)
+
+    def _advance(self, t: float) -> None:
+        while self._pending and self._pending[0].t <= t + 1e-9:
+            s = self._pending.pop(0)
+            est = self.localizer.step(np.asarray(s.odometry, float), np.asarray(s.ranges, float))
+            self._estimates.append((s.t, np.asarray(est.mean, float)))
+            self.covariances.append(np.asarray(est.cov, float))
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        self._advance(t)
+        if not self._estimates:
+            raise InputError(f"no localization estimate at t = {t:.3f} s: the first sensor "
+                             "step must not come after the first audio frame")
+        t1, p1 = self._estimates[-1]
+        if len(self._estimates) >= 2 and t > t1:
+            t0, p0 = self._estimates[-2]
+            d = p1 - p0
+            d[2] = math.remainder(d[2], 2 * math.pi)
+            p = p1 + d * min((t - t1) / (t1 - t0), 1.0)
+        else:
+            p = p1
+        return float(p[0]), float(p[1]), float(math.remainder(p[2], 2 * math.pi))
+
+
+@dataclass
+class FrameOutput:
+    """What one frame produced (online callers get this from ``push``)."""
+
+    t: float
+    pose: tuple[float, float, float]
+    observations: list[ObservationRow]
+    snapshot: object  # soundmap.mapping.MapSnapshot
+
+
+@dataclass
+class Pipeline:
+    """Runs the chain on one array's audio; see the module docstring."""
+
+    geometry: ArrayGeometry
+    models: object  # soundmap.pcms.PcmsModelSet
+    poses: PoseProvider
+    config: Config = field(default_factory=Config)
+
+    def __post_init__(self) -> None:
+        from soundmap.frontend import Frontend
+        from soundmap.mapping import SoundMapper
+
+        fe = self.config.frontend
+        self.frontend = Frontend(self.geometry, fe)
+        self.mapper = SoundMapper(self.config.tracking, self.config.triangulation)
+        self._n = fe.frame_length
+        self._hop = fe.hop_length
+        self._fs = fe.sample_rate
+        self._buf = np.zeros((self.geometry.size, self._n), np.float32)
+        self._filled = 0
+        self._frames = 0
+        self.record = RunRecord()
+        self.last_snapshot = None
+
+    def push(self, hop: np.ndarray) -> FrameOutput | None:
+        """Online: give one hop (M x hop_length) of audio; returns the frame it completes."""
+        hop = np.asarray(hop, np.float32)
+        if hop.shape != (self.geometry.size, self._hop):
+            raise InputError(f"push expects {self.geometry.size} x {self._hop} samples, got "
+                             f"{hop.shape[0]} x {hop.shape[1] if hop.ndim > 1 else 1}")
+        if not np.all(np.isfinite(hop)):
+            raise InputError("audio hop contains NaN or Inf")
+        self._buf[:, :-self._hop] = self._buf[:, self._hop:]
+        self._buf[:, -self._hop:] = hop
+        self._filled = min(self._filled + self._hop, self._n)
+        if self._filled < self._n:
+            return None
+        # Frame i covers samples [hop*i, hop*i + n): its centre is the time stamp.
+        t = (self._hop * self._frames + self._n / 2) / self._fs
+        self._frames += 1
+        return self._process(self._buf, t)
+
+    def _process(self, frame: np.ndarray, t: float) -> FrameOutput:
+        from soundmap.mapping import Observation
+
+        pose = self.poses.pose_at(t)
+        fr = self.frontend.process(frame)
+        ids = self.models.identify_batch(fr.separated) if fr.detections else []
+        observations = [Observation(d.azimuth_deg, i.label, d.power)
+                        for d, i in zip(fr.detections, ids, strict=True)]
+        snap = self.mapper.update(t, pose, observations)
+        stream_ids = list(getattr(snap, "assignments", [-1] * len(observations)))
+        rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
+                               int(sid))
+                for d, i, sid in zip(fr.detections, ids, stream_ids, strict=True)]
+        self._record(t, pose, rows, snap)
+        self.last_snapshot = snap
+        return FrameOutput(t, pose, rows, snap)
+
+    def _record(self, t, pose, rows, snap) -> None:
+        rec = self.record
+        rec.frame_times.append(t)
+        rec.frame_poses.append(pose)
+        rec.observations.extend(rows)
+        for s in snap.sources:
+            if s.kind == "position":
+                rec.estimates.append(EstimateRow(t, s.id, s.label, "position", s.x, s.y,
+                                                 math.nan))
+            else:
+                rec.estimates.append(EstimateRow(t, s.id, s.label, "direction", pose[0],
+                                                 pose[1], s.bearing))
+
+    def run(self, samples: np.ndarray,
+            on_frame: Callable[[int, int], None] | None = None) -> RunRecord:
+        """Offline: push a whole (M, N) recording hop by hop; returns the run record."""
+        samples = np.asarray(samples, np.float32)
+        n_hops = samples.shape[1] // self._hop
+        total = max(n_hops - (self._n // self._hop - 1), 0)
+        done = 0
+        for k in range(n_hops):
+            if self.push(samples[:, k * self._hop:(k + 1) * self._hop]) is not None:
+                done += 1
+                if on_frame:
+                    on_frame(done, total)
+        self.finish()
+        return self.record
+
+    def finish(self) -> dict:
+        """The final map (live sources and ended streams) as written to map.json."""
+        snap = self.last_snapshot
+        self.record.final_map = snapshot_to_json(snap) if snap is not None else {
+            "sources": [], "history": []}
+        return self.record.final_map
+
+
+def _source_json(s) -> dict:
+    d = {"id": int(s.id), "label": s.label, "kind": s.kind,
+         "votes": {k: int(v) for k, v in dict(s.votes).items()},
+         "first_seen": float(s.first_seen), "last_seen": float(s.last_seen)}
+    if s.kind == "position":
+        d.update(x=float(s.x), y=float(s.y),
+                 covariance=np.asarray(s.covariance, float).tolist()
+                 if s.covariance is not None else None)
+    else:
+        d.update(bearing=float(s.bearing), reason=getattr(s, "reason", ""))
+    return d
+
+
+def snapshot_to_json(snap) -> dict:
+    return {"sources": [_source_json(s) for s in snap.sources],
+            "history": [_source_json(s) for s in getattr(snap, "history", [])]}

@@ -1,0 +1,109 @@
+"""A run's output folder and its formats (the interfaces other tools rely on).
+
+DIR/map.json        final map: {"sources": [...live...], "history": [...ended streams...]}
+                    each source: id, label, kind ("position" | "direction"), x, y, covariance
+                    (2x2 list) or bearing (rad, map frame), votes, first_seen, last_seen
+DIR/estimates.csv   every time step's estimates: t,stream_id,label,kind,x,y,bearing
+DIR/observations.csv every frame's detections: t,azimuth_deg,power,fit_residual,label,distance,
+                    stream_id  (azimuth in the robot frame, degrees counter-clockwise from x)
+DIR/poses.csv       the pose used at each frame: t,x,y,theta (map frame)
+DIR/metrics.json    written by `soundmap evaluate` / `soundmap demo`
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from soundmap.errors import InputError
+
+ESTIMATE_HEADER = ["t", "stream_id", "label", "kind", "x", "y", "bearing"]
+OBSERVATION_HEADER = ["t", "azimuth_deg", "power", "fit_residual", "label", "distance",
+                      "stream_id"]
+
+
+@dataclass
+class EstimateRow:
+    t: float
+    stream_id: int
+    label: str
+    kind: str  # "position" | "direction"
+    x: float  # robot position for "direction" rows (the ray's origin)
+    y: float
+    bearing: float  # rad, map frame; NaN for "position" rows
+
+
+@dataclass
+class ObservationRow:
+    t: float
+    azimuth_deg: float
+    power: float
+    fit_residual: float
+    label: str
+    distance: float
+    stream_id: int
+
+
+@dataclass
+class RunRecord:
+    """Everything a run produced, in memory; `write` puts it in DIR."""
+
+    estimates: list[EstimateRow] = field(default_factory=list)
+    observations: list[ObservationRow] = field(default_factory=list)
+    frame_times: list[float] = field(default_factory=list)
+    frame_poses: list[tuple[float, float, float]] = field(default_factory=list)
+    final_map: dict = field(default_factory=dict)
+
+    def write(self, out: Path) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "map.json").write_text(json.dumps(self.final_map, indent=1) + "\n")
+        with (out / "estimates.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(ESTIMATE_HEADER)
+            for e in self.estimates:
+                w.writerow([f"{e.t:.4f}", e.stream_id, e.label, e.kind, f"{e.x:.4f}",
+                            f"{e.y:.4f}", "" if math.isnan(e.bearing) else f"{e.bearing:.5f}"])
+        with (out / "observations.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(OBSERVATION_HEADER)
+            for o in self.observations:
+                w.writerow([f"{o.t:.4f}", f"{o.azimuth_deg:.3f}", f"{o.power:.6g}",
+                            f"{o.fit_residual:.4f}", o.label, f"{o.distance:.4f}", o.stream_id])
+        with (out / "poses.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["t", "x", "y", "theta"])
+            for t, p in zip(self.frame_times, self.frame_poses, strict=True):
+                w.writerow([f"{t:.4f}", f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.6f}"])
+
+
+def read_run(out: Path) -> RunRecord:
+    """Read a run folder back (for `soundmap evaluate` and plots)."""
+    out = Path(out)
+    for name in ("map.json", "estimates.csv", "observations.csv", "poses.csv"):
+        if not (out / name).is_file():
+            raise InputError(f"{out} is not a soundmap run folder: {name} is missing")
+    rec = RunRecord(final_map=json.loads((out / "map.json").read_text()))
+    with (out / "estimates.csv").open(newline="") as f:
+        for r in csv.DictReader(f):
+            rec.estimates.append(EstimateRow(
+                float(r["t"]), int(r["stream_id"]), r["label"], r["kind"], float(r["x"]),
+                float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan))
+    with (out / "observations.csv").open(newline="") as f:
+        for r in csv.DictReader(f):
+            rec.observations.append(ObservationRow(
+                float(r["t"]), float(r["azimuth_deg"]), float(r["power"]),
+                float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"])))
+    with (out / "poses.csv").open(newline="") as f:
+        for r in csv.DictReader(f):
+            rec.frame_times.append(float(r["t"]))
+            rec.frame_poses.append((float(r["x"]), float(r["y"]), float(r["theta"])))
+    return rec
+
+
+def frame_pose_array(rec: RunRecord) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(rec.frame_times, float), np.asarray(rec.frame_poses, float).reshape(-1, 3)
