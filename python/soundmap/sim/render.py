@@ -1,0 +1,415 @@
+"""Rendering a scenario: a moving array in a reverberant room (per-pose RIRs, block convolution
+with overlap-add crossfade), diffuse background and sensor noise; outputs audio.wav, poses.csv and
+truth.json, cached by content hash.
+
+Motion: RIRs are computed at key poses (a new one when any mic has moved ``pose_step_m`` or
+``pose_step_s`` has passed). Key k's output s * h_k is weighted by a hat function that is 1 at its
+time and 0 at its neighbours', so the weights sum to one and a robot standing still gets exactly
+the static convolution (pyroomacoustics' static simulation). Convolution is overlap-save on
+blocks of B samples with one FFT size for all keys; the sum over loudspeakers is done in the
+frequency domain, so per block and key only M inverse FFTs are paid.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import fft as sfft
+
+from soundmap.errors import InputError
+from soundmap.io import ArrayGeometry, Poses, read_audio, read_poses, write_audio, write_poses
+from soundmap.progress import progress
+from soundmap.sim import acoustics as ac
+from soundmap.sim import trajectory as tj
+from soundmap.sim.scenario import SAMPLE_RATE, Scenario
+
+SOURCE_RMS = 0.05  # playback level of every loudspeaker signal (before gain_db)
+CLIP_GAP_S = 0.25  # silence between consecutive library clips
+
+
+@dataclass
+class SimResult:
+    """audio (M, N) float32 at sample_rate; poses: true array poses (map frame); truth: the
+    truth.json content; out_dir: where the files are; sources: (S, N) loudspeaker signals."""
+
+    audio: np.ndarray
+    sample_rate: int
+    poses: Poses
+    truth: dict
+    out_dir: Path
+    sources: np.ndarray | None = None
+
+
+# ---- inputs -----------------------------------------------------------------------------------
+
+def build_trajectory(scn: Scenario) -> tj.Trajectory:
+    t = scn.trajectory
+    if t["kind"] == "timed":
+        return tj.timed(np.array(t["poses"]))
+    if t["kind"] == "polyline":
+        return tj.polyline(np.array(t["waypoints"]), t["speed"], t["start_time"],
+                           t["heading_smoothing"], initial_heading=t["initial_heading"])
+    return tj.planned(scn.map, np.array(t["start"]), np.array(t["goals"]), t["planning"],
+                      scn.base_dir)
+
+
+def sound_files(scn: Scenario) -> list[list[Path]]:
+    """The files each loudspeaker plays: its sound file, or its label's library test clips."""
+    out: list[list[Path]] = []
+    for i, sp in enumerate(scn.speakers):
+        if sp.sound is not None:
+            out.append([sp.sound])
+            continue
+        try:
+            from soundmap import library
+        except ImportError as e:
+            raise InputError(
+                f"speakers[{i}].label = {sp.label!r} needs the sound library (soundmap.library), "
+                f"which is not available ({e}); give sound = \"file.wav\" instead") from e
+        try:
+            classes = library.classes()
+        except Exception as e:  # the library reports 'not prepared' its own way
+            raise InputError(f"speakers[{i}].label: the sound library is not prepared ({e}); "
+                             "run `soundmap data prepare`") from e
+        if sp.label not in classes:
+            known = ", ".join(classes) or "(none: run soundmap data prepare)"
+            raise InputError(f"speakers[{i}].label {sp.label!r} is not a sound-library class; "
+                             f"classes: {known}")
+        try:
+            clips = [Path(c) for c in library.clips(sp.label, split="test")]
+        except Exception as e:
+            raise InputError(f"speakers[{i}].label {sp.label!r}: cannot list its test clips ({e});"
+                             " run `soundmap data prepare`") from e
+        if not clips:
+            raise InputError(f"speakers[{i}].label {sp.label!r} has no test clips; run "
+                             "`soundmap data prepare`")
+        out.append(sorted(clips))
+    return out
+
+
+def source_signals(scn: Scenario, files: list[list[Path]], n: int, fs: int) -> np.ndarray:
+    """(S, n) float32 loudspeaker signals: clips looped (library clips in a seeded order with
+    short gaps), RMS SOURCE_RMS * gain, gated by the on/off intervals with 10 ms ramps."""
+    out = np.zeros((len(scn.speakers), n), dtype=np.float32)
+    for i, (sp, fl) in enumerate(zip(scn.speakers, files, strict=True)):
+        rng = np.random.default_rng([scn.seed, 101, sp.id])
+        clips = [read_audio(f, sample_rate=fs).samples.mean(axis=0) for f in fl]
+        parts, total, k = [], 0, 0
+        order = rng.permutation(len(clips))
+        gap = np.zeros(int(CLIP_GAP_S * fs) if len(clips) > 1 else 0, dtype=np.float32)
+        while total < n:
+            c = clips[order[k % len(clips)]]
+            if not np.any(c):
+                raise InputError(f"speakers[{i}]: sound {fl[order[k % len(clips)]]} is silent")
+            parts += [c, gap]
+            total += len(c) + len(gap)
+            k += 1
+            if k % len(clips) == 0:
+                order = rng.permutation(len(clips))
+        sig = np.concatenate(parts)[:n].astype(np.float64)
+        rms = float(np.sqrt(np.mean(sig**2)))
+        if rms > 0:
+            sig *= SOURCE_RMS * 10 ** (sp.gain_db / 20) / rms
+        if sp.active is not None:
+            t = np.arange(n) / fs
+            env = np.zeros(n)
+            ramp = 0.01
+            for t0, t1 in sp.active:
+                up = np.clip((t - t0) / ramp, 0, 1)
+                down = np.clip((t1 - t) / ramp, 0, 1)
+                env = np.maximum(env, np.minimum(up, down))
+            sig *= env
+        out[i] = sig.astype(np.float32)
+    return out
+
+
+def active_intervals(sp, duration: float) -> list[list[float]]:
+    if sp.active is None:
+        return [[0.0, duration]]
+    return [[a, min(b, duration)] for a, b in sp.active if a < duration]
+
+
+# ---- room and array -----------------------------------------------------------------------------
+
+def reverb_model(scn: Scenario, fs: int = SAMPLE_RATE) -> ac.ReverbModel:
+    r = scn.room
+    src = np.array([s.position - r.origin for s in scn.speakers])
+    h = scn.array_height - r.origin[2]
+    if r.absorption is not None:
+        model = ac.ReverbModel(r.absorption, r.max_order, None)
+        mean, mn, mx = ac.measure_rt20(r.size, src, model, fs, h, scn.seed)
+        model.rt20_s, model.rt20_range = mean, (mn, mx)
+        return model
+    assert r.rt20 is not None
+    return ac.calibrate(r.size, src, r.rt20, fs, max_order=r.max_order,
+                        hybrid=r.reverb == "hybrid", early_distance=r.early_distance, height=h,
+                        seed=scn.seed)
+
+
+def mic_positions(geo: ArrayGeometry, poses: np.ndarray, height: float) -> np.ndarray:
+    """(P, M, 3) map-frame mic positions for poses (P, 3): robot frame rotated by theta, the
+    array origin at (x, y, height)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    mx, my, mz = geo.mics[:, 0], geo.mics[:, 1], geo.mics[:, 2]
+    x = poses[:, 0:1] + c[:, None] * mx - s[:, None] * my
+    y = poses[:, 1:2] + s[:, None] * mx + c[:, None] * my
+    z = np.broadcast_to(height + mz, x.shape)
+    return np.stack([x, y, z], axis=-1)
+
+
+def key_times(traj: tj.Trajectory, geo: ArrayGeometry, scn: Scenario, duration: float,
+              fs: int) -> np.ndarray:
+    """Sample indices of the key poses: a new one when any mic moved pose_step_m since the last
+    key or pose_step_s passed (a robot standing still reuses the same RIRs)."""
+    rate = 200.0
+    t = np.arange(int(math.floor(duration * rate)) + 1) / rate
+    mics = mic_positions(geo, traj.at(t), scn.array_height)
+    keys = [0]
+    for i in range(1, len(t)):
+        disp = float(np.max(np.linalg.norm(mics[i] - mics[keys[-1]], axis=-1)))
+        if disp >= scn.pose_step_m or t[i] - t[keys[-1]] >= scn.pose_step_s - 1e-9:
+            keys.append(i)
+    n_keys = np.unique(np.round(t[keys] * fs).astype(np.int64))
+    return n_keys
+
+
+def check_inside(scn: Scenario, traj: tj.Trajectory, geo: ArrayGeometry, duration: float) -> None:
+    t = np.linspace(0, duration, max(2, int(duration * 20) + 1))
+    mics = mic_positions(geo, traj.at(t), scn.array_height)
+    lo, hi = scn.room.origin, scn.room.origin + scn.room.size
+    bad = np.any((mics < lo + 0.01) | (mics > hi - 0.01), axis=(1, 2))
+    if bad.any():
+        k = int(np.argmax(bad))
+        p = traj.at(t[k:k + 1])[0]
+        raise InputError(f"trajectory: at t = {t[k]:.2f} s the array (pose {p[0]:.2f}, "
+                         f"{p[1]:.2f}) has mics outside the room ({scn.room.bounds_text()})")
+
+
+# ---- the renderer -------------------------------------------------------------------------------
+
+def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int, n_out: int,
+                    n_mics: int, desc: str = "sim", show: bool | None = None) -> np.ndarray:
+    """y[m] = sum_k w_k * (sum_s signals[s] * h_k[s, m]), hat weights w_k at key samples key_n.
+
+    rir_at(k) -> (S, M, length) float32 RIRs of key k (called once per distinct key, in order;
+    it may return the previous array object to mean 'same pose')."""
+    nfft = sfft.next_fast_len(max(16384, 4 * length), real=True)
+    block = nfft - length + 1
+    out = np.zeros((n_mics, n_out), dtype=np.float32)
+    key_n = np.asarray(key_n, dtype=np.int64)
+    prev_n = np.concatenate([[-(2**62)], key_n[:-1]])
+    next_n = np.concatenate([key_n[1:], [2**62]])
+    group: dict[int, int] = {}  # key -> spectrum id (keys at the same pose share one)
+    spectra: dict[int, np.ndarray] = {}
+    last_rir: np.ndarray | None = None
+    last_gid = -1
+    pad = np.zeros((signals.shape[0], length - 1), dtype=np.float32)
+    xs = np.concatenate([pad, signals], axis=1)
+    starts = range(0, n_out, block)
+    for a in progress(starts, desc=desc, total=len(starts), enabled=show, unit="block"):
+        b = min(n_out, a + block)
+        act = np.nonzero((prev_n < b) & (next_n > a))[0]
+        for k in [k for k in group if k < act[0]]:
+            del group[k]
+        for g in [g for g in spectra if g not in group.values()]:
+            del spectra[g]
+        spec_x = sfft.rfft(xs[:, a:a + block + length - 1], n=nfft, axis=-1, workers=2)
+        nb = np.arange(a, b)
+        weights: dict[int, np.ndarray] = {}
+        for k in act:
+            k = int(k)
+            if k not in group:
+                h = rir_at(k)
+                if h is last_rir and last_gid in spectra:
+                    group[k] = last_gid
+                else:
+                    group[k] = k
+                    spectra[k] = sfft.rfft(h, n=nfft, axis=-1, workers=2)
+                last_rir, last_gid = h, group[k]
+            onehot = np.zeros(len(key_n))
+            onehot[k] = 1.0
+            w = np.interp(nb, key_n, onehot)  # hat: 1 at key k, 0 at its neighbours
+            g = group[k]
+            weights[g] = weights[g] + w if g in weights else w
+        for g, w in weights.items():
+            if not np.any(w):
+                continue
+            spec_y = np.einsum("sf,smf->mf", spec_x, spectra[g])
+            y = sfft.irfft(spec_y, n=nfft, axis=-1, workers=2)[:, length - 1:length - 1 + b - a]
+            out[:, a:b] += (y * w[None, :]).astype(np.float32)
+    return out
+
+
+def code_version() -> str:
+    h = hashlib.sha256()
+    for p in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path | None:
+    v = os.environ.get("SOUNDMAP_SIM_CACHE")
+    if v and v.lower() in ("0", "off", "no", "false"):
+        return None
+    return Path(v) if v else Path.home() / ".cache" / "soundmap" / "sim"
+
+
+def render_key(scn: Scenario, files: list[list[Path]]) -> str:
+    h = hashlib.sha256()
+    for fl in files:
+        for f in fl:
+            h.update(hashlib.sha256(Path(f).read_bytes()).digest())
+    geo_p = Path(scn.array) if Path(scn.array).is_file() else None
+    from soundmap.data import array_path
+
+    ap = geo_p or array_path(scn.array)
+    if ap.is_file():
+        h.update(ap.read_bytes())
+    h.update(code_version().encode())
+    return scn.digest(h.digest())
+
+
+def render(scenario: Scenario | str | Path, out_dir: str | Path | None = None,
+           duration: float | None = None, *, cache: bool = True,
+           show_progress: bool | None = None) -> SimResult:
+    """Render a scenario (or its name/path); reuse the cached result of identical content."""
+    scn = scenario if isinstance(scenario, Scenario) else Scenario.load(scenario)
+    scn = scn.with_duration(duration)
+    files = sound_files(scn)
+    key = render_key(scn, files)
+    root = cache_root() if cache else None
+    if root is not None and (root / key / "truth.json").is_file():
+        res = _load(root / key)
+        if out_dir is not None:
+            _copy(root / key, Path(out_dir))
+            res.out_dir = Path(out_dir)
+        return res
+    work = Path(tempfile.mkdtemp(prefix="soundmap-sim-"))
+    if root is None and out_dir is None:
+        return _render(scn, files, work, show_progress)  # the temporary folder is the result
+    try:
+        res = _render(scn, files, work, show_progress)
+        if root is not None:
+            root.mkdir(parents=True, exist_ok=True)
+            tmp = root / f".{key}.{os.getpid()}"
+            shutil.copytree(work, tmp, dirs_exist_ok=True)
+            try:
+                os.replace(tmp, root / key)
+            except OSError:  # a concurrent render got there first
+                shutil.rmtree(tmp, ignore_errors=True)
+        final = Path(out_dir) if out_dir is not None else root / key  # type: ignore[operator]
+        _copy(work, final)
+        res.out_dir = final
+        return res
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _copy(src: Path, dst: Path) -> None:
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in ("audio.wav", "poses.csv", "truth.json"):
+        shutil.copyfile(src / name, dst / name)
+
+
+def _load(d: Path) -> SimResult:
+    truth = json.loads((d / "truth.json").read_text())
+    audio = read_audio(d / "audio.wav", sample_rate=None)
+    return SimResult(audio.samples, audio.sample_rate, read_poses(d / "poses.csv"), truth, d)
+
+
+def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None) -> SimResult:
+    t_start = time.perf_counter()
+    fs = SAMPLE_RATE
+    n = int(round(scn.duration * fs))
+    geo = ArrayGeometry.load(scn.array)
+    traj = build_trajectory(scn)
+    check_inside(scn, traj, geo, scn.duration)
+    model = reverb_model(scn, fs)
+    r = scn.room
+    src = np.array([s.position - r.origin for s in scn.speakers])
+    acou = ac.ShoeboxAcoustics(r.size, src, model, fs, scn.seed)
+    tails = acou.tails(geo.mics)
+    signals = source_signals(scn, files, n, fs)
+    key_n = key_times(traj, geo, scn, scn.duration, fs)
+    key_pose = traj.at(key_n / fs)
+    key_mics = mic_positions(geo, key_pose, scn.array_height) - r.origin
+    state: dict[str, object] = {"pose": None, "rir": None}
+
+    def rir_at(k: int) -> np.ndarray:
+        p = key_pose[k]
+        if state["pose"] is not None and np.allclose(p, state["pose"], atol=1e-9):
+            return state["rir"]  # type: ignore[return-value]
+        h = acou.ism_rirs(key_mics[k]) + tails
+        state["pose"], state["rir"] = p.copy(), h
+        return h
+
+    clean = convolve_moving(signals, key_n, rir_at, acou.length, n, geo.size,
+                            desc=f"sim {scn.name}", show=show)
+    p_sig = float(np.mean(clean.astype(np.float64) ** 2))
+    audio = clean
+    if p_sig <= 0:
+        raise InputError("the loudspeakers are silent over the whole render (check active)")
+    if math.isfinite(scn.snr_db):
+        rng = np.random.default_rng([scn.seed, 202])
+        nfft = 512
+        mix = ac.diffuse_mixing(geo.mics, nfft, fs)
+        f = np.arange(nfft // 2 + 1) * fs / nfft
+        shape = None
+        if scn.noise_color == "pink":
+            shape = 1.0 / np.sqrt(np.maximum(f, 50.0))
+        noise = ac.coherent_noise(mix, n, rng, shape)
+        noise *= math.sqrt(p_sig / 10 ** (scn.snr_db / 10) / float(np.mean(noise**2)))
+        audio = audio + noise
+    if math.isfinite(scn.sensor_snr_db):
+        rng = np.random.default_rng([scn.seed, 303])
+        sensor = rng.standard_normal(audio.shape, dtype=np.float32)
+        audio = audio + sensor * np.float32(math.sqrt(p_sig / 10 ** (scn.sensor_snr_db / 10)))
+    peak = float(np.max(np.abs(audio)))
+    gain = 0.99 / peak if peak > 0.99 else 1.0
+    audio = (audio * np.float32(gain)).astype(np.float32)
+    poses = traj.resampled(scn.poses_rate_hz, scn.duration)
+    write_audio(out / "audio.wav", audio, fs)
+    write_poses(out / "poses.csv", poses)
+    lo, hi = r.origin, r.origin + r.size
+    truth = {
+        "scenario": scn.name,
+        "description": scn.description,
+        "seed": scn.seed,
+        "sample_rate": fs,
+        "duration_s": scn.duration,
+        "room": {"kind": "shoebox", "x": [lo[0], hi[0]], "y": [lo[1], hi[1]],
+                 "z": [lo[2], hi[2]], "reverb": r.reverb, "absorption": model.absorption,
+                 "max_order": model.max_order, "tail_t60_s": model.tail_t60,
+                 "early_distance_m": model.early_distance},
+        "rt20_s": model.rt20_s,
+        "rt20_range_s": list(model.rt20_range),
+        "rt20_target_s": r.rt20,
+        "snr_db": scn.snr_db if math.isfinite(scn.snr_db) else None,
+        "sensor_snr_db": scn.sensor_snr_db if math.isfinite(scn.sensor_snr_db) else None,
+        "noise_color": scn.noise_color,
+        "array": {"name": geo.name, "mics": geo.size, "height": scn.array_height},
+        "map": scn.map,
+        "trajectory_kind": scn.trajectory["kind"],
+        "speakers": [
+            {"id": sp.id, "label": sp.label, "x": float(sp.position[0]),
+             "y": float(sp.position[1]), "z": float(sp.position[2]),
+             "sound": str(sp.sound) if sp.sound else f"library:{sp.label}",
+             "files": [str(f) for f in fl], "active": active_intervals(sp, scn.duration),
+             "gain_db": sp.gain_db}
+            for sp, fl in zip(scn.speakers, files, strict=True)],
+        "output_gain": gain,
+        "key_poses": int(len(key_n)),
+        "render_seconds": round(time.perf_counter() - t_start, 3),
+        "code_version": code_version(),
+    }
+    (out / "truth.json").write_text(json.dumps(truth, indent=1, default=float) + "\n")
+    return SimResult(audio, fs, poses, truth, out, signals)
