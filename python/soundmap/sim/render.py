@@ -352,6 +352,8 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
         state["pose"], state["rir"] = p.copy(), h
         return h
 
+    h0 = rir_at(0)
+    rt_render = [ac.schroeder_rt20(h0[i, 0], fs) for i in range(len(src))]
     clean = convolve_moving(signals, key_n, rir_at, acou.length, n, geo.size,
                             desc=f"sim {scn.name}", show=show)
     p_sig = float(np.mean(clean.astype(np.float64) ** 2))
@@ -393,6 +395,7 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
         "rt20_s": model.rt20_s,
         "rt20_range_s": list(model.rt20_range),
         "rt20_target_s": r.rt20,
+        "rt20_first_pose_s": [round(v, 4) for v in rt_render],  # mic 0, each speaker, t = 0
         "snr_db": scn.snr_db if math.isfinite(scn.snr_db) else None,
         "sensor_snr_db": scn.sensor_snr_db if math.isfinite(scn.sensor_snr_db) else None,
         "noise_color": scn.noise_color,

@@ -5,8 +5,9 @@ Three kinds (scenario ``[trajectory]``):
   linearly (heading on the circle).
 - ``polyline``: waypoints driven at a constant speed along straight segments - soundmap's own
   simple follower, not a planner: position moves at ``speed`` m/s along the polyline, heading is
-  the path tangent averaged (circular mean) over +-``heading_smoothing`` m of arc length, so the
-  robot turns smoothly through corners instead of pivoting.
+  the path tangent averaged over +-``heading_smoothing`` m of arc length (the chord direction),
+  so the robot turns smoothly through corners (peak rate speed / heading_smoothing rad/s at a
+  right angle) instead of pivoting.
 - ``planned``: start pose and goals handed to ``soundmap.robot.plan_trajectory`` (A* path and
   curvature-polynomial trajectories, paper IV-B) on the scenario's map.
 """
@@ -76,19 +77,19 @@ def polyline(waypoints: np.ndarray, speed: float, start_time: float = 0.0,
     s = np.clip((t - start_time) * speed, 0.0, length)
     x = np.interp(s, s_knots, w[:, 0])
     y = np.interp(s, s_knots, w[:, 1])
-    # heading: tangent of the segment at arc length s, circular mean over a +-window
+    # heading: mean unit tangent over +-heading_smoothing of arc length, which for an
+    # arc-length parametrised path is exactly the chord p(s + w) - p(s - w): continuous.
     seg_dir = np.arctan2(seg[:, 1], seg[:, 0])
-
-    def tangent(sv: np.ndarray) -> np.ndarray:
-        k = np.clip(np.searchsorted(s_knots, sv, side="right") - 1, 0, len(seg_dir) - 1)
-        return seg_dir[k]
-
     if heading_smoothing > 0:
-        offs = np.linspace(-heading_smoothing, heading_smoothing, 21)
-        samples = tangent(np.clip(s[:, None] + offs[None, :], 0.0, length - 1e-9))
-        theta = np.angle(np.exp(1j * samples).mean(axis=1))
+        s0 = np.clip(s - heading_smoothing, 0.0, length)
+        s1 = np.clip(s + heading_smoothing, 0.0, length)
+        dx = np.interp(s1, s_knots, w[:, 0]) - np.interp(s0, s_knots, w[:, 0])
+        dy = np.interp(s1, s_knots, w[:, 1]) - np.interp(s0, s_knots, w[:, 1])
+        theta = np.arctan2(dy, dx)
     else:
-        theta = tangent(np.minimum(s, length - 1e-9))
+        k = np.clip(np.searchsorted(s_knots, np.minimum(s, length - 1e-9), side="right") - 1,
+                    0, len(seg_dir) - 1)
+        theta = seg_dir[k]
     if initial_heading is not None:
         theta = np.where(t < start_time, initial_heading, theta)
     return Trajectory(t, x, y, theta)

@@ -1,0 +1,119 @@
+"""``soundmap sim``: render the paper's scenes (or your own) with a moving robot."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+DESCRIPTION = """\
+Simulate a moving robot's microphone array in a reverberant room with loudspeakers.
+
+SCENARIO is a built-in name (see `soundmap sim list`) or a TOML file:
+  [room] size/origin (shoebox, map frame), rt20 (calibrated on the simulator's own RIRs)
+  [[speakers]] position = [x, y, z], label = "<sound-library class>" or sound = "file.wav",
+               active = [[t_on, t_off], ...], gain_db
+  [trajectory] kind = "polyline" (waypoints, speed) | "timed" (poses or csv) | "planned"
+  [array] name (shipped array or JSON), height (0.8 m)
+  [noise] snr_db (diffuse background), sensor_snr_db, color; seed; duration
+The full format is documented in soundmap.sim.scenario.
+
+Output folder: audio.wav (M-channel float WAV, 16 kHz), poses.csv (t,x,y,theta of the array,
+map frame, 50 Hz) and truth.json (room, measured rt20_s, snr_db, speakers with id, label, x, y,
+z, sound, active intervals). Results are cached by content hash in $SOUNDMAP_SIM_CACHE
+(default ~/.cache/soundmap/sim; set it to "off" to disable), so reruns are instant.
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="simulate a moving robot in a room with loudspeakers",
+                       description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    ss = p.add_subparsers(dest="sim_command", metavar="ACTION")
+    r = ss.add_parser("render", help="render a scenario to a folder",
+                      description="Render SCENARIO to DIR (audio.wav, poses.csv, truth.json).")
+    r.add_argument("scenario", metavar="SCENARIO", help="built-in name or TOML file")
+    r.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    r.add_argument("--duration", type=float, metavar="S",
+                   help="seconds to render (default: the scenario's duration)")
+    r.add_argument("--no-cache", action="store_true", help="render even if cached")
+    r.set_defaults(func=run_render)
+    i = ss.add_parser("info", help="describe a scenario and its calibrated reverberation",
+                      description="Print the room, speakers, path and the RT20 measured on the "
+                      "simulator's own RIRs (Schroeder integration, -5..-25 dB fit).")
+    i.add_argument("scenario", metavar="SCENARIO", help="built-in name or TOML file")
+    i.add_argument("--duration", type=float, metavar="S", help="override the duration")
+    i.set_defaults(func=run_info)
+    ls = ss.add_parser("list", help="list the built-in scenarios")
+    ls.set_defaults(func=run_list)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+
+def run_list(args: argparse.Namespace) -> int:
+    from soundmap.sim import Scenario, builtin_names
+
+    for name in builtin_names():
+        s = Scenario.load(name)
+        print(f"{name:22s} {len(s.speakers):2d} speakers, {s.duration:5.1f} s  "
+              f"{' '.join(s.description.split())[:70]}")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from soundmap.io import ArrayGeometry
+    from soundmap.sim import Scenario, reverb_model
+    from soundmap.sim.render import build_trajectory, key_times
+
+    s = Scenario.load(args.scenario).with_duration(args.duration)
+    r = s.room
+    print(f"scenario {s.name}: {s.duration:g} s, seed {s.seed}")
+    print(f"room: shoebox {r.size[0]:g} x {r.size[1]:g} x {r.size[2]:g} m, {r.bounds_text()}")
+    t0 = time.perf_counter()
+    m = reverb_model(s)
+    dt = time.perf_counter() - t0
+    if m.tail_t60 is not None:
+        print(f"reverb: hybrid, image sources up to {m.early_distance:g} m (order {m.max_order}, "
+              f"absorption {m.absorption:.3f}) + diffuse tail T = {m.tail_t60 * 1000:.1f} ms")
+    else:
+        print(f"reverb: image sources, order {m.max_order}, absorption {m.absorption:.3f}")
+    target = f" (target {r.rt20 * 1000:.0f} ms)" if r.rt20 else ""
+    print(f"RT20 measured: {m.rt20_s * 1000:.1f} ms{target}, range "
+          f"{m.rt20_range[0] * 1000:.1f}-{m.rt20_range[1] * 1000:.1f} ms over speakers x 5 "
+          f"probe points [{dt:.1f} s]")
+    snr = "none" if not math.isfinite(s.snr_db) else f"{s.snr_db:g} dB"
+    print(f"noise: diffuse {s.noise_color} SNR {snr}, sensor SNR {s.sensor_snr_db:g} dB")
+    from soundmap.errors import InputError
+
+    try:
+        geo: ArrayGeometry | None = ArrayGeometry.load(s.array)
+        print(f"array: {geo.name}, {geo.size} mics at z = {s.array_height:g} m")
+    except InputError as e:
+        geo = None
+        print(f"array: {s.array} not available ({e}); rendering needs it")
+    for sp in s.speakers:
+        src = str(sp.sound) if sp.sound else f"library:{sp.label}"
+        act = sp.active or [(0.0, s.duration)]
+        print(f"  speaker {sp.id:2d} {sp.label:16s} ({sp.position[0]:6.2f}, {sp.position[1]:6.2f},"
+              f" {sp.position[2]:4.2f})  {src}  on {act}")
+    traj = build_trajectory(s)
+    p = traj.at(np.linspace(0, s.duration, 2001))
+    length = float(np.sum(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)))
+    keys = f", {len(key_times(traj, geo, s, s.duration, 16000))} key poses for RIRs" if geo else ""
+    print(f"trajectory: {s.trajectory['kind']}, {length:.1f} m driven in {s.duration:g} s "
+          f"(mean {length / s.duration:.2f} m/s){keys}")
+    return 0
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from soundmap.sim import render
+
+    t0 = time.perf_counter()
+    res = render(args.scenario, out_dir=args.out, duration=args.duration,
+                 cache=not args.no_cache)
+    tr = res.truth
+    print(f"{res.out_dir}: {res.audio.shape[0]} channels x {res.audio.shape[1] / res.sample_rate:g}"
+          f" s, RT20 {tr['rt20_s'] * 1000:.1f} ms, {tr['key_poses']} key poses, "
+          f"{len(tr['speakers'])} speakers [{time.perf_counter() - t0:.1f} s]")
+    return 0

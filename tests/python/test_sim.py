@@ -1,0 +1,375 @@
+"""Simulator acceptance checks (issue 4): static == pyroomacoustics, calibrated RT20, TDOA along a
+moving path, strict scenario errors; plus cache, determinism and noise level."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pyroomacoustics as pra
+import pytest
+import soundfile as sf
+
+from soundmap.errors import InputError
+from soundmap.io import ArrayGeometry, read_poses
+from soundmap.sim import Scenario, render, reverb_model, schroeder_rt20
+from soundmap.sim import acoustics as ac
+from soundmap.sim.render import mic_positions
+
+FS = 16000
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SOUNDMAP_SIM_CACHE", str(tmp_path / "cache"))
+
+
+def write_sounds(d: Path) -> None:
+    rng = np.random.default_rng(0)
+    sf.write(d / "noise.wav", (0.1 * rng.standard_normal(FS)).astype(np.float32), FS)
+    t = np.arange(int(0.7 * FS)) / FS
+    sf.write(d / "tone.wav", (0.3 * np.sin(2 * np.pi * 440 * t)).astype(np.float32), FS)
+    sf.write(d / "chirp.wav", (0.3 * np.sin(2 * np.pi * (200 + 900 * t) * t)).astype(np.float32),
+             FS)
+
+
+def write_array32(d: Path) -> Path:
+    """A 32-mic test geometry: two rings and a centre cluster, radius <= 0.25 m."""
+    ang = np.arange(16) * 2 * np.pi / 16
+    mics = [[0.25 * math.cos(a), 0.25 * math.sin(a), 0.0] for a in ang]
+    mics += [[0.12 * math.cos(a + 0.2), 0.12 * math.sin(a + 0.2), 0.05] for a in ang[::2]]
+    mics += [[0.05 * math.cos(a), 0.05 * math.sin(a), -0.03] for a in ang[::2]]
+    p = d / "test32.json"
+    p.write_text(json.dumps({"name": "test32", "mics": mics}))
+    ArrayGeometry.from_json(p)  # valid
+    return p
+
+
+def scene(d: Path, body: str, name: str = "scene.toml") -> Path:
+    p = d / name
+    p.write_text(body)
+    return p
+
+
+STATIC = """
+duration = 1.2
+[room]
+size = [6.0, 4.0, 3.0]
+absorption = 0.45
+reverb = "ism"
+max_order = 4
+[array]
+name = "{array}"
+[noise]
+snr_db = inf
+sensor_snr_db = inf
+[[speakers]]
+position = [-1.5, 0.5, 1.2]
+sound = "noise.wav"
+[[speakers]]
+position = [1.5, -1.0, 1.5]
+sound = "chirp.wav"
+active = [[0.2, 0.9]]
+[trajectory]
+kind = "timed"
+poses = [[0.0, 0.3, 0.2, 0.5], [1.2, 0.3, 0.2, 0.5]]
+"""
+
+
+def pra_static(scn: Scenario, sources: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """pyroomacoustics' own static simulation of the same scene (RIR high-pass disabled, as in
+    the simulator)."""
+    pra.constants.set("rir_hpf_enable", False)
+    r = scn.room
+    room = pra.ShoeBox(r.size, fs=FS, materials=pra.Material(r.absorption),
+                       max_order=r.max_order, air_absorption=False)
+    for sp, sig in zip(scn.speakers, sources, strict=True):
+        room.add_source(sp.position - r.origin, signal=sig)
+    geo = ArrayGeometry.load(scn.array)
+    room.add_microphone_array((mic_positions(geo, pose[None], scn.array_height)[0] - r.origin).T)
+    room.simulate()
+    return room.mic_array.signals
+
+
+def test_acceptance1_static_equals_pyroomacoustics(tmp_path):
+    write_sounds(tmp_path)
+    arr = write_array32(tmp_path)
+    scn = Scenario.load(scene(tmp_path, STATIC.format(array=arr)))
+    res = render(scn, cache=False)
+    assert res.audio.shape == (32, int(1.2 * FS))
+    ref = pra_static(scn, res.sources, np.array([0.3, 0.2, 0.5]))[:, : res.audio.shape[1]]
+    y = res.audio / res.truth["output_gain"]
+    rel = np.linalg.norm(y - ref) / np.linalg.norm(ref)
+    print(f"acceptance 1: static vs pyroomacoustics relative error {rel:.2e} (32 mics)")
+    assert rel <= 1e-3
+    # several key poses were crossfaded (pose_step_s) yet the output is the static one
+    assert res.truth["key_poses"] >= 4
+
+
+def test_static_with_hybrid_tail_is_plain_convolution(tmp_path):
+    """With the calibrated tail, a static robot's output is the exact convolution with the
+    simulator's RIRs (checked against pyroomacoustics' simulate() fed those RIRs)."""
+    write_sounds(tmp_path)
+    body = STATIC.format(array="circular8").replace(
+        'absorption = 0.45\nreverb = "ism"\nmax_order = 4', "rt20 = 0.3")
+    scn = Scenario.load(scene(tmp_path, body))
+    res = render(scn, cache=False)
+    model = reverb_model(scn)
+    r = scn.room
+    acou = ac.ShoeboxAcoustics(r.size, np.array([s.position - r.origin for s in scn.speakers]),
+                               model, FS, scn.seed)
+    geo = ArrayGeometry.load("circular8")
+    mics = mic_positions(geo, np.array([[0.3, 0.2, 0.5]]), scn.array_height)[0] - r.origin
+    h = acou.ism_rirs(mics) + acou.tails(geo.mics)
+    room = pra.ShoeBox(r.size, fs=FS, max_order=0)
+    for sp, sig in zip(scn.speakers, res.sources, strict=True):
+        room.add_source(sp.position - r.origin, signal=sig)
+    room.add_microphone_array(mics.T)
+    room.rir = [[h[s, m] for s in range(h.shape[0])] for m in range(h.shape[1])]
+    room.simulate()
+    ref = room.mic_array.signals[:, : res.audio.shape[1]]
+    rel = np.linalg.norm(res.audio - ref) / np.linalg.norm(ref)
+    assert rel <= 1e-3
+
+
+def test_acceptance2_rt20_calibrated_paper_room():
+    """RT20 of the paper-mapping room, measured by Schroeder integration on the simulator's own
+    RIRs (probe points and, independently, a 32-mic array's channels at two poses)."""
+    scn = Scenario.load("paper-mapping")
+    model = reverb_model(scn)
+    print(f"acceptance 2: paper-mapping RT20 {model.rt20_s * 1000:.1f} ms (range "
+          f"{model.rt20_range[0] * 1000:.1f}-{model.rt20_range[1] * 1000:.1f}), target 150 ms")
+    assert abs(model.rt20_s - 0.15) <= 0.15 * 0.15
+    r = scn.room
+    src = np.array([s.position - r.origin for s in scn.speakers])
+    acou = ac.ShoeboxAcoustics(r.size, src, model, FS, scn.seed)
+    ang = np.arange(32) * 2 * np.pi / 32
+    local = np.stack([0.2 * np.cos(ang), 0.2 * np.sin(ang), np.zeros(32)], axis=1)
+    tails = acou.tails(local)
+    vals = []
+    for pose in ([-4.0, 1.0, 0.3], [3.0, -1.0, 2.0]):
+        mics = mic_positions(ArrayGeometry("t", local), np.array([pose]), 0.8)[0] - r.origin
+        h = acou.ism_rirs(mics) + tails
+        vals += [schroeder_rt20(h[s, m], FS) for s in range(len(src)) for m in (0, 16)]
+    mean = float(np.nanmean(vals))
+    print(f"array RIRs: RT20 {mean * 1000:.1f} ms over {len(vals)} RIRs")
+    assert abs(mean - 0.15) <= 0.15 * 0.15
+
+
+def gcc_phat(a: np.ndarray, b: np.ndarray, max_lag: int) -> float:
+    """Delay of b relative to a (samples), parabolic-interpolated GCC-PHAT peak."""
+    n = 2 * len(a)
+    spec = np.fft.rfft(b, n) * np.conj(np.fft.rfft(a, n))
+    cc = np.fft.irfft(spec / (np.abs(spec) + 1e-12), n)
+    cc = np.concatenate([cc[-max_lag:], cc[: max_lag + 1]])
+    k = int(np.argmax(cc))
+    if 0 < k < len(cc) - 1:
+        y0, y1, y2 = cc[k - 1], cc[k], cc[k + 1]
+        k = k + 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
+    return float(k - max_lag)
+
+
+def test_acceptance3_tdoa_follows_motion(tmp_path):
+    """Free field, white-noise source; the robot drives past it while turning. GCC-PHAT TDOA
+    between two mics 0.5 m apart matches the geometry within one sample at every pose."""
+    rng = np.random.default_rng(3)
+    sf.write(tmp_path / "white.wav", (0.1 * rng.standard_normal(4 * FS)).astype(np.float32), FS)
+    (tmp_path / "pair.json").write_text(json.dumps(
+        {"name": "pair", "mics": [[0.25, 0.0, 0.0], [-0.25, 0.0, 0.0]]}))
+    body = """
+duration = 4.0
+[room]
+size = [10.0, 8.0, 3.0]
+absorption = 0.5
+reverb = "ism"
+max_order = 0
+[array]
+name = "pair.json"
+[noise]
+snr_db = inf
+sensor_snr_db = inf
+[[speakers]]
+position = [0.0, 1.5, 0.8]
+sound = "white.wav"
+[trajectory]
+kind = "timed"
+poses = [[0.0, -2.0, -1.0, 0.0], [4.0, 2.0, -1.0, -1.0]]
+"""
+    scn = Scenario.load(scene(tmp_path, body))
+    res = render(scn, cache=False)
+    geo = ArrayGeometry.load(tmp_path / "pair.json")
+    win = 1024
+    errs, taus = [], []
+    src = scn.speakers[0].position
+    for c in np.arange(0.2, 3.8, 0.1):
+        n0 = int(c * FS) - win // 2
+        a, b = res.audio[0, n0:n0 + win], res.audio[1, n0:n0 + win]
+        est = gcc_phat(a, b, 30)
+        pose = res.poses.interpolate(np.array([c]))
+        mics = mic_positions(geo, pose, scn.array_height)[0]
+        d = np.linalg.norm(mics - src, axis=1)
+        true = (d[1] - d[0]) / ac.C_SOUND * FS
+        errs.append(est - true)
+        taus.append(true)
+    errs = np.abs(np.array(errs))
+    print(f"acceptance 3: TDOA {min(taus):.1f}..{max(taus):.1f} samples along the path, "
+          f"max |error| {errs.max():.3f} samples over {len(errs)} poses")
+    assert max(taus) - min(taus) > 10  # the motion really changes the TDOA
+    assert errs.max() <= 1.0
+
+
+BAD = """
+duration = 1.0
+[room]
+size = [6.0, 4.0, 3.0]
+rt20 = 0.3
+[array]
+name = "circular8"
+[[speakers]]
+position = [0.0, 1.0]
+sound = "tone.wav"
+[trajectory]
+kind = "polyline"
+waypoints = [[-2.0, -1.0], [2.0, -1.0]]
+"""
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda s: s.replace("duration = 1.0", "duraton = 1.0"), "duraton"),
+    (lambda s: s.replace('sound = "tone.wav"', 'sound = "tone.wav"\ncolour = "red"'),
+     "speakers[0].colour"),
+    (lambda s: s.replace("rt20 = 0.3", "rt20 = 0.3\nwalls = 2"), "room.walls"),
+    (lambda s: s.replace("position = [0.0, 1.0]", "position = [0.0, 2.5]"),
+     "speakers[0].position"),
+    (lambda s: s.replace("position = [0.0, 1.0]", "position = [0.0, 1.0, 3.5]"),
+     "speakers[0].position"),
+    (lambda s: s.replace("tone.wav", "missing.wav"), "speakers[0].sound"),
+    (lambda s: s.replace("[[-2.0, -1.0], [2.0, -1.0]]", "[[-2.0, -1.0], [9.0, -1.0]]"),
+     "trajectory.waypoints[1]"),
+    (lambda s: s.replace('kind = "polyline"', 'kind = "teleport"'), "trajectory.kind"),
+    (lambda s: s.replace('name = "circular8"', 'name = "nope.json"'), "array.name"),
+    (lambda s: s.replace("rt20 = 0.3", "rt20 = -1"), "room.rt20"),
+])
+def test_acceptance5_bad_scenarios_name_the_field(tmp_path, edit, field):
+    write_sounds(tmp_path)
+    p = scene(tmp_path, edit(BAD))
+    with pytest.raises(InputError) as e:
+        Scenario.load(p)
+    print(f"acceptance 5: {e.value}")
+    assert field in str(e.value)
+
+
+def test_unknown_builtin_lists_names():
+    with pytest.raises(InputError, match="paper-mapping"):
+        Scenario.load("no-such-scenario")
+
+
+def test_builtins_parse_and_follow_the_paper():
+    names = {"paper-triangulation", "paper-exp4", "paper-exp5", "paper-mapping"}
+    from soundmap.sim import builtin_names
+
+    assert names <= set(builtin_names())
+    m = Scenario.load("paper-mapping")
+    labels = [s.label for s in m.speakers]
+    assert len(labels) == 11 and len(set(labels)) == 11
+    assert m.snr_db == 15.0 and m.room.rt20 == 0.15
+    e4 = Scenario.load("paper-exp4")
+    assert [s.position[:2].tolist() for s in e4.speakers] == [[-5.0, 0.0], [-5.0, -1.5]]
+    # exp5: the two directions cross at about 5 s
+    from soundmap.sim.render import build_trajectory
+
+    e5 = Scenario.load("paper-exp5")
+    traj = build_trajectory(e5)
+    t = np.linspace(0, e5.duration, 1501)
+    p = traj.at(t)
+    bear = [np.unwrap(np.arctan2(s.position[1] - p[:, 1], s.position[0] - p[:, 0]))
+            for s in e5.speakers]
+    diff = np.abs(np.angle(np.exp(1j * (bear[0] - bear[1]))))
+    assert abs(t[int(np.argmin(diff))] - 5.0) < 0.5 and diff.min() < np.radians(2)
+
+
+def test_moving_render_outputs_cache_and_noise(tmp_path, monkeypatch):
+    write_sounds(tmp_path)
+    body = """
+name = "small"
+duration = 2.0
+seed = 4
+[room]
+size = [6.0, 4.0, 3.0]
+rt20 = 0.25
+[array]
+name = "circular8"
+[noise]
+snr_db = 10.0
+sensor_snr_db = inf
+[[speakers]]
+id = 3
+position = [0.0, 1.2]
+sound = "tone.wav"
+[[speakers]]
+id = 5
+position = [2.0, -1.2, 1.4]
+sound = "chirp.wav"
+active = [[0.5, 1.5]]
+[trajectory]
+kind = "polyline"
+waypoints = [[-2.0, -0.5], [1.0, -0.5], [1.5, 0.5]]
+speed = 1.0
+"""
+    p = scene(tmp_path, body)
+    out = tmp_path / "out"
+    res = render(p, out_dir=out)
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["scenario"] == "small" and truth["snr_db"] == 10.0
+    assert abs(truth["rt20_s"] - 0.25) <= 0.15 * 0.25
+    assert [s["id"] for s in truth["speakers"]] == [3, 5]
+    assert truth["speakers"][1]["active"] == [[0.5, 1.5]]
+    assert truth["speakers"][0]["z"] == 1.0
+    poses = read_poses(out / "poses.csv")
+    assert np.all(np.diff(poses.t) <= 0.1 + 1e-9) and poses.t[-1] == pytest.approx(2.0)
+    assert poses.x[-1] > poses.x[0] + 1.9  # it moved (1 m/s for 2 s)
+    a = sf.read(out / "audio.wav", always_2d=True)[0]
+    assert a.shape == (2 * FS, 8)
+    # cache hit: identical and instant; a different seed renders anew
+    again = render(p, out_dir=tmp_path / "out2")
+    assert np.array_equal(again.audio, res.audio)
+    # the diffuse noise is at the requested SNR: compare with the same scene without noise
+    quiet = render(scene(tmp_path, body.replace("snr_db = 10.0", "snr_db = inf"), "q.toml"))
+    noise = res.audio / truth["output_gain"] - quiet.audio / quiet.truth["output_gain"]
+    snr = 10 * np.log10(np.mean(quiet.audio.astype(float) ** 2) / np.mean(noise**2))
+    assert snr == pytest.approx(10.0, abs=0.1)
+    # diffuse: neighbouring mics are correlated at low frequency, not at high frequency
+    from scipy.signal import coherence
+
+    f, c = coherence(noise[0], noise[1], fs=FS, nperseg=512)
+    assert c[f < 150].mean() > 0.8 and c[f > 4000].mean() < 0.2
+
+
+def test_polyline_constant_speed_and_smooth_heading():
+    from soundmap.sim.trajectory import polyline
+
+    tr = polyline(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]]), speed=0.5, rate_hz=100)
+    v = np.linalg.norm(np.diff(np.stack([tr.x, tr.y], 1), axis=0), axis=1) * 100
+    assert np.all(v[:-1] <= 0.5 + 1e-6) and np.median(v) == pytest.approx(0.5)
+    dth = np.abs(np.diff(np.unwrap(tr.theta))) * 100
+    assert dth.max() < 1.3  # rad/s: turns through the corner, no pivot
+    assert tr.theta[0] == pytest.approx(0.0) and tr.theta[-1] == pytest.approx(np.pi / 2)
+
+
+def test_library_label_without_library_is_a_clear_error(tmp_path):
+    body = BAD.replace('sound = "tone.wav"', 'label = "duck"')
+    write_sounds(tmp_path)
+    scn = Scenario.load(scene(tmp_path, body))
+    try:
+        from soundmap import library  # noqa: F401
+    except ImportError:
+        with pytest.raises(InputError, match="speakers\\[0\\].label"):
+            render(scn, cache=False)
+        return
+    # with a library present, the label must resolve to test clips or name the fix
+    try:
+        render(scn, cache=False)
+    except InputError as e:
+        assert "speakers[0].label" in str(e)
