@@ -55,7 +55,7 @@ def eyring_absorption(t60: float, volume: float, surface: float) -> float:
 
 
 def diffuse_mixing(mics: np.ndarray, nfft: int, fs: int) -> np.ndarray:
-    """(nfft//2+1, M, M) complex64 matrices A_f with A_f A_f^H ~ sinc coherence of a spherically
+    """(nfft//2+1, M, M) real float32 matrices A_f with A_f A_f^T ~ sinc coherence of a spherically
     isotropic field: Gamma_ij(f) = sin(k d_ij) / (k d_ij). Unit diagonal keeps channel power."""
     d = np.linalg.norm(mics[:, None, :] - mics[None, :, :], axis=-1)
     f = np.arange(nfft // 2 + 1) * fs / nfft
@@ -64,7 +64,7 @@ def diffuse_mixing(mics: np.ndarray, nfft: int, fs: int) -> np.ndarray:
     # eps = 1e-4 floor is an incoherent part 40 dB down (Gamma is near rank 1 at low f).
     eps = 1e-4
     chol = np.linalg.cholesky((gam + eps * np.eye(len(mics))) / (1.0 + eps))
-    return chol.astype(np.complex64)
+    return chol.astype(np.float32)  # real: Gamma is real symmetric
 
 
 def coherent_noise(mix: np.ndarray, n_samples: int, rng: np.random.Generator,
@@ -80,12 +80,15 @@ def coherent_noise(mix: np.ndarray, n_samples: int, rng: np.random.Generator,
     white = rng.standard_normal((m, total), dtype=np.float32)
     out = np.zeros((m, total), dtype=np.float32)
     amp = mix if shape is None else mix * shape[:, None, None].astype(np.float32)
-    chunk = 512
+    amp = np.ascontiguousarray(amp, dtype=np.float32)
+    chunk = 64  # frames per pass: small enough to stay in cache (7x faster than 512)
     for f0 in range(0, n_frames, chunk):
         idx = np.arange(f0, min(n_frames, f0 + chunk))
         pos = idx[:, None] * hop + np.arange(nfft)[None, :]  # (F, nfft)
-        spec = sfft.rfft(white[:, pos] * win, axis=-1)  # (M, F, bins)
-        mixed = np.matmul(amp, np.ascontiguousarray(spec.transpose(2, 0, 1)))  # BLAS per bin
+        spec = sfft.rfft(white[:, pos] * win, axis=-1)  # (M, F, bins) complex64
+        # the mixing is real, so mix real and imaginary parts in one real sgemm per bin
+        ri = np.ascontiguousarray(spec.transpose(2, 0, 1)).view(np.float32)  # (bins, M, 2F)
+        mixed = np.matmul(amp, ri).view(np.complex64)  # (bins, M, F)
         y = sfft.irfft(np.ascontiguousarray(mixed.transpose(1, 2, 0)), n=nfft, axis=-1) * win
         for j, i in enumerate(idx):
             out[:, i * hop:i * hop + nfft] += y[:, j]
@@ -116,10 +119,8 @@ class ShoeboxAcoustics:
         self.model = model
         self.sources = np.asarray(sources, dtype=float).reshape(-1, 3)
         self.seed = int(seed)
-        # pyroomacoustics' own RIR high-pass is off (the paper's band starts at 100 Hz anyway) and
-        # its builder runs single-threaded: per-call thread start-up costs 5x at ~50 images.
+        # pyroomacoustics' own RIR high-pass is off (the paper's band starts at 100 Hz anyway)
         pra.constants.set("rir_hpf_enable", False)
-        pra.constants.set("num_threads", 1)
         room = pra.ShoeBox(self.size, fs=self.fs, materials=pra.Material(model.absorption),
                            max_order=model.max_order, air_absorption=False)
         for s in self.sources:
@@ -181,29 +182,74 @@ class ShoeboxAcoustics:
             white = rng.standard_normal((m, nfft))
             if mix is not None:
                 spec = sfft.rfft(white, axis=-1).T[:, :, None]  # (bins, M, 1)
-                white = sfft.irfft(np.matmul(mix, spec)[:, :, 0].T, n=nfft, axis=-1)
+                white = sfft.irfft((mix @ spec)[:, :, 0].T, n=nfft, axis=-1)
             noise = white[:, : len(env)]
             out[s, :, : len(env)] = noise * env
         return out
 
     # -- early part --------------------------------------------------------------------------
     def ism_rirs(self, mics: np.ndarray) -> np.ndarray:
-        """(S, M, length) float32 image-source RIRs to mics (M, 3), exactly as pyroomacoustics'
-        compute_ism_rir (flat absorption, omni, no air absorption), zero-padded."""
+        """(S, M, length) float32 image-source RIRs to mics (M, 3): pyroomacoustics'
+        compute_ism_rir (flat absorption, omni, no air absorption) with its rir_builder's
+        windowed-sinc LUT interpolation re-done vectorised over all mics and sources (the C
+        builder costs ~0.2 ms per call in thread-pool set-up alone), zero-padded to length."""
         mics = np.asarray(mics, dtype=float).reshape(-1, 3)
-        out = np.zeros((len(self.sources), len(mics), self.length), dtype=np.float32)
-        gran = pra.constants.get("sinc_lut_granularity")
-        threads = pra.constants.get("num_threads")
-        delay = (FDL // 2) / self.fs
+        n_s, n_m = len(self.sources), len(mics)
+        times, amps, rows = [], [], []
         for s, (img, att) in enumerate(zip(self.images, self.damping, strict=True)):
             dist = np.sqrt(((img[None, :, :] - mics[:, :, None]) ** 2).sum(axis=1))  # (M, K)
-            times = (dist / C_SOUND + delay).astype(np.float32)
-            amps = (att[None, :] / dist).astype(np.float32)
-            for m in range(len(mics)):
-                pra.libroom.rir_builder(out[s, m], np.ascontiguousarray(times[m]),
-                                        np.ascontiguousarray(amps[m]), self.fs, FDL, gran,
-                                        threads)
-        return out
+            times.append((dist / C_SOUND + (FDL // 2) / self.fs).astype(np.float32).ravel())
+            amps.append((att[None, :] / dist).astype(np.float32).ravel())
+            rows.append(np.repeat(s * n_m + np.arange(n_m), img.shape[1]))
+        out = build_rirs(np.concatenate(times), np.concatenate(amps), np.concatenate(rows),
+                         n_s * n_m, self.length, self.fs)
+        return out.reshape(n_s, n_m, self.length)
+
+
+def _sinc_lut(fdl: int, gran: int) -> tuple[np.ndarray, np.ndarray]:
+    """pyroomacoustics' float32 sinc table and Hann window (libroom rir_builder.cpp)."""
+    fdl2 = (fdl - 1) // 2
+    size = (fdl + 2) * gran
+    steps = np.full(size, np.float32(1.0) / np.float32(gran), dtype=np.float32)
+    steps[0] = np.float32(-fdl2 - 1)
+    n = np.add.accumulate(steps, dtype=np.float32)  # the C loop's running 'n += delta'
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pn = np.float32(np.pi) * n
+        lut = np.where(n == 0, np.float32(1.0), np.sin(pn) / pn).astype(np.float32)
+    k = np.arange(fdl, dtype=np.float32)
+    hann = (np.float32(0.5) - np.float32(0.5) * np.cos(np.float32(np.pi) * 2 * k /
+                                                         np.float32(fdl - 1))).astype(np.float32)
+    return lut, hann
+
+
+_LUT: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def build_rirs(times: np.ndarray, amps: np.ndarray, rows: np.ndarray, n_rows: int,
+               length: int, fs: int) -> np.ndarray:
+    """(n_rows, length) float32 RIRs: each arrival (time s, amplitude, row) is a Hann-windowed
+    fractional-delay sinc of FDL taps, exactly pyroomacoustics' rir_builder arithmetic."""
+    gran = int(pra.constants.get("sinc_lut_granularity"))
+    if (FDL, gran) not in _LUT:
+        _LUT[(FDL, gran)] = _sinc_lut(FDL, gran)
+    lut, hann = _LUT[(FDL, gran)]
+    fdl2 = (FDL - 1) // 2
+    sf = np.float32(fs) * times.astype(np.float32)
+    ip = np.floor(sf)
+    fp = sf - ip
+    xf = (np.float32(1.0) - fp) * np.float32(gran)
+    lo = np.floor(xf)
+    x_off = (xf - lo)[:, None]
+    k = np.arange(FDL)
+    pos = lo.astype(np.int64)[:, None] + k[None, :] * gran
+    vals = amps[:, None] * hann[None, :] * (lut[pos] + x_off * (lut[pos + 1] - lut[pos]))
+    first = ip.astype(np.int64) - fdl2
+    if len(first) and (first.min() < 0 or first.max() + FDL > length):
+        raise ValueError("RIR buffer too short for the arrival times")
+    idx = (rows.astype(np.int64) * length + first)[:, None] + k[None, :]
+    out = np.bincount(idx.ravel(), weights=vals.ravel().astype(np.float64),
+                      minlength=n_rows * length)
+    return out.astype(np.float32).reshape(n_rows, length)
 
 
 def probe_points(size: np.ndarray, height: float) -> np.ndarray:

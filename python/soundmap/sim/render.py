@@ -197,12 +197,14 @@ def check_inside(scn: Scenario, traj: tj.Trajectory, geo: ArrayGeometry, duratio
 # ---- the renderer -------------------------------------------------------------------------------
 
 def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int, n_out: int,
-                    n_mics: int, desc: str = "sim", show: bool | None = None) -> np.ndarray:
+                    n_mics: int, desc: str = "sim", show: bool | None = None,
+                    step: int = 4000) -> np.ndarray:
     """y[m] = sum_k w_k * (sum_s signals[s] * h_k[s, m]), hat weights w_k at key samples key_n.
 
     rir_at(k) -> (S, M, length) float32 RIRs of key k (called once per distinct key, in order;
-    it may return the previous array object to mean 'same pose')."""
-    nfft = sfft.next_fast_len(max(16384, 4 * length), real=True)
+    it may return the previous array object to mean 'same pose'). Blocks run from key to key
+    (split to at most nfft - length + 1 samples), so each block sees only its two keys."""
+    nfft = sfft.next_fast_len(max(2048, step + length - 1), real=True)
     block = nfft - length + 1
     out = np.zeros((n_mics, n_out), dtype=np.float32)
     key_n = np.asarray(key_n, dtype=np.int64)
@@ -214,15 +216,17 @@ def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int,
     last_gid = -1
     pad = np.zeros((signals.shape[0], length - 1), dtype=np.float32)
     xs = np.concatenate([pad, signals], axis=1)
-    starts = range(0, n_out, block)
-    for a in progress(starts, desc=desc, total=len(starts), enabled=show, unit="block"):
-        b = min(n_out, a + block)
+    edges = [0] + [int(v) for v in key_n if 0 < v < n_out] + [n_out]
+    starts: list[tuple[int, int]] = []
+    for e0, e1 in zip(edges[:-1], edges[1:], strict=True):
+        starts += [(a, min(e1, a + block)) for a in range(e0, e1, block)]
+    for a, b in progress(starts, desc=desc, total=len(starts), enabled=show, unit="block"):
         act = np.nonzero((prev_n < b) & (next_n > a))[0]
         for k in [k for k in group if k < act[0]]:
             del group[k]
         for g in [g for g in spectra if g not in group.values()]:
             del spectra[g]
-        spec_x = sfft.rfft(xs[:, a:a + block + length - 1], n=nfft, axis=-1, workers=2)
+        spec_x = sfft.rfft(xs[:, a:b + length - 1], n=nfft, axis=-1, workers=2)
         nb = np.arange(a, b)
         weights: dict[int, np.ndarray] = {}
         for k in act:
@@ -243,7 +247,10 @@ def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int,
         for g, w in weights.items():
             if not np.any(w):
                 continue
-            spec_y = np.einsum("sf,smf->mf", spec_x, spectra[g])
+            spec_h = spectra[g]
+            spec_y = spec_x[0][None, :] * spec_h[0]  # sum over loudspeakers (5x einsum's speed)
+            for i in range(1, len(spec_x)):
+                spec_y += spec_x[i][None, :] * spec_h[i]
             y = sfft.irfft(spec_y, n=nfft, axis=-1, workers=2)[:, length - 1:length - 1 + b - a]
             out[:, a:b] += (y * w[None, :]).astype(np.float32)
     return out
@@ -355,7 +362,8 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
     h0 = rir_at(0)
     rt_render = [ac.schroeder_rt20(h0[i, 0], fs) for i in range(len(src))]
     clean = convolve_moving(signals, key_n, rir_at, acou.length, n, geo.size,
-                            desc=f"sim {scn.name}", show=show)
+                            desc=f"sim {scn.name}", show=show,
+                            step=int(scn.pose_step_s * fs))
     p_sig = float(np.mean(clean.astype(np.float64) ** 2))
     audio = clean
     if p_sig <= 0:
