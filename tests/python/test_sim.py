@@ -79,9 +79,9 @@ poses = [[0.0, 0.3, 0.2, 0.5], [1.2, 0.3, 0.2, 0.5]]
 
 
 def pra_static(scn: Scenario, sources: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """pyroomacoustics' own static simulation of the same scene (RIR high-pass disabled, as in
-    the simulator)."""
-    pra.constants.set("rir_hpf_enable", False)
+    """pyroomacoustics' own static simulation of the same scene, its RIR high-pass on or off as
+    the scenario's room.highpass."""
+    pra.constants.set("rir_hpf_enable", scn.room.highpass)
     r = scn.room
     room = pra.ShoeBox(r.size, fs=FS, materials=pra.Material(r.absorption),
                        max_order=r.max_order, air_absorption=False)
@@ -93,16 +93,20 @@ def pra_static(scn: Scenario, sources: np.ndarray, pose: np.ndarray) -> np.ndarr
     return room.mic_array.signals
 
 
-def test_acceptance1_static_equals_pyroomacoustics(tmp_path):
+@pytest.mark.parametrize("highpass", [False, True])
+def test_acceptance1_static_equals_pyroomacoustics(tmp_path, highpass):
     write_sounds(tmp_path)
     arr = write_array32(tmp_path)
-    scn = Scenario.load(scene(tmp_path, STATIC.format(array=arr)))
+    body = STATIC.format(array=arr).replace("max_order = 4", f"max_order = 4\nhighpass = "
+                                            f"{str(highpass).lower()}")
+    scn = Scenario.load(scene(tmp_path, body))
     res = render(scn, cache=False)
     assert res.audio.shape == (32, int(1.2 * FS))
     ref = pra_static(scn, res.sources, np.array([0.3, 0.2, 0.5]))[:, : res.audio.shape[1]]
     y = res.audio / res.truth["output_gain"]
     rel = np.linalg.norm(y - ref) / np.linalg.norm(ref)
-    print(f"acceptance 1: static vs pyroomacoustics relative error {rel:.2e} (32 mics)")
+    print(f"acceptance 1: static vs pyroomacoustics (rir_hpf_enable={highpass}) relative error "
+          f"{rel:.2e} (32 mics)")
     assert rel <= 1e-3
     # several key poses were crossfaded (pose_step_s) yet the output is the static one
     assert res.truth["key_poses"] >= 4
@@ -373,3 +377,41 @@ def test_library_label_without_library_is_a_clear_error(tmp_path):
         render(scn, cache=False)
     except InputError as e:
         assert "speakers[0].label" in str(e)
+
+
+def test_cli_list_info_render(tmp_path, capsys):
+    from soundmap.cli import main
+
+    assert main(["sim", "list"]) == 0
+    assert "paper-mapping" in capsys.readouterr().out
+    assert main(["sim", "info", "paper-mapping"]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith("RT20 measured"))
+    print(f"acceptance 2 (soundmap sim info paper-mapping): {line}")
+    rt = float(line.split(":")[1].split("ms")[0])
+    assert abs(rt - 150.0) <= 22.5
+    write_sounds(tmp_path)
+    p = scene(tmp_path, BAD.replace("duration = 1.0", "duration = 0.5"))
+    assert main(["sim", "render", str(p), "--out", str(tmp_path / "o")]) == 0
+    assert (tmp_path / "o" / "audio.wav").is_file()
+    assert (tmp_path / "o" / "poses.csv").is_file()
+    truth = json.loads((tmp_path / "o" / "truth.json").read_text())
+    assert truth["speakers"][0]["label"] == "tone" and truth["duration_s"] == 0.5
+    assert main(["sim", "render", str(tmp_path / "nope.toml"), "--out", str(tmp_path)]) == 1
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_planned_trajectory_needs_the_planner_or_uses_it(tmp_path):
+    write_sounds(tmp_path)
+    body = BAD.replace('kind = "polyline"\nwaypoints = [[-2.0, -1.0], [2.0, -1.0]]',
+                       'kind = "planned"\nstart = [-2.0, -1.0, 0.0]\ngoals = [[2.0, -1.0]]')
+    scn = Scenario.load(scene(tmp_path, body))
+    assert scn.trajectory["kind"] == "planned"
+    try:
+        from soundmap.robot import plan_trajectory  # noqa: F401
+    except ImportError:
+        with pytest.raises(InputError, match="planned"):
+            render(scn, cache=False)
+        return
+    res = render(scn, cache=False)  # the robot stage plans on the paper room map
+    assert res.poses.t[-1] == pytest.approx(scn.duration)

@@ -113,14 +113,13 @@ class ShoeboxAcoustics:
     distances per pose). Coordinates are pyroomacoustics' ([0, L] box)."""
 
     def __init__(self, size: np.ndarray, sources: np.ndarray, model: ReverbModel, fs: int,
-                 seed: int = 0) -> None:
+                 seed: int = 0, highpass: bool = False) -> None:
         self.size = np.asarray(size, dtype=float)
         self.fs = int(fs)
         self.model = model
         self.sources = np.asarray(sources, dtype=float).reshape(-1, 3)
         self.seed = int(seed)
-        # pyroomacoustics' own RIR high-pass is off (the paper's band starts at 100 Hz anyway)
-        pra.constants.set("rir_hpf_enable", False)
+        self.highpass = highpass
         room = pra.ShoeBox(self.size, fs=self.fs, materials=pra.Material(model.absorption),
                            max_order=model.max_order, air_absorption=False)
         for s in self.sources:
@@ -203,6 +202,21 @@ class ShoeboxAcoustics:
             rows.append(np.repeat(s * n_m + np.arange(n_m), img.shape[1]))
         out = build_rirs(np.concatenate(times), np.concatenate(amps), np.concatenate(rows),
                          n_s * n_m, self.length, self.fs)
+        if self.highpass:
+            # pyroomacoustics' optional RIR high-pass (constants rir_hpf_*), zero-phase
+            from pyroomacoustics.utilities import design_highpass_filter_sos
+            from scipy.signal import sosfiltfilt
+
+            sos = design_highpass_filter_sos(self.fs, pra.constants.get("rir_hpf_fc"),
+                                             **pra.constants.get("rir_hpf_kwargs"))
+            t_all = np.concatenate(times)
+            row_all = np.concatenate(rows)
+            t_max = np.full(n_s * n_m, -np.inf)
+            np.maximum.at(t_max, row_all, t_all.astype(np.float64))
+            for i in range(n_s * n_m):  # on each RIR's own length, as compute_rir does
+                n_i = int(math.ceil(t_max[i] * self.fs + FDL // 2 + 1)) + 1
+                out[i, :n_i] = sosfiltfilt(sos, out[i, :n_i])
+                out[i, n_i:] = 0.0
         return out.reshape(n_s, n_m, self.length)
 
 

@@ -343,7 +343,7 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
     model = reverb_model(scn, fs)
     r = scn.room
     src = np.array([s.position - r.origin for s in scn.speakers])
-    acou = ac.ShoeboxAcoustics(r.size, src, model, fs, scn.seed)
+    acou = ac.ShoeboxAcoustics(r.size, src, model, fs, scn.seed, highpass=r.highpass)
     tails = acou.tails(geo.mics)
     signals = source_signals(scn, files, n, fs)
     key_n = key_times(traj, geo, scn, scn.duration, fs)

@@ -17,6 +17,7 @@ rt20 = 0.15                  # s, calibrated on the simulator's own RIRs, or ins
 reverb = "hybrid"            # "hybrid" (ISM early part + diffuse tail) or "ism"
 max_order = 3                # image order of reverb = "ism"
 early_distance = 10.0        # m, hybrid: specular images up to this path length
+highpass = false             # pyroomacoustics' 10 Hz RIR high-pass (its rir_hpf_enable)
 
 [array]
 name = "soundmap32"          # shipped array name or JSON file (relative to this file)
@@ -163,6 +164,7 @@ class RoomSpec:
     reverb: str
     max_order: int
     early_distance: float
+    highpass: bool = False
 
     def contains(self, p: np.ndarray, margin: float = 0.0) -> bool:
         q = np.asarray(p, float) - self.origin[: len(p)]
@@ -246,7 +248,7 @@ class Scenario:
 
         # room
         r = _check_keys(data.get("room", {}), {"size", "origin", "rt20", "absorption", "reverb",
-                                               "max_order", "early_distance"}, "room")
+                                               "max_order", "early_distance", "highpass"}, "room")
         size = np.array(_vec(r, "size", "room", (3,), [18.0, 10.0, 3.0]))
         if np.any(size <= 0.5):
             raise InputError(f"room.size must be > 0.5 m in each dimension, got {size.tolist()}")
@@ -269,7 +271,10 @@ class Scenario:
                 or not 0 <= max_order <= 30):
             raise InputError(f"room.max_order must be an integer 0..30, got {max_order!r}")
         early = _num(r, "early_distance", "room", 10.0, positive=True)
-        room = RoomSpec(size, origin, rt20, absorption, reverb, int(max_order), early)
+        highpass = r.get("highpass", False)
+        if not isinstance(highpass, bool):
+            raise InputError(f"room.highpass must be true or false, got {highpass!r}")
+        room = RoomSpec(size, origin, rt20, absorption, reverb, int(max_order), early, highpass)
 
         # array
         a = _check_keys(data.get("array", {}), {"name", "height"}, "array")
@@ -418,7 +423,7 @@ class Scenario:
             "name": self.name, "seed": self.seed, "duration": self.duration, "map": self.map,
             "room": {"size": r.size.tolist(), "origin": r.origin.tolist(), "rt20": r.rt20,
                      "absorption": r.absorption, "reverb": r.reverb, "max_order": r.max_order,
-                     "early_distance": r.early_distance},
+                     "early_distance": r.early_distance, "highpass": r.highpass},
             "array": self.array, "array_height": self.array_height,
             "noise": {"snr_db": self.snr_db, "color": self.noise_color,
                       "sensor_snr_db": self.sensor_snr_db},
