@@ -255,6 +255,8 @@ waypoints = [[-2.0, -1.0], [2.0, -1.0]]
     (lambda s: s.replace('kind = "polyline"', 'kind = "teleport"'), "trajectory.kind"),
     (lambda s: s.replace('name = "circular8"', 'name = "nope.json"'), "array.name"),
     (lambda s: s.replace("rt20 = 0.3", "rt20 = -1"), "room.rt20"),
+    (lambda s: s.replace("[[-2.0, -1.0], [2.0, -1.0]]", "[[-2.0, -1.0], [2.0, -1.0], [0.0, -1.0]]"),
+     "trajectory.waypoints[1]"),
 ])
 def test_acceptance5_bad_scenarios_name_the_field(tmp_path, edit, field):
     write_sounds(tmp_path)
@@ -415,3 +417,29 @@ def test_planned_trajectory_needs_the_planner_or_uses_it(tmp_path):
         return
     res = render(scn, cache=False)  # the robot stage plans on the paper room map
     assert res.poses.t[-1] == pytest.approx(scn.duration)
+
+
+@pytest.mark.parametrize("name", ["paper-triangulation", "paper-exp4", "paper-exp5",
+                                  "paper-mapping"])
+def test_builtin_paths_are_drivable(name):
+    """Paper VI-A limits (max angular speed 1.3 rad/s, mean 0.4 m/s), >= 0.5 m from walls and
+    loudspeakers; and free in the robot stage's paper_room map when that stage is present."""
+    from soundmap.sim.render import build_trajectory
+
+    s = Scenario.load(name).with_duration(120 if name == "paper-mapping" else None)
+    tr = build_trajectory(s)
+    t = np.arange(0, s.duration, 0.05)
+    p = tr.at(t)
+    omega = np.abs(np.diff(np.unwrap(p[:, 2]))) / 0.05
+    speed = np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1) / 0.05
+    assert omega.max() <= 1.3 and speed.max() <= 0.4 + 1e-6
+    assert np.all(9 - np.abs(p[:, 0]) >= 0.5) and np.all(5 - np.abs(p[:, 1]) >= 0.5)
+    for sp in s.speakers:
+        assert np.hypot(p[:, 0] - sp.position[0], p[:, 1] - sp.position[1]).min() >= 0.5
+    try:
+        from soundmap.robot.maps import OccupancyMap
+    except ImportError:
+        return  # robot stage not in this build: the map check runs where it is
+    grid = OccupancyMap.paper_room().inflated(0.3)
+    blocked = [(round(x, 2), round(y, 2)) for x, y in p[::10, :2] if not grid.is_free(x, y)]
+    assert not blocked, f"{name}: path crosses obstacles of paper_room at {blocked[:5]}"

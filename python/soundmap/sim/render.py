@@ -56,7 +56,15 @@ def build_trajectory(scn: Scenario) -> tj.Trajectory:
     if t["kind"] == "timed":
         return tj.timed(np.array(t["poses"]))
     if t["kind"] == "polyline":
-        return tj.polyline(np.array(t["waypoints"]), t["speed"], t["start_time"],
+        wp = np.array(t["waypoints"])
+        if t.get("loop"):
+            # round the closed tour as often as the duration needs
+            lap = np.vstack([wp, wp[:1]])
+            length = float(np.sum(np.linalg.norm(np.diff(lap, axis=0), axis=1)))
+            need = t["speed"] * max(0.0, scn.duration - t["start_time"])
+            laps = max(1, int(np.ceil(need / max(length, 1e-9))))
+            wp = np.concatenate([lap] + [lap[1:]] * (laps - 1))
+        return tj.polyline(wp, t["speed"], t["start_time"],
                            t["heading_smoothing"], initial_heading=t["initial_heading"])
     return tj.planned(scn.map, np.array(t["start"]), np.array(t["goals"]), t["planning"],
                       scn.base_dir)

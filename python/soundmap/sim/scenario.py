@@ -42,6 +42,7 @@ waypoints = [[-8, -4], [8, -4]]
 speed = 0.4                  # m/s, polyline
 start_time = 0.0             # s standing still before driving
 heading_smoothing = 0.5      # m of arc length averaged for the heading
+loop = false                 # true: drive back to the first waypoint and round again
 # timed:   poses = [[t, x, y, theta], ...]   or   csv = "poses.csv"
 # planned: start = [x, y, theta], goals = [[x, y], ...], [trajectory.planning] PlanningConfig keys
 
@@ -348,10 +349,25 @@ class Scenario:
             raise InputError("trajectory.kind is missing: polyline, timed or planned")
         if kind == "polyline":
             _check_keys(t, {"kind", "waypoints", "speed", "start_time", "heading_smoothing",
-                            "initial_heading"}, "trajectory")
+                            "initial_heading", "loop"}, "trajectory")
+            loop = t.get("loop", False)
+            if not isinstance(loop, bool):
+                raise InputError(f"trajectory.loop must be true or false, got {loop!r}")
             wp = _rows(t, "waypoints", "trajectory", 2, 2)
             if wp is None:
                 raise InputError("trajectory.waypoints is missing ([[x, y], ...], m)")
+            closed = np.vstack([wp, wp[:1]]) if loop else wp
+            d = np.diff(closed, axis=0)
+            d = d[np.linalg.norm(d, axis=1) > 1e-9]
+            ang = np.degrees(np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(d[:, 1], d[:, 0]))))))
+            if loop and len(d) > 1:
+                ang = np.append(ang, np.degrees(abs(np.angle(np.exp(1j * (
+                    np.arctan2(d[0, 1], d[0, 0]) - np.arctan2(d[-1, 1], d[-1, 0])))))))
+            if len(ang) and ang.max() > 150:
+                k = int(np.argmax(ang)) + 1
+                raise InputError(f"trajectory.waypoints[{k % len(wp)}]: a {ang.max():.0f} deg turn "
+                                 "is sharper than the polyline follower drives (150 deg); add a "
+                                 "waypoint to round it")
             for k, p in enumerate(wp):
                 if not room.contains(p, margin=0.2):
                     raise InputError(f"trajectory.waypoints[{k}] {p.tolist()} is outside the room "
@@ -360,7 +376,8 @@ class Scenario:
                     "speed": _num(t, "speed", "trajectory", 0.4, positive=True),
                     "start_time": _num(t, "start_time", "trajectory", 0.0),
                     "heading_smoothing": _num(t, "heading_smoothing", "trajectory", 0.5),
-                    "initial_heading": _num(t, "initial_heading", "trajectory", None)}
+                    "initial_heading": _num(t, "initial_heading", "trajectory", None),
+                    "loop": loop}
         elif kind == "timed":
             _check_keys(t, {"kind", "poses", "csv"}, "trajectory")
             rows = _rows(t, "poses", "trajectory", 4, 1)
