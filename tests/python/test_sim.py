@@ -440,6 +440,8 @@ def test_builtin_paths_are_drivable(name):
         from soundmap.robot.maps import OccupancyMap
     except ImportError:
         return  # robot stage not in this build: the map check runs where it is
-    grid = OccupancyMap.paper_room().inflated(0.3)
-    blocked = [(round(x, 2), round(y, 2)) for x, y in p[::10, :2] if not grid.is_free(x, y)]
+    grid = OccupancyMap.paper_room()
+    ring = 0.3 * np.exp(1j * np.linspace(0, 2 * np.pi, 16, endpoint=False))  # robot radius
+    blocked = [(round(x, 2), round(y, 2)) for x, y in p[::10, :2]
+               if not all(grid.is_free(x + d.real, y + d.imag) for d in np.append(ring, 0))]
     assert not blocked, f"{name}: path crosses obstacles of paper_room at {blocked[:5]}"
