@@ -187,15 +187,19 @@ class ShoeboxAcoustics:
         return out
 
     # -- early part --------------------------------------------------------------------------
-    def ism_rirs(self, mics: np.ndarray) -> np.ndarray:
+    def ism_rirs(self, mics: np.ndarray, direct: bool = True) -> np.ndarray:
         """(S, M, length) float32 image-source RIRs to mics (M, 3): pyroomacoustics'
         compute_ism_rir (flat absorption, omni, no air absorption) with its rir_builder's
         windowed-sinc LUT interpolation re-done vectorised over all mics and sources (the C
-        builder costs ~0.2 ms per call in thread-pool set-up alone), zero-padded to length."""
+        builder costs ~0.2 ms per call in thread-pool set-up alone), zero-padded to length.
+        direct=False leaves out the direct path (rendered separately for a moving array)."""
         mics = np.asarray(mics, dtype=float).reshape(-1, 3)
         n_s, n_m = len(self.sources), len(mics)
         times, amps, rows = [], [], []
         for s, (img, att) in enumerate(zip(self.images, self.damping, strict=True)):
+            if not direct:
+                mirror = np.linalg.norm(img - self.sources[s][:, None], axis=0) > 1e-4  # float32
+                img, att = img[:, mirror], att[mirror]
             dist = np.sqrt(((img[None, :, :] - mics[:, :, None]) ** 2).sum(axis=1))  # (M, K)
             times.append((dist / C_SOUND + (FDL // 2) / self.fs).astype(np.float32).ravel())
             amps.append((att[None, :] / dist).astype(np.float32).ravel())

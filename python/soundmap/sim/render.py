@@ -264,6 +264,50 @@ def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int,
     return out
 
 
+def direct_paths(signals: np.ndarray, traj: tj.Trajectory, geo: ArrayGeometry, height: float,
+                 sources: np.ndarray, origin: np.ndarray, n_out: int, fs: int,
+                 up: int = 4) -> np.ndarray:
+    """(M, n_out) direct sound of every loudspeaker at the moving mics, with a delay and 1/r gain
+    that vary sample by sample (the pose interpolated at 200 Hz): the source is oversampled
+    ``up`` times (polyphase) and read by linear interpolation (-0.06 dB at 3 kHz, -0.45 dB at
+    8 kHz). Crossfading RIRs between key poses 0.1 m apart would sum two copies of the direct
+    sound up to 0.3 ms apart: a comb notch near 1.7 kHz at every crossfade midpoint. The delay
+    includes pyroomacoustics' fractional-delay offset so it lines up with the reflections."""
+    from scipy.signal import resample_poly
+
+    rate = 200.0
+    tg = np.arange(int(np.ceil(n_out / fs * rate)) + 2) / rate
+    mics = mic_positions(geo, traj.at(tg), height) - origin  # (G, M, 3)
+    dist = np.linalg.norm(mics[:, None, :, :] - sources[None, :, None, :], axis=-1)  # (G, S, M)
+    dist = dist.astype(np.float32)
+    off = np.float32(ac.FDL // 2)
+    k = np.float32(fs / ac.C_SOUND)
+    # zeros in front of the oversampled source so every read index is valid
+    pad = int(np.ceil((float(dist.max()) * float(k) + float(off)) * up)) + 4
+    su = resample_poly(signals, up, 1, axis=1).astype(np.float32)
+    su = np.concatenate([np.zeros((len(sources), pad), np.float32), su,
+                         np.zeros((len(sources), 4), np.float32)], axis=1)
+    out_t = np.zeros((n_out, geo.size), dtype=np.float32)  # (time, mic): contiguous adds
+    chunk = 8192  # float32 positions within a chunk stay exact to ~0.002 sample
+    up32 = np.float32(up)
+    for a in range(0, n_out, chunk):
+        b = min(n_out, a + chunk)
+        rel = np.arange(b - a, dtype=np.float32)
+        g = np.arange(a, b) * (rate / fs)
+        gi = np.minimum(g.astype(np.int64), len(tg) - 2)
+        gf = (g - gi).astype(np.float32)[:, None]
+        base = a * up + pad
+        for si in range(len(sources)):
+            d = dist[gi, si, :] * (1 - gf) + dist[gi + 1, si, :] * gf  # (chunk, M)
+            pos = (rel[:, None] - d * k - off) * up32
+            i0 = np.floor(pos)
+            fr = pos - i0
+            idx = i0.astype(np.int64) + base
+            row = su[si]
+            out_t[a:b] += (row[idx] * (1 - fr) + row[idx + 1] * fr) / d
+    return np.ascontiguousarray(out_t.T)
+
+
 def code_version() -> str:
     h = hashlib.sha256()
     for p in sorted(Path(__file__).parent.glob("*.py")):
@@ -357,21 +401,25 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
     key_n = key_times(traj, geo, scn, scn.duration, fs)
     key_pose = traj.at(key_n / fs)
     key_mics = mic_positions(geo, key_pose, scn.array_height) - r.origin
+    moving = bool(np.ptp(key_pose, axis=0).max() > 1e-9) if len(key_pose) > 1 else False
+    separate_direct = moving and scn.direct == "interpolated"
     state: dict[str, object] = {"pose": None, "rir": None}
 
     def rir_at(k: int) -> np.ndarray:
         p = key_pose[k]
         if state["pose"] is not None and np.allclose(p, state["pose"], atol=1e-9):
             return state["rir"]  # type: ignore[return-value]
-        h = acou.ism_rirs(key_mics[k]) + tails
+        h = acou.ism_rirs(key_mics[k], direct=not separate_direct) + tails
         state["pose"], state["rir"] = p.copy(), h
         return h
 
-    h0 = rir_at(0)
+    h0 = acou.ism_rirs(key_mics[0]) + tails
     rt_render = [ac.schroeder_rt20(h0[i, 0], fs) for i in range(len(src))]
     clean = convolve_moving(signals, key_n, rir_at, acou.length, n, geo.size,
                             desc=f"sim {scn.name}", show=show,
                             step=int(scn.pose_step_s * fs))
+    if separate_direct:
+        clean += direct_paths(signals, traj, geo, scn.array_height, src, r.origin, n, fs)
     p_sig = float(np.mean(clean.astype(np.float64) ** 2))
     audio = clean
     if p_sig <= 0:
@@ -427,6 +475,7 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
             for sp, fl in zip(scn.speakers, files, strict=True)],
         "output_gain": gain,
         "key_poses": int(len(key_n)),
+        "direct_path": "interpolated" if separate_direct else "in RIRs",
         "render_seconds": round(time.perf_counter() - t_start, 3),
         "code_version": code_version(),
     }

@@ -50,6 +50,8 @@ loop = false                 # true: drive back to the first waypoint and round 
 pose_step_m = 0.1            # new RIR when any mic moved this far ...
 pose_step_s = 0.25           # ... or this much time passed
 poses_rate_hz = 50.0         # rate of poses.csv
+direct = "interpolated"      # moving array: direct sound with a per-sample delay ("interpolated")
+                             # or crossfaded with the reflections between key poses ("crossfade")
 ```
 """
 
@@ -209,6 +211,7 @@ class Scenario:
     base_dir: Path
     source: str = ""  # file it was read from
     raw: dict = field(default_factory=dict)
+    direct: str = "interpolated"  # how a moving array gets the direct sound
 
     @classmethod
     def load(cls, path_or_name: str | Path) -> Scenario:
@@ -411,8 +414,9 @@ class Scenario:
                 raise InputError("trajectory.planning must be a table of PlanningConfig keys")
             traj = {"kind": kind, "start": start, "goals": goals.tolist(), "planning": planning}
 
-        rd = _check_keys(data.get("render", {}), {"pose_step_m", "pose_step_s", "poses_rate_hz"},
-                         "render")
+        rd = _check_keys(data.get("render", {}), {"pose_step_m", "pose_step_s", "poses_rate_hz",
+                                                  "direct"}, "render")
+        direct = _str(rd, "direct", "render", "interpolated", ("interpolated", "crossfade"))
         step_m = _num(rd, "pose_step_m", "render", 0.1, positive=True)
         step_s = _num(rd, "pose_step_s", "render", 0.25, positive=True)
         rate = _num(rd, "poses_rate_hz", "render", 50.0, positive=True)
@@ -420,7 +424,7 @@ class Scenario:
             raise InputError(f"render.poses_rate_hz must be >= 10, got {rate}")
         return cls(name, description, int(seed), float(duration), map_name, room, array,
                    float(height), float(snr), color, float(sensor), speakers, traj, float(step_m),
-                   float(step_s), float(rate), base, source, data)
+                   float(step_s), float(rate), base, source, data, direct)
 
     def with_duration(self, duration: float | None) -> Scenario:
         import copy
@@ -449,7 +453,7 @@ class Scenario:
                           "gain_db": s.gain_db} for s in self.speakers],
             "trajectory": self.trajectory,
             "render": {"pose_step_m": self.pose_step_m, "pose_step_s": self.pose_step_s,
-                       "poses_rate_hz": self.poses_rate_hz},
+                       "poses_rate_hz": self.poses_rate_hz, "direct": self.direct},
         }
 
     def digest(self, extra: bytes = b"") -> str:
