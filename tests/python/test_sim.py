@@ -445,3 +445,49 @@ def test_builtin_paths_are_drivable(name):
     blocked = [(round(x, 2), round(y, 2)) for x, y in p[::10, :2]
                if not all(grid.is_free(x + d.real, y + d.imag) for d in np.append(ring, 0))]
     assert not blocked, f"{name}: path crosses obstacles of paper_room at {blocked[:5]}"
+
+
+def test_moving_direct_sound_matches_fine_steps(tmp_path):
+    """The interpolated direct sound at the default 0.1 m key step equals a 1 cm-step crossfade
+    render in the DSBF band (free field), while crossfading at 0.1 m does not (comb notches)."""
+    from scipy.signal import butter, sosfilt
+
+    rng = np.random.default_rng(5)
+    sf.write(tmp_path / "w.wav", (0.1 * rng.standard_normal(3 * FS)).astype(np.float32), FS)
+    body = """
+duration = 1.5
+[room]
+size = [10.0, 8.0, 3.0]
+absorption = 0.5
+reverb = "ism"
+max_order = 0
+[array]
+name = "circular8"
+[noise]
+snr_db = inf
+sensor_snr_db = inf
+[[speakers]]
+position = [3.5, 0.5, 1.0]
+sound = "w.wav"
+[trajectory]
+kind = "polyline"
+waypoints = [[-3.0, 0.0], [3.0, 0.0]]
+speed = 0.8
+[render]
+pose_step_s = 10.0
+"""
+    def run(name: str, extra: str) -> np.ndarray:
+        return render(Scenario.load(scene(tmp_path, body + extra, name)), cache=False).audio
+
+    ref = run("ref.toml", 'pose_step_m = 0.01\ndirect = "crossfade"\n')
+    interp = run("interp.toml", "pose_step_m = 0.1\n")
+    xfade = run("xfade.toml", 'pose_step_m = 0.1\ndirect = "crossfade"\n')
+    sos = butter(6, [700, 3000], "bandpass", fs=FS, output="sos")
+
+    def err(y):
+        r = sosfilt(sos, ref[:, 4000:])
+        return float(np.linalg.norm(sosfilt(sos, y[:, 4000:]) - r) / np.linalg.norm(r))
+
+    print(f"moving direct sound, 700-3000 Hz error vs 1 cm steps: interpolated {err(interp):.4f},"
+          f" crossfaded at 0.1 m {err(xfade):.4f}")
+    assert err(interp) < 0.05 and err(xfade) > 0.3
