@@ -173,7 +173,8 @@ def main() -> int:
           f"simulate per pose: {times[False]:.3f} s/pose on {len(pick)} poses -> "
           f"{naive_a:.1f} s extrapolated to {n} poses (no late tail: pyroomacoustics has none)")
     print(f"naive loop (b) simulate() fed soundmap's RIRs per pose: {times[True]:.3f} s/pose -> "
-          f"{naive_b:.1f} s for {n} poses; its output equals soundmap's to {rel:.1e} relative")
+          f"{naive_b:.1f} s for {n} poses; its output equals soundmap's block engine with the "
+          f"same RIRs to {rel:.1e} relative")
     print(f"ratio naive/soundmap: (a) {naive_a / t_ours:.1f}x, (b) {naive_b / t_ours:.1f}x "
           f"(targets: render <= 60 s, >= 3x)")
     return 0

@@ -221,6 +221,8 @@ poses = [[0.0, -2.0, -1.0, 0.0], [4.0, 2.0, -1.0, -1.0]]
     print(f"acceptance 3: TDOA {min(taus):.1f}..{max(taus):.1f} samples along the path, "
           f"max |error| {errs.max():.3f} samples over {len(errs)} poses")
     assert max(taus) - min(taus) > 10  # the motion really changes the TDOA
+    # free field has no decay: truth.json says null (strict JSON), not NaN
+    assert res.truth["rt20_s"] is None or math.isfinite(res.truth["rt20_s"])
     assert errs.max() <= 1.0
 
 

@@ -113,7 +113,8 @@ def run_render(args: argparse.Namespace) -> int:
     res = render(args.scenario, out_dir=args.out, duration=args.duration,
                  cache=not args.no_cache)
     tr = res.truth
+    rt = f"{tr['rt20_s'] * 1000:.1f} ms" if tr.get("rt20_s") is not None else "n/a (no decay)"
     print(f"{res.out_dir}: {res.audio.shape[0]} channels x {res.audio.shape[1] / res.sample_rate:g}"
-          f" s, RT20 {tr['rt20_s'] * 1000:.1f} ms, {tr['key_poses']} key poses, "
+          f" s, RT20 {rt}, {tr['key_poses']} key poses, "
           f"{len(tr['speakers'])} speakers [{time.perf_counter() - t0:.1f} s]")
     return 0

@@ -373,6 +373,19 @@ def render(scenario: Scenario | str | Path, out_dir: str | Path | None = None,
         shutil.rmtree(work, ignore_errors=True)
 
 
+def _finite(v):
+    """JSON-safe copy: numpy scalars to Python, NaN/Inf to null (strict JSON readers)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(float(v)) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
 def _copy(src: Path, dst: Path) -> None:
     dst.mkdir(parents=True, exist_ok=True)
     for name in ("audio.wav", "poses.csv", "truth.json"):
@@ -479,5 +492,6 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
         "render_seconds": round(time.perf_counter() - t_start, 3),
         "code_version": code_version(),
     }
-    (out / "truth.json").write_text(json.dumps(truth, indent=1, default=float) + "\n")
+    truth = _finite(truth)
+    (out / "truth.json").write_text(json.dumps(truth, indent=1, allow_nan=False) + "\n")
     return SimResult(audio, fs, poses, truth, out, signals)
