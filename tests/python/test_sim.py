@@ -388,6 +388,8 @@ def test_cli_list_info_render(tmp_path, capsys):
 
     assert main(["sim", "list"]) == 0
     assert "paper-mapping" in capsys.readouterr().out
+    assert main(["sim", "format"]) == 0
+    assert "[[speakers]]" in capsys.readouterr().out
     assert main(["sim", "info", "paper-mapping"]) == 0
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if ln.startswith("RT20 measured"))

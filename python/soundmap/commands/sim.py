@@ -16,7 +16,7 @@ SCENARIO is a built-in name (see `soundmap sim list`) or a TOML file:
   [trajectory] kind = "polyline" (waypoints, speed) | "timed" (poses or csv) | "planned"
   [array] name (shipped array or JSON), height (0.8 m)
   [noise] snr_db (diffuse background), sensor_snr_db, color; seed; duration
-The full format is documented in soundmap.sim.scenario.
+`soundmap sim format` prints the full, commented format.
 
 Output folder: audio.wav (M-channel float WAV, 16 kHz), poses.csv (t,x,y,theta of the array,
 map frame, 50 Hz) and truth.json (room, measured rt20_s, snr_db, speakers with id, label, x, y,
@@ -46,7 +46,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.set_defaults(func=run_info)
     ls = ss.add_parser("list", help="list the built-in scenarios")
     ls.set_defaults(func=run_list)
+    fm = ss.add_parser("format", help="print the scenario file format (commented TOML)")
+    fm.set_defaults(func=run_format)
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+
+def run_format(args: argparse.Namespace) -> int:
+    from soundmap.sim import scenario
+
+    print((scenario.__doc__ or "").strip())
+    return 0
 
 
 def run_list(args: argparse.Namespace) -> int:
