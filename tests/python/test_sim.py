@@ -495,3 +495,42 @@ pose_step_s = 10.0
     print(f"moving direct sound, 700-3000 Hz error vs 1 cm steps: interpolated {err(interp):.4f},"
           f" crossfaded at 0.1 m {err(xfade):.4f}")
     assert err(interp) < 0.05 and err(xfade) > 0.3
+
+
+def test_interpolated_floor_reflection_keeps_static_energy(tmp_path):
+    """interpolate_within moves the floor image from the RIRs to the per-sample renderer: the
+    output stays the same scene (1 cm-step crossfade reference, DSBF band)."""
+    from scipy.signal import butter, sosfilt
+
+    rng = np.random.default_rng(6)
+    sf.write(tmp_path / "w.wav", (0.1 * rng.standard_normal(2 * FS)).astype(np.float32), FS)
+    body = """
+duration = 0.6
+[room]
+size = [10.0, 8.0, 3.0]
+absorption = 0.4
+reverb = "ism"
+max_order = 1
+[array]
+name = "circular8"
+[noise]
+snr_db = inf
+sensor_snr_db = inf
+[[speakers]]
+position = [2.0, 1.0, 1.0]
+sound = "w.wav"
+[trajectory]
+kind = "polyline"
+waypoints = [[-2.0, 0.0], [2.0, -1.0]]
+speed = 0.8
+[render]
+pose_step_s = 10.0
+"""
+    ref = render(Scenario.load(scene(tmp_path, body + 'pose_step_m = 0.01\ndirect = "crossfade"\n',
+                                     "r.toml")), cache=False).audio
+    extra = "pose_step_m = 0.01\ninterpolate_within = 2.5\n"
+    y = render(Scenario.load(scene(tmp_path, body + extra, "y.toml")), cache=False).audio
+    sos = butter(6, [700, 3000], "bandpass", fs=FS, output="sos")
+    r = sosfilt(sos, ref[:, 2000:])
+    err = float(np.linalg.norm(sosfilt(sos, y[:, 2000:]) - r) / np.linalg.norm(r))
+    assert err < 0.05

@@ -187,18 +187,30 @@ class ShoeboxAcoustics:
         return out
 
     # -- early part --------------------------------------------------------------------------
-    def ism_rirs(self, mics: np.ndarray, direct: bool = True) -> np.ndarray:
+    def near_images(self, within: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per source, the images (P, 3) and damping (P,) at most ``within`` m from it (0: the
+        direct path only)."""
+        out = []
+        for s, (img, att) in enumerate(zip(self.images, self.damping, strict=True)):
+            near = np.linalg.norm(img - self.sources[s][:, None], axis=0) <= within + 1e-4
+            out.append((img[:, near].T.astype(float), att[near].astype(float)))
+        return out
+
+    def ism_rirs(self, mics: np.ndarray, direct: bool = True,
+                 exclude_within: float = 0.0) -> np.ndarray:
         """(S, M, length) float32 image-source RIRs to mics (M, 3): pyroomacoustics'
         compute_ism_rir (flat absorption, omni, no air absorption) with its rir_builder's
         windowed-sinc LUT interpolation re-done vectorised over all mics and sources (the C
         builder costs ~0.2 ms per call in thread-pool set-up alone), zero-padded to length.
-        direct=False leaves out the direct path (rendered separately for a moving array)."""
+        direct=False leaves out the direct path and every image within exclude_within m of its
+        source (rendered separately for a moving array, see near_images)."""
         mics = np.asarray(mics, dtype=float).reshape(-1, 3)
         n_s, n_m = len(self.sources), len(mics)
         times, amps, rows = [], [], []
         for s, (img, att) in enumerate(zip(self.images, self.damping, strict=True)):
             if not direct:
-                mirror = np.linalg.norm(img - self.sources[s][:, None], axis=0) > 1e-4  # float32
+                far = np.linalg.norm(img - self.sources[s][:, None], axis=0)
+                mirror = far > exclude_within + 1e-4  # float32 images: not an exact 0
                 img, att = img[:, mirror], att[mirror]
             dist = np.sqrt(((img[None, :, :] - mics[:, :, None]) ** 2).sum(axis=1))  # (M, K)
             times.append((dist / C_SOUND + (FDL // 2) / self.fs).astype(np.float32).ravel())

@@ -265,10 +265,11 @@ def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int,
 
 
 def direct_paths(signals: np.ndarray, traj: tj.Trajectory, geo: ArrayGeometry, height: float,
-                 sources: np.ndarray, origin: np.ndarray, n_out: int, fs: int,
-                 up: int = 4) -> np.ndarray:
-    """(M, n_out) direct sound of every loudspeaker at the moving mics, with a delay and 1/r gain
-    that vary sample by sample (the pose interpolated at 200 Hz): the source is oversampled
+                 points: list[tuple[np.ndarray, np.ndarray]], origin: np.ndarray, n_out: int,
+                 fs: int, up: int = 4) -> np.ndarray:
+    """(M, n_out) direct sound (and the nearest images) of every loudspeaker at the moving mics;
+    points[s] = (positions (P, 3) pyroomacoustics frame, damping (P,)). Delay and gain/r vary
+    sample by sample (the pose interpolated at 200 Hz): the source is oversampled
     ``up`` times (polyphase) and read by linear interpolation (-0.06 dB at 3 kHz, -0.45 dB at
     8 kHz). Crossfading RIRs between key poses 0.1 m apart would sum two copies of the direct
     sound up to 0.3 ms apart: a comb notch near 1.7 kHz at every crossfade midpoint. The delay
@@ -278,33 +279,36 @@ def direct_paths(signals: np.ndarray, traj: tj.Trajectory, geo: ArrayGeometry, h
     rate = 200.0
     tg = np.arange(int(np.ceil(n_out / fs * rate)) + 2) / rate
     mics = mic_positions(geo, traj.at(tg), height) - origin  # (G, M, 3)
-    dist = np.linalg.norm(mics[:, None, :, :] - sources[None, :, None, :], axis=-1)  # (G, S, M)
-    dist = dist.astype(np.float32)
-    off = np.float32(ac.FDL // 2)
-    k = np.float32(fs / ac.C_SOUND)
+    pts = np.concatenate([p for p, _ in points])  # (Q, 3)
+    gains = np.concatenate([g for _, g in points]).astype(np.float32)
+    owner = np.concatenate([np.full(len(p), i) for i, (p, _) in enumerate(points)])
+    dist = np.linalg.norm(mics[:, None, :, :] - pts[None, :, None, :], axis=-1)  # (G, Q, M)
+    off = ac.FDL // 2
     # zeros in front of the oversampled source so every read index is valid
-    pad = int(np.ceil((float(dist.max()) * float(k) + float(off)) * up)) + 4
+    pad = int(np.ceil((float(dist.max()) * fs / ac.C_SOUND + off) * up)) + 4
+    # on the 200 Hz grid: read offset (oversampled samples, pad folded in) and gain / r
+    lag = (pad - (dist * (fs / ac.C_SOUND) + off) * up).astype(np.float32)
+    inv = (gains[None, :, None] / dist).astype(np.float32)
+    dlag, dinv = np.diff(lag, axis=0), np.diff(inv, axis=0)
     su = resample_poly(signals, up, 1, axis=1).astype(np.float32)
-    su = np.concatenate([np.zeros((len(sources), pad), np.float32), su,
-                         np.zeros((len(sources), 4), np.float32)], axis=1)
+    su = np.concatenate([np.zeros((len(points), pad), np.float32), su,
+                         np.zeros((len(points), 4), np.float32)], axis=1)
     out_t = np.zeros((n_out, geo.size), dtype=np.float32)  # (time, mic): contiguous adds
-    chunk = 8192  # float32 positions within a chunk stay exact to ~0.002 sample
-    up32 = np.float32(up)
+    chunk = 8192  # float32 read positions within a chunk stay exact to ~0.002 sample
     for a in range(0, n_out, chunk):
         b = min(n_out, a + chunk)
-        rel = np.arange(b - a, dtype=np.float32)
+        relu = (np.arange(b - a, dtype=np.float32) * np.float32(up))[:, None]
         g = np.arange(a, b) * (rate / fs)
         gi = np.minimum(g.astype(np.int64), len(tg) - 2)
         gf = (g - gi).astype(np.float32)[:, None]
-        base = a * up + pad
-        for si in range(len(sources)):
-            d = dist[gi, si, :] * (1 - gf) + dist[gi + 1, si, :] * gf  # (chunk, M)
-            pos = (rel[:, None] - d * k - off) * up32
-            i0 = np.floor(pos)
+        for q in range(len(pts)):
+            pos = relu + (lag[gi, q] + dlag[gi, q] * gf)  # >= 0 thanks to pad
+            i0 = pos.astype(np.int32)  # floor for positive values
             fr = pos - i0
-            idx = i0.astype(np.int64) + base
-            row = su[si]
-            out_t[a:b] += (row[idx] * (1 - fr) + row[idx + 1] * fr) / d
+            idx = i0 + a * up
+            row = su[owner[q]]
+            lo = row[idx]
+            out_t[a:b] += (lo + fr * (row[idx + 1] - lo)) * (inv[gi, q] + dinv[gi, q] * gf)
     return np.ascontiguousarray(out_t.T)
 
 
@@ -422,7 +426,8 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
         p = key_pose[k]
         if state["pose"] is not None and np.allclose(p, state["pose"], atol=1e-9):
             return state["rir"]  # type: ignore[return-value]
-        h = acou.ism_rirs(key_mics[k], direct=not separate_direct) + tails
+        h = acou.ism_rirs(key_mics[k], direct=not separate_direct,
+                          exclude_within=scn.interpolate_within) + tails
         state["pose"], state["rir"] = p.copy(), h
         return h
 
@@ -432,7 +437,8 @@ def _render(scn: Scenario, files: list[list[Path]], out: Path, show: bool | None
                             desc=f"sim {scn.name}", show=show,
                             step=int(scn.pose_step_s * fs))
     if separate_direct:
-        clean += direct_paths(signals, traj, geo, scn.array_height, src, r.origin, n, fs)
+        clean += direct_paths(signals, traj, geo, scn.array_height,
+                              acou.near_images(scn.interpolate_within), r.origin, n, fs)
     p_sig = float(np.mean(clean.astype(np.float64) ** 2))
     audio = clean
     if p_sig <= 0:

@@ -52,6 +52,9 @@ pose_step_s = 0.25           # ... or this much time passed
 poses_rate_hz = 50.0         # rate of poses.csv
 direct = "interpolated"      # moving array: direct sound with a per-sample delay ("interpolated")
                              # or crossfaded with the reflections between key poses ("crossfade")
+interpolate_within = 0.0     # m: images this close to their source get it too (2.5: the floor
+                             # reflection of a speaker on a stand; ~0.2 s per image per 10 s of
+                             # 32-channel audio)
 ```
 """
 
@@ -212,6 +215,7 @@ class Scenario:
     source: str = ""  # file it was read from
     raw: dict = field(default_factory=dict)
     direct: str = "interpolated"  # how a moving array gets the direct sound
+    interpolate_within: float = 0.0  # m, images that get per-sample delays with it
 
     @classmethod
     def load(cls, path_or_name: str | Path) -> Scenario:
@@ -415,7 +419,10 @@ class Scenario:
             traj = {"kind": kind, "start": start, "goals": goals.tolist(), "planning": planning}
 
         rd = _check_keys(data.get("render", {}), {"pose_step_m", "pose_step_s", "poses_rate_hz",
-                                                  "direct"}, "render")
+                                                  "direct", "interpolate_within"}, "render")
+        within = _num(rd, "interpolate_within", "render", 0.0)
+        if within < 0:
+            raise InputError(f"render.interpolate_within must be >= 0, got {within}")
         direct = _str(rd, "direct", "render", "interpolated", ("interpolated", "crossfade"))
         step_m = _num(rd, "pose_step_m", "render", 0.1, positive=True)
         step_s = _num(rd, "pose_step_s", "render", 0.25, positive=True)
@@ -424,7 +431,7 @@ class Scenario:
             raise InputError(f"render.poses_rate_hz must be >= 10, got {rate}")
         return cls(name, description, int(seed), float(duration), map_name, room, array,
                    float(height), float(snr), color, float(sensor), speakers, traj, float(step_m),
-                   float(step_s), float(rate), base, source, data, direct)
+                   float(step_s), float(rate), base, source, data, direct, float(within))
 
     def with_duration(self, duration: float | None) -> Scenario:
         import copy
@@ -453,7 +460,8 @@ class Scenario:
                           "gain_db": s.gain_db} for s in self.speakers],
             "trajectory": self.trajectory,
             "render": {"pose_step_m": self.pose_step_m, "pose_step_s": self.pose_step_s,
-                       "poses_rate_hz": self.poses_rate_hz, "direct": self.direct},
+                       "poses_rate_hz": self.poses_rate_hz, "direct": self.direct,
+                       "interpolate_within": self.interpolate_within},
         }
 
     def digest(self, extra: bytes = b"") -> str:
