@@ -5,4 +5,5 @@
 
 namespace soundmap::bindings {
 void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
+void bind_pcms(pybind11::module_& m);   // PCMs identification
 }  // namespace soundmap::bindings

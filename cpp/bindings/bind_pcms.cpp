@@ -1,0 +1,101 @@
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "bindings.hpp"
+#include "soundmap/pcms.hpp"
+
+namespace py = pybind11;
+
+namespace soundmap::bindings {
+
+void bind_pcms(py::module_& m) {
+  py::class_<BinarizerParams>(m, "BinarizerParams")
+      .def(py::init<>())
+      .def_readwrite("sample_rate", &BinarizerParams::sample_rate)
+      .def_readwrite("frame_length", &BinarizerParams::frame_length)
+      .def_readwrite("f_min", &BinarizerParams::f_min)
+      .def_readwrite("f_max", &BinarizerParams::f_max)
+      .def_readwrite("bands_per_octave", &BinarizerParams::bands_per_octave)
+      .def_readwrite("envelope_db", &BinarizerParams::envelope_db)
+      .def_readwrite("median_plane", &BinarizerParams::median_plane)
+      .def_readwrite("pitch_f_min", &BinarizerParams::pitch_f_min)
+      .def_readwrite("pitch_f_max", &BinarizerParams::pitch_f_max)
+      .def_readwrite("pitch_lags", &BinarizerParams::pitch_lags)
+      .def_readwrite("pitch_levels", &BinarizerParams::pitch_levels);
+
+  py::class_<SpectrumBinarizer>(m, "SpectrumBinarizer")
+      .def(py::init<const BinarizerParams&>(), py::arg("params") = BinarizerParams{})
+      .def_property_readonly("dims", &SpectrumBinarizer::dims)
+      .def_property_readonly("bands", &SpectrumBinarizer::bands)
+      .def_property_readonly("edges", &SpectrumBinarizer::edges)
+      .def("binarize", &SpectrumBinarizer::binarize, py::arg("magnitudes"),
+           "(n, 513) float32 magnitudes -> (n, dims) float32 0/1");
+
+  py::class_<KMeansResult>(m, "KMeansResult")
+      .def_readonly("centroids", &KMeansResult::centroids)
+      .def_readonly("assignment", &KMeansResult::assignment)
+      .def_readonly("distortion", &KMeansResult::distortion)
+      .def_readonly("iterations", &KMeansResult::iterations);
+  m.def("kmeans", &kmeans, py::arg("data"), py::arg("k"), py::arg("seed"),
+        py::arg("max_iterations") = 50, "k-means++ seeded Lloyd k-means (fixed seed)");
+
+  py::class_<PitchClusterMap>(m, "PitchClusterMap")
+      .def(py::init<>())
+      .def_readwrite("label", &PitchClusterMap::label)
+      .def_readwrite("codebook", &PitchClusterMap::codebook)
+      .def_readwrite("threshold", &PitchClusterMap::threshold)
+      .def_readwrite("spread_mean", &PitchClusterMap::spread_mean)
+      .def_readwrite("spread_std", &PitchClusterMap::spread_std)
+      .def_static("train", &PitchClusterMap::train, py::arg("label"), py::arg("bits"),
+                  py::arg("clusters"), py::arg("seed"), py::arg("threshold_sigmas"),
+                  py::arg("probability_floor") = 0.03,
+                  py::call_guard<py::gil_scoped_release>());
+
+  py::class_<DecisionParams>(m, "DecisionParams")
+      .def(py::init<>())
+      .def_readwrite("unknown_scale", &DecisionParams::unknown_scale)
+      .def_readwrite("min_margin", &DecisionParams::min_margin)
+      .def_readwrite("probability_floor", &DecisionParams::probability_floor);
+
+  py::class_<PcmsModelSet>(m, "PcmsModelSet")
+      .def(py::init<const BinarizerParams&, std::vector<PitchClusterMap>, const DecisionParams&>(),
+           py::arg("binarizer"), py::arg("models"), py::arg("decision") = DecisionParams{})
+      .def_property_readonly("dims", [](const PcmsModelSet& s) { return s.binarizer().dims(); })
+      .def_property_readonly("clusters", &PcmsModelSet::clusters)
+      .def("set_decision", &PcmsModelSet::set_decision)
+      .def(
+          "identify",
+          [](const PcmsModelSet& s, const Eigen::Ref<const Eigen::VectorXf>& mag) {
+            if (mag.size() != s.binarizer().bins())
+              throw std::invalid_argument("identify expects " +
+                                          std::to_string(s.binarizer().bins()) + " bins");
+            const Identification r = s.identify(mag.data());
+            return py::make_tuple(r.model, r.nearest, r.distance, r.second, r.margin);
+          },
+          py::arg("magnitude"), "-> (model or -1, nearest, distance, second, margin)")
+      .def(
+          "identify_batch",
+          [](const PcmsModelSet& s, const Eigen::Ref<const Eigen::MatrixXf>& mags) {
+            std::vector<Identification> r;
+            {
+              py::gil_scoped_release release;
+              r = s.identify_batch(mags);
+            }
+            const auto n = static_cast<py::ssize_t>(r.size());
+            py::array_t<int> model(n), nearest(n);
+            py::array_t<float> dist(n), margin(n);
+            for (py::ssize_t i = 0; i < n; ++i) {
+              model.mutable_at(i) = r[i].model;
+              nearest.mutable_at(i) = r[i].nearest;
+              dist.mutable_at(i) = r[i].distance;
+              margin.mutable_at(i) = r[i].margin;
+            }
+            return py::make_tuple(model, nearest, dist, margin);
+          },
+          py::arg("magnitudes"), "(n, 513) -> (model, nearest, distance, margin) arrays")
+      .def("distances", &PcmsModelSet::distances, py::arg("magnitudes"),
+           py::call_guard<py::gil_scoped_release>());
+}
+
+}  // namespace soundmap::bindings

@@ -1,0 +1,147 @@
+// Pitch-Cluster-Maps sound identification (paper III-B, ref. [10]; VI-A: 16 models, K = 15).
+//
+// A 64-ms frame's spectrum is binarized (SpectrumBinarizer), each sound model is a k-means
+// codebook of binarized spectra (PitchClusterMap), and a frame gets the label of the model with
+// the smallest distance, or "unknown" when that distance exceeds the model's own threshold
+// ("pitch variance") or the runner-up model is nearly as close (PcmsModelSet).
+//
+// Binarization rule (documented choice, see README "PCMs"):
+//   * band grid: edges from f_min to f_max, e[i+1] = max(e[i] * 2^(1/24), e[i] + fs/N): a pitch
+//     (log-frequency) grid of 1/24 octave wherever the FFT resolves it, one bin per band below;
+//   * band level L_b = 10 log10(mean |X_k|^2 over the band's bins);
+//   * planes of bits per band: L_b > L_max - 10, - 20, - 30 dB (a thermometer code of the
+//     spectral envelope relative to the frame's peak, so level-invariant) and L_b > median_b L
+//     (the frame-adaptive threshold);
+//   * a pitch plane: the normalised autocorrelation r(tau) = sum_k |X_k|^2 cos(2 pi k tau / N) /
+//     sum_k |X_k|^2 (in-band bins) at log-spaced lags for f0 = 62 .. 500 Hz, bits r > 0.3 and
+//     r > 0.6 (periodicity = pitch, in the paper's spirit).
+// Distance: the cluster centroids are bit probabilities p (the "centered spectrum" of the
+// cluster); d(x, c) = -sum_i [x_i log p_i + (1 - x_i) log(1 - p_i)] (Bernoulli negative
+// log-likelihood, nats), which is linear in x: a_c - sum_{i: x_i = 1} w_ci. Identification thus
+// adds one precomputed row of (models x K) weights per set bit: a few microseconds.
+#pragma once
+
+#include <Eigen/Core>
+#include <complex>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace soundmap {
+
+struct BinarizerParams {
+  int sample_rate = 16000;
+  int frame_length = 1024;
+  double f_min = 100.0;  ///< Hz, band of the binarized spectrum
+  double f_max = 8000.0;
+  int bands_per_octave = 24;
+  std::vector<double> envelope_db = {10.0, 20.0, 30.0};  ///< thermometer steps below the peak
+  bool median_plane = true;
+  double pitch_f_min = 62.0;  ///< Hz, autocorrelation lags cover f0 in [pitch_f_min, pitch_f_max]
+  double pitch_f_max = 500.0;
+  int pitch_lags = 64;
+  std::vector<double> pitch_levels = {0.3, 0.6};
+};
+
+/// Binarized spectrum: one 0/1 float per feature bit (float so Eigen products stay simple).
+using BinaryFrames = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+/// Spectrum -> bits (rule in the header comment). Accepts magnitudes (513 bins).
+class SpectrumBinarizer {
+ public:
+  explicit SpectrumBinarizer(const BinarizerParams& params = {});
+  const BinarizerParams& params() const { return params_; }
+  int bins() const { return params_.frame_length / 2 + 1; }
+  int bands() const { return static_cast<int>(band_of_bin_.size() ? n_bands_ : 0); }
+  int dims() const { return dims_; }
+  /// Band edges in Hz (bands() + 1 values).
+  const std::vector<double>& edges() const { return edges_; }
+  /// Set-bit indices of one frame (magnitude spectrum, bins() values). Returns their count.
+  int set_bits(const float* magnitude, std::vector<int>& out) const;
+  /// Rows: frames' magnitude spectra (n x bins) -> n x dims 0/1 matrix.
+  BinaryFrames binarize(const Eigen::Ref<const Eigen::MatrixXf>& magnitudes) const;
+
+ private:
+  BinarizerParams params_;
+  std::vector<double> edges_;
+  std::vector<int> band_of_bin_;  ///< -1 outside [f_min, f_max)
+  std::vector<float> band_count_;
+  int n_bands_ = 0;
+  int first_bin_ = 0, last_bin_ = 0;
+  Eigen::MatrixXf cos_;  ///< pitch_lags x (last_bin - first_bin) cosine table
+  int dims_ = 0;
+};
+
+/// k-means (Lloyd) with k-means++ seeding and a fixed seed; squared Euclidean distortion.
+struct KMeansResult {
+  Eigen::MatrixXf centroids;  ///< k x dims
+  std::vector<int> assignment;
+  double distortion = 0.0;
+  int iterations = 0;
+};
+KMeansResult kmeans(const Eigen::Ref<const BinaryFrames>& data, int k, std::uint64_t seed,
+                    int max_iterations = 50);
+
+/// One sound model: its K-codeword codebook and its unknown threshold (paper III-B).
+struct PitchClusterMap {
+  std::string label;
+  Eigen::MatrixXf codebook;  ///< K x dims bit probabilities in [0, 1]
+  float threshold = 0.0f;    ///< distances above this are not this model ("pitch variance")
+  float spread_mean = 0.0f;  ///< mean and std of the training frames' own-model distances
+  float spread_std = 0.0f;
+
+  /// Train from binarized frames: k-means, then the spread of the frames' distances.
+  static PitchClusterMap train(const std::string& label, const Eigen::Ref<const BinaryFrames>& x,
+                               int clusters, std::uint64_t seed, double threshold_sigmas,
+                               double probability_floor = 0.03);
+};
+
+struct Identification {
+  int model = -1;             ///< index of the winning model, -1 = unknown
+  int nearest = -1;           ///< nearest model even when rejected
+  float distance = 0.0f;      ///< to the nearest model (nats)
+  float second = 0.0f;        ///< to the runner-up model
+  float margin = 0.0f;        ///< (second - distance) / second, 0..1
+};
+
+struct DecisionParams {
+  double unknown_scale = 1.0;  ///< multiplies every model's threshold
+  double min_margin = 0.1;     ///< relative margin below which the frame is unknown
+  double probability_floor = 0.03;  ///< bit probabilities are clipped to [floor, 1 - floor]
+};
+
+/// The model set and the nearest-codebook decision (paper III-B).
+class PcmsModelSet {
+ public:
+  PcmsModelSet(const BinarizerParams& binarizer, std::vector<PitchClusterMap> models,
+               const DecisionParams& decision = {});
+  const SpectrumBinarizer& binarizer() const { return binarizer_; }
+  const std::vector<PitchClusterMap>& models() const { return models_; }
+  const DecisionParams& decision() const { return decision_; }
+  void set_decision(const DecisionParams& d);
+  int clusters() const { return clusters_; }
+
+  /// Distances of one set of bits to every model (min over its codewords).
+  void model_distances(const std::vector<int>& bits, Eigen::VectorXf& out) const;
+  Identification identify(const float* magnitude) const;
+  std::vector<Identification> identify_batch(const Eigen::Ref<const Eigen::MatrixXf>& mags) const;
+  /// Per-frame model distances (n x models) for evaluation curves.
+  Eigen::MatrixXf distances(const Eigen::Ref<const Eigen::MatrixXf>& mags) const;
+  /// Bernoulli negative log-likelihood of binarized frames to one codebook (n x K).
+  static Eigen::MatrixXf codeword_distances(const Eigen::Ref<const BinaryFrames>& x,
+                                            const Eigen::MatrixXf& codebook, double floor);
+
+ private:
+  void prepare();
+  Identification decide(const Eigen::VectorXf& d) const;
+  SpectrumBinarizer binarizer_;
+  std::vector<PitchClusterMap> models_;
+  DecisionParams decision_;
+  int clusters_ = 0;
+  // weights_: dims x (models * K) log-odds per bit, bias_: per codeword (models * K).
+  Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> weights_;
+  Eigen::VectorXf bias_;
+  Eigen::VectorXf thresholds_;
+};
+
+}  // namespace soundmap
