@@ -56,7 +56,7 @@ class PcmsConfig:
     pitch_f_max: float = 500.0
     pitch_lags: int = 64
     pitch_levels: tuple[float, ...] = (0.3, 0.6)
-    threshold_sigmas: float = 2.0  # model threshold = mean + this * std of own distances
+    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
     min_margin: float = 0.1  # relative margin (d2 - d1) / d2 below which a frame is unknown
     probability_floor: float = 0.03  # codeword bit probabilities clipped to [floor, 1 - floor]
     silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified

@@ -445,8 +445,16 @@ def format_table(ev: Evaluation) -> str:
 
 def read_class_folders(data_dir: str | Path) -> dict[str, list[np.ndarray]]:
     """DATA_DIR/<class>/**.{wav,flac,ogg} -> {class: [mono 16 kHz signals]} (resampled, mixed
-    to mono). Empty class folders and unreadable audio raise InputError."""
+    to mono). Empty class folders and unreadable audio raise InputError. ``library:train`` and
+    ``library:test`` name the built-in library's splits."""
     from soundmap.io.audio import read_audio
+
+    if str(data_dir) in ("library:train", "library:test"):
+        from soundmap import library
+
+        split = str(data_dir).split(":")[1]
+        return {c: [read_audio(f).samples.mean(axis=0) for f in library.clips(c, split)]
+                for c in library.classes()}
 
     root = Path(data_dir)
     if not root.is_dir():

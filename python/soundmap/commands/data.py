@@ -1,0 +1,86 @@
+"""``soundmap data``: the built-in sound library (fetch from Debian packages, prepare, train)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "data",
+        help="prepare the built-in sound library and the default PCMs models",
+        description="The built-in 16-class sound library (see README 'Sound library'). Real "
+        "recordings come from the Debian packages gcompris-qt-data, asterisk-core-sounds-en-wav, "
+        "asterisk-core-sounds-it-wav, sound-theme-freedesktop and oxygen-sounds (tools/setup.sh "
+        "installs them); classes with no such recording are synthesized (seeded). Clips are "
+        "16 kHz mono WAV under python/soundmap/data/library/<class>/<train|test>/, split by "
+        "source file, with manifest.json recording each clip's package, file and licence.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    s = p.add_subparsers(dest="data_command", metavar="ACTION")
+    prep = s.add_parser(
+        "prepare",
+        help="build the library and train the default models (skipped when already done)",
+        description="Idempotent: when manifest.json matches this soundmap and every clip's "
+        "SHA-256 checks out, nothing is rebuilt; the default models "
+        "(python/soundmap/data/models/default.pcms) are retrained only when missing or older "
+        "than the library.")
+    prep.add_argument("--force", action="store_true", help="rebuild everything")
+    prep.set_defaults(func=run_prepare)
+    ls = s.add_parser("list", help="print the classes with their clip counts and sources")
+    ls.set_defaults(func=run_list)
+    p.set_defaults(func=lambda a: p.print_help() or 2)
+
+
+def train_default(force: bool = False) -> bool:
+    """Train the default models from the library's train split; True when (re)trained."""
+    import soundfile as sf
+
+    from soundmap import library
+    from soundmap.pcms import PcmsModelSet
+
+    out = library.default_models_path()
+    stamp = library.library_root() / "manifest.json"
+    if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
+        try:
+            PcmsModelSet.load(out)
+            return False
+        except Exception:  # noqa: BLE001 - a stale or corrupt file is simply retrained
+            pass
+    data = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
+            for c in library.classes()}
+    PcmsModelSet.train(data).save(out)
+    return True
+
+
+def run_prepare(args: argparse.Namespace) -> int:
+    from soundmap import library
+
+    t0 = time.perf_counter()
+    was = library.is_prepared() and not args.force
+    m = library.prepare(force=args.force)
+    n = len(m["clips"])
+    print(f"sound library: {n} clips, {len(m['classes'])} classes in {library.library_root()} "
+          f"({'already prepared' if was else 'prepared'}; synthesized: "
+          f"{', '.join(m['synthesized_classes'])})")
+    trained = train_default(force=args.force or not was)
+    print(f"default PCMs models: {library.default_models_path()} "
+          f"({'trained' if trained else 'up to date'}); {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def run_list(args: argparse.Namespace) -> int:
+    from collections import defaultdict
+
+    from soundmap import library
+
+    m = library.manifest()
+    info: dict = defaultdict(lambda: {"train": 0, "test": 0, "sources": set()})
+    for c in m["clips"]:
+        info[c["class"]][c["split"]] += 1
+        info[c["class"]]["sources"].add(c.get("package") or "synthesized")
+    for c in m["classes"]:
+        i = info[c]
+        print(f"{c:16s} train {i['train']:3d}  test {i['test']:3d}  {', '.join(sorted(i['sources']))}")
+    return 0

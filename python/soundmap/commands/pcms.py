@@ -1,0 +1,166 @@
+"""``soundmap pcms``: train, run and score Pitch-Cluster-Maps sound models (paper III-B)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+FORMATS = """\
+DATA_DIR layout: one sub-folder per class, named by its label, holding WAV/FLAC/OGG files of any
+sample rate and channel count (mixed to mono and resampled to 16 kHz), e.g.
+  DATA_DIR/dog/bark1.wav  DATA_DIR/bell/ring.flac ...
+or library:train / library:test for the built-in library's splits (`soundmap data prepare`).
+Frames: 1024 samples (64 ms), hop 512; frames below the silence floor (pcms.silence_floor_db,
+default -40 dBFS) are not identified and are counted apart.
+MODELS: a .pcms file (versioned NumPy .npz: labels, K=15 codebooks per model, thresholds,
+analysis settings; see README 'PCMs model file'). The default models trained by
+`soundmap data prepare` are python/soundmap/data/models/default.pcms ("default" names them).
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "pcms", help="Pitch-Cluster-Maps sound identification: train, identify, evaluate",
+        description="Identify sounds from single 64-ms frames with Pitch-Cluster-Maps (binarized "
+        "spectra, one k-means codebook of K=15 codewords per class, nearest codebook; 'unknown' "
+        "when too far from every model or too close to two).",
+        epilog=FORMATS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    s = p.add_subparsers(dest="pcms_command", metavar="ACTION")
+
+    t = s.add_parser("train", help="train models from DATA_DIR/<class>/*.wav",
+                     epilog=FORMATS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("data_dir", metavar="DATA_DIR")
+    t.add_argument("-o", "--output", required=True, metavar="MODELS", help="model file to write")
+    t.add_argument("--config", help="TOML/YAML/JSON config (section [pcms])")
+    t.set_defaults(func=run_train)
+
+    i = s.add_parser("identify", help="label every 64-ms frame of an audio file",
+                     epilog=FORMATS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    i.add_argument("models", metavar="MODELS", help="model file, or 'default'")
+    i.add_argument("file", metavar="FILE", help="audio file (WAV/FLAC/OGG, any rate/channels)")
+    i.add_argument("--csv", metavar="OUT", help="write per-frame CSV: t,label,distance "
+                   "(t = frame centre in s; label 'unknown' when rejected; silent frames omitted)")
+    i.set_defaults(func=run_identify)
+
+    e = s.add_parser("evaluate", help="per-class correct/wrong/unknown rates on DATA_DIR",
+                     epilog=FORMATS + "\nJSON: {\"overall\": {\"correct\", \"wrong\", \"unknown\""
+                     " (rates 0-1), \"frames\"}, \"classes\": {NAME: {...}}, \"confusion\": ..., "
+                     "\"silent_frames\": ..., \"clips\": ...}. Classes not in the models count as "
+                     "correct only when 'unknown' (open set).",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    e.add_argument("models", metavar="MODELS", help="model file, or 'default'")
+    e.add_argument("data_dir", metavar="DATA_DIR")
+    e.add_argument("--json", metavar="OUT", help="write the rates as JSON")
+    e.add_argument("--plot", metavar="PNG", help="confusion matrix and accuracy-vs-rejection "
+                   "curve picture")
+    e.set_defaults(func=run_evaluate)
+    p.set_defaults(func=lambda a: p.print_help() or 2)
+
+
+def _models(name: str):
+    from soundmap.library import default_models_path
+    from soundmap.pcms import PcmsModelSet
+
+    return PcmsModelSet.load(default_models_path() if name == "default" else Path(name))
+
+
+def run_train(args: argparse.Namespace) -> int:
+    import time
+
+    from soundmap.config import Config
+    from soundmap.pcms import PcmsModelSet, read_class_folders
+
+    cfg = Config.load(args.config) if args.config else Config()
+    data = read_class_folders(args.data_dir)
+    t0 = time.perf_counter()
+    models = PcmsModelSet.train(data, cfg.pcms)
+    models.save(args.output)
+    print(f"trained {len(models.labels)} models (K={cfg.pcms.clusters}) in "
+          f"{time.perf_counter() - t0:.1f} s -> {args.output}")
+    for lab, thr in zip(models.labels, models.thresholds, strict=True):
+        print(f"  {lab:18s} threshold {thr:8.2f}")
+    return 0
+
+
+def run_identify(args: argparse.Namespace) -> int:
+    from collections import Counter
+
+    import numpy as np
+
+    from soundmap.io.audio import read_audio
+    from soundmap.pcms import UNKNOWN, frame_spectra, frame_times, spectrum_level_db
+
+    models = _models(args.models)
+    x = read_audio(args.file).samples.mean(axis=0)
+    spec = frame_spectra(x)
+    if len(spec) == 0:
+        print(f"{args.file}: shorter than one 64-ms frame; nothing to identify")
+        return 0
+    t = frame_times(len(spec))
+    loud = spectrum_level_db(spec) > models.config.silence_floor_db
+    res = models.identify_batch(spec[loud]) if loud.any() else []
+    if args.csv:
+        with open(args.csv, "w") as f:
+            f.write("t,label,distance\n")
+            for ti, r in zip(t[loud], res, strict=True):
+                f.write(f"{ti:.3f},{r.label},{r.distance:.3f}\n")
+    counts = Counter(r.label for r in res)
+    named = [(k, v) for k, v in counts.most_common() if k != UNKNOWN]
+    print(f"{args.file}: {len(spec)} frames, {int((~loud).sum())} silent, "
+          f"{counts.get(UNKNOWN, 0)} unknown")
+    for k, v in counts.most_common():
+        print(f"  {k:18s} {v:6d} frames ({100 * v / max(1, len(res)):.1f}%)")
+    if named:
+        print(f"majority: {named[0][0]}")
+    else:
+        print("majority: unknown")
+    del np
+    return 0
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from soundmap.pcms import evaluate, format_table, read_class_folders
+
+    models = _models(args.models)
+    data = read_class_folders(args.data_dir)
+    ev = evaluate(models, data)
+    print(format_table(ev))
+    if args.json:
+        Path(args.json).write_text(json.dumps(ev.to_json(), indent=1))
+    if args.plot:
+        plot_evaluation(ev, models, args.plot)
+        print(f"picture: {args.plot}")
+    return 0
+
+
+def plot_evaluation(ev, models, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    conf = ev.confusion().astype(float)
+    conf /= np.maximum(conf.sum(axis=1, keepdims=True), 1)
+    curve = ev.rejection_curve(models)
+    fig, ax = plt.subplots(1, 2, figsize=(15, 6.5), gridspec_kw={"width_ratios": [1.4, 1]})
+    ax[0].imshow(conf, cmap="viridis", vmin=0, vmax=1)
+    ax[0].set_xticks(range(len(ev.labels) + 1), [*ev.labels, "unknown"], rotation=70, fontsize=8)
+    ax[0].set_yticks(range(len(ev.classes)), ev.classes, fontsize=8)
+    ax[0].set_xlabel("identified as")
+    ax[0].set_ylabel("true class")
+    ax[0].set_title("confusion (row-normalised, single 64-ms frames)")
+    ax[1].plot(100 * curve[:, 0], 100 * curve[:, 1], label="accuracy of accepted frames")
+    ax[1].plot(100 * curve[:, 0], 100 * curve[:, 2], label="wrong (of all frames)")
+    o = ev.overall()
+    ax[1].plot([100 * o.unknown], [100 * o.correct / max(1e-9, 1 - o.unknown)], "o",
+               label="operating point")
+    ax[1].set_xlabel("rejected as unknown (%)")
+    ax[1].set_ylabel("%")
+    ax[1].set_title("accuracy vs rejection (margin swept)")
+    ax[1].grid(alpha=0.3)
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
