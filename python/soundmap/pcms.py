@@ -257,6 +257,9 @@ class PcmsModelSet:
         if not p.is_file():
             raise InputError(f"PCMs model file {p} does not exist (make one with "
                              "`soundmap pcms train DATA_DIR -o MODELS` or `soundmap data prepare`)")
+        if not zipfile.is_zipfile(p):
+            raise InputError(f"{p} is not a soundmap PCMs model file (not an .npz archive; "
+                             "corrupt or another format)")
         try:
             with np.load(p, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
@@ -267,12 +270,14 @@ class PcmsModelSet:
                 "spread_std", "settings")
         missing = [k for k in need if k not in data]
         if missing:
-            raise InputError(f"{p} is not a soundmap PCMs model file (missing {', '.join(missing)})")
+            raise InputError(
+                f"{p} is not a soundmap PCMs model file (missing {', '.join(missing)})")
         if str(data["format"]) != FORMAT:
             raise InputError(f"{p} has format {str(data['format'])!r}, expected {FORMAT!r}")
         if int(data["version"]) != VERSION:
             raise InputError(f"{p} is PCMs model format version {int(data['version'])}; this "
-                             f"soundmap reads version {VERSION} - retrain with `soundmap pcms train`")
+                             f"soundmap reads version {VERSION} - retrain with "
+                             "`soundmap pcms train`")
         try:
             s = json.loads(str(data["settings"]))
         except json.JSONDecodeError as e:

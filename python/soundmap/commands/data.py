@@ -82,5 +82,6 @@ def run_list(args: argparse.Namespace) -> int:
         info[c["class"]]["sources"].add(c.get("package") or "synthesized")
     for c in m["classes"]:
         i = info[c]
-        print(f"{c:16s} train {i['train']:3d}  test {i['test']:3d}  {', '.join(sorted(i['sources']))}")
+        src = ", ".join(sorted(i["sources"]))
+        print(f"{c:16s} train {i['train']:3d}  test {i['test']:3d}  {src}")
     return 0
