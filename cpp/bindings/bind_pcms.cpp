@@ -16,9 +16,9 @@ void bind_pcms(py::module_& m) {
       .def_readwrite("frame_length", &BinarizerParams::frame_length)
       .def_readwrite("f_min", &BinarizerParams::f_min)
       .def_readwrite("f_max", &BinarizerParams::f_max)
-      .def_readwrite("bands_per_octave", &BinarizerParams::bands_per_octave)
-      .def_readwrite("envelope_db", &BinarizerParams::envelope_db)
-      .def_readwrite("median_plane", &BinarizerParams::median_plane)
+      .def_readwrite("bands", &BinarizerParams::bands)
+      .def_readwrite("levels_db", &BinarizerParams::levels_db)
+      .def_readwrite("slope_plane", &BinarizerParams::slope_plane)
       .def_readwrite("pitch_f_min", &BinarizerParams::pitch_f_min)
       .def_readwrite("pitch_f_max", &BinarizerParams::pitch_f_max)
       .def_readwrite("pitch_lags", &BinarizerParams::pitch_lags)
@@ -28,7 +28,7 @@ void bind_pcms(py::module_& m) {
       .def(py::init<const BinarizerParams&>(), py::arg("params") = BinarizerParams{})
       .def_property_readonly("dims", &SpectrumBinarizer::dims)
       .def_property_readonly("bands", &SpectrumBinarizer::bands)
-      .def_property_readonly("edges", &SpectrumBinarizer::edges)
+      .def_property_readonly("centres", &SpectrumBinarizer::centres)
       .def("binarize", &SpectrumBinarizer::binarize, py::arg("magnitudes"),
            "(n, 513) float32 magnitudes -> (n, dims) float32 0/1");
 
@@ -49,7 +49,7 @@ void bind_pcms(py::module_& m) {
       .def_readwrite("spread_std", &PitchClusterMap::spread_std)
       .def_static("train", &PitchClusterMap::train, py::arg("label"), py::arg("bits"),
                   py::arg("clusters"), py::arg("seed"), py::arg("threshold_sigmas"),
-                  py::arg("probability_floor") = 0.03,
+                  py::arg("probability_floor") = 0.01,
                   py::call_guard<py::gil_scoped_release>());
 
   py::class_<DecisionParams>(m, "DecisionParams")

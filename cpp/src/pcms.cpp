@@ -16,43 +16,51 @@ constexpr double kPi = 3.14159265358979323846;
 
 SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(params) {
   const double df = static_cast<double>(params_.sample_rate) / params_.frame_length;
-  if (params_.f_min <= 0 || params_.f_max <= params_.f_min || params_.f_max > params_.sample_rate / 2.0)
+  if (params_.f_min <= 0 || params_.f_max <= params_.f_min ||
+      params_.f_max > params_.sample_rate / 2.0)
     throw std::invalid_argument("PCMs band must satisfy 0 < f_min < f_max <= fs/2");
-  if (params_.bands_per_octave < 1) throw std::invalid_argument("bands_per_octave must be >= 1");
-  // Pitch grid: 1/bands_per_octave octave wherever the FFT resolves it, one bin per band below.
-  edges_.push_back(params_.f_min);
-  const double ratio = std::pow(2.0, 1.0 / params_.bands_per_octave);
-  while (edges_.back() < params_.f_max)
-    edges_.push_back(std::min(params_.f_max, std::max(edges_.back() * ratio, edges_.back() + df)));
-  // A last band narrower than one bin may hold none: merge it into its neighbour.
-  if (edges_.size() > 2 && edges_.back() - edges_[edges_.size() - 2] < df)
-    edges_.erase(edges_.end() - 2);
-  n_bands_ = static_cast<int>(edges_.size()) - 1;
+  if (params_.bands < 2) throw std::invalid_argument("PCMs binarizer needs at least 2 bands");
+  if (params_.levels_db.empty() && !params_.slope_plane && params_.pitch_levels.empty())
+    throw std::invalid_argument("PCMs binarizer has no bit plane enabled");
+  // Mel-spaced triangle corners; a triangle narrower than two bins would miss the FFT grid.
+  auto mel = [](double f) { return 2595.0 * std::log10(1.0 + f / 700.0); };
+  auto imel = [](double m) { return 700.0 * (std::pow(10.0, m / 2595.0) - 1.0); };
+  n_bands_ = params_.bands;
+  std::vector<double> pts(n_bands_ + 2);
+  for (int i = 0; i < n_bands_ + 2; ++i)
+    pts[i] = imel(mel(params_.f_min) + (mel(params_.f_max) - mel(params_.f_min)) * i / (n_bands_ + 1));
+  if (pts[2] - pts[0] < 2 * df)
+    throw std::invalid_argument("PCMs bands too narrow for the FFT resolution: fewer bands or a "
+                                "higher f_min");
+  centres_.assign(pts.begin() + 1, pts.end() - 1);
   const int nb = bins();
-  band_of_bin_.assign(nb, -1);
-  band_count_.assign(n_bands_, 0.0f);
-  int b = 0;
-  first_bin_ = nb;
-  last_bin_ = 0;
-  for (int k = 0; k < nb; ++k) {
+  first_bin_ = static_cast<int>(std::ceil(pts.front() / df));
+  last_bin_ = std::min(nb, static_cast<int>(std::floor(pts.back() / df)) + 1);
+  for (auto& v : bin_band_) v.assign(nb, -1);
+  for (auto& v : bin_weight_) v.assign(nb, 0.0f);
+  for (int k = first_bin_; k < last_bin_; ++k) {
     const double f = k * df;
-    if (f < params_.f_min || f >= params_.f_max) continue;
-    while (b < n_bands_ - 1 && f >= edges_[b + 1]) ++b;
-    band_of_bin_[k] = b;
-    band_count_[b] += 1.0f;
-    first_bin_ = std::min(first_bin_, k);
-    last_bin_ = std::max(last_bin_, k + 1);
+    int slot = 0;
+    for (int b = 0; b < n_bands_ && slot < 2; ++b) {
+      const double lo = pts[b], c = pts[b + 1], hi = pts[b + 2];
+      const double w = f <= lo || f >= hi ? 0.0 : (f < c ? (f - lo) / (c - lo) : (hi - f) / (hi - c));
+      if (w > 0) {
+        bin_band_[slot][k] = b;
+        bin_weight_[slot][k] = static_cast<float>(w);
+        ++slot;
+      }
+    }
   }
-  // Every band is at least one bin wide, so it holds a bin.
-  for (int i = 0; i < n_bands_; ++i)
-    if (band_count_[i] == 0) throw std::logic_error("PCMs band grid has an empty band");
   // Autocorrelation lags (samples) on a log grid of f0, deduplicated.
   std::vector<int> lags;
-  for (int i = 0; i < params_.pitch_lags; ++i) {
-    const double f0 = params_.pitch_f_max *
-        std::pow(params_.pitch_f_min / params_.pitch_f_max, i / std::max(1.0, params_.pitch_lags - 1.0));
-    const int lag = static_cast<int>(std::lround(params_.sample_rate / f0));
-    if (lags.empty() || lags.back() != lag) lags.push_back(lag);
+  if (!params_.pitch_levels.empty()) {
+    for (int i = 0; i < params_.pitch_lags; ++i) {
+      const double f0 = params_.pitch_f_max *
+          std::pow(params_.pitch_f_min / params_.pitch_f_max,
+                   i / std::max(1.0, params_.pitch_lags - 1.0));
+      const int lag = static_cast<int>(std::lround(params_.sample_rate / f0));
+      if (lags.empty() || lags.back() != lag) lags.push_back(lag);
+    }
   }
   const int width = last_bin_ - first_bin_;
   cos_.resize(static_cast<Eigen::Index>(lags.size()), width);
@@ -60,14 +68,14 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
     for (int k = 0; k < width; ++k)
       cos_(static_cast<Eigen::Index>(i), k) = static_cast<float>(
           std::cos(2.0 * kPi * (first_bin_ + k) * lags[i] / params_.frame_length));
-  dims_ = n_bands_ * static_cast<int>(params_.envelope_db.size() + (params_.median_plane ? 1 : 0)) +
+  dims_ = n_bands_ * static_cast<int>(params_.levels_db.size()) +
+          (params_.slope_plane ? n_bands_ - 1 : 0) +
           static_cast<int>(lags.size() * params_.pitch_levels.size());
 }
 
 int SpectrumBinarizer::set_bits(const float* magnitude, std::vector<int>& out) const {
   out.clear();
-  // Band levels (dB) from mean band power.
-  thread_local std::vector<float> level, sorted;
+  thread_local std::vector<float> level;
   thread_local Eigen::VectorXf power;
   level.assign(n_bands_, 0.0f);
   const int width = last_bin_ - first_bin_;
@@ -77,35 +85,38 @@ int SpectrumBinarizer::set_bits(const float* magnitude, std::vector<int>& out) c
     const float p = magnitude[k] * magnitude[k];
     power[k - first_bin_] = p;
     total += p;
-    level[band_of_bin_[k]] += p;
+    for (int s = 0; s < 2; ++s)
+      if (bin_band_[s][k] >= 0) level[bin_band_[s][k]] += bin_weight_[s][k] * p;
   }
   if (!(total > 0.0)) return 0;  // silent (or FBS gave this source no bin): no bit set
-  float peak = -std::numeric_limits<float>::infinity();
+  // Bands with no power (e.g. bins FBS gave to another source) sit 60 dB under the peak band.
+  const float peak = *std::max_element(level.begin(), level.end());
+  double mean = 0.0;
   for (int b = 0; b < n_bands_; ++b) {
-    level[b] = 10.0f * std::log10(level[b] / band_count_[b] + 1e-30f);
-    peak = std::max(peak, level[b]);
+    level[b] = 10.0f * std::log10(std::max(level[b], peak * 1e-6f));
+    mean += level[b];
   }
+  mean /= n_bands_;
   int offset = 0;
-  for (double step : params_.envelope_db) {
-    const float t = peak - static_cast<float>(step);
+  for (double step : params_.levels_db) {
+    const float t = static_cast<float>(mean + step);
     for (int b = 0; b < n_bands_; ++b)
       if (level[b] > t) out.push_back(offset + b);
     offset += n_bands_;
   }
-  if (params_.median_plane) {
-    sorted = level;
-    std::nth_element(sorted.begin(), sorted.begin() + n_bands_ / 2, sorted.end());
-    const float med = sorted[n_bands_ / 2];
-    for (int b = 0; b < n_bands_; ++b)
-      if (level[b] > med) out.push_back(offset + b);
-    offset += n_bands_;
+  if (params_.slope_plane) {
+    for (int b = 1; b < n_bands_; ++b)
+      if (level[b] > level[b - 1]) out.push_back(offset + b - 1);
+    offset += n_bands_ - 1;
   }
-  // Pitch plane: normalised autocorrelation of the in-band power spectrum at the f0 lags.
-  const Eigen::VectorXf r = (cos_ * power) / static_cast<float>(total);
-  for (double lvl : params_.pitch_levels) {
-    for (Eigen::Index i = 0; i < r.size(); ++i)
-      if (r[i] > lvl) out.push_back(offset + static_cast<int>(i));
-    offset += static_cast<int>(r.size());
+  if (cos_.rows() > 0) {
+    // Pitch plane: normalised autocorrelation of the in-band power spectrum at the f0 lags.
+    const Eigen::VectorXf r = (cos_ * power) / static_cast<float>(total);
+    for (double lvl : params_.pitch_levels) {
+      for (Eigen::Index i = 0; i < r.size(); ++i)
+        if (r[i] > lvl) out.push_back(offset + static_cast<int>(i));
+      offset += static_cast<int>(r.size());
+    }
   }
   return static_cast<int>(out.size());
 }
@@ -271,7 +282,7 @@ Identification PcmsModelSet::decide(const Eigen::VectorXf& d) const {
   r.second = std::numeric_limits<float>::infinity();
   for (Eigen::Index m = 0; m < d.size(); ++m)
     if (m != best) r.second = std::min(r.second, d[m]);
-  r.margin = d.size() > 1 && r.second > 0 ? (r.second - r.distance) / r.second : 1.0f;
+  r.margin = d.size() > 1 ? r.second - r.distance : std::numeric_limits<float>::infinity();
   const bool close = r.distance <= thresholds_[best];
   const bool clear = r.margin >= decision_.min_margin;
   r.model = close && clear ? r.nearest : -1;

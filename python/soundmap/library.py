@@ -43,11 +43,14 @@ CLASSES = (
 # Debian packages the library reads (tools/setup.sh installs them).
 PACKAGES = (
     "gcompris-qt-data", "asterisk-core-sounds-en-wav", "asterisk-core-sounds-it-wav",
-    "sound-theme-freedesktop", "oxygen-sounds",
+    "sound-theme-freedesktop", "oxygen-sounds", "scratch", "minetest-data",
 )
+MAX_SOURCE_SECONDS = 30.0  # longer recordings are truncated (their start is kept)
 
 _GC = "/usr/share/gcompris-qt/rcc"
 _AST = "/usr/share/asterisk/sounds"
+_SCR = "/usr/share/scratch/Media/Sounds"
+_MT = "/usr/share/games/minetest/games/minetest_game/mods"
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class Source:
     package: str
     path: str
     member: str = ""
+    copyright_name: str = ""  # the file's name in the package's copyright file, if it differs
 
     @property
     def key(self) -> str:
@@ -67,6 +71,14 @@ class Source:
 
 def _gc(label: str, rcc: str, member: str) -> Source:
     return Source(label, "gcompris-qt-data", f"{_GC}/{rcc}.rcc", f"/gcompris/src/{member}")
+
+
+def _scr(label: str, rel: str) -> Source:
+    return Source(label, "scratch", f"{_SCR}/{rel}", copyright_name=f"Media/Sounds/{rel}")
+
+
+def _mt(label: str, rel: str) -> Source:
+    return Source(label, "minetest-data", f"{_MT}/{rel}", copyright_name=f"mtg/mods/{rel}")
 
 
 _INSTR = ("violin", "cello", "piano", "harp", "flute_traversiere", "clarinet", "horn", "organ",
@@ -79,24 +91,36 @@ _REAL: tuple[Source, ...] = (
       for i in _INSTR),
     _gc("pouring_water", "canal_lock", "activities/canal_lock/resource/water_fill.wav"),
     _gc("pouring_water", "core", "core/resource/sounds/water.wav"),
+    _scr("running_water", "Effects/WaterRunning.mp3"),
+    *(_mt("running_water", f"env_sounds/sounds/env_sounds_water.{i}.ogg") for i in (1, 2, 3, 4)),
     _gc("door", "canal_lock", "activities/canal_lock/resource/door_open.wav"),
     _gc("door", "canal_lock", "activities/canal_lock/resource/door_close.wav"),
     _gc("door", "memory-sound", "activities/memory-sound/resource/LRDoor_Open_2_LA.ogg"),
     _gc("door", "melody", "activities/melody/resource/knock.wav"),
+    _scr("door", "Effects/DoorClose.mp3"),
+    _scr("door", "Effects/DoorCreak.wav"),
+    *(_mt("door", f"doors/sounds/doors_{n}.ogg") for n in
+      ("door_open", "door_close", "steel_door_open", "steel_door_close")),
     Source("bell", "sound-theme-freedesktop", "/usr/share/sounds/freedesktop/stereo/bell.oga"),
     Source("bell", "sound-theme-freedesktop",
            "/usr/share/sounds/freedesktop/stereo/alarm-clock-elapsed.oga"),
     _gc("bell", "instruments", "activities/instruments/resource/triangle.ogg"),
     _gc("bell", "memory-sound", "activities/memory-sound/resource/LRBuddhist_gong_05_LA.ogg"),
     _gc("bell", "memory-sound", "activities/memory-sound/resource/LRRing_01_LA.ogg"),
+    _scr("bell", "Effects/BellToll.wav"),
     Source("phone_ring", "sound-theme-freedesktop",
            "/usr/share/sounds/freedesktop/stereo/phone-incoming-call.oga"),
     Source("phone_ring", "sound-theme-freedesktop",
            "/usr/share/sounds/freedesktop/stereo/phone-outgoing-calling.oga"),
     Source("phone_ring", "oxygen-sounds", "/usr/share/sounds/Oxygen-Im-Phone-Ring.ogg"),
+    _gc("duck", "explore_farm_animals",
+        "activities/explore_farm_animals/resource/animals/duck.ogg"),
+    _scr("duck", "Animal/Duck.wav"),
     _gc("dog", "explore_farm_animals", "activities/explore_farm_animals/resource/animals/dog.ogg"),
     _gc("dog", "memory-sound", "activities/memory-sound/resource/LRBark_1_LA_cut.ogg"),
     _gc("dog", "memory-sound", "activities/memory-sound/resource/LRBark_3_LA_cut.ogg"),
+    _scr("dog", "Animal/Dog1.wav"),
+    _scr("dog", "Animal/Dog2.wav"),
 )
 
 # Voices: every phrase file of at least VOICE_MIN_BYTES at the top of the voice folder, sorted,
@@ -111,8 +135,7 @@ VOICE_MIN_BYTES = 40000
 SYNTH_FILES = 6  # source files per synthesized class
 SYNTH_SECONDS = 5.0
 # Classes no reachable package ships a (separable: >= 2 source files) recording of.
-SYNTHESIZED = ("boiling_water", "running_water", "birdsong_a", "birdsong_b", "duck", "cicada",
-               "clock", "vacuum_cleaner")
+SYNTHESIZED = ("boiling_water", "birdsong_a", "birdsong_b", "cicada", "clock", "vacuum_cleaner")
 
 
 def library_root() -> Path:
@@ -233,7 +256,7 @@ def _decode(src: Source) -> np.ndarray:
         data, fs = sf.read(io.BytesIO(blob), dtype="float32", always_2d=True)
     except (RuntimeError, sf.LibsndfileError) as e:
         raise InputError(f"cannot decode {src.key}: {e}") from e
-    x = data.mean(axis=1)
+    x = data.mean(axis=1)[: int(MAX_SOURCE_SECONDS * fs)]
     if fs != SAMPLE_RATE:
         x = resample_to(x, int(fs), SAMPLE_RATE)
     return np.asarray(x, dtype=np.float32)
@@ -254,7 +277,7 @@ def _licence(src: Source) -> str:
     cr = Path("/usr/share/doc") / src.package / "copyright"
     if not cr.is_file():
         return "unknown (no copyright file)"
-    cand = src.member or src.path
+    cand = src.copyright_name or src.member or src.path
     found = "unknown"
     files: list[str] = []
     in_files = False
@@ -266,7 +289,8 @@ def _licence(src: Source) -> str:
         else:
             in_files = False
             if line.startswith("License:") and files:
-                if any(f == "*" or fnmatch.fnmatch(cand, "*/" + f) for f in files):
+                if any(f == "*" or fnmatch.fnmatch(cand, f) or fnmatch.fnmatch(cand, "*/" + f)
+                       for f in files):
                     found = line[8:].strip()
                 files = []
     return found
@@ -321,13 +345,6 @@ def _synth(label: str, index: int) -> np.ndarray:
                                                r.uniform(0.004, 0.01))
         _add_events(x, rng, rng.uniform(150, 300), ev)
         x += 0.3 * _colored(rng, n, 50, 600)
-    elif label == "running_water":
-        def ev(r: np.random.Generator) -> np.ndarray:
-            tt = np.arange(int(0.015 * SAMPLE_RATE)) / SAMPLE_RATE
-            return r.uniform(0.1, 1) * _bubble(r, tt, r.uniform(600, 4000), r.uniform(10, 40),
-                                               r.uniform(0.002, 0.005))
-        _add_events(x, rng, rng.uniform(600, 1200), ev)
-        x += 0.6 * _colored(rng, n, 300, rng.uniform(3000, 6000))
     elif label in ("birdsong_a", "birdsong_b"):
         pos = 0
         while pos < n:
@@ -351,22 +368,6 @@ def _synth(label: str, index: int) -> np.ndarray:
                     _place(x, pos, s)
                     pos += d + int(SAMPLE_RATE * rng.uniform(0.03, 0.08))
             pos += int(SAMPLE_RATE * rng.uniform(0.2, 0.6))
-    elif label == "duck":
-        pos = 0
-        while pos < n:
-            d = int(SAMPLE_RATE * rng.uniform(0.12, 0.22))
-            tt = np.arange(d) / SAMPLE_RATE
-            f0 = rng.uniform(220, 380) * (1 - 0.2 * tt / tt[-1])
-            f0 = f0 * (1 + 0.02 * rng.standard_normal(d).cumsum() / np.sqrt(d))
-            ph = 2 * np.pi * np.cumsum(f0) / SAMPLE_RATE
-            s = np.zeros(d)
-            for h in range(1, 30):  # nasal formants near 1.1 and 2.4 kHz
-                fh = h * f0
-                g = np.exp(-((fh - 1100) / 400) ** 2) + 0.6 * np.exp(-((fh - 2400) / 500) ** 2)
-                s += g * np.sin(h * ph)
-            s *= np.hanning(d) ** 0.5
-            _place(x, pos, s)
-            pos += d + int(SAMPLE_RATE * rng.uniform(0.05, 0.4))
     elif label == "cicada":
         pulse = rng.uniform(120, 250)
         carrier = _colored(rng, n, rng.uniform(3500, 4500), rng.uniform(6000, 7500))
@@ -401,12 +402,13 @@ def _synth(label: str, index: int) -> np.ndarray:
 # Preparation
 
 
-def _split(keys: list[str]) -> dict[str, str]:
-    """Deterministic split by source file: order by SHA-1 of the source's key, the first third
-    (at least one) is the test set."""
-    order = sorted(keys, key=lambda k: hashlib.sha1(k.encode()).hexdigest())
-    n_test = max(1, round(len(order) / 3))
-    return {k: ("test" if i < n_test else "train") for i, k in enumerate(order)}
+def _split(lengths: dict[str, int]) -> dict[str, str]:
+    """Deterministic split by source file. Sources are ordered by length (longest first, ties by
+    key); positions 1, 4, 7, ... form the test split (about a third, at least one), so the
+    longest recording always trains the model and both splits span the range of lengths."""
+    order = sorted(lengths, key=lambda k: (-lengths[k], k))
+    test = set(order[1::3]) if len(order) > 1 else set()
+    return {k: ("test" if k in test else "train") for k in order}
 
 
 def _recipe() -> str:
@@ -464,13 +466,15 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
             meta = {"synthesized": True, "generator": f"soundmap.library._synth({label!r}, {i})",
                     "licence": "MIT (soundmap)"}
             jobs.append((label, key, meta, lambda la=label, k=i: _synth(la, k)))
+    audio = {key: load() for _, key, _, load in progress(jobs, desc="reading sources",
+                                                          enabled=verbose)}
     splits: dict[str, str] = {}
     for label in CLASSES:
-        splits.update(_split([k for la, k, _, _ in jobs if la == label]))
+        splits.update(_split({k: len(audio[k]) for la, k, _, _ in jobs if la == label}))
     out_clips = []
     clip_n = int(CLIP_SECONDS * SAMPLE_RATE)
-    for label, key, meta, load in progress(jobs, desc="preparing sound library", enabled=verbose):
-        x = load()
+    for label, key, meta, _ in jobs:
+        x = audio[key]
         peak = float(np.max(np.abs(x))) if x.size else 0.0
         if peak <= 0:
             raise InputError(f"source {key} is silent")

@@ -12,7 +12,7 @@ Model file (``.pcms``): a NumPy ``.npz`` archive (no pickles) holding
   ``labels`` (M,) str, ``codebooks`` (M, K, D) float32 bit probabilities,
   ``thresholds``, ``spread_mean``, ``spread_std`` (M,) float32,
   ``settings`` a JSON string: sample_rate, frame_length, hop_length, window, binarizer settings
-  (f_min, f_max, bands_per_octave, envelope_db, median_plane, pitch_*), decision settings
+  (f_min, f_max, bands, levels_db, slope_plane, pitch_*), decision settings
   (threshold_sigmas, min_margin, probability_floor, unknown_scale), silence_floor_db, clusters,
   seed, dims.
 Files of another format/version, with inconsistent shapes or for other analysis settings are
@@ -80,7 +80,8 @@ def spectrum_level_db(spectra: np.ndarray) -> np.ndarray:
 @dataclass
 class Identification:
     """One frame's decision: label (or "unknown"), distance to the nearest model (nats of the
-    Bernoulli codeword distance), relative margin to the runner-up (0..1), nearest model."""
+    Bernoulli codeword distance), margin = how much farther the runner-up model is (nats, a
+    log-likelihood ratio), and the nearest model even when rejected."""
 
     label: str
     distance: float
@@ -104,8 +105,8 @@ def _magnitudes(spectra: np.ndarray) -> np.ndarray:
 def _settings(cfg: PcmsConfig, dims: int) -> dict:
     return {"sample_rate": SAMPLE_RATE, "frame_length": FRAME, "hop_length": HOP,
             "window": "hann-periodic", "f_min": cfg.f_min, "f_max": cfg.f_max,
-            "bands_per_octave": cfg.bands_per_octave, "envelope_db": list(cfg.envelope_db),
-            "median_plane": cfg.median_plane, "pitch_f_min": cfg.pitch_f_min,
+            "bands": cfg.bands, "levels_db": list(cfg.levels_db),
+            "slope_plane": cfg.slope_plane, "pitch_f_min": cfg.pitch_f_min,
             "pitch_f_max": cfg.pitch_f_max, "pitch_lags": cfg.pitch_lags,
             "pitch_levels": list(cfg.pitch_levels), "threshold_sigmas": cfg.threshold_sigmas,
             "min_margin": cfg.min_margin, "probability_floor": cfg.probability_floor,
@@ -118,9 +119,9 @@ def _binarizer_params(cfg: PcmsConfig):
     p = c.BinarizerParams()
     p.sample_rate, p.frame_length = SAMPLE_RATE, FRAME
     p.f_min, p.f_max = float(cfg.f_min), float(cfg.f_max)
-    p.bands_per_octave = int(cfg.bands_per_octave)
-    p.envelope_db = [float(v) for v in cfg.envelope_db]
-    p.median_plane = bool(cfg.median_plane)
+    p.bands = int(cfg.bands)
+    p.levels_db = [float(v) for v in cfg.levels_db]
+    p.slope_plane = bool(cfg.slope_plane)
     p.pitch_f_min, p.pitch_f_max = float(cfg.pitch_f_min), float(cfg.pitch_f_max)
     p.pitch_lags = int(cfg.pitch_lags)
     p.pitch_levels = [float(v) for v in cfg.pitch_levels]
@@ -383,12 +384,12 @@ class Evaluation:
 
     def rejection_curve(self, models: PcmsModelSet) -> np.ndarray:
         """(n, 3): rejected fraction, accuracy on accepted frames, wrong fraction, as the
-        relative-margin threshold sweeps (distance thresholds kept)."""
+        margin threshold sweeps 0..30 nats (distance thresholds kept)."""
         tm = self._truth_model()
         ok_dist = self.distance <= models.thresholds[np.clip(self.nearest, 0, None)] * \
             models.config.unknown_scale
         rows = []
-        for g in np.linspace(0, 0.6, 61):
+        for g in np.linspace(0, 30, 61):
             acc = ok_dist & (self.margin >= g) & (self.nearest >= 0)
             rej = 1 - acc.mean()
             right = (self.nearest == tm) & acc

@@ -32,8 +32,13 @@ TEST(Pcms, BinarizerIsLevelInvariantAndSized) {
   b.set_bits(m.data(), a);
   b.set_bits(m2.data(), c);
   EXPECT_EQ(a, c);
-  EXPECT_GT(b.dims(), 4 * b.bands());
-  EXPECT_GT(b.bands(), 100);
+  EXPECT_EQ(b.bands(), 24);
+  EXPECT_EQ(b.dims(), 24 * 7 + 23);  // 7 level planes + the slope plane
+  BinarizerParams p;
+  p.pitch_levels = {0.5};
+  EXPECT_GT(SpectrumBinarizer(p).dims(), b.dims());
+  p.bands = 200;  // triangles narrower than the FFT grid
+  EXPECT_THROW(SpectrumBinarizer{p}, std::invalid_argument);
   const Eigen::VectorXf zero = Eigen::VectorXf::Zero(513);
   EXPECT_EQ(b.set_bits(zero.data(), a), 0);
 }

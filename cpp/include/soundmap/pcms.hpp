@@ -6,15 +6,15 @@
 // ("pitch variance") or the runner-up model is nearly as close (PcmsModelSet).
 //
 // Binarization rule (documented choice, see README "PCMs"):
-//   * band grid: edges from f_min to f_max, e[i+1] = max(e[i] * 2^(1/24), e[i] + fs/N): a pitch
-//     (log-frequency) grid of 1/24 octave wherever the FFT resolves it, one bin per band below;
-//   * band level L_b = 10 log10(mean |X_k|^2 over the band's bins);
-//   * planes of bits per band: L_b > L_max - 10, - 20, - 30 dB (a thermometer code of the
-//     spectral envelope relative to the frame's peak, so level-invariant) and L_b > median_b L
-//     (the frame-adaptive threshold);
-//   * a pitch plane: the normalised autocorrelation r(tau) = sum_k |X_k|^2 cos(2 pi k tau / N) /
-//     sum_k |X_k|^2 (in-band bins) at log-spaced lags for f0 = 62 .. 500 Hz, bits r > 0.3 and
-//     r > 0.6 (periodicity = pitch, in the paper's spirit).
+//   * bands: `bands` triangular filters equally spaced on the mel (perceived-pitch) scale from
+//     f_min to f_max; band level L_b = 10 log10(sum_k w_bk |X_k|^2);
+//   * level planes: bit (b, j) = L_b > mean_b(L) + levels_db[j] - a thermometer code of the
+//     spectral envelope around the frame's own mean level (the frame-adaptive threshold), so
+//     the bits do not depend on the source's loudness;
+//   * slope plane: bit b = L_b > L_{b-1} (where the envelope rises: its peaks and valleys);
+//   * optional pitch plane (off by default, pitch_levels empty): the normalised autocorrelation
+//     r(tau) = sum_k |X_k|^2 cos(2 pi k tau / N) / sum_k |X_k|^2 at log-spaced lags for
+//     f0 = pitch_f_min .. pitch_f_max, bits r > each of pitch_levels.
 // Distance: the cluster centroids are bit probabilities p (the "centered spectrum" of the
 // cluster); d(x, c) = -sum_i [x_i log p_i + (1 - x_i) log(1 - p_i)] (Bernoulli negative
 // log-likelihood, nats), which is linear in x: a_c - sum_{i: x_i = 1} w_ci. Identification thus
@@ -34,13 +34,13 @@ struct BinarizerParams {
   int frame_length = 1024;
   double f_min = 100.0;  ///< Hz, band of the binarized spectrum
   double f_max = 8000.0;
-  int bands_per_octave = 24;
-  std::vector<double> envelope_db = {10.0, 20.0, 30.0};  ///< thermometer steps below the peak
-  bool median_plane = true;
+  int bands = 24;  ///< mel-spaced triangular bands
+  std::vector<double> levels_db = {-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0};  ///< vs frame mean
+  bool slope_plane = true;
   double pitch_f_min = 62.0;  ///< Hz, autocorrelation lags cover f0 in [pitch_f_min, pitch_f_max]
   double pitch_f_max = 500.0;
-  int pitch_lags = 64;
-  std::vector<double> pitch_levels = {0.3, 0.6};
+  int pitch_lags = 32;
+  std::vector<double> pitch_levels = {};  ///< empty: no pitch plane
 };
 
 /// Binarized spectrum: one 0/1 float per feature bit (float so Eigen products stay simple).
@@ -52,23 +52,25 @@ class SpectrumBinarizer {
   explicit SpectrumBinarizer(const BinarizerParams& params = {});
   const BinarizerParams& params() const { return params_; }
   int bins() const { return params_.frame_length / 2 + 1; }
-  int bands() const { return static_cast<int>(band_of_bin_.size() ? n_bands_ : 0); }
+  int bands() const { return n_bands_; }
   int dims() const { return dims_; }
-  /// Band edges in Hz (bands() + 1 values).
-  const std::vector<double>& edges() const { return edges_; }
-  /// Set-bit indices of one frame (magnitude spectrum, bins() values). Returns their count.
+  /// Band centre frequencies in Hz (bands() values).
+  const std::vector<double>& centres() const { return centres_; }
+  /// Set-bit indices of one frame (magnitude spectrum, bins() values). Returns their count;
+  /// 0 for a silent frame.
   int set_bits(const float* magnitude, std::vector<int>& out) const;
   /// Rows: frames' magnitude spectra (n x bins) -> n x dims 0/1 matrix.
   BinaryFrames binarize(const Eigen::Ref<const Eigen::MatrixXf>& magnitudes) const;
 
  private:
   BinarizerParams params_;
-  std::vector<double> edges_;
-  std::vector<int> band_of_bin_;  ///< -1 outside [f_min, f_max)
-  std::vector<float> band_count_;
+  std::vector<double> centres_;
+  // Each in-band bin feeds at most two triangular filters: (band, weight) pairs.
+  std::vector<int> bin_band_[2];
+  std::vector<float> bin_weight_[2];
   int n_bands_ = 0;
   int first_bin_ = 0, last_bin_ = 0;
-  Eigen::MatrixXf cos_;  ///< pitch_lags x (last_bin - first_bin) cosine table
+  Eigen::MatrixXf cos_;  ///< pitch lags x (last_bin - first_bin) cosine table
   int dims_ = 0;
 };
 
@@ -93,7 +95,7 @@ struct PitchClusterMap {
   /// Train from binarized frames: k-means, then the spread of the frames' distances.
   static PitchClusterMap train(const std::string& label, const Eigen::Ref<const BinaryFrames>& x,
                                int clusters, std::uint64_t seed, double threshold_sigmas,
-                               double probability_floor = 0.03);
+                               double probability_floor = 0.01);
 };
 
 struct Identification {
@@ -101,13 +103,13 @@ struct Identification {
   int nearest = -1;           ///< nearest model even when rejected
   float distance = 0.0f;      ///< to the nearest model (nats)
   float second = 0.0f;        ///< to the runner-up model
-  float margin = 0.0f;        ///< (second - distance) / second, 0..1
+  float margin = 0.0f;        ///< second - distance (nats): log-likelihood ratio of the two
 };
 
 struct DecisionParams {
   double unknown_scale = 1.0;  ///< multiplies every model's threshold
-  double min_margin = 0.1;     ///< relative margin below which the frame is unknown
-  double probability_floor = 0.03;  ///< bit probabilities are clipped to [floor, 1 - floor]
+  double min_margin = 8.0;     ///< nats; a runner-up model closer than this -> unknown
+  double probability_floor = 0.01;  ///< bit probabilities are clipped to [floor, 1 - floor]
 };
 
 /// The model set and the nearest-codebook decision (paper III-B).
