@@ -85,6 +85,7 @@ def main() -> None:
     for _ in range(reps):
         models.identify(one)
     t_single = (time.perf_counter() - t) / reps
+    t_cpp = min(models._impl.time_identify(mags, 3) for _ in range(3))
 
     # baselines on MFCC of the same frames
     fb = mel_filterbank()
@@ -113,8 +114,10 @@ def main() -> None:
     print(f"\n{'method':32s} {'top-1 acc':>9s} {'us/frame':>9s} {'train s':>8s}")
     for name, acc, per, tr in rows:
         print(f"{name:32s} {100 * acc:8.1f}% {per:9.2f} {tr:8.2f}")
-    print(f"\nsoundmap PCMs single-frame identify() from Python: {t_single * us:.2f} us/frame "
-          f"(includes binding overhead; target <= 20 us for 16 models x 15 codewords)")
+    print(f"\nsoundmap PCMs identify(), one frame at a time, timed in C++: {t_cpp * us:.2f} "
+          f"us/frame (target <= 20 us for 16 models x 15 codewords)")
+    print(f"soundmap PCMs identify() called from Python per frame: {t_single * us:.2f} us/frame "
+          "(numpy checks + binding overhead)")
     print(f"soundmap PCMs with its unknown decision: correct {100 * pc_ok:.1f}%, wrong "
           f"{100 * pc_wrong:.1f}%, unknown {100 * (1 - pc_ok - pc_wrong):.1f}%")
     print("\nratios (baseline / soundmap):")

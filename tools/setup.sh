@@ -22,9 +22,9 @@ apt_packages=(
   libmrpt-slam-dev libmrpt-maps-dev libmrpt-obs-dev libmrpt-poses-dev libmrpt-bayes-dev
   libgtest-dev
   libsndfile1 libsndfile1-dev nlohmann-json3-dev
-  # Sound library (soundmap data prepare): real recordings, about 83 MB of downloads.
+  # Sound library (soundmap data prepare): real recordings, about 115 MB of downloads.
   gcompris-qt-data asterisk-core-sounds-en-wav asterisk-core-sounds-it-wav
-  sound-theme-freedesktop oxygen-sounds
+  sound-theme-freedesktop oxygen-sounds scratch minetest-data
 )
 
 install_apt() {

@@ -76,7 +76,7 @@ void bind_pcms(py::module_& m) {
           py::arg("magnitude"), "-> (model or -1, nearest, distance, second, margin)")
       .def(
           "identify_batch",
-          [](const PcmsModelSet& s, const Eigen::Ref<const Eigen::MatrixXf>& mags) {
+          [](const PcmsModelSet& s, const Eigen::Ref<const SpectrumRows>& mags) {
             std::vector<Identification> r;
             {
               py::gil_scoped_release release;
@@ -94,6 +94,9 @@ void bind_pcms(py::module_& m) {
             return py::make_tuple(model, nearest, dist, margin);
           },
           py::arg("magnitudes"), "(n, 513) -> (model, nearest, distance, margin) arrays")
+      .def("time_identify", &PcmsModelSet::time_identify, py::arg("magnitudes"),
+           py::arg("repeats") = 3, py::call_guard<py::gil_scoped_release>(),
+           "mean seconds per identify() call, timed in C++")
       .def("distances", &PcmsModelSet::distances, py::arg("magnitudes"),
            py::call_guard<py::gil_scoped_release>());
 }

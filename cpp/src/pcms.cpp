@@ -2,6 +2,7 @@
 #include "soundmap/pcms.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <numeric>
@@ -20,6 +21,7 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
       params_.f_max > params_.sample_rate / 2.0)
     throw std::invalid_argument("PCMs band must satisfy 0 < f_min < f_max <= fs/2");
   if (params_.bands < 2) throw std::invalid_argument("PCMs binarizer needs at least 2 bands");
+  std::sort(params_.levels_db.begin(), params_.levels_db.end());  // thermometer order
   if (params_.levels_db.empty() && !params_.slope_plane && params_.pitch_levels.empty())
     throw std::invalid_argument("PCMs binarizer has no bit plane enabled");
   // Mel-spaced triangle corners; a triangle narrower than two bins would miss the FFT grid.
@@ -51,6 +53,11 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
       }
     }
   }
+  for (int k = first_bin_; k < last_bin_; ++k)
+    if (bin_band_[0][k] < 0) {  // a bin on a corner: give it a zero-weight band
+      bin_band_[0][k] = std::min(n_bands_ - 1, std::max(0, k < nb / 2 ? 0 : n_bands_ - 1));
+      bin_weight_[0][k] = 0.0f;
+    }
   // Autocorrelation lags (samples) on a log grid of f0, deduplicated.
   std::vector<int> lags;
   if (!params_.pitch_levels.empty()) {
@@ -73,22 +80,25 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
           static_cast<int>(lags.size() * params_.pitch_levels.size());
 }
 
-int SpectrumBinarizer::set_bits(const float* magnitude, std::vector<int>& out) const {
-  out.clear();
+bool SpectrumBinarizer::encode(const float* magnitude, FrameCode& code) const {
+  code.levels_set.assign(n_bands_, 0);
+  code.other.clear();
+  code.silent = true;
   thread_local std::vector<float> level;
   thread_local Eigen::VectorXf power;
   level.assign(n_bands_, 0.0f);
-  const int width = last_bin_ - first_bin_;
-  power.resize(width);
+  const bool pitch = cos_.rows() > 0;
+  if (pitch) power.resize(last_bin_ - first_bin_);
   double total = 0.0;
   for (int k = first_bin_; k < last_bin_; ++k) {
     const float p = magnitude[k] * magnitude[k];
-    power[k - first_bin_] = p;
+    if (pitch) power[k - first_bin_] = p;
     total += p;
-    for (int s = 0; s < 2; ++s)
-      if (bin_band_[s][k] >= 0) level[bin_band_[s][k]] += bin_weight_[s][k] * p;
+    level[bin_band_[0][k]] += bin_weight_[0][k] * p;  // every in-band bin has a first band
+    if (bin_band_[1][k] >= 0) level[bin_band_[1][k]] += bin_weight_[1][k] * p;
   }
-  if (!(total > 0.0)) return 0;  // silent (or FBS gave this source no bin): no bit set
+  if (!(total > 0.0)) return false;  // silent (or FBS gave this source no bin): no bit set
+  code.silent = false;
   // Bands with no power (e.g. bins FBS gave to another source) sit 60 dB under the peak band.
   const float peak = *std::max_element(level.begin(), level.end());
   double mean = 0.0;
@@ -97,39 +107,47 @@ int SpectrumBinarizer::set_bits(const float* magnitude, std::vector<int>& out) c
     mean += level[b];
   }
   mean /= n_bands_;
-  int offset = 0;
-  for (double step : params_.levels_db) {
-    const float t = static_cast<float>(mean + step);
-    for (int b = 0; b < n_bands_; ++b)
-      if (level[b] > t) out.push_back(offset + b);
-    offset += n_bands_;
+  const int n_levels = static_cast<int>(params_.levels_db.size());
+  for (int b = 0; b < n_bands_; ++b) {
+    int c = 0;
+    while (c < n_levels && level[b] > static_cast<float>(mean + params_.levels_db[c])) ++c;
+    code.levels_set[b] = c;
   }
+  int offset = n_levels * n_bands_;
   if (params_.slope_plane) {
     for (int b = 1; b < n_bands_; ++b)
-      if (level[b] > level[b - 1]) out.push_back(offset + b - 1);
+      if (level[b] > level[b - 1]) code.other.push_back(offset + b - 1);
     offset += n_bands_ - 1;
   }
-  if (cos_.rows() > 0) {
+  if (pitch) {
     // Pitch plane: normalised autocorrelation of the in-band power spectrum at the f0 lags.
     const Eigen::VectorXf r = (cos_ * power) / static_cast<float>(total);
     for (double lvl : params_.pitch_levels) {
       for (Eigen::Index i = 0; i < r.size(); ++i)
-        if (r[i] > lvl) out.push_back(offset + static_cast<int>(i));
+        if (r[i] > lvl) code.other.push_back(offset + static_cast<int>(i));
       offset += static_cast<int>(r.size());
     }
   }
+  return true;
+}
+
+int SpectrumBinarizer::set_bits(const float* magnitude, std::vector<int>& out) const {
+  thread_local FrameCode code;
+  out.clear();
+  if (!encode(magnitude, code)) return 0;
+  for (int b = 0; b < n_bands_; ++b)
+    for (int j = 0; j < code.levels_set[b]; ++j) out.push_back(j * n_bands_ + b);
+  out.insert(out.end(), code.other.begin(), code.other.end());
   return static_cast<int>(out.size());
 }
 
-BinaryFrames SpectrumBinarizer::binarize(const Eigen::Ref<const Eigen::MatrixXf>& mags) const {
+BinaryFrames SpectrumBinarizer::binarize(const Eigen::Ref<const SpectrumRows>& mags) const {
   if (mags.cols() != bins())
     throw std::invalid_argument("binarize expects " + std::to_string(bins()) + " bins per frame");
   BinaryFrames out = BinaryFrames::Zero(mags.rows(), dims_);
   std::vector<int> bits;
-  Eigen::VectorXf row(bins());
   for (Eigen::Index i = 0; i < mags.rows(); ++i) {
-    row = mags.row(i).transpose();
-    set_bits(row.data(), bits);
+    set_bits(mags.row(i).data(), bits);
     for (int j : bits) out(i, j) = 1.0f;
   }
   return out;
@@ -263,12 +281,24 @@ void PcmsModelSet::prepare() {
     bias_.segment(m * k, k) = -(1.0f - p).log().rowwise().sum().matrix();
     thresholds_[m] = models_[m].threshold * static_cast<float>(decision_.unknown_scale);
   }
+  const int nb = binarizer_.bands();
+  const int nl = static_cast<int>(binarizer_.params().levels_db.size());
+  cumulative_.setZero(static_cast<Eigen::Index>(nb) * (nl + 1), nm * k);
+  for (int b = 0; b < nb; ++b)
+    for (int c = 1; c <= nl; ++c)
+      cumulative_.row(b * (nl + 1) + c) =
+          cumulative_.row(b * (nl + 1) + c - 1) + weights_.row((c - 1) * nb + b);
 }
 
-void PcmsModelSet::model_distances(const std::vector<int>& bits, Eigen::VectorXf& out) const {
+void PcmsModelSet::model_distances(const SpectrumBinarizer::FrameCode& code,
+                                   Eigen::VectorXf& out) const {
   thread_local Eigen::VectorXf acc;
   acc = bias_;
-  for (int j : bits) acc -= weights_.row(j).transpose();  // one contiguous row per set bit
+  const int nb = binarizer_.bands();
+  const int stride = static_cast<int>(binarizer_.params().levels_db.size()) + 1;
+  for (int b = 0; b < nb; ++b)
+    if (code.levels_set[b] > 0) acc -= cumulative_.row(b * stride + code.levels_set[b]).transpose();
+  for (int j : code.other) acc -= weights_.row(j).transpose();  // one contiguous row per bit
   const int nm = static_cast<int>(models_.size());
   out.resize(nm);
   for (int m = 0; m < nm; ++m) out[m] = acc.segment(m * clusters_, clusters_).minCoeff();
@@ -290,43 +320,53 @@ Identification PcmsModelSet::decide(const Eigen::VectorXf& d) const {
 }
 
 Identification PcmsModelSet::identify(const float* magnitude) const {
-  thread_local std::vector<int> bits;
+  thread_local SpectrumBinarizer::FrameCode code;
   thread_local Eigen::VectorXf d;
-  if (binarizer_.set_bits(magnitude, bits) == 0) {
+  if (!binarizer_.encode(magnitude, code)) {
     Identification r;  // silent input: nothing to identify
     r.distance = std::numeric_limits<float>::infinity();
     r.second = r.distance;
     return r;
   }
-  model_distances(bits, d);
+  model_distances(code, d);
   return decide(d);
 }
 
 std::vector<Identification> PcmsModelSet::identify_batch(
-    const Eigen::Ref<const Eigen::MatrixXf>& mags) const {
+    const Eigen::Ref<const SpectrumRows>& mags) const {
   if (mags.cols() != binarizer_.bins())
     throw std::invalid_argument("identify expects " + std::to_string(binarizer_.bins()) + " bins");
   std::vector<Identification> out;
   out.reserve(mags.rows());
-  Eigen::VectorXf row(mags.cols());
-  for (Eigen::Index i = 0; i < mags.rows(); ++i) {
-    row = mags.row(i).transpose();
-    out.push_back(identify(row.data()));
-  }
+  for (Eigen::Index i = 0; i < mags.rows(); ++i) out.push_back(identify(mags.row(i).data()));
   return out;
 }
 
-Eigen::MatrixXf PcmsModelSet::distances(const Eigen::Ref<const Eigen::MatrixXf>& mags) const {
+double PcmsModelSet::time_identify(const Eigen::Ref<const SpectrumRows>& mags,
+                                   int repeats) const {
+  if (mags.cols() != binarizer_.bins())
+    throw std::invalid_argument("identify expects " + std::to_string(binarizer_.bins()) + " bins");
+  volatile int sink = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int r = 0; r < repeats; ++r)
+    for (Eigen::Index i = 0; i < mags.rows(); ++i)
+      sink = sink + identify(mags.row(i).data()).nearest;
+  const std::chrono::duration<double> dt = std::chrono::steady_clock::now() - t0;
+  return dt.count() / (static_cast<double>(repeats) * std::max<Eigen::Index>(1, mags.rows()));
+}
+
+Eigen::MatrixXf PcmsModelSet::distances(const Eigen::Ref<const SpectrumRows>& mags) const {
+  if (mags.cols() != binarizer_.bins())
+    throw std::invalid_argument("distances expects " + std::to_string(binarizer_.bins()) + " bins");
   Eigen::MatrixXf out(mags.rows(), static_cast<Eigen::Index>(models_.size()));
-  std::vector<int> bits;
-  Eigen::VectorXf row(mags.cols()), d;
+  SpectrumBinarizer::FrameCode code;
+  Eigen::VectorXf d;
   for (Eigen::Index i = 0; i < mags.rows(); ++i) {
-    row = mags.row(i).transpose();
-    if (binarizer_.set_bits(row.data(), bits) == 0) {
+    if (!binarizer_.encode(mags.row(i).data(), code)) {
       out.row(i).setConstant(std::numeric_limits<float>::infinity());
       continue;
     }
-    model_distances(bits, d);
+    model_distances(code, d);
     out.row(i) = d.transpose();
   }
   return out;

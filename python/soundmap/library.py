@@ -467,7 +467,7 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
                     "licence": "MIT (soundmap)"}
             jobs.append((label, key, meta, lambda la=label, k=i: _synth(la, k)))
     audio = {key: load() for _, key, _, load in progress(jobs, desc="reading sources",
-                                                          enabled=verbose)}
+                                                          enabled=None if verbose else False)}
     splits: dict[str, str] = {}
     for label in CLASSES:
         splits.update(_split({k: len(audio[k]) for la, k, _, _ in jobs if la == label}))

@@ -45,6 +45,8 @@ struct BinarizerParams {
 
 /// Binarized spectrum: one 0/1 float per feature bit (float so Eigen products stay simple).
 using BinaryFrames = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+/// Magnitude spectra, one frame per row (row-major: numpy's layout, one contiguous frame).
+using SpectrumRows = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 /// Spectrum -> bits (rule in the header comment). Accepts magnitudes (513 bins).
 class SpectrumBinarizer {
@@ -56,11 +58,19 @@ class SpectrumBinarizer {
   int dims() const { return dims_; }
   /// Band centre frequencies in Hz (bands() values).
   const std::vector<double>& centres() const { return centres_; }
-  /// Set-bit indices of one frame (magnitude spectrum, bins() values). Returns their count;
-  /// 0 for a silent frame.
+  /// One frame's bits in compact form: level planes are a thermometer code (bit j of band b is
+  /// set for j < levels_set[b], levels_db being sorted), the other bits are listed.
+  struct FrameCode {
+    std::vector<int> levels_set;  ///< per band: how many level bits are set
+    std::vector<int> other;       ///< indices of set slope/pitch bits
+    bool silent = true;
+  };
+  /// Encode one frame (magnitude spectrum, bins() values). Returns false for a silent frame.
+  bool encode(const float* magnitude, FrameCode& code) const;
+  /// Set-bit indices of one frame. Returns their count; 0 for a silent frame.
   int set_bits(const float* magnitude, std::vector<int>& out) const;
   /// Rows: frames' magnitude spectra (n x bins) -> n x dims 0/1 matrix.
-  BinaryFrames binarize(const Eigen::Ref<const Eigen::MatrixXf>& magnitudes) const;
+  BinaryFrames binarize(const Eigen::Ref<const SpectrumRows>& magnitudes) const;
 
  private:
   BinarizerParams params_;
@@ -124,11 +134,14 @@ class PcmsModelSet {
   int clusters() const { return clusters_; }
 
   /// Distances of one set of bits to every model (min over its codewords).
-  void model_distances(const std::vector<int>& bits, Eigen::VectorXf& out) const;
+  void model_distances(const SpectrumBinarizer::FrameCode& code, Eigen::VectorXf& out) const;
   Identification identify(const float* magnitude) const;
-  std::vector<Identification> identify_batch(const Eigen::Ref<const Eigen::MatrixXf>& mags) const;
+  std::vector<Identification> identify_batch(const Eigen::Ref<const SpectrumRows>& mags) const;
+  /// Mean wall time (seconds) of identify() per frame over `repeats` passes of `mags`
+  /// (measured here, without any binding overhead).
+  double time_identify(const Eigen::Ref<const SpectrumRows>& mags, int repeats) const;
   /// Per-frame model distances (n x models) for evaluation curves.
-  Eigen::MatrixXf distances(const Eigen::Ref<const Eigen::MatrixXf>& mags) const;
+  Eigen::MatrixXf distances(const Eigen::Ref<const SpectrumRows>& mags) const;
   /// Bernoulli negative log-likelihood of binarized frames to one codebook (n x K).
   static Eigen::MatrixXf codeword_distances(const Eigen::Ref<const BinaryFrames>& x,
                                             const Eigen::MatrixXf& codebook, double floor);
@@ -142,6 +155,9 @@ class PcmsModelSet {
   int clusters_ = 0;
   // weights_: dims x (models * K) log-odds per bit, bias_: per codeword (models * K).
   Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> weights_;
+  // cumulative_: row b * (levels + 1) + c = sum of the weights of band b's first c level bits,
+  // so a frame's whole thermometer code costs one row per band.
+  Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> cumulative_;
   Eigen::VectorXf bias_;
   Eigen::VectorXf thresholds_;
 };

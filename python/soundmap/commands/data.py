@@ -38,16 +38,18 @@ def train_default(force: bool = False) -> bool:
     import soundfile as sf
 
     from soundmap import library
+    from soundmap.config import PcmsConfig
+    from soundmap.errors import InputError
     from soundmap.pcms import PcmsModelSet
 
     out = library.default_models_path()
     stamp = library.library_root() / "manifest.json"
     if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
         try:
-            PcmsModelSet.load(out)
-            return False
-        except Exception:  # noqa: BLE001 - a stale or corrupt file is simply retrained
-            pass
+            if PcmsModelSet.load(out).config == PcmsConfig():
+                return False  # same library, same settings: up to date
+        except InputError:
+            pass  # a corrupt or old-format file is simply retrained
     data = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
             for c in library.classes()}
     PcmsModelSet.train(data).save(out)
