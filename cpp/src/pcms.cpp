@@ -53,6 +53,10 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
       }
     }
   }
+  band_weight_.assign(n_bands_, 0.0f);
+  for (int k = first_bin_; k < last_bin_; ++k)
+    for (int sl = 0; sl < 2; ++sl)
+      if (bin_band_[sl][k] >= 0) band_weight_[bin_band_[sl][k]] += bin_weight_[sl][k];
   for (int k = first_bin_; k < last_bin_; ++k)
     if (bin_band_[0][k] < 0) {  // a bin on a corner: give it a zero-weight band
       bin_band_[0][k] = std::min(n_bands_ - 1, std::max(0, k < nb / 2 ? 0 : n_bands_ - 1));
@@ -83,40 +87,66 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
 bool SpectrumBinarizer::encode(const float* magnitude, FrameCode& code) const {
   code.levels_set.assign(n_bands_, 0);
   code.other.clear();
+  code.missing.clear();
+  code.missing_bits = 0;
   code.silent = true;
-  thread_local std::vector<float> level;
+  thread_local std::vector<float> level, present;
   thread_local Eigen::VectorXf power;
   level.assign(n_bands_, 0.0f);
+  present.assign(n_bands_, 0.0f);
   const bool pitch = cos_.rows() > 0;
   if (pitch) power.resize(last_bin_ - first_bin_);
   double total = 0.0;
   for (int k = first_bin_; k < last_bin_; ++k) {
     const float p = magnitude[k] * magnitude[k];
     if (pitch) power[k - first_bin_] = p;
+    if (!(p > 0.0f)) continue;  // a bin FBS gave to another source carries no information
     total += p;
     level[bin_band_[0][k]] += bin_weight_[0][k] * p;  // every in-band bin has a first band
-    if (bin_band_[1][k] >= 0) level[bin_band_[1][k]] += bin_weight_[1][k] * p;
+    present[bin_band_[0][k]] += bin_weight_[0][k];
+    if (bin_band_[1][k] >= 0) {
+      level[bin_band_[1][k]] += bin_weight_[1][k] * p;
+      present[bin_band_[1][k]] += bin_weight_[1][k];
+    }
   }
   if (!(total > 0.0)) return false;  // silent (or FBS gave this source no bin): no bit set
   code.silent = false;
-  // Bands with no power (e.g. bins FBS gave to another source) sit 60 dB under the peak band.
-  const float peak = *std::max_element(level.begin(), level.end());
-  double mean = 0.0;
+  // Level over the band's present bins; bands with none are missing.
+  float peak = 0.0f;
   for (int b = 0; b < n_bands_; ++b) {
-    level[b] = 10.0f * std::log10(std::max(level[b], peak * 1e-6f));
-    mean += level[b];
+    if (present[b] > 0.0f) level[b] *= band_weight_[b] / present[b];
+    peak = std::max(peak, level[b]);
   }
-  mean /= n_bands_;
+  double mean = 0.0;
+  int n_present = 0;
+  for (int b = 0; b < n_bands_; ++b) {
+    if (!(present[b] > 0.0f)) continue;
+    level[b] = 10.0f * std::log10(std::max(level[b], peak * 1e-6f));  // floor 60 dB under peak
+    mean += level[b];
+    ++n_present;
+  }
+  mean /= std::max(1, n_present);
   const int n_levels = static_cast<int>(params_.levels_db.size());
   for (int b = 0; b < n_bands_; ++b) {
+    if (!(present[b] > 0.0f)) {
+      code.levels_set[b] = -1;
+      code.missing_bits += n_levels;
+      continue;
+    }
     int c = 0;
     while (c < n_levels && level[b] > static_cast<float>(mean + params_.levels_db[c])) ++c;
     code.levels_set[b] = c;
   }
   int offset = n_levels * n_bands_;
   if (params_.slope_plane) {
-    for (int b = 1; b < n_bands_; ++b)
-      if (level[b] > level[b - 1]) code.other.push_back(offset + b - 1);
+    for (int b = 1; b < n_bands_; ++b) {
+      if (code.levels_set[b] < 0 || code.levels_set[b - 1] < 0) {
+        code.missing.push_back(offset + b - 1);
+        ++code.missing_bits;
+      } else if (level[b] > level[b - 1]) {
+        code.other.push_back(offset + b - 1);
+      }
+    }
     offset += n_bands_ - 1;
   }
   if (pitch) {
@@ -135,7 +165,7 @@ int SpectrumBinarizer::set_bits(const float* magnitude, std::vector<int>& out) c
   thread_local FrameCode code;
   out.clear();
   if (!encode(magnitude, code)) return 0;
-  for (int b = 0; b < n_bands_; ++b)
+  for (int b = 0; b < n_bands_; ++b)  // a missing band reads as no bit set here
     for (int j = 0; j < code.levels_set[b]; ++j) out.push_back(j * n_bands_ + b);
   out.insert(out.end(), code.other.begin(), code.other.end());
   return static_cast<int>(out.size());
@@ -272,18 +302,23 @@ void PcmsModelSet::set_decision(const DecisionParams& d) {
 void PcmsModelSet::prepare() {
   const int nm = static_cast<int>(models_.size()), k = clusters_, dims = binarizer_.dims();
   weights_.resize(dims, nm * k);
+  bit_bias_.resize(dims, nm * k);
   bias_.resize(nm * k);
   thresholds_.resize(nm);
   const float lo = static_cast<float>(decision_.probability_floor), hi = 1.0f - lo;
   for (int m = 0; m < nm; ++m) {
     const Eigen::ArrayXXf p = models_[m].codebook.array().max(lo).min(hi);
     weights_.middleCols(m * k, k) = (p / (1.0f - p)).log().matrix().transpose();
+    bit_bias_.middleCols(m * k, k) = -(1.0f - p).log().matrix().transpose();
     bias_.segment(m * k, k) = -(1.0f - p).log().rowwise().sum().matrix();
     thresholds_[m] = models_[m].threshold * static_cast<float>(decision_.unknown_scale);
   }
   const int nb = binarizer_.bands();
   const int nl = static_cast<int>(binarizer_.params().levels_db.size());
   cumulative_.setZero(static_cast<Eigen::Index>(nb) * (nl + 1), nm * k);
+  band_bias_.setZero(nb, nm * k);
+  for (int b = 0; b < nb; ++b)
+    for (int j = 0; j < nl; ++j) band_bias_.row(b) += bit_bias_.row(j * nb + b);
   for (int b = 0; b < nb; ++b)
     for (int c = 1; c <= nl; ++c)
       cumulative_.row(b * (nl + 1) + c) =
@@ -296,15 +331,19 @@ void PcmsModelSet::model_distances(const SpectrumBinarizer::FrameCode& code,
   acc = bias_;
   const int nb = binarizer_.bands();
   const int stride = static_cast<int>(binarizer_.params().levels_db.size()) + 1;
-  for (int b = 0; b < nb; ++b)
-    if (code.levels_set[b] > 0) acc -= cumulative_.row(b * stride + code.levels_set[b]).transpose();
+  for (int b = 0; b < nb; ++b) {
+    const int c = code.levels_set[b];
+    if (c > 0) acc -= cumulative_.row(b * stride + c).transpose();
+    else if (c < 0) acc -= band_bias_.row(b).transpose();  // missing band: marginalized
+  }
   for (int j : code.other) acc -= weights_.row(j).transpose();  // one contiguous row per bit
+  for (int j : code.missing) acc -= bit_bias_.row(j).transpose();
   const int nm = static_cast<int>(models_.size());
   out.resize(nm);
   for (int m = 0; m < nm; ++m) out[m] = acc.segment(m * clusters_, clusters_).minCoeff();
 }
 
-Identification PcmsModelSet::decide(const Eigen::VectorXf& d) const {
+Identification PcmsModelSet::decide(const Eigen::VectorXf& d, float counted_fraction) const {
   Identification r;
   Eigen::Index best = 0;
   r.distance = d.minCoeff(&best);
@@ -313,7 +352,7 @@ Identification PcmsModelSet::decide(const Eigen::VectorXf& d) const {
   for (Eigen::Index m = 0; m < d.size(); ++m)
     if (m != best) r.second = std::min(r.second, d[m]);
   r.margin = d.size() > 1 ? r.second - r.distance : std::numeric_limits<float>::infinity();
-  const bool close = r.distance <= thresholds_[best];
+  const bool close = r.distance <= thresholds_[best] * counted_fraction;
   const bool clear = r.margin >= decision_.min_margin;
   r.model = close && clear ? r.nearest : -1;
   return r;
@@ -329,7 +368,8 @@ Identification PcmsModelSet::identify(const float* magnitude) const {
     return r;
   }
   model_distances(code, d);
-  return decide(d);
+  const int dims = binarizer_.dims();
+  return decide(d, static_cast<float>(dims - code.missing_bits) / static_cast<float>(dims));
 }
 
 std::vector<Identification> PcmsModelSet::identify_batch(

@@ -12,6 +12,10 @@
 //     spectral envelope around the frame's own mean level (the frame-adaptive threshold), so
 //     the bits do not depend on the source's loudness;
 //   * slope plane: bit b = L_b > L_{b-1} (where the envelope rises: its peaks and valleys);
+//   * FBS-separated spectra are exactly zero in bins given to other sources: a band's level is
+//     taken over its non-zero bins only, and a band with none is *missing*: its bits are
+//     marginalized out of the distance (neither 0 nor 1), and the model thresholds shrink in
+//     proportion to the bits left;
 //   * optional pitch plane (off by default, pitch_levels empty): the normalised autocorrelation
 //     r(tau) = sum_k |X_k|^2 cos(2 pi k tau / N) / sum_k |X_k|^2 at log-spaced lags for
 //     f0 = pitch_f_min .. pitch_f_max, bits r > each of pitch_levels.
@@ -61,8 +65,10 @@ class SpectrumBinarizer {
   /// One frame's bits in compact form: level planes are a thermometer code (bit j of band b is
   /// set for j < levels_set[b], levels_db being sorted), the other bits are listed.
   struct FrameCode {
-    std::vector<int> levels_set;  ///< per band: how many level bits are set
+    std::vector<int> levels_set;  ///< per band: how many level bits are set; -1 = band missing
     std::vector<int> other;       ///< indices of set slope/pitch bits
+    std::vector<int> missing;     ///< slope bits next to a missing band (unknown, marginalized)
+    int missing_bits = 0;         ///< bits of missing bands, all planes
     bool silent = true;
   };
   /// Encode one frame (magnitude spectrum, bins() values). Returns false for a silent frame.
@@ -78,6 +84,7 @@ class SpectrumBinarizer {
   // Each in-band bin feeds at most two triangular filters: (band, weight) pairs.
   std::vector<int> bin_band_[2];
   std::vector<float> bin_weight_[2];
+  std::vector<float> band_weight_;  ///< total filter weight of each band
   int n_bands_ = 0;
   int first_bin_ = 0, last_bin_ = 0;
   Eigen::MatrixXf cos_;  ///< pitch lags x (last_bin - first_bin) cosine table
@@ -148,7 +155,7 @@ class PcmsModelSet {
 
  private:
   void prepare();
-  Identification decide(const Eigen::VectorXf& d) const;
+  Identification decide(const Eigen::VectorXf& d, float counted_fraction) const;
   SpectrumBinarizer binarizer_;
   std::vector<PitchClusterMap> models_;
   DecisionParams decision_;
@@ -158,6 +165,9 @@ class PcmsModelSet {
   // cumulative_: row b * (levels + 1) + c = sum of the weights of band b's first c level bits,
   // so a frame's whole thermometer code costs one row per band.
   Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> cumulative_;
+  // -log(1 - p) per bit, and summed over each band's level bits: what a missing (marginalized)
+  // bit or band takes back out of bias_.
+  Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> bit_bias_, band_bias_;
   Eigen::VectorXf bias_;
   Eigen::VectorXf thresholds_;
 };
