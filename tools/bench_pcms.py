@@ -71,9 +71,12 @@ def main() -> None:
     n = len(te_spec)
     print(f"frames: {len(tr_spec)} train, {n} held-out test (16 classes, 64 ms each)")
 
-    # soundmap PCMs
+    # soundmap PCMs, trained on the same clean frames as the baselines (multi_condition = 0)
+    import dataclasses
+
     train_data = dict(zip(library.classes(), tr_sigs, strict=True))
-    t_train, models = _timed(lambda: pcms.PcmsModelSet.train(train_data, cfg), repeat=1)
+    clean_cfg = dataclasses.replace(cfg, multi_condition=0)
+    t_train, models = _timed(lambda: pcms.PcmsModelSet.train(train_data, clean_cfg), repeat=1)
     mags = np.abs(te_spec).astype(np.float32)
     t_id, (model, nearest, _, _) = _timed(lambda: models.identify_arrays(mags))
     pc_raw = float(np.mean(nearest == te_y))
@@ -107,7 +110,7 @@ def main() -> None:
 
     us = 1e6
     rows = [
-        ("soundmap PCMs (C++, batch)", pc_raw, t_id / n * us, t_train),
+        ("soundmap PCMs (C++, batch, clean)", pc_raw, t_id / n * us, t_train),
         ("MFCC + GMM (15 diag, sklearn)", gmm_acc, (t_gmm_id / n + feat_per) * us, t_gmm_train),
         ("MFCC + 5-NN (sklearn)", knn_acc, (t_knn_id / n + feat_per) * us, t_knn_train),
     ]
@@ -118,8 +121,14 @@ def main() -> None:
           f"us/frame (target <= 20 us for 16 models x 15 codewords)")
     print(f"soundmap PCMs identify() called from Python per frame: {t_single * us:.2f} us/frame "
           "(numpy checks + binding overhead)")
-    print(f"soundmap PCMs with its unknown decision: correct {100 * pc_ok:.1f}%, wrong "
-          f"{100 * pc_wrong:.1f}%, unknown {100 * (1 - pc_ok - pc_wrong):.1f}%")
+    print(f"soundmap PCMs (clean-trained) with its unknown decision: correct {100 * pc_ok:.1f}%, "
+          f"wrong {100 * pc_wrong:.1f}%, unknown {100 * (1 - pc_ok - pc_wrong):.1f}%")
+    t_mc, mc = _timed(lambda: pcms.PcmsModelSet.train(train_data, cfg), repeat=1)
+    m2, n2, _, _ = mc.identify_arrays(mags)
+    ok2, wr2 = float(np.mean(m2 == te_y)), float(np.mean((m2 >= 0) & (m2 != te_y)))
+    print(f"soundmap PCMs default (multi-condition, {cfg.multi_condition} room/noise copy per "
+          f"clip; trains in {t_mc:.2f} s): top-1 {100 * np.mean(n2 == te_y):.1f}%, correct "
+          f"{100 * ok2:.1f}%, wrong {100 * wr2:.1f}%, unknown {100 * (1 - ok2 - wr2):.1f}%")
     print("\nratios (baseline / soundmap):")
     for name, acc, per, tr in rows[1:]:
         print(f"  {name:30s} time/frame x{per / rows[0][2]:.1f}, training time "

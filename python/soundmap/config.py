@@ -42,7 +42,8 @@ class PcmsConfig:
     pitch_f_min..pitch_f_max above each of pitch_levels; off when pitch_levels is empty).
     Decision: nearest model; unknown when its distance exceeds the model's threshold (mean +
     threshold_sigmas * std of its own training frames' distances, times unknown_scale) or when
-    the runner-up model is less than min_margin nats farther.
+    the runner-up model is less than min_margin nats farther. multi_condition adds reverberant,
+    noisy copies of the training audio.
     """
 
     clusters: int = 15
@@ -61,6 +62,11 @@ class PcmsConfig:
     min_margin: float = 8.0  # nats (log-likelihood ratio) between the two nearest models
     probability_floor: float = 0.01  # codeword bit probabilities clipped to [floor, 1 - floor]
     silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
+    # Multi-condition training: this many seeded copies of every training signal, convolved with
+    # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
+    # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
+    # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
+    multi_condition: int = 1
 
 
 @dataclass

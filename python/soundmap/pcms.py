@@ -114,6 +114,22 @@ def _settings(cfg: PcmsConfig, dims: int) -> dict:
             "clusters": cfg.clusters, "seed": cfg.seed, "dims": dims}
 
 
+def room_noise_copy(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A reverberant, noisy version of a signal for multi-condition training: convolution with
+    an exponentially decaying noise response (RT60 0.15-0.4 s, direct path kept) and white noise
+    at 10-25 dB SNR; peak-normalised."""
+    from scipy.signal import fftconvolve
+
+    x = np.asarray(x, dtype=np.float64)
+    n = int(rng.uniform(0.15, 0.4) * SAMPLE_RATE)
+    h = rng.standard_normal(n) * np.exp(-6.9 * np.arange(n) / n)  # -60 dB at the end
+    h[0] = 3.0
+    y = fftconvolve(x, h)[: len(x)]
+    y *= np.std(x) / (np.std(y) + 1e-12)
+    y += rng.standard_normal(len(y)) * np.std(y) * 10 ** (-rng.uniform(10, 25) / 20)
+    return (0.9 * y / (np.max(np.abs(y)) + 1e-12)).astype(np.float32)
+
+
 def _binarizer_params(cfg: PcmsConfig):
     c = _core()
     p = c.BinarizerParams()
@@ -181,9 +197,13 @@ class PcmsModelSet:
         c = _core()
         binz = c.SpectrumBinarizer(_binarizer_params(cfg))
         labels, books, thr, mu, sd = [], [], [], [], []
+        rng = np.random.default_rng(cfg.seed)
         for i, (label, signals) in enumerate(clips.items()):
             if label == UNKNOWN:
                 raise InputError(f"'{UNKNOWN}' is reserved for rejected frames; rename that class")
+            signals = list(signals)
+            signals += [room_noise_copy(s, rng) for s in signals for _ in range(cfg.multi_condition)
+                        if np.any(s)]
             spectra = [frame_spectra(s) for s in signals]
             spectra = [s[spectrum_level_db(s) > cfg.silence_floor_db] for s in spectra if len(s)]
             mags = np.abs(np.concatenate(spectra)) if spectra else np.zeros((0, BINS))
