@@ -34,13 +34,39 @@ class FrontendConfig:
 
 @dataclass
 class PcmsConfig:
-    """Pitch-Cluster-Maps identification (paper III-B, VI-A: K = 15 per model)."""
+    """Pitch-Cluster-Maps identification (paper III-B, VI-A: K = 15 per model).
+
+    Binarization (see cpp/include/soundmap/pcms.hpp): `bands` mel-spaced triangular bands on
+    [f_min, f_max]; bits for band level > frame mean level + each of levels_db, a slope plane
+    (level rises from the band below), and an optional pitch plane (autocorrelation at f0 lags in
+    pitch_f_min..pitch_f_max above each of pitch_levels; off when pitch_levels is empty).
+    Decision: nearest model; unknown when its distance exceeds the model's threshold (mean +
+    threshold_sigmas * std of its own training frames' distances, times unknown_scale) or when
+    the runner-up model is less than min_margin nats farther. multi_condition adds reverberant,
+    noisy copies of the training audio.
+    """
 
     clusters: int = 15
     seed: int = 0
     f_min: float = 100.0  # Hz, band of the binarized spectrum
     f_max: float = 8000.0
     unknown_scale: float = 1.0  # multiplies each model's distance threshold
+    bands: int = 24
+    levels_db: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0)
+    slope_plane: bool = True
+    pitch_f_min: float = 62.0  # Hz
+    pitch_f_max: float = 500.0
+    pitch_lags: int = 32
+    pitch_levels: tuple[float, ...] = ()
+    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
+    min_margin: float = 8.0  # nats (log-likelihood ratio) between the two nearest models
+    probability_floor: float = 0.01  # codeword bit probabilities clipped to [floor, 1 - floor]
+    silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
+    # Multi-condition training: this many seeded copies of every training signal, convolved with
+    # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
+    # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
+    # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
+    multi_condition: int = 1
 
 
 @dataclass
