@@ -63,10 +63,8 @@ install_python() {
 
 prepare_data() {
   # Sound library and default PCMs models (deterministic; skipped when already prepared).
-  if "$venv/bin/soundmap" data --help >/dev/null 2>&1; then
-    say "sound library and default models"
-    "$venv/bin/soundmap" data prepare
-  fi
+  say "sound library and default models"
+  "$venv/bin/soundmap" data prepare
 }
 
 case "$mode" in
