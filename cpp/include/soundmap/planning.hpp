@@ -1,0 +1,90 @@
+// Path planning and path following (paper IV-B, after Kelly & Nagy's reactive trajectory
+// generation): a shortest 2-D A* path on the robot-radius-inflated grid (Boost Graph astar_search,
+// 8-connected), shortened by OMPL's PathSimplifier with an OMPL state-validity checker on the same
+// grid, subgoals ~5 m along it, and between subgoals local trajectories whose curvature is a
+// fourth-order (or, as fallback, cubic) polynomial of arc length, kappa(s), solved by Newton
+// shooting on the end pose. Curvature is continuous by construction (each segment starts with the
+// previous segment's end curvature). A velocity profile under v_max / omega_max (paper VI-A:
+// 1.1 m/s, 1.3 rad/s, mean 0.4 m/s) is then sampled at a fixed rate.
+#pragma once
+
+#include <Eigen/Core>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "soundmap/occupancy_map.hpp"
+
+namespace soundmap {
+
+struct PlanningConfig {
+  double robot_radius = 0.3;        ///< m, obstacle inflation
+  double subgoal_distance = 5.0;    ///< m along the global path (paper IV-B)
+  double min_subgoal_distance = 0.4;///< m; subgoals are pulled in (halved) down to this on collision
+  double mean_speed = 0.4;          ///< m/s target average (paper VI-A)
+  double max_speed = 1.1;           ///< m/s
+  double max_angular_speed = 1.3;   ///< rad/s
+  double max_accel = 0.5;           ///< m/s^2 along the path
+  double max_curvature_rate = 1.0;  ///< 1/(m s): |d kappa / dt| = v |d kappa / ds| (steering rate)
+  double rate_hz = 20.0;            ///< trajectory sample rate
+  double path_clearance = 0.2;      ///< m of extra margin for the global path (room to round corners)
+  bool ompl_simplify = true;        ///< shorten the A* path with OMPL's PathSimplifier
+  unsigned seed = 0;                ///< OMPL's RNG seed (only the first seed in a process counts)
+};
+
+/// A planning failure the user can fix (start/goal in an obstacle, unreachable goal).
+class PlanningError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// Timed poses along the planned motion (paper IV-B), plus the global path it follows.
+struct Trajectory {
+  Eigen::VectorXd t, x, y, theta, v, omega, kappa;
+  Eigen::MatrixX2d grid_path;       ///< A* cell-centre path (all legs)
+  Eigen::MatrixX2d path;            ///< OMPL-simplified global path
+  Eigen::MatrixX3d subgoals;        ///< subgoal poses (x, y, theta) the polynomials meet
+  double grid_path_length = 0;      ///< m, 8-connected A* length on the radius-inflated map (shortest grid path)
+  double length = 0;                ///< m, arc length of the trajectory
+};
+
+/// 8-connected A* (Boost Graph astar_search, Euclidean heuristic, no corner cutting) between the
+/// cells of two points on a grid whose free cells are traversable. Throws PlanningError.
+std::vector<Eigen::Vector2d> astar_grid_path(const OccupancyMap& inflated, const Eigen::Vector2d& start,
+                                             const Eigen::Vector2d& goal, double* length = nullptr);
+
+/// OMPL PathSimplifier (reduceVertices + shortcutPath) with a grid validity checker.
+std::vector<Eigen::Vector2d> ompl_simplify(const OccupancyMap& inflated, const std::vector<Eigen::Vector2d>& path,
+                                           unsigned seed = 0);
+
+/// Alternative global planner: OMPL RRTConnect + PathSimplifier::simplifyMax. Throws PlanningError.
+std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, const Eigen::Vector2d& start,
+                                              const Eigen::Vector2d& goal, double time_limit = 1.0,
+                                              unsigned seed = 0);
+
+/// Is every point of the polyline (checked every quarter cell) in free space of `inflated`?
+bool path_is_free(const OccupancyMap& inflated, const Eigen::Ref<const Eigen::MatrixX2d>& xy);
+
+/// A curvature-polynomial segment kappa(s) = sum_k coeffs[k] s^k on s in [0, length].
+struct CurvaturePolynomial {
+  Eigen::Vector3d start;            ///< x, y, theta
+  std::vector<double> coeffs;
+  double length = 0;
+  double kappa(double s) const;
+  /// Pose at arc length s (Simpson integration of cos/sin theta(s)).
+  Eigen::Vector3d pose(double s, int steps = 64) const;
+};
+
+/// Newton shooting for kappa(s) of degree `order` (3 or 4) from `start` with curvature kappa0
+/// (and, for order 4, curvature rate dkappa0) to `goal` (x, y, theta) with end curvature kappa_f.
+/// Returns false if it does not converge to 1 mm / 0.01 deg.
+bool solve_curvature_polynomial(const Eigen::Vector3d& start, double kappa0, double dkappa0,
+                                const Eigen::Vector3d& goal, double kappa_f, int order,
+                                CurvaturePolynomial& out);
+
+/// The whole chain: inflate, A* per leg, OMPL simplification, subgoals, curvature polynomials,
+/// velocity profile, sampling. start = (x, y, theta); goals visited in order.
+Trajectory plan_trajectory(const OccupancyMap& map, const Eigen::Vector3d& start,
+                           const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& config = {});
+
+}  // namespace soundmap

@@ -1,0 +1,567 @@
+#include "soundmap/planning.hpp"
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <boost/graph/adjacency_list.hpp>
+#include <boost/graph/astar_search.hpp>
+#include <cmath>
+#include <memory>
+#include <ompl/base/ScopedState.h>
+#include <ompl/base/SpaceInformation.h>
+#include <ompl/base/spaces/RealVectorStateSpace.h>
+#include <ompl/geometric/PathGeometric.h>
+#include <ompl/geometric/PathSimplifier.h>
+#include <ompl/geometric/SimpleSetup.h>
+#include <ompl/geometric/planners/rrt/RRTConnect.h>
+#include <ompl/util/Console.h>
+#include <ompl/util/RandomNumbers.h>
+#include <sstream>
+
+namespace soundmap {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+double wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
+
+std::string fmt(const Eigen::Vector2d& p) {
+  std::ostringstream os;
+  os.precision(3);
+  os << "(" << p.x() << ", " << p.y() << ")";
+  return os.str();
+}
+
+using Graph = boost::adjacency_list<boost::vecS, boost::vecS, boost::undirectedS, boost::no_property,
+                                    boost::property<boost::edge_weight_t, double>>;
+using Vertex = boost::graph_traits<Graph>::vertex_descriptor;
+
+struct FoundGoal {};
+class GoalVisitor : public boost::default_astar_visitor {
+ public:
+  explicit GoalVisitor(Vertex goal) : goal_(goal) {}
+  void examine_vertex(Vertex u, const Graph&) const {
+    if (u == goal_) throw FoundGoal{};
+  }
+
+ private:
+  Vertex goal_;
+};
+
+class EuclidHeuristic : public boost::astar_heuristic<Graph, double> {
+ public:
+  EuclidHeuristic(int width, Vertex goal, double res) : w_(width), goal_(goal), res_(res) {}
+  double operator()(Vertex u) const {
+    const double dx = static_cast<double>(static_cast<int>(u % w_) - static_cast<int>(goal_ % w_));
+    const double dy = static_cast<double>(static_cast<int>(u / w_) - static_cast<int>(goal_ / w_));
+    return res_ * std::sqrt(dx * dx + dy * dy);
+  }
+
+ private:
+  std::size_t w_;
+  Vertex goal_;
+  double res_;
+};
+
+std::shared_ptr<ompl::base::SpaceInformation> make_si(const OccupancyMap& inflated) {
+  auto space = std::make_shared<ompl::base::RealVectorStateSpace>(2);
+  ompl::base::RealVectorBounds b(2);
+  b.setLow(0, inflated.origin_x());
+  b.setHigh(0, inflated.x_max());
+  b.setLow(1, inflated.origin_y());
+  b.setHigh(1, inflated.y_max());
+  space->setBounds(b);
+  auto si = std::make_shared<ompl::base::SpaceInformation>(space);
+  const OccupancyMap* m = &inflated;
+  si->setStateValidityChecker([m](const ompl::base::State* s) {
+    const auto* v = s->as<ompl::base::RealVectorStateSpace::StateType>();
+    return m->is_free_point(v->values[0], v->values[1]);
+  });
+  // Motions are checked every quarter cell (fraction of the space's extent).
+  si->setStateValidityCheckingResolution(0.25 * inflated.resolution() / space->getMaximumExtent());
+  si->setup();
+  return si;
+}
+
+void seed_ompl(unsigned seed) {
+  static bool seeded = false;  // OMPL accepts one seed per process, before any sampler exists
+  if (!seeded) {
+    ompl::RNG::setSeed(seed + 1);
+    ompl::msg::setLogLevel(ompl::msg::LOG_WARN);
+    seeded = true;
+  }
+}
+
+double polyline_length(const std::vector<Eigen::Vector2d>& p) {
+  double l = 0;
+  for (std::size_t i = 1; i < p.size(); ++i) l += (p[i] - p[i - 1]).norm();
+  return l;
+}
+
+}  // namespace
+
+bool path_is_free(const OccupancyMap& inflated, const Eigen::Ref<const Eigen::MatrixX2d>& xy) {
+  for (Eigen::Index i = 0; i < xy.rows(); ++i) {
+    if (!inflated.is_free_point(xy(i, 0), xy(i, 1))) return false;
+    if (i == 0) continue;
+    const Eigen::Vector2d a = xy.row(i - 1).transpose(), b = xy.row(i).transpose();
+    const int n = static_cast<int>(std::ceil((b - a).norm() / (0.25 * inflated.resolution())));
+    for (int k = 1; k < n; ++k) {
+      const Eigen::Vector2d p = a + (b - a) * (static_cast<double>(k) / n);
+      if (!inflated.is_free_point(p.x(), p.y())) return false;
+    }
+  }
+  return true;
+}
+
+std::vector<Eigen::Vector2d> astar_grid_path(const OccupancyMap& m, const Eigen::Vector2d& start,
+                                             const Eigen::Vector2d& goal, double* length) {
+  const int W = m.width(), H = m.height();
+  const int sx = m.cell_x(start.x()), sy = m.cell_y(start.y());
+  const int gx = m.cell_x(goal.x()), gy = m.cell_y(goal.y());
+  if (!m.is_free(sx, sy)) throw PlanningError("start " + fmt(start) + " is inside an obstacle (or within the robot radius of one, or off the map)");
+  if (!m.is_free(gx, gy)) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle (or within the robot radius of one, or off the map); move it into free space");
+  Graph g(static_cast<std::size_t>(W) * H);
+  auto idx = [W](int x, int y) { return static_cast<Vertex>(y) * W + x; };
+  const double r = m.resolution(), rd = r * std::sqrt(2.0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (!m.is_free(x, y)) continue;
+      if (m.is_free(x + 1, y)) boost::add_edge(idx(x, y), idx(x + 1, y), r, g);
+      if (m.is_free(x, y + 1)) boost::add_edge(idx(x, y), idx(x, y + 1), r, g);
+      // Diagonals only when both side cells are free: the robot may not cut an obstacle corner.
+      if (m.is_free(x + 1, y + 1) && m.is_free(x + 1, y) && m.is_free(x, y + 1))
+        boost::add_edge(idx(x, y), idx(x + 1, y + 1), rd, g);
+      if (m.is_free(x - 1, y + 1) && m.is_free(x - 1, y) && m.is_free(x, y + 1))
+        boost::add_edge(idx(x, y), idx(x - 1, y + 1), rd, g);
+    }
+  const Vertex s = idx(sx, sy), t = idx(gx, gy);
+  std::vector<Vertex> pred(boost::num_vertices(g));
+  std::vector<double> dist(boost::num_vertices(g));
+  bool found = s == t;
+  if (!found) {
+    try {
+      boost::astar_search(g, s, EuclidHeuristic(W, t, r),
+                          boost::predecessor_map(pred.data()).distance_map(dist.data()).visitor(GoalVisitor(t)));
+    } catch (const FoundGoal&) {
+      found = true;
+    }
+  } else {
+    dist[t] = 0;
+  }
+  if (!found) throw PlanningError("goal " + fmt(goal) + " is unreachable from " + fmt(start) + " for a robot of this radius (no free corridor on the inflated map)");
+  std::vector<Eigen::Vector2d> path;
+  for (Vertex v = t;; v = pred[v]) {
+    path.push_back(m.cell_centre(static_cast<int>(v % W), static_cast<int>(v / W)));
+    if (v == s) break;
+  }
+  std::reverse(path.begin(), path.end());
+  if (length) *length = dist[t];
+  // The exact start/goal points replace the first/last cell centres.
+  path.front() = start;
+  path.back() = goal;
+  if (path.size() == 1) path.push_back(goal);
+  return path;
+}
+
+std::vector<Eigen::Vector2d> ompl_simplify(const OccupancyMap& inflated, const std::vector<Eigen::Vector2d>& path,
+                                           unsigned seed) {
+  if (path.size() < 3) return path;
+  seed_ompl(seed);
+  auto si = make_si(inflated);
+  ompl::geometric::PathGeometric pg(si);
+  ompl::base::ScopedState<ompl::base::RealVectorStateSpace> st(si->getStateSpace());
+  for (const auto& p : path) {
+    st[0] = p.x();
+    st[1] = p.y();
+    pg.append(st.get());
+  }
+  ompl::geometric::PathSimplifier ps(si);
+  ps.reduceVertices(pg);
+  ps.shortcutPath(pg);
+  ps.reduceVertices(pg);
+  std::vector<Eigen::Vector2d> out;
+  for (std::size_t i = 0; i < pg.getStateCount(); ++i) {
+    const auto* v = pg.getState(i)->as<ompl::base::RealVectorStateSpace::StateType>();
+    out.emplace_back(v->values[0], v->values[1]);
+  }
+  Eigen::MatrixX2d xy(static_cast<Eigen::Index>(out.size()), 2);
+  for (std::size_t i = 0; i < out.size(); ++i) xy.row(static_cast<Eigen::Index>(i)) = out[i].transpose();
+  // Keep OMPL's result only if it is collision-free at our quarter-cell check and not longer.
+  if (!path_is_free(inflated, xy) || polyline_length(out) > polyline_length(path)) return path;
+  return out;
+}
+
+std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, const Eigen::Vector2d& start,
+                                              const Eigen::Vector2d& goal, double time_limit, unsigned seed) {
+  if (!inflated.is_free_point(start.x(), start.y())) throw PlanningError("start " + fmt(start) + " is inside an obstacle");
+  if (!inflated.is_free_point(goal.x(), goal.y())) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle");
+  seed_ompl(seed);
+  auto si = make_si(inflated);
+  ompl::geometric::SimpleSetup ss(si);
+  ompl::base::ScopedState<ompl::base::RealVectorStateSpace> a(si->getStateSpace()), b(si->getStateSpace());
+  a[0] = start.x();
+  a[1] = start.y();
+  b[0] = goal.x();
+  b[1] = goal.y();
+  ss.setStartAndGoalStates(a, b);
+  ss.setPlanner(std::make_shared<ompl::geometric::RRTConnect>(si));
+  if (ss.solve(time_limit) != ompl::base::PlannerStatus::EXACT_SOLUTION)
+    throw PlanningError("OMPL RRTConnect found no path to goal " + fmt(goal));
+  auto& pg = ss.getSolutionPath();
+  ompl::geometric::PathSimplifier ps(si);
+  ps.simplifyMax(pg);
+  std::vector<Eigen::Vector2d> out;
+  for (std::size_t i = 0; i < pg.getStateCount(); ++i) {
+    const auto* v = pg.getState(i)->as<ompl::base::RealVectorStateSpace::StateType>();
+    out.emplace_back(v->values[0], v->values[1]);
+  }
+  return out;
+}
+
+double CurvaturePolynomial::kappa(double s) const {
+  double k = 0;
+  for (std::size_t i = coeffs.size(); i-- > 0;) k = k * s + coeffs[i];
+  return k;
+}
+
+Eigen::Vector3d CurvaturePolynomial::pose(double s, int steps) const {
+  // theta(s) = theta0 + sum c_k s^(k+1)/(k+1); x, y by composite Simpson.
+  auto theta = [&](double u) {
+    double th = 0;
+    for (std::size_t i = coeffs.size(); i-- > 0;) th = th * u + coeffs[i] / static_cast<double>(i + 1);
+    return start.z() + th * u;
+  };
+  const int n = std::max(2, steps + (steps % 2));
+  const double h = s / n;
+  double sx = 0, sy = 0;
+  for (int i = 0; i <= n; ++i) {
+    const double w = (i == 0 || i == n) ? 1.0 : (i % 2 ? 4.0 : 2.0);
+    const double th = theta(i * h);
+    sx += w * std::cos(th);
+    sy += w * std::sin(th);
+  }
+  return {start.x() + sx * h / 3.0, start.y() + sy * h / 3.0, theta(s)};
+}
+
+bool solve_curvature_polynomial(const Eigen::Vector3d& start, double kappa0, double dkappa0,
+                                const Eigen::Vector3d& goal, double kappa_f, int order,
+                                CurvaturePolynomial& out) {
+  // Unknowns p = 3 free coefficients + length; order 3: (b, c, d), order 4: (c, d, e) with
+  // b = dkappa0 fixed (continuous curvature rate). Residual: end pose and end curvature.
+  const Eigen::Vector2d dp = goal.head<2>() - start.head<2>();
+  const double chord = dp.norm();
+  if (chord < 1e-6) return false;
+  const double dth = wrap(goal.z() - start.z());
+  auto make = [&](const Eigen::Vector4d& p) {
+    CurvaturePolynomial c;
+    c.start = start;
+    c.length = p[3];
+    if (order == 4) c.coeffs = {kappa0, dkappa0, p[0], p[1], p[2]};
+    else c.coeffs = {kappa0, p[0], p[1], p[2]};
+    return c;
+  };
+  auto residual = [&](const Eigen::Vector4d& p) {
+    const auto c = make(p);
+    const Eigen::Vector3d e = c.pose(p[3], 48);
+    return Eigen::Vector4d(e.x() - goal.x(), e.y() - goal.y(), wrap(e.z() - goal.z()), c.kappa(p[3]) - kappa_f);
+  };
+  // Initial guess (Nagy & Kelly): length from chord and heading change, a linear curvature ramp.
+  const double ang = std::atan2(dp.y(), dp.x());
+  const double dphi = std::abs(wrap(ang - start.z())) + std::abs(wrap(goal.z() - ang));
+  for (const double stretch : {1.0, 1.3, 0.85, 1.7, 2.2}) {
+    Eigen::Vector4d p(0, 0, 0, stretch * chord * (1.0 + dphi * dphi / 5.0));
+    const double L0 = p[3];
+    // Linear curvature ramp meeting the heading change: b = 2 (dth - kappa0 L) / L^2.
+    if (order == 3) p[0] = 2.0 * (dth - kappa0 * L0) / (L0 * L0);
+    else p[0] = 3.0 * (dth - kappa0 * L0 - 0.5 * dkappa0 * L0 * L0) / (L0 * L0 * L0);
+    Eigen::Vector4d r = residual(p);
+    for (int it = 0; it < 60; ++it) {
+      if (r.head<2>().norm() < 1e-3 && std::abs(r[2]) < 1.7e-4 && std::abs(r[3]) < 1e-3) {
+        out = make(p);
+        return out.length > 0;
+      }
+      Eigen::Matrix4d J;
+      for (int j = 0; j < 4; ++j) {
+        const double h = j == 3 ? 1e-6 * std::max(1.0, p[3]) : 1e-7 * std::max(1.0, std::abs(p[j]));
+        Eigen::Vector4d q = p;
+        q[j] += h;
+        J.col(j) = (residual(q) - r) / h;
+      }
+      const Eigen::Vector4d step = J.fullPivLu().solve(-r);
+      if (!step.allFinite()) break;
+      // Damped step: halve until the residual shrinks and the length stays plausible.
+      double lam = 1.0;
+      bool ok = false;
+      for (int k = 0; k < 12; ++k, lam *= 0.5) {
+        const Eigen::Vector4d q = p + lam * step;
+        if (q[3] <= 0.05 * chord || q[3] > 4.0 * chord + 2.0) continue;
+        const Eigen::Vector4d rq = residual(q);
+        if (rq.norm() < r.norm()) {
+          p = q;
+          r = rq;
+          ok = true;
+          break;
+        }
+      }
+      if (!ok) break;
+    }
+  }
+  return false;
+}
+
+namespace {
+Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
+                     const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& cfg);
+}  // namespace
+
+Trajectory plan_trajectory(const OccupancyMap& map, const Eigen::Vector3d& start,
+                           const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& cfg) {
+  // The corridor margin trades length for smoothness; try a few and keep the first plan that is
+  // both short (<= 5% over the grid path) and gentle (|kappa| <= 2.5 1/m), else the gentlest.
+  Trajectory best;
+  double best_k = 1e18;
+  std::string last_error;
+  for (const double clearance : {cfg.path_clearance, 0.5 * cfg.path_clearance, 0.0}) {
+    PlanningConfig c = cfg;
+    c.path_clearance = clearance;
+    Trajectory tr;
+    try {
+      tr = plan_once(map, start, goals, c);
+    } catch (const PlanningError& e) {
+      if (std::string(e.what()).find("no collision-free curvature") == std::string::npos) throw;
+      last_error = e.what();
+      continue;
+    }
+    const double k = tr.kappa.cwiseAbs().maxCoeff();
+    if (k <= 2.5 && tr.length <= 1.05 * tr.grid_path_length) return tr;
+    const double score = k + (tr.length > 1.05 * tr.grid_path_length ? 2.5 : 0.0);
+    if (score < best_k) {
+      best_k = score;
+      best = std::move(tr);
+    }
+    if (cfg.path_clearance <= 0) break;
+  }
+  if (best.t.size() == 0) throw PlanningError(last_error);
+  return best;
+}
+
+namespace {
+Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
+                     const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& cfg) {
+  if (goals.empty()) throw PlanningError("no goals given: pass at least one goal (x, y)");
+  if (!(cfg.robot_radius >= 0) || !(cfg.max_speed > 0) || !(cfg.mean_speed > 0) ||
+      !(cfg.max_angular_speed > 0) || !(cfg.rate_hz > 0) || !(cfg.max_accel > 0) ||
+      !(cfg.subgoal_distance > 0) || !(cfg.min_subgoal_distance > 0))
+    throw PlanningError("PlanningConfig: radius >= 0 and positive speeds, rate, acceleration, subgoal distances needed");
+  if (!start.allFinite()) throw PlanningError("start pose is not finite");
+  const OccupancyMap inflated = map.inflated(cfg.robot_radius);
+  if (!map.is_free_point(start.x(), start.y()))
+    throw PlanningError("start " + fmt(start.head<2>()) + " is inside an obstacle or off the map");
+  if (!inflated.is_free_point(start.x(), start.y()))
+    throw PlanningError("start " + fmt(start.head<2>()) + " is within the robot radius (" + std::to_string(cfg.robot_radius) + " m) of an obstacle");
+  for (const auto& g : goals)
+    if (!map.is_free_point(g.x(), g.y()))
+      throw PlanningError("goal " + fmt(g) + " is inside an obstacle or off the map; move it into free space");
+
+  Trajectory tr;
+  // Global path: A* per leg, OMPL shortcut per leg (goals stay vertices).
+  std::vector<Eigen::Vector2d> grid_all, path;
+  std::vector<double> goal_s;  // arc position of each goal along `path`
+  Eigen::Vector2d from = start.head<2>();
+  // The path to follow is planned with path_clearance of extra margin where the map allows it:
+  // simplified paths graze the inflated obstacles at their corners, and a continuous-curvature
+  // curve rounding such a corner would cut into the obstacle. Narrow passages fall back to the
+  // plain robot-radius map. The reference (shortest) length is always the radius-only A*.
+  const OccupancyMap padded = map.inflated(cfg.robot_radius + std::max(0.0, cfg.path_clearance));
+  for (const auto& g : goals) {
+    double len = 0;
+    auto leg = astar_grid_path(inflated, from, g, &len);
+    tr.grid_path_length += len;
+    grid_all.insert(grid_all.end(), leg.begin() + (grid_all.empty() ? 0 : 1), leg.end());
+    const OccupancyMap* follow = &inflated;
+    if (cfg.path_clearance > 0) {
+      try {
+        double padded_len = 0;
+        auto alt = astar_grid_path(padded, from, g, &padded_len);
+        if (padded_len <= 1.1 * len) {
+          leg = std::move(alt);
+          follow = &padded;
+        }
+      } catch (const PlanningError&) {
+        // start/goal/corridor within the extra margin: follow the radius-only path
+      }
+    }
+    if (cfg.ompl_simplify) leg = ompl_simplify(*follow, leg, cfg.seed);
+    path.insert(path.end(), leg.begin() + (path.empty() ? 0 : 1), leg.end());
+    goal_s.push_back(polyline_length(path));
+    from = g;
+  }
+  auto to_mat = [](const std::vector<Eigen::Vector2d>& v) {
+    Eigen::MatrixX2d m(static_cast<Eigen::Index>(v.size()), 2);
+    for (std::size_t i = 0; i < v.size(); ++i) m.row(static_cast<Eigen::Index>(i)) = v[i].transpose();
+    return m;
+  };
+  tr.grid_path = to_mat(grid_all);
+  tr.path = to_mat(path);
+
+  std::vector<double> cum(path.size(), 0.0);
+  for (std::size_t i = 1; i < path.size(); ++i) cum[i] = cum[i - 1] + (path[i] - path[i - 1]).norm();
+  const double L = cum.back();
+  auto point_at = [&](double s) -> Eigen::Vector2d {
+    s = std::clamp(s, 0.0, L);
+    const auto it = std::upper_bound(cum.begin(), cum.end(), s);
+    const std::size_t i = std::min<std::size_t>(path.size() - 1, std::max<std::size_t>(1, it - cum.begin()));
+    const double seg = cum[i] - cum[i - 1];
+    const double a = seg > 0 ? (s - cum[i - 1]) / seg : 0.0;
+    return path[i - 1] + a * (path[i] - path[i - 1]);
+  };
+  // Subgoals sit on straight edges of the simplified path, at least `margin` from its corners,
+  // with the edge's heading and zero curvature: each polynomial then takes a corner in one smooth
+  // turn between two straight edges (no S-bends from subgoals placed on a corner).
+  auto edge_of = [&](double s) {
+    const auto it = std::upper_bound(cum.begin(), cum.end(), std::clamp(s, 0.0, L));
+    return std::min<std::size_t>(path.size() - 1, std::max<std::size_t>(1, it - cum.begin()));
+  };
+  auto snap = [&](double s, double s_min) {
+    const std::size_t i = edge_of(s);
+    const double len = cum[i] - cum[i - 1], margin = std::min(0.6, 0.5 * len);
+    if (i + 1 < path.size() && s > cum[i] - margin) s = cum[i] - margin;
+    if (i > 1 && s < cum[i - 1] + margin) s = cum[i - 1] + margin;
+    return std::max(s, s_min);
+  };
+  auto heading_at = [&](double s) {
+    const std::size_t i = edge_of(s);
+    const Eigen::Vector2d d = path[i] - path[i - 1];
+    return std::atan2(d.y(), d.x());
+  };
+
+  // Local trajectories: dense samples (x, y, theta, kappa) every ~1 cm of arc.
+  std::vector<Eigen::Vector4d> dense;
+  dense.emplace_back(start.x(), start.y(), start.z(), 0.0);
+  Eigen::Vector3d cur = start;
+  double kappa_cur = 0, dkappa_cur = 0, s_cur = 0;
+  std::vector<Eigen::Vector3d> subgoals;
+  std::size_t next_goal = 0;
+  const double ds = 0.01;
+  while (s_cur < L - 1e-6) {
+    while (next_goal < goal_s.size() && goal_s[next_goal] <= s_cur + 1e-6) ++next_goal;
+    const double s_stop = next_goal < goal_s.size() ? goal_s[next_goal] : L;
+    // Candidate subgoal distances, longest first (paper IV-B: ~5 m); accept the first that is
+    // collision-free with |kappa| <= 2.5 1/m, else the collision-free one with the least |kappa|.
+    std::vector<double> Ds;
+    for (double D = cfg.subgoal_distance; D >= cfg.min_subgoal_distance - 1e-9; D *= 0.75) Ds.push_back(D);
+    struct Candidate {
+      std::vector<Eigen::Vector4d> seg;
+      Eigen::Vector3d goal;
+      double s_g = 0, kmax = 1e18, dk_end = 0;
+    } best;
+    for (const double D : Ds) {
+      double s_g = s_cur + D >= s_stop - 1e-6 ? s_stop : snap(s_cur + D, s_cur + 0.5 * cfg.min_subgoal_distance);
+      s_g = std::min(s_g, s_stop);
+      const Eigen::Vector2d pg = point_at(s_g);
+      std::vector<double> headings{heading_at(s_g - 1e-9)};
+      if (s_g >= s_stop - 1e-9 && s_stop < L - 1e-6) {
+        // Intermediate goal: pass it along the bisector of the incoming and outgoing edges; on a
+        // reversal (bisector undefined) try both sideways headings (a loop to either side).
+        const double hin = heading_at(s_g - 1e-9), hout = heading_at(s_g + 1e-6);
+        const Eigen::Vector2d u(std::cos(hin) + std::cos(hout), std::sin(hin) + std::sin(hout));
+        if (u.norm() > 0.2) headings = {std::atan2(u.y(), u.x())};
+        else headings = {wrap(hin + kPi / 2), wrap(hin - kPi / 2)};
+      }
+      for (const double hg : headings)
+      for (int order : {4, 3}) {
+        const Eigen::Vector3d goal(pg.x(), pg.y(), hg);
+        CurvaturePolynomial poly;
+        if (!solve_curvature_polynomial(cur, kappa_cur, dkappa_cur, goal, 0.0, order, poly)) continue;
+        const int n = std::max(2, static_cast<int>(std::ceil(poly.length / ds)));
+        std::vector<Eigen::Vector4d> seg;
+        Eigen::MatrixX2d xy(n, 2);
+        double kmax = 0;
+        for (int i = 1; i <= n; ++i) {
+          const double s = poly.length * i / n;
+          const Eigen::Vector3d q = poly.pose(s, std::max(8, i / 4));
+          seg.emplace_back(q.x(), q.y(), q.z(), poly.kappa(s));
+          xy.row(i - 1) << q.x(), q.y();
+          kmax = std::max(kmax, std::abs(poly.kappa(s)));
+        }
+        if (kmax >= best.kmax || !path_is_free(inflated, xy)) continue;
+        double dk = 0;  // d kappa / ds at the segment end (continuity of curvature rate, quartic)
+        for (std::size_t k = 1; k < poly.coeffs.size(); ++k)
+          dk += static_cast<double>(k) * poly.coeffs[k] * std::pow(poly.length, static_cast<double>(k - 1));
+        best = Candidate{std::move(seg), goal, s_g, kmax, dk};
+      }
+      if (best.kmax <= 2.5) break;
+    }
+    if (best.seg.empty())
+      throw PlanningError("no collision-free curvature polynomial from " + fmt(cur.head<2>()) +
+                          "; the corridor is too tight for this robot radius, or add intermediate goals");
+    dense.insert(dense.end(), best.seg.begin(), best.seg.end());
+    cur = best.goal;
+    kappa_cur = 0;
+    dkappa_cur = best.dk_end;
+    s_cur = best.s_g;
+    subgoals.push_back(best.goal);
+  }
+  tr.subgoals.resize(static_cast<Eigen::Index>(subgoals.size()), 3);
+  for (std::size_t i = 0; i < subgoals.size(); ++i) tr.subgoals.row(static_cast<Eigen::Index>(i)) = subgoals[i].transpose();
+
+  // Velocity profile over arc length: v <= min(v_cruise, v_max, omega_max / |kappa|), accelerate
+  // and brake at max_accel, start and stop at rest. v_cruise is bisected so that the average speed
+  // equals mean_speed (paper VI-A: 0.4 m/s) when v_max allows it.
+  const std::size_t N = dense.size();
+  std::vector<double> sarc(N, 0.0);
+  for (std::size_t i = 1; i < N; ++i) sarc[i] = sarc[i - 1] + (dense[i].head<2>() - dense[i - 1].head<2>()).norm();
+  tr.length = sarc.back();
+  auto profile = [&](double v_cruise, std::vector<double>& v) {
+    v.assign(N, 0.0);
+    std::vector<double> dk(N, 0.0);  // |d kappa / ds| between dense samples
+    for (std::size_t i = 1; i < N; ++i)
+      dk[i] = sarc[i] > sarc[i - 1] ? std::abs(dense[i][3] - dense[i - 1][3]) / (sarc[i] - sarc[i - 1]) : 0.0;
+    for (std::size_t i = 0; i < N; ++i) {
+      // Worst curvature rate within +-3 samples, with a 10% margin for the time resampling.
+      double dkds = 0;
+      for (std::size_t j = i > 3 ? i - 3 : 0; j < std::min(N, i + 4); ++j) dkds = std::max(dkds, dk[j] / 0.9);
+      v[i] = std::min({v_cruise, cfg.max_speed, cfg.max_angular_speed / std::max(1e-9, std::abs(dense[i][3])),
+                       cfg.max_curvature_rate / std::max(1e-9, dkds)});
+    }
+    v.front() = v.back() = 0;
+    for (std::size_t i = 1; i < N; ++i) v[i] = std::min(v[i], std::sqrt(v[i - 1] * v[i - 1] + 2 * cfg.max_accel * (sarc[i] - sarc[i - 1])));
+    for (std::size_t i = N - 1; i-- > 0;) v[i] = std::min(v[i], std::sqrt(v[i + 1] * v[i + 1] + 2 * cfg.max_accel * (sarc[i + 1] - sarc[i])));
+    double T = 0;
+    for (std::size_t i = 1; i < N; ++i) T += 2 * (sarc[i] - sarc[i - 1]) / std::max(1e-9, v[i] + v[i - 1]);
+    return T;
+  };
+  std::vector<double> v;
+  double lo = 1e-3, hi = cfg.max_speed;
+  if (tr.length / profile(hi, v) > cfg.mean_speed) {
+    for (int it = 0; it < 40; ++it) {
+      const double mid = 0.5 * (lo + hi);
+      (tr.length / profile(mid, v) > cfg.mean_speed ? hi : lo) = mid;
+    }
+    profile(hi, v);
+  }
+  std::vector<double> tt(N, 0.0);
+  for (std::size_t i = 1; i < N; ++i) tt[i] = tt[i - 1] + 2 * (sarc[i] - sarc[i - 1]) / std::max(1e-9, v[i] + v[i - 1]);
+  const double T = tt.back(), dt = 1.0 / cfg.rate_hz;
+  const int M = static_cast<int>(std::floor(T / dt)) + 2;
+  tr.t.resize(M); tr.x.resize(M); tr.y.resize(M); tr.theta.resize(M); tr.v.resize(M); tr.omega.resize(M); tr.kappa.resize(M);
+  std::size_t j = 1;
+  for (int k = 0; k < M; ++k) {
+    const double t = std::min(k * dt, T);
+    while (j < N - 1 && tt[j] < t) ++j;
+    const double span = tt[j] - tt[j - 1];
+    const double a = span > 0 ? std::clamp((t - tt[j - 1]) / span, 0.0, 1.0) : 1.0;
+    const auto& p0 = dense[j - 1];
+    const auto& p1 = dense[j];
+    tr.t[k] = t;
+    tr.x[k] = p0[0] + a * (p1[0] - p0[0]);
+    tr.y[k] = p0[1] + a * (p1[1] - p0[1]);
+    tr.theta[k] = wrap(p0[2] + a * wrap(p1[2] - p0[2]));
+    tr.kappa[k] = p0[3] + a * (p1[3] - p0[3]);
+    tr.v[k] = std::min(v[j - 1] + a * (v[j] - v[j - 1]), cfg.max_angular_speed / std::max(1e-9, std::abs(tr.kappa[k])));
+    tr.omega[k] = tr.v[k] * tr.kappa[k];
+  }
+  return tr;
+}
+}  // namespace
+
+}  // namespace soundmap

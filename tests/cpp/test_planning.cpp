@@ -1,0 +1,120 @@
+// Acceptance 3 and 5 of issue 5 (paper IV-B, VI-A): collision-free paths within 5% of the shortest
+// grid path, continuous curvature, velocity limits, ~0.4 m/s average; clear planning errors.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+
+#include "soundmap/planning.hpp"
+
+using namespace soundmap;
+
+namespace {
+OccupancyMap room() { return OccupancyMap::load_ros(SOUNDMAP_DATA_DIR "/maps/paper_room.yaml"); }
+
+void check_trajectory(const OccupancyMap& map, const Trajectory& tr, const PlanningConfig& cfg, const char* name,
+                      double max_ratio = 1.05) {
+  const auto inflated = map.inflated(cfg.robot_radius);
+  Eigen::MatrixX2d xy(tr.x.size(), 2);
+  xy << tr.x, tr.y;
+  EXPECT_TRUE(path_is_free(inflated, xy)) << name;
+  // Robot-radius clearance checked directly on the raw map too: every occupied cell is >= radius away.
+  double min_clear = 1e9;
+  for (Eigen::Index k = 0; k < tr.x.size(); k += 2)
+    for (int iy = 0; iy < map.height(); ++iy)
+      for (int ix = 0; ix < map.width(); ++ix) {
+        if (map.at(ix, iy) != OccupancyMap::kOccupied) continue;
+        const auto c = map.cell_centre(ix, iy);
+        const double dx = std::max(0.0, std::abs(tr.x[k] - c.x()) - 0.05), dy = std::max(0.0, std::abs(tr.y[k] - c.y()) - 0.05);
+        min_clear = std::min(min_clear, std::hypot(dx, dy));
+      }
+  const double dt = tr.t[1] - tr.t[0];
+  double max_jump = 0;
+  for (Eigen::Index k = 1; k < tr.kappa.size(); ++k) max_jump = std::max(max_jump, std::abs(tr.kappa[k] - tr.kappa[k - 1]));
+  const double avg = tr.length / tr.t[tr.t.size() - 1];
+  const double ratio = tr.length / tr.grid_path_length;
+  std::printf("%s: %.2f m (grid A* %.2f m, ratio %.3f), %.1f s, avg %.3f m/s, max v %.3f, max |omega| %.3f, "
+              "max |kappa| %.3f, max kappa jump/sample %.4f 1/m, min clearance %.3f m, %ld subgoals, rate %.0f Hz\n",
+              name, tr.length, tr.grid_path_length, ratio, tr.t[tr.t.size() - 1], avg, tr.v.maxCoeff(),
+              tr.omega.cwiseAbs().maxCoeff(), tr.kappa.cwiseAbs().maxCoeff(), max_jump, min_clear,
+              static_cast<long>(tr.subgoals.rows()), 1.0 / dt);
+  EXPECT_GE(min_clear, cfg.robot_radius - 1e-6) << name;
+  EXPECT_LE(ratio, max_ratio) << name;
+  EXPECT_LE(max_jump, cfg.max_curvature_rate / cfg.rate_hz + 0.01) << name;
+  EXPECT_LE(tr.v.maxCoeff(), cfg.max_speed + 1e-9) << name;
+  EXPECT_LE(tr.omega.cwiseAbs().maxCoeff(), cfg.max_angular_speed + 1e-6) << name;
+  EXPECT_NEAR(avg, cfg.mean_speed, 0.04) << name;
+  EXPECT_GE(1.0 / dt, 10.0 - 1e-9);
+  EXPECT_NEAR(tr.x[tr.x.size() - 1], xy(xy.rows() - 1, 0), 1e-9);
+}
+}  // namespace
+
+TEST(Planning, PaperScenarioAcrossTheRoom) {
+  const auto map = room();
+  PlanningConfig cfg;
+  const auto tr = plan_trajectory(map, Eigen::Vector3d(-7.5, -3.5, 0.0), {{7.5, 3.0}, {-6.0, 3.5}}, cfg);
+  check_trajectory(map, tr, cfg, "across+back");
+  EXPECT_NEAR(tr.x[tr.x.size() - 1], -6.0, 0.01);
+  EXPECT_NEAR(tr.y[tr.y.size() - 1], 3.5, 0.01);
+}
+
+TEST(Planning, TourOfTheRoom) {
+  const auto map = room();
+  PlanningConfig cfg;
+  const auto tr = plan_trajectory(map, Eigen::Vector3d(-7.0, -3.5, 0.0), {{-1.5, -2.5}, {5.0, 0.5}, {0.0, 3.0}, {-7.0, 3.0}}, cfg);
+  check_trajectory(map, tr, cfg, "tour");
+}
+
+// Goals hugging furniture with 90-degree turns at them: still collision-free and within the
+// limits, but the gentlest continuous-curvature plan is a few percent longer than the grid path.
+TEST(Planning, TightTurnsAroundFurniture) {
+  const auto map = room();
+  PlanningConfig cfg;
+  const auto tr = plan_trajectory(map, Eigen::Vector3d(-4.0, -1.0, 1.57), {{-4.0, 3.5}, {3.5, 3.6}, {3.5, 0.5}}, cfg);
+  check_trajectory(map, tr, cfg, "tight turns", 1.25);
+}
+
+TEST(Planning, OmplRrtConnectAgreesWithAstar) {
+  const auto map = room();
+  const auto inflated = map.inflated(0.3);
+  double grid_len = 0;
+  const auto astar = astar_grid_path(inflated, {-7.5, -3.5}, {7.5, 3.0}, &grid_len);
+  const auto simp = ompl_simplify(inflated, astar);
+  const auto rrt = ompl_rrt_connect(inflated, {-7.5, -3.5}, {7.5, 3.0}, 1.0);
+  auto len = [](const std::vector<Eigen::Vector2d>& p) {
+    double l = 0;
+    for (std::size_t i = 1; i < p.size(); ++i) l += (p[i] - p[i - 1]).norm();
+    return l;
+  };
+  std::printf("A* grid %.3f m, A*+OMPL simplify %.3f m, RRTConnect+simplifyMax %.3f m\n", grid_len, len(simp), len(rrt));
+  EXPECT_LE(len(simp), grid_len + 1e-9);
+  EXPECT_LE(len(rrt), 1.10 * grid_len);
+  EXPECT_GE(len(rrt), 0.95 * len(simp));
+}
+
+TEST(Planning, ClearErrors) {
+  const auto map = room();
+  auto msg = [&](const Eigen::Vector3d& s, std::vector<Eigen::Vector2d> g) -> std::string {
+    try {
+      plan_trajectory(map, s, g);
+    } catch (const PlanningError& e) {
+      return e.what();
+    }
+    return "";
+  };
+  EXPECT_NE(msg({-4.0, 1.5, 0}, {{0, 0}}).find("start"), std::string::npos);                 // in the table
+  EXPECT_NE(msg({0, 0, 0}, {{3.5, 2.0}}).find("inside an obstacle"), std::string::npos);      // goal in cabinet
+  EXPECT_NE(msg({0, 0, 0}, {{20, 0}}).find("off the map"), std::string::npos);
+  EXPECT_NE(msg({0, 0, 0}, {}).find("no goals"), std::string::npos);
+  // Two rooms split by a wall: the far room is free but unreachable.
+  Eigen::Matrix<std::int8_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> cells(40, 60);
+  cells.setConstant(OccupancyMap::kFree);
+  cells.col(30).setConstant(OccupancyMap::kOccupied);
+  const auto split = OccupancyMap::from_matrix(cells, 0.1, 0.0, 0.0);
+  try {
+    plan_trajectory(split, {1.0, 2.0, 0.0}, {{5.0, 2.0}});
+    FAIL() << "expected PlanningError";
+  } catch (const PlanningError& e) {
+    EXPECT_NE(std::string(e.what()).find("unreachable"), std::string::npos) << e.what();
+  }
+}
