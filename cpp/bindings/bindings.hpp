@@ -5,4 +5,5 @@
 
 namespace soundmap::bindings {
 void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
+void bind_robot(pybind11::module_& m);  // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
 }  // namespace soundmap::bindings

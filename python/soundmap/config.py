@@ -67,14 +67,32 @@ class TriangulationConfig:
 
 @dataclass
 class LocalizationConfig:
-    """MRPT particle filter (paper IV-A)."""
+    """MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot)."""
 
-    min_particles: int = 1000
-    max_particles: int = 3000
+    min_particles: int = 1000  # KLD lower bound
+    max_particles: int = 3000  # KLD upper bound while tracking
+    global_particles: int = 40000  # uniform prior for global localization
     kld_epsilon: float = 0.02
-    laser_rays: int = 181
-    laser_max_range: float = 8.0  # m
-    laser_noise_std: float = 0.01  # m
+    kld_delta: float = 0.01
+    kld_bin_xy: float = 0.1  # m
+    kld_bin_phi_deg: float = 2.5
+    laser_rays: int = 181  # SICK-like scanner, 180 deg (paper V-A)
+    laser_fov_deg: float = 180.0
+    laser_max_range: float = 20.0  # m
+    laser_noise_std: float = 0.01  # m (simulated scanner)
+    laser_outlier_rate: float = 0.01  # simulated clutter returns
+    lf_sigma: float = 0.1  # m, likelihood-field hit std (MRPT default 0.35)
+    lf_decimation: int = 5  # every n-th ray weighs the particles
+    lf_max_corr_distance: float = 0.3  # m
+    lf_z_random: float = 0.05
+    lf_cache: bool = True
+    pow_factor: float = 1.0
+    odom_std_xy: float = 0.03  # m per step: the odometry's noise (motion model = sensor model)
+    odom_std_phi_deg: float = 1.5  # deg per step
+    refine: bool = True  # scan-to-map Gauss-Newton refinement of the PF mean
+    refine_iterations: int = 8
+    refine_feedback: bool = True  # re-centre the particles on the refined pose
+    rate_hz: float = 10.0  # localization steps per second (odometry + scan pairs)
     seed: int = 0
 
 
@@ -84,10 +102,16 @@ class PlanningConfig:
 
     robot_radius: float = 0.3  # m, obstacle inflation
     subgoal_distance: float = 5.0  # m along the global path
+    min_subgoal_distance: float = 0.4  # m, shortest subgoal step when pulling subgoals in
     mean_speed: float = 0.4  # m/s (paper VI-A)
     max_speed: float = 1.1  # m/s
     max_angular_speed: float = 1.3  # rad/s
+    max_accel: float = 0.5  # m/s^2
+    max_curvature_rate: float = 1.0  # 1/(m s), steering-rate limit
     rate_hz: float = 20.0  # trajectory sample rate
+    path_clearance: float = 0.2  # m extra margin of the followed global path
+    ompl_simplify: bool = True  # shorten the A* path with OMPL's PathSimplifier
+    seed: int = 0
 
 
 @dataclass

@@ -9,8 +9,8 @@ A map is a YAML file::
     occupied_thresh: 0.65      # occupancy probability above this -> occupied
     free_thresh: 0.196         # below this -> free; in between -> unknown
 
-In memory the grid is ``cells[iy, ix]`` with row 0 at the *lowest* y (the image's bottom row) and the
-ROS OccupancyGrid values 0 free, 100 occupied, -1 unknown.
+In memory the grid is ``cells[iy, ix]`` with row 0 at the *lowest* y (the image's bottom row) and
+the ROS OccupancyGrid values 0 free, 100 occupied, -1 unknown.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class OccupancyMap:
         return 0 <= ix < self.width and 0 <= iy < self.height and self.cells[iy, ix] == FREE
 
     def inflated(self, radius: float) -> OccupancyMap:
-        """Non-free space grown by a disc of ``radius`` m (the round robot's configuration space)."""
+        """Non-free space grown by a disc of ``radius`` m (a round robot's configuration space)."""
         return from_core(self.to_core().inflated(float(radius)))
 
     def to_core(self):  # -> soundmap._core.OccupancyMap

@@ -1,0 +1,143 @@
+// The robot (paper IV-A, IV-B): occupancy maps, MRPT particle-filter localization, A*/OMPL
+// planning with curvature-polynomial trajectories. Thin glue; numpy in/out.
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "bindings.hpp"
+#include "soundmap/localization.hpp"
+#include "soundmap/occupancy_map.hpp"
+#include "soundmap/planning.hpp"
+
+namespace py = pybind11;
+
+namespace soundmap::bindings {
+
+using CellMatrix = Eigen::Matrix<std::int8_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+void bind_robot(py::module_& m) {
+  static py::exception<PlanningError> planning_error(m, "PlanningError", PyExc_ValueError);
+
+  py::class_<OccupancyMap>(m, "OccupancyMap")
+      .def(py::init([](const CellMatrix& cells, double resolution, double ox, double oy) {
+             return OccupancyMap::from_matrix(cells, resolution, ox, oy);
+           }),
+           py::arg("cells"), py::arg("resolution"), py::arg("origin_x"), py::arg("origin_y"),
+           "cells: (height, width) int8, row 0 = lowest y; 0 free, 100 occupied, -1 unknown")
+      .def_static("load_ros", &OccupancyMap::load_ros, py::arg("yaml_path"))
+      .def("save_ros", &OccupancyMap::save_ros, py::arg("yaml_path"))
+      .def_property_readonly("width", &OccupancyMap::width)
+      .def_property_readonly("height", &OccupancyMap::height)
+      .def_property_readonly("resolution", &OccupancyMap::resolution)
+      .def_property_readonly("origin_x", &OccupancyMap::origin_x)
+      .def_property_readonly("origin_y", &OccupancyMap::origin_y)
+      .def_property_readonly("cells",
+                             [](const OccupancyMap& o) {
+                               return CellMatrix(Eigen::Map<const CellMatrix>(o.cells().data(), o.height(), o.width()));
+                             })
+      .def("is_free_point", &OccupancyMap::is_free_point, py::arg("x"), py::arg("y"))
+      .def("inflated", &OccupancyMap::inflated, py::arg("radius"));
+
+  py::class_<LaserConfig>(m, "LaserConfig")
+      .def(py::init<>())
+      .def_readwrite("rays", &LaserConfig::rays)
+      .def_readwrite("fov_deg", &LaserConfig::fov_deg)
+      .def_readwrite("max_range", &LaserConfig::max_range)
+      .def_readwrite("noise_std", &LaserConfig::noise_std)
+      .def_readwrite("outlier_rate", &LaserConfig::outlier_rate);
+
+  py::class_<LocalizationConfig>(m, "LocalizationConfig")
+      .def(py::init<>())
+      .def_readwrite("min_particles", &LocalizationConfig::min_particles)
+      .def_readwrite("max_particles", &LocalizationConfig::max_particles)
+      .def_readwrite("global_particles", &LocalizationConfig::global_particles)
+      .def_readwrite("kld_epsilon", &LocalizationConfig::kld_epsilon)
+      .def_readwrite("kld_delta", &LocalizationConfig::kld_delta)
+      .def_readwrite("kld_bin_xy", &LocalizationConfig::kld_bin_xy)
+      .def_readwrite("kld_bin_phi_deg", &LocalizationConfig::kld_bin_phi_deg)
+      .def_readwrite("laser", &LocalizationConfig::laser)
+      .def_readwrite("lf_sigma", &LocalizationConfig::lf_sigma)
+      .def_readwrite("lf_decimation", &LocalizationConfig::lf_decimation)
+      .def_readwrite("lf_max_corr_distance", &LocalizationConfig::lf_max_corr_distance)
+      .def_readwrite("lf_z_random", &LocalizationConfig::lf_z_random)
+      .def_readwrite("lf_cache", &LocalizationConfig::lf_cache)
+      .def_readwrite("pow_factor", &LocalizationConfig::pow_factor)
+      .def_readwrite("odom_std_xy", &LocalizationConfig::odom_std_xy)
+      .def_readwrite("odom_std_phi_deg", &LocalizationConfig::odom_std_phi_deg)
+      .def_readwrite("refine", &LocalizationConfig::refine)
+      .def_readwrite("refine_iterations", &LocalizationConfig::refine_iterations)
+      .def_readwrite("refine_feedback", &LocalizationConfig::refine_feedback)
+      .def_readwrite("seed", &LocalizationConfig::seed);
+
+  py::class_<PoseEstimate>(m, "PoseEstimate")
+      .def_readonly("t", &PoseEstimate::t)
+      .def_readonly("mean", &PoseEstimate::mean)
+      .def_readonly("cov", &PoseEstimate::cov)
+      .def_readonly("pf_mean", &PoseEstimate::pf_mean)
+      .def_readonly("particles", &PoseEstimate::particles)
+      .def_readonly("refined", &PoseEstimate::refined);
+
+  py::class_<ParticleFilterLocalizer>(m, "ParticleFilterLocalizer")
+      .def(py::init<const OccupancyMap&, LocalizationConfig>(), py::arg("map"), py::arg("config") = LocalizationConfig{})
+      .def("init_pose", &ParticleFilterLocalizer::init_pose, py::arg("mean"), py::arg("cov"))
+      .def("init_global", &ParticleFilterLocalizer::init_global)
+      .def("step", &ParticleFilterLocalizer::step, py::arg("odometry"), py::arg("ranges"), py::arg("t") = 0.0,
+           py::call_guard<py::gil_scoped_release>())
+      .def("particles", &ParticleFilterLocalizer::particles);
+
+  m.def(
+      "simulate_sensors",
+      [](const OccupancyMap& map, const Eigen::MatrixX3d& poses, const LaserConfig& laser, double sxy, double sphi,
+         unsigned seed) {
+        auto d = simulate_sensors(map, poses, laser, sxy, sphi, seed);
+        return py::make_tuple(d.odometry, d.scans);
+      },
+      py::arg("map"), py::arg("poses"), py::arg("laser"), py::arg("odom_std_xy"), py::arg("odom_std_phi_deg"),
+      py::arg("seed"), "-> (odometry (N,3), scans (N, rays))");
+  m.def("pose_difference", &pose_difference, py::arg("a"), py::arg("b"));
+
+  py::class_<PlanningConfig>(m, "PlanningConfig")
+      .def(py::init<>())
+      .def_readwrite("robot_radius", &PlanningConfig::robot_radius)
+      .def_readwrite("subgoal_distance", &PlanningConfig::subgoal_distance)
+      .def_readwrite("min_subgoal_distance", &PlanningConfig::min_subgoal_distance)
+      .def_readwrite("mean_speed", &PlanningConfig::mean_speed)
+      .def_readwrite("max_speed", &PlanningConfig::max_speed)
+      .def_readwrite("max_angular_speed", &PlanningConfig::max_angular_speed)
+      .def_readwrite("max_accel", &PlanningConfig::max_accel)
+      .def_readwrite("max_curvature_rate", &PlanningConfig::max_curvature_rate)
+      .def_readwrite("rate_hz", &PlanningConfig::rate_hz)
+      .def_readwrite("path_clearance", &PlanningConfig::path_clearance)
+      .def_readwrite("ompl_simplify", &PlanningConfig::ompl_simplify)
+      .def_readwrite("seed", &PlanningConfig::seed);
+
+  py::class_<Trajectory>(m, "Trajectory")
+      .def_readonly("t", &Trajectory::t)
+      .def_readonly("x", &Trajectory::x)
+      .def_readonly("y", &Trajectory::y)
+      .def_readonly("theta", &Trajectory::theta)
+      .def_readonly("v", &Trajectory::v)
+      .def_readonly("omega", &Trajectory::omega)
+      .def_readonly("kappa", &Trajectory::kappa)
+      .def_readonly("grid_path", &Trajectory::grid_path)
+      .def_readonly("path", &Trajectory::path)
+      .def_readonly("subgoals", &Trajectory::subgoals)
+      .def_readonly("grid_path_length", &Trajectory::grid_path_length)
+      .def_readonly("length", &Trajectory::length);
+
+  m.def("plan_trajectory", &plan_trajectory, py::arg("map"), py::arg("start"), py::arg("goals"),
+        py::arg("config") = PlanningConfig{}, py::call_guard<py::gil_scoped_release>());
+  m.def(
+      "astar_grid_path",
+      [](const OccupancyMap& inflated, const Eigen::Vector2d& s, const Eigen::Vector2d& g) {
+        double len = 0;
+        auto p = astar_grid_path(inflated, s, g, &len);
+        return py::make_tuple(p, len);
+      },
+      py::arg("inflated"), py::arg("start"), py::arg("goal"), "-> (list of points, length m)");
+  m.def("ompl_rrt_connect", &ompl_rrt_connect, py::arg("inflated"), py::arg("start"), py::arg("goal"),
+        py::arg("time_limit") = 1.0, py::arg("seed") = 0u);
+  m.def("ompl_simplify", &ompl_simplify, py::arg("inflated"), py::arg("path"), py::arg("seed") = 0u);
+}
+
+}  // namespace soundmap::bindings
