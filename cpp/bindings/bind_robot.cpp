@@ -16,7 +16,7 @@ namespace soundmap::bindings {
 using CellMatrix = Eigen::Matrix<std::int8_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 void bind_robot(py::module_& m) {
-  static py::exception<PlanningError> planning_error(m, "PlanningError", PyExc_ValueError);
+  py::register_exception<PlanningError>(m, "PlanningError", PyExc_ValueError);
 
   py::class_<OccupancyMap>(m, "OccupancyMap")
       .def(py::init([](const CellMatrix& cells, double resolution, double ox, double oy) {

@@ -1,6 +1,7 @@
 """Path planning and path following (paper IV-B, VI-A) behind soundmap._core: A* (Boost Graph)
 on the robot-radius-inflated grid, OMPL PathSimplifier, subgoals ~5 m along the path,
-fourth-order/cubic curvature polynomials between them (continuous curvature, Newton shooting on the end pose), and a
+fourth-order/cubic curvature polynomials between them (continuous curvature, Newton shooting on
+the end pose), and a
 velocity profile under 1.1 m/s, 1.3 rad/s with a 0.4 m/s average, sampled at ``rate_hz``."""
 
 from __future__ import annotations

@@ -1,0 +1,136 @@
+"""soundmap.robot: maps (ROS map_server format), MRPT localization, A*/OMPL planning (issue 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from soundmap.config import LocalizationConfig, PlanningConfig
+from soundmap.errors import InputError
+from soundmap.robot import (
+    OccupancyMap,
+    ParticleFilterLocalizer,
+    plan_trajectory,
+    pose_errors,
+    simulate_sensors,
+)
+from soundmap.robot.maps import FREE, OCCUPIED, UNKNOWN
+
+
+@pytest.fixture(scope="module")
+def room() -> OccupancyMap:
+    return OccupancyMap.paper_room()
+
+
+def test_paper_room_matches_the_paper(room: OccupancyMap) -> None:
+    assert (room.width, room.height) == (190, 115)  # paper VI-A, Fig. 5
+    assert room.resolution == pytest.approx(0.1)
+    assert room.extent == pytest.approx((-9.5, 9.5, -5.75, 5.75))
+    assert room.is_free(0.0, 0.0) and room.is_free(8.8, 4.8) and room.is_free(-8.8, -4.8)
+    assert not room.is_free(0.0, 5.1)  # north wall
+    assert room.is_free(6.5, 5.1)  # the doorway
+    assert not room.is_free(-4.0, 1.5)  # table
+    assert not room.is_free(20.0, 0.0)
+    assert {FREE, OCCUPIED, UNKNOWN} == set(np.unique(room.cells).tolist())
+
+
+def test_save_load_round_trip_and_cpp_loader_agree(room: OccupancyMap, tmp_path) -> None:
+    from soundmap import _core
+
+    p = room.save(tmp_path / "m.yaml")
+    again = OccupancyMap.load(p)
+    np.testing.assert_array_equal(again.cells, room.cells)
+    assert again.origin == pytest.approx(room.origin)
+    cpp = _core.OccupancyMap.load_ros(str(p))
+    np.testing.assert_array_equal(np.asarray(cpp.cells), room.cells)
+    # PNG images load too (Python side), with negate honoured.
+    from PIL import Image
+
+    img = np.where(room.cells[::-1] == OCCUPIED, 255, np.where(room.cells[::-1] == FREE, 0, 128))
+    Image.fromarray(img.astype(np.uint8)).save(tmp_path / "neg.png")
+    (tmp_path / "neg.yaml").write_text(
+        "image: neg.png\nresolution: 0.1\norigin: [-9.5, -5.75, 0]\nnegate: 1\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    np.testing.assert_array_equal(OccupancyMap.load(tmp_path / "neg.yaml").cells, room.cells)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("image: [unclosed\nresolution: 0.1\n", "malformed YAML"),
+        ("resolution: 0.1\norigin: [0, 0, 0]\n", "missing key 'image'"),
+        ("image: nothere.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n", "does not exist"),
+        ("image: m.pgm\nresolution: -0.1\norigin: [0, 0, 0]\n", "resolution must be > 0"),
+        ("image: m.pgm\nresolution: fine\norigin: [0, 0, 0]\n", "'resolution' must be a number"),
+        ("image: m.pgm\nresolution: 0.1\norigin: [0, 0]\n", "origin must be a list"),
+        ("image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nfree_thresh: 0.9\n", "free_thresh"),
+        ("image: bad.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n", "not a readable"),
+    ],
+)
+def test_malformed_maps_give_clear_errors(room: OccupancyMap, tmp_path, text: str,
+                                          needle: str) -> None:
+    room.save(tmp_path / "m.yaml")
+    (tmp_path / "bad.pgm").write_bytes(b"this is no image")
+    (tmp_path / "x.yaml").write_text(text)
+    with pytest.raises(InputError, match=needle):
+        OccupancyMap.load(tmp_path / "x.yaml")
+
+
+def test_cpp_loader_errors(tmp_path) -> None:
+    from soundmap import _core
+
+    (tmp_path / "x.yaml").write_text("image: gone.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n")
+    with pytest.raises(RuntimeError, match="does not exist"):
+        _core.OccupancyMap.load_ros(str(tmp_path / "x.yaml"))
+    (tmp_path / "y.yaml").write_text("resolution: 0.1\n")
+    with pytest.raises(RuntimeError, match="missing key 'image'"):
+        _core.OccupancyMap.load_ros(str(tmp_path / "y.yaml"))
+
+
+def test_planning_errors(room: OccupancyMap) -> None:
+    with pytest.raises(InputError, match="start .* inside an obstacle"):
+        plan_trajectory(room, (-4.0, 1.5, 0.0), [(0.0, 0.0)])
+    with pytest.raises(InputError, match="goal .* inside an obstacle"):
+        plan_trajectory(room, (0.0, 0.0, 0.0), [(3.5, 2.0)])
+    with pytest.raises(InputError, match="no goals"):
+        plan_trajectory(room, (0.0, 0.0, 0.0), [])
+    cells = np.zeros((40, 60), dtype=np.int8)
+    cells[:, 30] = OCCUPIED
+    split = OccupancyMap(cells, 0.1, (0.0, 0.0))
+    with pytest.raises(InputError, match="unreachable"):
+        plan_trajectory(split, (1.0, 2.0, 0.0), [(5.0, 2.0)])
+
+
+def test_planned_drive_is_safe_smooth_and_paper_paced(room: OccupancyMap) -> None:
+    cfg = PlanningConfig()
+    tr = plan_trajectory(room, (-7.0, -3.5, 0.0), [(-1.5, -2.5), (5.0, 0.5), (0.0, 3.0)], cfg)
+    assert np.all(np.diff(tr.t) > 0) and 1 / np.median(np.diff(tr.t)) >= 10
+    infl = room.inflated(cfg.robot_radius)
+    assert all(infl.is_free(x, y) for x, y in zip(tr.x, tr.y, strict=True))
+    assert tr.length <= 1.05 * tr.grid_path_length
+    assert np.abs(np.diff(tr.kappa)).max() <= cfg.max_curvature_rate / cfg.rate_hz + 0.01
+    assert tr.v.max() <= cfg.max_speed + 1e-9
+    assert np.abs(tr.omega).max() <= cfg.max_angular_speed + 1e-6
+    assert tr.mean_speed == pytest.approx(0.4, abs=0.03)
+    assert (tr.x[-1], tr.y[-1]) == pytest.approx((0.0, 3.0), abs=0.01)
+
+
+def test_tracking_on_a_planned_drive(room: OccupancyMap) -> None:
+    tr = plan_trajectory(room, (-7.0, -3.5, 0.0), [(5.0, 0.5)])
+    data = simulate_sensors(room, tr.poses(), seed=3)
+    assert data.scans.shape[1] == 181 and np.isnan(data.scans).mean() < 0.5
+    loc = ParticleFilterLocalizer(room, LocalizationConfig())
+    est = loc.run(data, start=data.truth[0])
+    pos, head = pose_errors(est[1:], data.truth[1:])
+    assert np.sqrt((pos**2).mean()) <= 0.03
+    assert np.degrees(np.sqrt((head**2).mean())) <= 1.0
+    assert min(e.particles for e in est[1:]) >= 1000
+    assert all(np.all(np.linalg.eigvalsh(e.cov) >= -1e-12) for e in est[1:])
+
+
+def test_localizer_input_errors(room: OccupancyMap) -> None:
+    loc = ParticleFilterLocalizer(room)
+    with pytest.raises(InputError, match="181 rays"):
+        loc.step(np.zeros(3), np.ones(10))
+    with pytest.raises(InputError, match="not in free space"):
+        loc.init_pose((-4.0, 1.5, 0.0))
