@@ -15,3 +15,4 @@ endfunction()
 
 set(SOUNDMAP_DATA ${PROJECT_SOURCE_DIR}/python/soundmap/data)
 soundmap_example(stft_info ${SOUNDMAP_DATA}/arrays/circular8.json)
+soundmap_example(robot_drive ${SOUNDMAP_DATA}/maps/paper_room.yaml ${CMAKE_BINARY_DIR}/robot_drive_smoke --seconds 20)

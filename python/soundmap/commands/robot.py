@@ -1,4 +1,4 @@
-"""``soundmap robot``: maps, planning and particle-filter localization of the robot (paper IV-A/B)."""
+"""``soundmap robot``: maps, planning and particle-filter localization (paper IV-A, IV-B)."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ max, >= 1000 particles; override them with --config (sections [planning], [local
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "robot", help="plan, simulate and localize the robot on a grid map",
-        description="The robot of paper IV-A/IV-B: A* + OMPL global paths with curvature-polynomial "
+        description="The robot of paper IV-A/IV-B: A* + OMPL global paths, curvature-polynomial "
         "trajectories, MRPT particle-filter localization from simulated odometry and laser.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     rs = p.add_subparsers(dest="robot_command", metavar="ACTION")
