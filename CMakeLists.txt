@@ -69,11 +69,15 @@ if(SOUNDMAP_BUILD_PYTHON)
   endif()
 endif()
 
+# enable_testing() must come before the examples so their smoke-test add_test() calls register.
+if(SOUNDMAP_BUILD_TESTS)
+  enable_testing()
+endif()
+
 if(SOUNDMAP_BUILD_EXAMPLES)
   add_subdirectory(cpp/examples)
 endif()
 
 if(SOUNDMAP_BUILD_TESTS)
-  enable_testing()
   add_subdirectory(tests/cpp)
 endif()

@@ -2,8 +2,7 @@
 
 Acceptance 2 of issue 5: >= 50 Hz with >= 1000 particles on one core (the paper's Pentium 4 ran
 ~6 Hz on the same 190 x 115 px map; that figure is quoted, not measured). Peers measured here,
-in the
-same run, on the same odometry + scans:
+in the same run, on the same odometry + scans:
   * "mrpt-default": the same MRPT CMonteCarloLocalization2D with MRPT's default likelihood-field
     settings (sigma 0.35 m) and no scan-matching refinement;
   * "numpy-pf": a plain vectorized numpy/scipy particle filter (likelihood field from an exact

@@ -134,3 +134,18 @@ def test_localizer_input_errors(room: OccupancyMap) -> None:
         loc.step(np.zeros(3), np.ones(10))
     with pytest.raises(InputError, match="not in free space"):
         loc.init_pose((-4.0, 1.5, 0.0))
+
+
+def test_cli_plan_writes_trajectory_and_picture(tmp_path) -> None:
+    from soundmap.cli import main
+    from soundmap.io.poses import read_poses
+
+    out = tmp_path / "plan"
+    assert main(["robot", "plan", "--start=-7,-3.5,0", "--goal", "5,0.5", "--out",
+                 str(out)]) == 0
+    poses = read_poses(out / "poses.csv")
+    assert poses.x[-1] == pytest.approx(5.0, abs=0.01)
+    assert (out / "plan.png").stat().st_size > 10_000
+    assert main(["robot", "plan", "--start", "0,0", "--goal", "5,0.5", "--out", str(out)]) == 1
+    assert main(["robot", "plan", "--start", "0,0,0", "--goal", "3.5,2.0", "--out",
+                 str(out)]) == 1

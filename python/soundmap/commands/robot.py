@@ -18,7 +18,8 @@ MAP_HELP = ("map: a ROS map_server YAML (image PGM/PNG, resolution m/px, origin 
 EPILOG = """\
 examples:
   soundmap robot demo --out out/robot
-  soundmap robot plan --start -7,-3.5,0 --goal 5,0.5 --goal 0,3 --out out/plan
+  soundmap robot plan --start=-7,-3.5,0 --goal 5,0.5 --goal 0,3 --out out/plan
+  (write --start=X,Y,TH and --goal=X,Y with "=" when the first number is negative)
   soundmap robot localize --poses out/plan/poses.csv --out out/loc [--global]
 
 files written:
