@@ -230,6 +230,7 @@ Eigen::Vector3d CurvaturePolynomial::pose(double s, int steps) const {
     for (std::size_t i = coeffs.size(); i-- > 0;) th = th * u + coeffs[i] / static_cast<double>(i + 1);
     return start.z() + th * u;
   };
+  if (steps <= 0) return {start.x(), start.y(), theta(s)};  // heading only
   const int n = std::max(2, steps + (steps % 2));
   const double h = s / n;
   double sx = 0, sy = 0;
@@ -476,10 +477,14 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
         std::vector<Eigen::Vector4d> seg;
         Eigen::MatrixX2d xy(n, 2);
         double kmax = 0;
+        // March along the arc with the midpoint rule (theta(s) is exact), O(n) per segment.
+        Eigen::Vector2d q = cur.head<2>();
+        const double h = poly.length / n;
         for (int i = 1; i <= n; ++i) {
-          const double s = poly.length * i / n;
-          const Eigen::Vector3d q = poly.pose(s, std::max(8, i / 4));
-          seg.emplace_back(q.x(), q.y(), q.z(), poly.kappa(s));
+          const double s = h * i;
+          const double th_mid = poly.pose(s - 0.5 * h, 0).z();
+          q += h * Eigen::Vector2d(std::cos(th_mid), std::sin(th_mid));
+          seg.emplace_back(q.x(), q.y(), poly.pose(s, 0).z(), poly.kappa(s));
           xy.row(i - 1) << q.x(), q.y();
           kmax = std::max(kmax, std::abs(poly.kappa(s)));
         }

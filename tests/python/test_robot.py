@@ -149,3 +149,20 @@ def test_cli_plan_writes_trajectory_and_picture(tmp_path) -> None:
     assert main(["robot", "plan", "--start", "0,0", "--goal", "5,0.5", "--out", str(out)]) == 1
     assert main(["robot", "plan", "--start", "0,0,0", "--goal", "3.5,2.0", "--out",
                  str(out)]) == 1
+
+
+def test_global_localization_converges_within_five_metres(room: OccupancyMap) -> None:
+    tr = plan_trajectory(room, (-7.0, -3.5, 0.0), [(-1.5, -2.5), (5.0, 0.5)])
+    data = simulate_sensors(room, tr.poses(), seed=8)
+    n = 250  # 25 s, 10 m of driving
+    data = type(data)(data.t[:n], data.odometry[:n], data.scans[:n], data.truth[:n])
+    loc = ParticleFilterLocalizer(room)
+    est = loc.run(data, start=None)  # uniform prior over free space
+    assert est[1].particles >= 10_000
+    pos, head = pose_errors(est[1:], data.truth[1:])
+    travelled = np.cumsum(np.linalg.norm(np.diff(data.truth[:, :2], axis=0), axis=1))
+    bad = np.flatnonzero((pos > 0.1) | (head > np.deg2rad(3)))
+    converged_after = 0.0 if len(bad) == 0 else travelled[bad[-1] + 1]
+    assert bad[-1] + 1 < len(pos) if len(bad) else True
+    assert converged_after <= 5.0
+    assert np.sqrt((pos[-100:] ** 2).mean()) <= 0.03

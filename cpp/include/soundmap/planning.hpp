@@ -71,7 +71,7 @@ struct CurvaturePolynomial {
   std::vector<double> coeffs;
   double length = 0;
   double kappa(double s) const;
-  /// Pose at arc length s (Simpson integration of cos/sin theta(s)).
+  /// Pose at arc length s (Simpson integration of cos/sin theta(s)); steps <= 0: heading only.
   Eigen::Vector3d pose(double s, int steps = 64) const;
 };
 
