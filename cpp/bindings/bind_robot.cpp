@@ -107,6 +107,9 @@ void bind_robot(py::module_& m) {
       .def_readwrite("max_accel", &PlanningConfig::max_accel)
       .def_readwrite("max_curvature_rate", &PlanningConfig::max_curvature_rate)
       .def_readwrite("rate_hz", &PlanningConfig::rate_hz)
+      .def_readwrite("max_angular_accel", &PlanningConfig::max_angular_accel)
+      .def_readwrite("spin_threshold_deg", &PlanningConfig::spin_threshold_deg)
+      .def_readwrite("stop_turn_deg", &PlanningConfig::stop_turn_deg)
       .def_readwrite("path_clearance", &PlanningConfig::path_clearance)
       .def_readwrite("ompl_simplify", &PlanningConfig::ompl_simplify)
       .def_readwrite("seed", &PlanningConfig::seed);
@@ -123,7 +126,8 @@ void bind_robot(py::module_& m) {
       .def_readonly("path", &Trajectory::path)
       .def_readonly("subgoals", &Trajectory::subgoals)
       .def_readonly("grid_path_length", &Trajectory::grid_path_length)
-      .def_readonly("length", &Trajectory::length);
+      .def_readonly("length", &Trajectory::length)
+      .def_readonly("spin_duration", &Trajectory::spin_duration);
 
   m.def("plan_trajectory", &plan_trajectory, py::arg("map"), py::arg("start"), py::arg("goals"),
         py::arg("config") = PlanningConfig{}, py::call_guard<py::gil_scoped_release>());

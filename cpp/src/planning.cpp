@@ -436,9 +436,43 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
   };
 
   // Local trajectories: dense samples (x, y, theta, kappa) every ~1 cm of arc.
-  std::vector<Eigen::Vector4d> dense;
-  dense.emplace_back(start.x(), start.y(), start.z(), 0.0);
+  // A differential-drive robot (paper V-A: two drive wheels) turns in place (v = 0) where a curve
+  // would be a loop: at the start when facing away from the path (toward the path 1 m ahead), and at
+  // an intermediate goal where the path turns by more than stop_turn_deg. Curvature polynomials
+  // start from the turned heading; curvature is 0 at the stops, so it stays continuous.
+  struct Spin {
+    std::size_t at;   // dense sample index where the robot stands
+    double angle;     // signed turn (rad)
+    double duration;  // s
+  };
+  std::vector<Spin> spins;
+  const double w_max = cfg.max_angular_speed, alpha = cfg.max_angular_accel;
+  auto spin_time = [&](double ang) {
+    const double a = std::abs(ang);
+    return a >= w_max * w_max / alpha ? a / w_max + w_max / alpha : 2.0 * std::sqrt(a / alpha);
+  };
+  auto spin_state = [&](const Spin& sp, double t) {  // trapezoidal rate profile -> (angle, rate)
+    const double tr_ = std::min(w_max / alpha, 0.5 * sp.duration), wp = alpha * tr_;
+    double a, w;
+    if (t < tr_) { a = 0.5 * alpha * t * t; w = alpha * t; }
+    else if (t < sp.duration - tr_) { a = 0.5 * alpha * tr_ * tr_ + wp * (t - tr_); w = wp; }
+    else { const double u = std::max(0.0, sp.duration - t); a = std::abs(sp.angle) - 0.5 * alpha * u * u; w = alpha * u; }
+    return std::pair<double, double>(sp.angle >= 0 ? a : -a, sp.angle >= 0 ? w : -w);
+  };
+  auto direction_ahead = [&](const Eigen::Vector2d& from, double s_from, double fallback) {
+    const Eigen::Vector2d d = point_at(std::min(s_from + 1.0, L)) - from;
+    return d.norm() > 1e-6 ? std::atan2(d.y(), d.x()) : fallback;
+  };
   Eigen::Vector3d cur = start;
+  {
+    const double turn = wrap(direction_ahead(start.head<2>(), 0.0, start.z()) - start.z());
+    if (std::abs(turn) > cfg.spin_threshold_deg * kPi / 180.0) {
+      spins.push_back({0, turn, spin_time(turn)});
+      cur.z() = wrap(start.z() + turn);
+    }
+  }
+  std::vector<Eigen::Vector4d> dense;
+  dense.emplace_back(cur.x(), cur.y(), cur.z(), 0.0);
   double kappa_cur = 0, dkappa_cur = 0, s_cur = 0;
   std::vector<Eigen::Vector3d> subgoals;
   std::size_t next_goal = 0;
@@ -465,7 +499,8 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
         // reversal (bisector undefined) try both sideways headings (a loop to either side).
         const double hin = heading_at(s_g - 1e-9), hout = heading_at(s_g + 1e-6);
         const Eigen::Vector2d u(std::cos(hin) + std::cos(hout), std::sin(hin) + std::sin(hout));
-        if (u.norm() > 0.2) headings = {std::atan2(u.y(), u.x())};
+        if (std::abs(wrap(hout - hin)) > cfg.stop_turn_deg * kPi / 180.0) headings = {hin};  // stop, turn
+        else if (u.norm() > 0.2) headings = {std::atan2(u.y(), u.x())};
         else headings = {wrap(hin + kPi / 2), wrap(hin - kPi / 2)};
       }
       for (const double hg : headings)
@@ -505,6 +540,16 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     dkappa_cur = best.dk_end;
     s_cur = best.s_g;
     subgoals.push_back(best.goal);
+    if (s_cur >= s_stop - 1e-9 && s_stop < L - 1e-6) {
+      const double hin = heading_at(s_cur - 1e-9), hout = heading_at(s_cur + 1e-6);
+      if (std::abs(wrap(hout - hin)) > cfg.stop_turn_deg * kPi / 180.0) {
+        const double turn = wrap(direction_ahead(cur.head<2>(), s_cur, hout) - cur.z());
+        spins.push_back({dense.size() - 1, turn, spin_time(turn)});
+        cur.z() = wrap(cur.z() + turn);
+        dkappa_cur = 0;
+        dense.emplace_back(cur.x(), cur.y(), cur.z(), 0.0);  // same spot, turned heading
+      }
+    }
   }
   tr.subgoals.resize(static_cast<Eigen::Index>(subgoals.size()), 3);
   for (std::size_t i = 0; i < subgoals.size(); ++i) tr.subgoals.row(static_cast<Eigen::Index>(i)) = subgoals[i].transpose();
@@ -529,6 +574,7 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
                        cfg.max_curvature_rate / std::max(1e-9, dkds)});
     }
     v.front() = v.back() = 0;
+    for (const auto& sp : spins) v[sp.at] = 0;  // stand still while turning in place
     for (std::size_t i = 1; i < N; ++i) v[i] = std::min(v[i], std::sqrt(v[i - 1] * v[i - 1] + 2 * cfg.max_accel * (sarc[i] - sarc[i - 1])));
     for (std::size_t i = N - 1; i-- > 0;) v[i] = std::min(v[i], std::sqrt(v[i + 1] * v[i + 1] + 2 * cfg.max_accel * (sarc[i + 1] - sarc[i])));
     double T = 0;
@@ -537,27 +583,66 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
   };
   std::vector<double> v;
   double lo = 1e-3, hi = cfg.max_speed;
-  if (tr.length / profile(hi, v) > cfg.mean_speed) {
+  // The in-place turn counts in the average: the drive itself must make up for it.
+  double T_spin = 0;
+  for (const auto& sp : spins) T_spin += sp.duration;
+  const double T_target = tr.length / cfg.mean_speed - T_spin;
+  const double drive_mean = T_target > 0 ? tr.length / T_target : cfg.max_speed;
+  if (tr.length / profile(hi, v) > drive_mean) {
     for (int it = 0; it < 40; ++it) {
       const double mid = 0.5 * (lo + hi);
-      (tr.length / profile(mid, v) > cfg.mean_speed ? hi : lo) = mid;
+      (tr.length / profile(mid, v) > drive_mean ? hi : lo) = mid;
     }
     profile(hi, v);
   }
-  std::vector<double> tt(N, 0.0);
-  for (std::size_t i = 1; i < N; ++i) tt[i] = tt[i - 1] + 2 * (sarc[i] - sarc[i - 1]) / std::max(1e-9, v[i] + v[i - 1]);
-  const double T = tt.back(), dt = 1.0 / cfg.rate_hz;
+  // Drive time along the dense samples (td, turns excluded); each in-place turn starts when the
+  // robot reaches its sample and shifts everything after it by its duration.
+  std::vector<double> td(N, 0.0), spin_start(spins.size(), 0.0);
+  for (std::size_t i = 1; i < N; ++i) td[i] = td[i - 1] + 2 * (sarc[i] - sarc[i - 1]) / std::max(1e-9, v[i] + v[i - 1]);
+  double clock = td.back();
+  {
+    double shift = 0;
+    for (std::size_t q = 0; q < spins.size(); ++q) {
+      spin_start[q] = td[spins[q].at] + shift;
+      shift += spins[q].duration;
+    }
+    clock += shift;
+  }
+  const double T = clock, dt = 1.0 / cfg.rate_hz;
   const int M = static_cast<int>(std::floor(T / dt)) + 2;
   tr.t.resize(M); tr.x.resize(M); tr.y.resize(M); tr.theta.resize(M); tr.v.resize(M); tr.omega.resize(M); tr.kappa.resize(M);
+  tr.spin_duration = T_spin;
   std::size_t j = 1;
   for (int k = 0; k < M; ++k) {
     const double t = std::min(k * dt, T);
-    while (j < N - 1 && tt[j] < t) ++j;
-    const double span = tt[j] - tt[j - 1];
-    const double a = span > 0 ? std::clamp((t - tt[j - 1]) / span, 0.0, 1.0) : 1.0;
+    tr.t[k] = t;
+    bool spinning = false;
+    for (std::size_t q = 0; q < spins.size(); ++q)
+      if (t >= spin_start[q] && t < spin_start[q] + spins[q].duration) {
+        // In-place turn: heading from the turn profile; curvature 0 (no path), omega = turn rate.
+        const auto [ang, rate] = spin_state(spins[q], t - spin_start[q]);
+        const auto& p = dense[spins[q].at];
+        const double h0 = q == 0 && spins[q].at == 0 ? start.z() : wrap(p[2]);
+        tr.x[k] = p[0];
+        tr.y[k] = p[1];
+        tr.theta[k] = wrap(h0 + ang);
+        tr.v[k] = 0;
+        tr.omega[k] = rate;
+        tr.kappa[k] = 0;
+        spinning = true;
+        break;
+      }
+    if (spinning) continue;
+    // The dense sample times skip the turn, so index the drive by the time minus turns before t.
+    double tdrive = t;
+    for (std::size_t q = 0; q < spins.size(); ++q)
+      if (t >= spin_start[q] + spins[q].duration) tdrive -= spins[q].duration;
+    while (j < N - 1 && td[j] < tdrive) ++j;
+    const double t0 = td[j - 1], t1 = td[j];
+    const double span = t1 - t0;
+    const double a = span > 0 ? std::clamp((tdrive - t0) / span, 0.0, 1.0) : 1.0;
     const auto& p0 = dense[j - 1];
     const auto& p1 = dense[j];
-    tr.t[k] = t;
     tr.x[k] = p0[0] + a * (p1[0] - p0[0]);
     tr.y[k] = p0[1] + a * (p1[1] - p0[1]);
     tr.theta[k] = wrap(p0[2] + a * wrap(p1[2] - p0[2]));

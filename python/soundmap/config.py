@@ -108,6 +108,9 @@ class PlanningConfig:
     max_angular_speed: float = 1.3  # rad/s
     max_accel: float = 0.5  # m/s^2
     max_curvature_rate: float = 1.0  # 1/(m s), steering-rate limit
+    max_angular_accel: float = 1.5  # rad/s^2 of the in-place turn at the start
+    spin_threshold_deg: float = 45.0  # turn in place first if the start heading is off by more
+    stop_turn_deg: float = 100.0  # stop and turn in place at a goal where the path turns more
     rate_hz: float = 20.0  # trajectory sample rate
     path_clearance: float = 0.2  # m extra margin of the followed global path
     ompl_simplify: bool = True  # shorten the A* path with OMPL's PathSimplifier

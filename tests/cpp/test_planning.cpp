@@ -54,6 +54,7 @@ TEST(Planning, PaperScenarioAcrossTheRoom) {
   PlanningConfig cfg;
   const auto tr = plan_trajectory(map, Eigen::Vector3d(-7.5, -3.5, 0.0), {{7.5, 3.0}, {-6.0, 3.5}}, cfg);
   check_trajectory(map, tr, cfg, "across+back");
+  EXPECT_GT(tr.spin_duration, 0.0);  // the reversal at (7.5, 3) is an in-place turn, not a loop
   EXPECT_NEAR(tr.x[tr.x.size() - 1], -6.0, 0.01);
   EXPECT_NEAR(tr.y[tr.y.size() - 1], 3.5, 0.01);
 }
@@ -65,13 +66,12 @@ TEST(Planning, TourOfTheRoom) {
   check_trajectory(map, tr, cfg, "tour");
 }
 
-// Goals hugging furniture with 90-degree turns at them: still collision-free and within the
-// limits, but the gentlest continuous-curvature plan is a few percent longer than the grid path.
+// Goals hugging furniture with sharp turns at them (the robot stops and turns in place there).
 TEST(Planning, TightTurnsAroundFurniture) {
   const auto map = room();
   PlanningConfig cfg;
   const auto tr = plan_trajectory(map, Eigen::Vector3d(-4.0, -1.0, 1.57), {{-4.0, 3.5}, {3.5, 3.6}, {3.5, 0.5}}, cfg);
-  check_trajectory(map, tr, cfg, "tight turns", 1.25);
+  check_trajectory(map, tr, cfg, "tight turns");
 }
 
 TEST(Planning, OmplRrtConnectAgreesWithAstar) {
@@ -90,6 +90,16 @@ TEST(Planning, OmplRrtConnectAgreesWithAstar) {
   EXPECT_LE(len(simp), grid_len + 1e-9);
   EXPECT_LE(len(rrt), 1.10 * grid_len);
   EXPECT_GE(len(rrt), 0.95 * len(simp));
+}
+
+TEST(Planning, StartFacingAwayTurnsInPlaceFirst) {
+  const auto map = room();
+  PlanningConfig cfg;
+  const auto tr = plan_trajectory(map, Eigen::Vector3d(0.0, -2.0, 3.0), {{6.0, -2.5}}, cfg);
+  check_trajectory(map, tr, cfg, "facing away");
+  EXPECT_GT(tr.spin_duration, 1.0);
+  EXPECT_NEAR(tr.x[1], 0.0, 1e-9);       // standing still while turning
+  EXPECT_GT(std::abs(tr.omega[5]), 0.0);
 }
 
 TEST(Planning, ClearErrors) {

@@ -26,6 +26,9 @@ struct PlanningConfig {
   double max_angular_speed = 1.3;   ///< rad/s
   double max_accel = 0.5;           ///< m/s^2 along the path
   double max_curvature_rate = 1.0;  ///< 1/(m s): |d kappa / dt| = v |d kappa / ds| (steering rate)
+  double max_angular_accel = 1.5;   ///< rad/s^2 of the in-place turn at the start
+  double spin_threshold_deg = 45.0; ///< turn in place first if the start heading is off by more
+  double stop_turn_deg = 100.0;     ///< stop and turn in place at a goal where the path turns more
   double rate_hz = 20.0;            ///< trajectory sample rate
   double path_clearance = 0.2;      ///< m of extra margin for the global path (room to round corners)
   bool ompl_simplify = true;        ///< shorten the A* path with OMPL's PathSimplifier
@@ -46,6 +49,7 @@ struct Trajectory {
   Eigen::MatrixX3d subgoals;        ///< subgoal poses (x, y, theta) the polynomials meet
   double grid_path_length = 0;      ///< m, 8-connected A* length on the radius-inflated map (shortest grid path)
   double length = 0;                ///< m, arc length of the trajectory
+  double spin_duration = 0;         ///< s of in-place turning (start, sharp goals; v = 0, kappa := 0)
 };
 
 /// 8-connected A* (Boost Graph astar_search, Euclidean heuristic, no corner cutting) between the

@@ -36,6 +36,7 @@ class Trajectory:
     subgoals: np.ndarray  # (S, 3)
     grid_path_length: float  # m, shortest 8-connected grid path
     length: float  # m, arc length
+    spin_duration: float = 0.0  # s of in-place turning (start, sharp goals; v = 0, kappa 0)
 
     @property
     def duration(self) -> float:
@@ -67,7 +68,8 @@ def core_config(cfg: PlanningConfig):
 
     c = _core.PlanningConfig()
     for name in ("robot_radius", "subgoal_distance", "min_subgoal_distance", "mean_speed",
-                 "max_speed", "max_angular_speed", "max_accel", "max_curvature_rate", "rate_hz",
+                 "max_speed", "max_angular_speed", "max_accel", "max_curvature_rate",
+                 "max_angular_accel", "spin_threshold_deg", "stop_turn_deg", "rate_hz",
                  "path_clearance", "ompl_simplify", "seed"):
         setattr(c, name, getattr(cfg, name))
     return c
@@ -100,4 +102,4 @@ def plan_trajectory(map: OccupancyMap, start: Sequence[float], goals: Sequence[S
     return Trajectory(np.array(tr.t), np.array(tr.x), np.array(tr.y), np.array(tr.theta),
                       np.array(tr.v), np.array(tr.omega), np.array(tr.kappa), np.array(tr.path),
                       np.array(tr.grid_path), np.array(tr.subgoals), float(tr.grid_path_length),
-                      float(tr.length))
+                      float(tr.length), float(tr.spin_duration))
