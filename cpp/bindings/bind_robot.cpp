@@ -62,6 +62,7 @@ void bind_robot(py::module_& m) {
       .def_readwrite("lf_z_random", &LocalizationConfig::lf_z_random)
       .def_readwrite("lf_cache", &LocalizationConfig::lf_cache)
       .def_readwrite("pow_factor", &LocalizationConfig::pow_factor)
+      .def_readwrite("global_pow_factor", &LocalizationConfig::global_pow_factor)
       .def_readwrite("odom_std_xy", &LocalizationConfig::odom_std_xy)
       .def_readwrite("odom_std_phi_deg", &LocalizationConfig::odom_std_phi_deg)
       .def_readwrite("refine", &LocalizationConfig::refine)

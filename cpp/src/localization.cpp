@@ -26,8 +26,10 @@ double wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
 // MRPT grids hold *free* probabilities: free 1, occupied 0, unknown 0.5. MRPT snaps grid limits to
 // multiples of the resolution, so its grid lives in the "grid frame" = map frame shifted by the
 // map origin (cell (0,0) at [0, r)^2); poses are shifted in and out by origin().
-// `sub` > 1 supersamples every cell into sub x sub MRPT cells (see ParticleFilterLocalizer).
-std::shared_ptr<mrpt::maps::COccupancyGridMap2D> to_mrpt(const OccupancyMap& m, int sub = 1) {
+// `sub` > 1 supersamples every cell into sub x sub MRPT cells (see ParticleFilterLocalizer);
+// `unknown_p` is the free probability given to unknown cells.
+std::shared_ptr<mrpt::maps::COccupancyGridMap2D> to_mrpt(const OccupancyMap& m, int sub = 1,
+                                                          float unknown_p = 0.5f) {
   auto g = std::make_shared<mrpt::maps::COccupancyGridMap2D>(
       0.0f, static_cast<float>(m.width() * m.resolution()), 0.0f,
       static_cast<float>(m.height() * m.resolution()), static_cast<float>(m.resolution() / sub));
@@ -36,7 +38,7 @@ std::shared_ptr<mrpt::maps::COccupancyGridMap2D> to_mrpt(const OccupancyMap& m, 
   for (int iy = 0; iy < m.height() * sub; ++iy)
     for (int ix = 0; ix < m.width() * sub; ++ix) {
       const auto v = m.at(ix / sub, iy / sub);
-      g->setCell(ix, iy, v == OccupancyMap::kFree ? 1.0f : (v == OccupancyMap::kOccupied ? 0.0f : 0.5f));
+      g->setCell(ix, iy, v == OccupancyMap::kFree ? 1.0f : (v == OccupancyMap::kOccupied ? 0.0f : unknown_p));
     }
   return g;
 }
@@ -59,8 +61,11 @@ class DistanceField {
   DistanceField(const OccupancyMap& m, int sub, double d_max)
       : x0_(m.origin_x()), y0_(m.origin_y()), step_(m.resolution() / sub), d_max_(d_max),
         nx_(m.width() * sub + 1), ny_(m.height() * sub + 1) {
-    const auto occ = nearest(m, sub, [](std::int8_t v) { return v == OccupancyMap::kOccupied; });
-    const auto fre = nearest(m, sub, [](std::int8_t v) { return v != OccupancyMap::kOccupied; });
+    // Unknown counts as solid: beyond a wall a laser-built map is unknown, and treating it as free
+    // would give a thin wall a false second zero-crossing on its far face (a local minimum one
+    // wall thickness behind the truth).
+    const auto occ = nearest(m, sub, [](std::int8_t v) { return v != OccupancyMap::kFree; });
+    const auto fre = nearest(m, sub, [](std::int8_t v) { return v == OccupancyMap::kFree; });
     d_.resize(occ.size());
     for (std::size_t i = 0; i < occ.size(); ++i) d_[i] = occ[i] - fre[i];
   }
@@ -146,8 +151,9 @@ struct ParticleFilterLocalizer::Impl {
   DistanceField field;
   Eigen::VectorXd cos_a, sin_a;
   Eigen::Vector3d origin;  // map frame = grid frame + origin
+  bool global_phase = false;  // true from init_global until the cloud has collapsed to one pose
   explicit Impl(const OccupancyMap& m)
-      : grid(to_mrpt(m, 4)), field(m, 4, 0.4), origin(m.origin_x(), m.origin_y(), 0.0) {}
+      : grid(to_mrpt(m, 4, 0.0f)), field(m, 4, 0.4), origin(m.origin_x(), m.origin_y(), 0.0) {}
 };
 
 ParticleFilterLocalizer::ParticleFilterLocalizer(const OccupancyMap& map, LocalizationConfig config)
@@ -228,6 +234,8 @@ void ParticleFilterLocalizer::init_pose(const Eigen::Vector3d& mean, const Eigen
     p.log_w = 0;
   }
   pdf.options.KLD_params.KLD_maxSampleSize = static_cast<unsigned>(config_.max_particles);
+  impl_->global_phase = false;
+  impl_->pf.m_options.powFactor = config_.pow_factor;
 }
 
 void ParticleFilterLocalizer::init_global() {
@@ -237,6 +245,11 @@ void ParticleFilterLocalizer::init_global() {
   pdf.options.KLD_params.KLD_maxSampleSize =
       static_cast<unsigned>(std::max(config_.global_particles, config_.max_particles));
   pdf.resetUniformFreeSpace(impl_->grid.get(), 0.7, std::max(config_.global_particles, config_.min_particles));
+  // While several poses explain the scans (a near-symmetric room), tempered weights
+  // (likelihood^global_pow_factor) keep every mode alive for a few steps instead of collapsing
+  // onto the first lucky particle; no refinement until one mode is left.
+  impl_->global_phase = true;
+  impl_->pf.m_options.powFactor = config_.global_pow_factor;
 }
 
 PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Eigen::VectorXd& ranges,
@@ -280,7 +293,11 @@ PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Ei
   // Huber weight and a 0.25 m gate (clutter returns are dropped). Only trusted when the PF has
   // converged (position std < 0.3 m) and the step stays inside the PF's 3-sigma ellipse.
   const double pos_std = std::sqrt(std::max(0.0, 0.5 * (est.cov(0, 0) + est.cov(1, 1))));
-  if (c.refine && pos_std < 0.3) {
+  if (impl_->global_phase && pos_std < 0.1 && std::sqrt(std::max(0.0, est.cov(2, 2))) < 0.05) {
+    impl_->global_phase = false;  // one mode left: track
+    impl_->pf.m_options.powFactor = c.pow_factor;
+  }
+  if (c.refine && !impl_->global_phase && pos_std < 0.3) {
     Eigen::Vector3d x = est.pf_mean;
     int used = 0;
     for (int it = 0; it < c.refine_iterations; ++it) {

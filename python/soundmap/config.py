@@ -87,6 +87,7 @@ class LocalizationConfig:
     lf_z_random: float = 0.05
     lf_cache: bool = True
     pow_factor: float = 1.0
+    global_pow_factor: float = 0.1  # tempered weights while globally localizing (keeps modes)
     odom_std_xy: float = 0.03  # m per step: the odometry's noise (motion model = sensor model)
     odom_std_phi_deg: float = 1.5  # deg per step
     refine: bool = True  # scan-to-map Gauss-Newton refinement of the PF mean

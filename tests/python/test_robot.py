@@ -151,9 +151,14 @@ def test_cli_plan_writes_trajectory_and_picture(tmp_path) -> None:
                  str(out)]) == 1
 
 
-def test_global_localization_converges_within_five_metres(room: OccupancyMap) -> None:
-    tr = plan_trajectory(room, (-7.0, -3.5, 0.0), [(-1.5, -2.5), (5.0, 0.5)])
-    data = simulate_sensors(room, tr.poses(), seed=8)
+@pytest.mark.parametrize(("start", "goal", "seed"), [((-7.0, -3.5, 0.0), (5.0, 0.5), 8),
+                                                     ((7.5, -2.5, 3.0), (-7.5, -3.5), 5)])
+def test_global_localization_converges_within_five_metres(room: OccupancyMap, start, goal,
+                                                          seed) -> None:
+    # The second start has a near-mirror pose (the room is almost 180-degree symmetric); without
+    # tempered weights the filter locked onto the mirror in 3 of 6 seeds.
+    tr = plan_trajectory(room, start, [goal])
+    data = simulate_sensors(room, tr.poses(), seed=seed)
     n = 250  # 25 s, 10 m of driving
     data = type(data)(data.t[:n], data.odometry[:n], data.scans[:n], data.truth[:n])
     loc = ParticleFilterLocalizer(room)

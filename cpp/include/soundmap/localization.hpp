@@ -43,6 +43,7 @@ struct LocalizationConfig {
   double lf_z_random = 0.05;
   bool lf_cache = true;           ///< MRPT's per-cell likelihood cache (fast, 1-cell granularity)
   double pow_factor = 1.0;        ///< weight = likelihood^pow (flattens over-confident scans)
+  double global_pow_factor = 0.1; ///< tempered weights during global localization (keeps modes)
   double odom_std_xy = 0.03;      ///< m per step, must match the real odometry noise
   double odom_std_phi_deg = 1.5;  ///< deg per step
   bool refine = true;             ///< scan-to-map Gauss-Newton refinement of the output mean

@@ -38,7 +38,8 @@ def core_config(cfg: LocalizationConfig):
     c = _core.LocalizationConfig()
     for name in ("min_particles", "max_particles", "global_particles", "kld_epsilon", "kld_delta",
                  "kld_bin_xy", "kld_bin_phi_deg", "lf_sigma", "lf_decimation",
-                 "lf_max_corr_distance", "lf_z_random", "lf_cache", "pow_factor", "odom_std_xy",
+                 "lf_max_corr_distance", "lf_z_random", "lf_cache", "pow_factor",
+                 "global_pow_factor", "odom_std_xy",
                  "odom_std_phi_deg", "refine", "refine_iterations", "refine_feedback", "seed"):
         setattr(c, name, getattr(cfg, name))
     c.laser = _laser(cfg)
