@@ -58,10 +58,13 @@ class LocalizedPoses(PoseProvider):
     Between filter steps the pose is extrapolated at the last estimated velocity, so a frame's
     pose never depends on later sensor data (online == offline)."""
 
-    def __init__(self, localizer, steps: list[SensorStep] | None = None):
+    def __init__(self, localizer, steps: list[SensorStep] | None = None,
+                 start: tuple[float, np.ndarray] | None = None):
         self.localizer = localizer
         self._pending: list[SensorStep] = list(steps or [])
-        self._estimates: list[tuple[float, np.ndarray]] = []
+        # (t, pose) pairs the filter produced, starting with the known start pose if given.
+        self.estimates: list[tuple[float, np.ndarray]] = (
+            [(float(start[0]), np.asarray(start[1], float))] if start is not None else [])
         self.covariances: list[np.ndarray] = []
 
     def add(self, step: SensorStep) -> None:
@@ -72,18 +75,19 @@ class LocalizedPoses(PoseProvider):
     def _advance(self, t: float) -> None:
         while self._pending and self._pending[0].t <= t + 1e-9:
             s = self._pending.pop(0)
-            est = self.localizer.step(np.asarray(s.odometry, float), np.asarray(s.ranges, float))
-            self._estimates.append((s.t, np.asarray(est.mean, float)))
+            est = self.localizer.step(np.asarray(s.odometry, float), np.asarray(s.ranges, float),
+                                      s.t)
+            self.estimates.append((s.t, np.asarray(est.mean, float)))
             self.covariances.append(np.asarray(est.cov, float))
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
         self._advance(t)
-        if not self._estimates:
+        if not self.estimates:
             raise InputError(f"no localization estimate at t = {t:.3f} s: the first sensor "
                              "step must not come after the first audio frame")
-        t1, p1 = self._estimates[-1]
-        if len(self._estimates) >= 2 and t > t1:
-            t0, p0 = self._estimates[-2]
+        t1, p1 = self.estimates[-1]
+        if len(self.estimates) >= 2 and t > t1:
+            t0, p0 = self.estimates[-2]
             d = p1 - p0
             d[2] = math.remainder(d[2], 2 * math.pi)
             p = p1 + d * min((t - t1) / (t1 - t0), 1.0)

@@ -8,7 +8,7 @@ from pathlib import Path
 from soundmap.config import Config
 from soundmap.errors import InputError
 from soundmap.io.audio import Audio
-from soundmap.pipeline import LocalizedPoses, Pipeline, PoseProvider
+from soundmap.pipeline import LocalizedPoses, Pipeline, PoseProvider, SensorStep
 from soundmap.progress import progress
 from soundmap.results import RunRecord
 
@@ -26,13 +26,72 @@ def load_models(path: Path | None, cfg: Config):
     return PcmsModelSet.load(path)
 
 
-def localized_poses(map_path: Path, odometry: Path, scans: Path, cfg: Config) -> PoseProvider:
-    from soundmap.robot import OccupancyMap, ParticleFilterLocalizer, read_sensor_log
+def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
+    """ODOM.csv: header t,dx,dy,dtheta (robot-frame increment since the previous row; the
+    first row's increment is ignored). SCANS.npz: arrays t (N,) and ranges (N, rays), metres,
+    NaN = no return; its t must equal the odometry times."""
+    import csv
+
+    import numpy as np
+
+    if not Path(odometry).is_file():
+        raise InputError(f"odometry file {odometry} does not exist")
+    with Path(odometry).open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or [h.strip() for h in rows[0][:4]] != ["t", "dx", "dy", "dtheta"]:
+        raise InputError(f"{odometry}: header must be t,dx,dy,dtheta")
+    try:
+        odo = np.array([[float(c) for c in r[:4]] for r in rows[1:] if r], float)
+    except ValueError as e:
+        raise InputError(f"{odometry}: non-numeric value ({e})") from e
+    if len(odo) < 2:
+        raise InputError(f"{odometry}: needs at least two rows")
+    if np.any(np.diff(odo[:, 0]) <= 0):
+        k = int(np.argmax(np.diff(odo[:, 0]) <= 0))
+        raise InputError(f"{odometry}: times must increase strictly (row {k + 3})")
+    if not Path(scans).is_file():
+        raise InputError(f"scans file {scans} does not exist")
+    try:
+        z = np.load(scans)
+        st, ranges = np.asarray(z["t"], float), np.asarray(z["ranges"], float)
+    except (OSError, KeyError, ValueError) as e:
+        raise InputError(f"{scans}: expected an .npz with arrays t and ranges ({e})") from e
+    if ranges.ndim != 2 or len(st) != len(odo) or not np.allclose(st, odo[:, 0], atol=1e-6):
+        raise InputError(f"{scans}: t must equal the odometry times and ranges be (N, rays); "
+                         f"got {len(st)} scans for {len(odo)} odometry rows")
+    return [SensorStep(float(odo[k, 0]), tuple(odo[k, 1:]), ranges[k]) for k in range(len(odo))]
+
+
+def localized_poses(map_path: Path, odometry: Path, scans: Path, cfg: Config,
+                    start: tuple[float, float, float] | None = None) -> LocalizedPoses:
+    """The particle filter on a user's sensor log: tracking from ``start``, else global."""
+    from soundmap.robot import OccupancyMap, ParticleFilterLocalizer
 
     occ = OccupancyMap.load(map_path)
-    steps, start = read_sensor_log(odometry, scans)
-    loc = ParticleFilterLocalizer(occ, cfg.localization, initial_pose=start)
+    steps = read_sensor_log(odometry, scans)
+    loc = ParticleFilterLocalizer(occ, cfg.localization)
+    if start is not None:
+        loc.init_pose(start)
+    else:
+        loc.init_global()
     return LocalizedPoses(loc, steps)
+
+
+def localize_simulated(scenario, true_poses, cfg: Config):
+    """Simulated odometry + laser along the true path, then the MRPT filter tracking from the
+    known start pose (paper IV-A). Returns the pose provider and the occupancy map."""
+    import numpy as np
+
+    from soundmap.robot import OccupancyMap, ParticleFilterLocalizer, simulate_sensors
+
+    occ = OccupancyMap.load(scenario.map or "paper_room")
+    data = simulate_sensors(occ, true_poses, cfg.localization, seed=scenario.seed)
+    loc = ParticleFilterLocalizer(occ, cfg.localization)
+    loc.init_pose(data.truth[0])
+    steps = [SensorStep(float(data.t[k]), tuple(data.odometry[k]), data.scans[k])
+             for k in range(1, len(data.t))]
+    provider = LocalizedPoses(loc, steps, start=(float(data.t[0]), np.asarray(data.truth[0])))
+    return provider, occ
 
 
 def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio, cfg: Config) -> RunRecord:

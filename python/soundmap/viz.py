@@ -29,9 +29,11 @@ def plot_map(rec: RunRecord, out: Path, *, speakers=None, occupancy=None, true_p
     """Robot path, true speakers, estimated positions (with 2-sigma ellipses and labels) and
     direction rays for sources without range."""
     fig, ax = plt.subplots(figsize=(11, 7))
-    if occupancy is not None:
-        img, extent = occupancy
-        ax.imshow(img, cmap="gray", origin="lower", extent=extent, vmin=0, vmax=1, alpha=0.6)
+    if occupancy is not None:  # soundmap.robot.OccupancyMap: free white, occupied black
+        cells = np.asarray(occupancy.cells)
+        img = np.where(cells == 0, 1.0, np.where(cells > 0, 0.0, 0.7))
+        ax.imshow(img, cmap="gray", origin="lower", extent=occupancy.extent, vmin=0, vmax=1,
+                  alpha=0.6)
     _, poses = frame_pose_array(rec)
     if true_poses is not None:
         ax.plot(true_poses.x, true_poses.y, "-", color="0.5", lw=1, label="true path")

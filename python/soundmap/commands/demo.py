@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+import numpy as np
+
 DESCRIPTION = """\
 Simulate a built-in scenario of the paper (a moving robot with the 32-mic array in a
 reverberant room, loudspeakers playing sounds from the built-in library), localize the robot
@@ -58,16 +60,19 @@ def run(args: argparse.Namespace) -> int:
           f"(RT20 {sim.truth.get('rt20_s', float('nan')) * 1000:.0f} ms)")
     geo = ArrayGeometry.load(scenario.array)
     occupancy = None
-    if args.true_poses:
-        provider = GivenPoses(sim.poses)
-    else:
-        from soundmap.robot import localize_simulated
+    provider = GivenPoses(sim.poses)
+    if not args.true_poses:
+        from soundmap.runner import localize_simulated
 
-        t0 = time.perf_counter()
-        provider, occ, pf_report = localize_simulated(scenario, sim.poses, cfg)
-        occupancy = occ.image_and_extent()
-        print(f"localization: {pf_report} in {time.perf_counter() - t0:.1f} s")
+        provider, occ = localize_simulated(scenario, sim.poses, cfg)
+        occupancy = occ
     rec = run_pipeline(geo, models, provider, Audio(sim.audio, sim.sample_rate), cfg)
+    if not args.true_poses:
+        est = np.array([p for _, p in provider.estimates])
+        tt = np.array([t for t, _ in provider.estimates])
+        err = np.linalg.norm(est[:, :2] - sim.poses.interpolate(tt)[:, :2], axis=1)
+        print(f"localization (MRPT particle filter, {len(tt)} steps): position RMSE "
+              f"{100 * np.sqrt(np.mean(err**2)):.1f} cm, max {100 * err.max():.1f} cm")
     from soundmap.evaluate import load_truth
 
     speakers = load_truth(sim.out_dir / "truth.json")

@@ -20,9 +20,12 @@ Inputs
   --poses POSES.csv                header t,x,y,theta: seconds from the first audio sample,
                                    metres and radians in the map frame, strictly increasing,
                                    covering the whole recording
-  or --odometry ODOM.csv --scans SCANS.npz --map MAP.yaml
-                                   run the MRPT particle filter instead (formats: see
-                                   `soundmap robot --help`)
+  or --odometry ODOM.csv --scans SCANS.npz --map MAP.yaml [--start X,Y,TH]
+                                   run the MRPT particle filter instead. ODOM.csv: header
+                                   t,dx,dy,dtheta (robot-frame increment since the previous
+                                   row); SCANS.npz: arrays t (= the odometry times) and ranges
+                                   (N x rays, metres, NaN = no return; rays as in the
+                                   [localization] config); MAP.yaml: ROS map_server format
   --models MODELS                  PCMs models (default: the built-in library's models)
 
 Outputs in DIR (written only when the whole run succeeded)
@@ -45,6 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--odometry", type=Path)
     p.add_argument("--scans", type=Path)
     p.add_argument("--map", type=Path, help="occupancy map YAML for the particle filter")
+    p.add_argument("--start", help="x,y,theta start pose for the particle filter (default: "
+                   "global localization from a uniform prior)")
     p.add_argument("--models", type=Path)
     p.add_argument("--config", type=Path, help="TOML/YAML/JSON overriding the paper defaults")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -85,7 +90,15 @@ def run(args: argparse.Namespace) -> int:
                 f"{audio.duration:.3f} s long; t counts from the first audio sample)")
         provider = GivenPoses(poses)
     elif args.odometry and args.scans and args.map:
-        provider = localized_poses(args.map, args.odometry, args.scans, cfg)
+        start = None
+        if args.start:
+            try:
+                start = tuple(float(v) for v in args.start.split(","))
+            except ValueError as e:
+                raise InputError(f"--start must be x,y,theta, got {args.start!r}") from e
+            if len(start) != 3:
+                raise InputError(f"--start must be x,y,theta, got {args.start!r}")
+        provider = localized_poses(args.map, args.odometry, args.scans, cfg, start)
     else:
         raise InputError("give the robot's poses: --poses POSES.csv, or --odometry, --scans "
                          "and --map for the particle filter")
