@@ -5,4 +5,5 @@
 
 namespace soundmap::bindings {
 void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
+void bind_mapping(pybind11::module_& m);  // SoundStream tracking, RansacTriangulator, SoundMap
 }  // namespace soundmap::bindings

@@ -45,23 +45,46 @@ class PcmsConfig:
 
 @dataclass
 class TrackingConfig:
-    """Sound streams, eq. (2)-(3) of the paper (IV-C-1)."""
+    """Sound streams, eq. (2)-(3) of the paper (IV-C-1).
 
-    epsilon: float = 20.0  # deg/s bonus for a matching label in J_n
-    d_threshold: float = 60.0  # deg/s, D_thld: join if J_p < D_thld
+    J_n = |theta_m - theta_hat_n| / dt + epsilon * (1 - L): a label that differs from the stream's
+    majority label costs epsilon (an 'unknown' label costs nothing), so a matching label makes
+    joining easier. dt is the stream's gap clamped to [frame_period, max_dt]. With 3 deg bearing
+    noise at 32 ms frames the angle term alone is ~100 deg/s per sigma, hence D_thld = 450 deg/s
+    (a 14 deg gate at one frame) and epsilon = 150 deg/s (worth ~5 deg at one frame).
+    """
+
+    epsilon: float = 150.0  # deg/s added to J_n when the labels differ
+    d_threshold: float = 450.0  # deg/s, D_thld: join if J_p < D_thld
+    frame_period: float = 0.032  # s, lower bound of dt in eq. (2) (one 512-sample hop)
+    max_dt: float = 0.064  # s, upper bound of dt: a stale stream must not capture others
     time_limit: float = 0.5  # s; a stream not observed this long ends
-    window: float = 2.0  # s of observations kept for mapping (paper VI-A)
+    window: float = 2.0  # s of observations kept per stream (paper VI-A)
+    prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
+    min_observations: int = 5  # streams with fewer observations stay off the map
 
 
 @dataclass
 class TriangulationConfig:
-    """RANSAC motion triangulation, Table I of the paper (IV-C-2)."""
+    """RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability."""
 
     window: float = 2.0  # s of bearings used (paper VI-A)
+    max_bearings: int = 24  # N: even subsample of the window for the N(N-1)/2 cross points
     min_bearing_spread_deg: float = 5.0  # below this the bearings are 'nearly parallel'
     min_pair_angle_deg: float = 3.0  # cross points of pairs closer than this are dropped
-    min_baseline: float = 0.15  # m between the two robot positions of a pair
-    max_range: float = 15.0  # m; cross points further away are dropped
+    min_baseline: float = 0.3  # m between the two robot positions of a pair (paper: 330 mm)
+    max_range: float = 15.0  # m; cross points / positions further away are dropped
+    min_cross_points: int = 6  # fewer valid cross points -> no position
+    ransac_starts: int = 4  # random starts of the least-squares search (+ median + warm start)
+    trim: float = 0.5  # the search's first i = trim * K points of least mean squared error
+    inlier_cutoff: float = 2.5  # grow i with the points within this x the robust radius
+    refine: bool = True  # bearing-only least squares from the RANSAC inliers (False: paper mean)
+    bearing_noise_floor_deg: float = 0.5  # lower bound of the estimated bearing noise
+    bearing_inlier_sigmas: float = 4.0  # bearings further from the estimate are outliers
+    max_position_std: float = 1.5  # m; 1-sigma major axis above this -> direction only
+    max_relative_std: float = 0.35  # ... or above this fraction of the range
+    fuse: bool = True  # fuse a stream's estimates from disjoint windows (static source)
+    fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
     seed: int = 0
 
 

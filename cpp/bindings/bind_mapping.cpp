@@ -1,0 +1,146 @@
+// Sound streams, RANSAC triangulation and the sound map (paper IV-C): thin glue, numpy in/out.
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <algorithm>
+#include <stdexcept>
+
+#include "bindings.hpp"
+#include "soundmap/sound_map.hpp"
+#include "soundmap/tracking.hpp"
+#include "soundmap/triangulation.hpp"
+
+namespace py = pybind11;
+
+namespace soundmap::bindings {
+
+namespace {
+
+std::string kind_name(EstimateKind k) {
+  switch (k) {
+    case EstimateKind::Position:
+      return "position";
+    case EstimateKind::Direction:
+      return "direction";
+    default:
+      return "none";
+  }
+}
+
+}  // namespace
+
+void bind_mapping(py::module_& m) {
+  py::class_<TrackingParams>(m, "TrackingParams")
+      .def(py::init<>())
+      .def_readwrite("epsilon", &TrackingParams::epsilon)
+      .def_readwrite("d_threshold", &TrackingParams::d_threshold)
+      .def_readwrite("frame_period", &TrackingParams::frame_period)
+      .def_readwrite("max_dt", &TrackingParams::max_dt)
+      .def_readwrite("time_limit", &TrackingParams::time_limit)
+      .def_readwrite("window", &TrackingParams::window)
+      .def_readwrite("prediction_window", &TrackingParams::prediction_window)
+      .def_readwrite("min_observations", &TrackingParams::min_observations);
+
+  py::class_<TriangulationParams>(m, "TriangulationParams")
+      .def(py::init<>())
+      .def_readwrite("window", &TriangulationParams::window)
+      .def_readwrite("max_bearings", &TriangulationParams::max_bearings)
+      .def_readwrite("min_bearing_spread_deg", &TriangulationParams::min_bearing_spread_deg)
+      .def_readwrite("min_pair_angle_deg", &TriangulationParams::min_pair_angle_deg)
+      .def_readwrite("min_baseline", &TriangulationParams::min_baseline)
+      .def_readwrite("max_range", &TriangulationParams::max_range)
+      .def_readwrite("min_cross_points", &TriangulationParams::min_cross_points)
+      .def_readwrite("ransac_starts", &TriangulationParams::ransac_starts)
+      .def_readwrite("trim", &TriangulationParams::trim)
+      .def_readwrite("inlier_cutoff", &TriangulationParams::inlier_cutoff)
+      .def_readwrite("refine", &TriangulationParams::refine)
+      .def_readwrite("bearing_noise_floor_deg", &TriangulationParams::bearing_noise_floor_deg)
+      .def_readwrite("bearing_inlier_sigmas", &TriangulationParams::bearing_inlier_sigmas)
+      .def_readwrite("max_position_std", &TriangulationParams::max_position_std)
+      .def_readwrite("max_relative_std", &TriangulationParams::max_relative_std)
+      .def_readwrite("seed", &TriangulationParams::seed);
+
+  py::class_<FusionParams>(m, "FusionParams")
+      .def(py::init<>())
+      .def_readwrite("enabled", &FusionParams::enabled)
+      .def_readwrite("interval", &FusionParams::interval);
+
+  py::class_<SourceEstimate>(m, "SourceEstimate")
+      .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })
+      .def_readonly("reason", &SourceEstimate::reason)
+      .def_readonly("position", &SourceEstimate::position)
+      .def_readonly("covariance", &SourceEstimate::covariance)
+      .def_readonly("cross_point_mean", &SourceEstimate::cross_point_mean)
+      .def_readonly("bearing", &SourceEstimate::bearing)
+      .def_readonly("bearing_spread", &SourceEstimate::bearing_spread)
+      .def_readonly("bearing_noise", &SourceEstimate::bearing_noise)
+      .def_readonly("bearings_used", &SourceEstimate::bearings_used)
+      .def_readonly("inlier_bearings", &SourceEstimate::inlier_bearings)
+      .def_readonly("cross_points", &SourceEstimate::cross_points)
+      .def_readonly("inlier_cross_points", &SourceEstimate::inlier_cross_points);
+
+  py::class_<RansacTriangulator>(m, "RansacTriangulator")
+      .def(py::init<const TriangulationParams&>(), py::arg("params") = TriangulationParams{})
+      .def("estimate", &RansacTriangulator::estimate, py::arg("x"), py::arg("y"),
+           py::arg("bearing"), py::arg("salt") = 0, py::arg("warm_start") = std::nullopt,
+           "Table I for one stream: robot positions x, y (m) and global bearings (rad), oldest "
+           "first")
+      .def("cross_points", &RansacTriangulator::cross_points, py::arg("x"), py::arg("y"),
+           py::arg("bearing"), "2 x K valid pair cross points");
+
+  py::class_<MappedSource>(m, "MappedSource")
+      .def_readonly("id", &MappedSource::id)
+      .def_readonly("label", &MappedSource::label)
+      .def_readonly("votes", &MappedSource::votes)
+      .def_readonly("estimate", &MappedSource::estimate)
+      .def_readonly("origin", &MappedSource::origin)
+      .def_readonly("first_seen", &MappedSource::first_seen)
+      .def_readonly("last_seen", &MappedSource::last_seen)
+      .def_readonly("observations", &MappedSource::observations)
+      .def_readonly("has_fused", &MappedSource::has_fused)
+      .def_readonly("fused_position", &MappedSource::fused_position)
+      .def_readonly("fused_covariance", &MappedSource::fused_covariance)
+      .def_readonly("fused_count", &MappedSource::fused_count);
+
+  py::class_<SoundMap>(m, "SoundMap")
+      .def(py::init<const TrackingParams&, const TriangulationParams&, const FusionParams&>(),
+           py::arg("tracking") = TrackingParams{},
+           py::arg("triangulation") = TriangulationParams{}, py::arg("fusion") = FusionParams{})
+      .def(
+          "update",
+          [](SoundMap& self, double t, double x, double y, double theta,
+             const Eigen::Ref<const Eigen::VectorXd>& azimuth,
+             const std::vector<std::string>& labels,
+             const Eigen::Ref<const Eigen::VectorXd>& power) {
+            if (labels.size() != static_cast<size_t>(azimuth.size()) ||
+                power.size() != azimuth.size()) {
+              throw std::invalid_argument("azimuth, labels and power must have the same length");
+            }
+            std::vector<Observation> obs(labels.size());
+            for (size_t k = 0; k < obs.size(); ++k) {
+              obs[k].azimuth = azimuth[static_cast<Eigen::Index>(k)];
+              obs[k].label = labels[k];
+              obs[k].power = power[static_cast<Eigen::Index>(k)];
+            }
+            return self.update(t, Pose2D{x, y, theta}, obs);
+          },
+          py::arg("t"), py::arg("x"), py::arg("y"), py::arg("theta"), py::arg("azimuth"),
+          py::arg("labels"), py::arg("power"),
+          "One time step; azimuth in rad (robot frame). Returns each observation's stream id.")
+      .def_property_readonly("sources", &SoundMap::sources)
+      .def_property_readonly("history", &SoundMap::history)
+      .def(
+          "history_since",
+          [](const SoundMap& self, size_t start) {
+            const auto& h = self.history();
+            return std::vector<MappedSource>(
+                h.begin() + static_cast<std::ptrdiff_t>(std::min(start, h.size())), h.end());
+          },
+          py::arg("start"), "Ended sources from index `start` on (the history only grows)")
+      .def_property_readonly("time", &SoundMap::time)
+      .def_property_readonly("live_streams",
+                             [](const SoundMap& self) { return self.tracker().live().size(); });
+}
+
+}  // namespace soundmap::bindings

@@ -1,0 +1,71 @@
+// The labelled sound map (paper IV-C, Table I): streams -> per-stream triangulation every step,
+// with the reliability of each position and an optional fusion of a stream's estimates.
+#pragma once
+
+#include <Eigen/Core>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "soundmap/tracking.hpp"
+#include "soundmap/triangulation.hpp"
+
+namespace soundmap {
+
+struct FusionParams {
+  bool enabled = true;
+  /// s between fused estimates; = the triangulation window, so fused windows do not overlap
+  /// and their errors are independent (fusing overlapping windows would be overconfident).
+  double interval = 2.0;
+};
+
+/// One sound on the map at one time step.
+struct MappedSource {
+  int id = 0;
+  std::string label;                  ///< majority vote (Table I-3)
+  std::map<std::string, int> votes;
+  SourceEstimate estimate;            ///< position + covariance, or direction + reason
+  Eigen::Vector2d origin = Eigen::Vector2d::Zero();  ///< robot position of the newest sample
+  double first_seen = 0.0;
+  double last_seen = 0.0;
+  int observations = 0;
+  bool has_fused = false;             ///< fused position over disjoint windows (static source)
+  Eigen::Vector2d fused_position = Eigen::Vector2d::Zero();
+  Eigen::Matrix2d fused_covariance = Eigen::Matrix2d::Zero();
+  int fused_count = 0;
+};
+
+/// Table I at every time step for every live stream. Ended streams leave the live map and are
+/// kept (with their last estimate) in the history.
+class SoundMap {
+ public:
+  SoundMap(const TrackingParams& tracking = {}, const TriangulationParams& triangulation = {},
+           const FusionParams& fusion = {});
+
+  /// One time step: join observations to streams, then estimate every live stream.
+  /// Returns the stream id of every observation (input order).
+  std::vector<int> update(double t, const Pose2D& pose, const std::vector<Observation>& obs);
+
+  /// Live sources with at least min_observations samples, by id.
+  const std::vector<MappedSource>& sources() const { return sources_; }
+  /// Ended sources (min_observations or more), in the order they ended.
+  const std::vector<MappedSource>& history() const { return history_; }
+  const StreamTracker& tracker() const { return tracker_; }
+  double time() const { return t_; }
+
+ private:
+  void estimate_stream(const SoundStream& s, MappedSource& out);
+
+  StreamTracker tracker_;
+  RansacTriangulator triangulator_;
+  FusionParams fusion_;
+  std::map<int, MappedSource> state_;  ///< latest MappedSource of every live stream
+  std::map<int, double> last_fused_t_;
+  std::vector<MappedSource> sources_;
+  std::vector<MappedSource> history_;
+  double t_ = 0.0;
+  // Scratch buffers reused across steps (no per-step allocation of the window arrays).
+  Eigen::VectorXd x_, y_, phi_;
+};
+
+}  // namespace soundmap

@@ -1,0 +1,219 @@
+"""Sound streams and RANSAC triangulation: the labelled sound map (paper IV-C, Table I).
+
+Thin Python face of the C++ core (``soundmap._core.SoundMap``). Each time step the robot's pose
+and the frame's observations (direction in the robot frame + PCMs label) go in; out comes the map:
+one entry per live sound stream with its majority label, its label votes and either a 2-D
+position with a 2x2 covariance (the reliability the paper lists as future work) or, when the
+global bearings have not changed enough, the mean global direction and a reason.
+
+Example::
+
+    mapper = SoundMapper()
+    snap = mapper.update(t, (x, y, theta), [Observation(azimuth_deg=30.0, label="female")])
+    for s in snap.sources:
+        print(s.id, s.label, s.kind, s.x, s.y, s.covariance, s.bearing, s.reason)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from soundmap import _core
+from soundmap.config import TrackingConfig, TriangulationConfig
+from soundmap.errors import InputError
+
+CHI2_2_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 degrees of freedom
+
+
+@dataclass
+class Observation:
+    """s_m(t) of eq. (1): a localized direction (deg, robot frame, counter-clockwise from
+    forward) and its PCMs label ("unknown" when not identified)."""
+
+    azimuth_deg: float
+    label: str = "unknown"
+    power: float = 1.0
+
+
+@dataclass
+class MappedSource:
+    """One sound on the map.
+
+    kind "position": x, y (m, map frame) and covariance (2, 2) in m^2 are set.
+    kind "direction": x, y, covariance are None; ``reason`` says why no position was computed
+    ("bearings_parallel", "too_few_bearings", "too_few_cross_points", "unreliable_position",
+    "out_of_range"). ``bearing`` (rad, map frame) is the window's robust mean global direction,
+    seen from ``origin`` (the robot position of the stream's newest observation); it is set for
+    both kinds.
+    """
+
+    id: int
+    label: str
+    votes: dict[str, int]
+    kind: str
+    x: float | None
+    y: float | None
+    covariance: np.ndarray | None
+    bearing: float | None
+    first_seen: float
+    last_seen: float
+    reason: str
+    observations: int = 0
+    origin: tuple[float, float] = (0.0, 0.0)
+    bearing_noise_deg: float | None = None  # estimated from the inlier residuals
+    cross_points: int = 0  # valid pair cross points (K <= N(N-1)/2)
+    inlier_cross_points: int = 0  # the i of Table I-6
+    fused_x: float | None = None  # fusion of the stream's estimates over disjoint windows
+    fused_y: float | None = None
+    fused_covariance: np.ndarray | None = None
+
+    def ellipse(self, probability: float = 0.95) -> tuple[float, float, float] | None:
+        """(semi-major m, semi-minor m, angle rad) of the confidence ellipse holding the true
+        position with `probability`; None without a position. Note: in 2-D the '2-sigma'
+        ellipse holds 86.5 %; the 95 % ellipse is the 2.45-sigma one."""
+        if self.covariance is None:
+            return None
+        k2 = -2.0 * math.log(1.0 - probability)  # chi-square(2) quantile
+        w, v = np.linalg.eigh(self.covariance)
+        return (
+            math.sqrt(k2 * max(w[1], 0.0)),
+            math.sqrt(k2 * max(w[0], 0.0)),
+            math.atan2(v[1, 1], v[0, 1]),
+        )
+
+    def mahalanobis2(self, x: float, y: float) -> float | None:
+        """Squared Mahalanobis distance of (x, y) from the estimate under its covariance."""
+        if self.covariance is None or self.x is None or self.y is None:
+            return None
+        d = np.array([x - self.x, y - self.y])
+        return float(d @ np.linalg.solve(self.covariance, d))
+
+
+@dataclass
+class MapSnapshot:
+    """The map at time t: live sources (by id), ended sources (history, in the order they
+    ended) and, for each input observation, the id of the stream it joined."""
+
+    t: float
+    sources: list[MappedSource]
+    history: list[MappedSource] = field(default_factory=list)
+    assignments: list[int] = field(default_factory=list)
+
+
+def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:
+    p = _core.TrackingParams()
+    for name in ("epsilon", "d_threshold", "frame_period", "max_dt", "time_limit", "window",
+                 "prediction_window", "min_observations"):
+        setattr(p, name, getattr(cfg, name))
+    return p
+
+
+def triangulation_params(cfg: TriangulationConfig) -> _core.TriangulationParams:
+    p = _core.TriangulationParams()
+    for name in ("window", "max_bearings", "min_bearing_spread_deg", "min_pair_angle_deg",
+                 "min_baseline", "max_range", "min_cross_points", "ransac_starts", "trim",
+                 "inlier_cutoff", "refine", "bearing_noise_floor_deg", "bearing_inlier_sigmas",
+                 "max_position_std", "max_relative_std", "seed"):
+        setattr(p, name, getattr(cfg, name))
+    return p
+
+
+def _convert(s: _core.MappedSource) -> MappedSource:
+    e = s.estimate
+    pos = e.kind == "position"
+    fused = s.has_fused
+    return MappedSource(
+        id=s.id,
+        label=s.label,
+        votes=dict(s.votes),
+        kind="position" if pos else "direction",
+        x=float(e.position[0]) if pos else None,
+        y=float(e.position[1]) if pos else None,
+        covariance=np.array(e.covariance) if pos else None,
+        bearing=float(e.bearing) if e.kind != "none" else None,
+        first_seen=s.first_seen,
+        last_seen=s.last_seen,
+        reason=e.reason,
+        observations=s.observations,
+        origin=(float(s.origin[0]), float(s.origin[1])),
+        bearing_noise_deg=math.degrees(e.bearing_noise) if pos else None,
+        cross_points=e.cross_points,
+        inlier_cross_points=e.inlier_cross_points,
+        fused_x=float(s.fused_position[0]) if fused else None,
+        fused_y=float(s.fused_position[1]) if fused else None,
+        fused_covariance=np.array(s.fused_covariance) if fused else None,
+    )
+
+
+class SoundMapper:
+    """Streams (eq. 2-3) + RANSAC triangulation (Table I) + reliability, every time step."""
+
+    def __init__(
+        self,
+        tracking: TrackingConfig | None = None,
+        triangulation: TriangulationConfig | None = None,
+    ) -> None:
+        self.tracking = tracking or TrackingConfig()
+        self.triangulation = triangulation or TriangulationConfig()
+        fusion = _core.FusionParams()
+        fusion.enabled = self.triangulation.fuse
+        fusion.interval = self.triangulation.fusion_interval
+        try:
+            self._map = _core.SoundMap(
+                tracking_params(self.tracking), triangulation_params(self.triangulation), fusion
+            )
+        except ValueError as e:
+            raise InputError(f"mapping config: {e}") from e
+        self._history: list[MappedSource] = []
+        self._t: float | None = None
+
+    def update(
+        self, t: float, pose: Sequence[float], observations: Sequence[Observation]
+    ) -> MapSnapshot:
+        """One time step. t in s (non-decreasing), pose = (x, y, theta) of the array centre in
+        the map frame (m, m, rad), observations of this frame (any order)."""
+        if not math.isfinite(t):
+            raise InputError(f"mapping: time {t} is not finite")
+        if self._t is not None and t < self._t:
+            raise InputError(
+                f"mapping: time went backwards ({t} s after {self._t} s); feed frames in order"
+            )
+        if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
+            raise InputError(f"mapping: pose must be three finite numbers (x, y, theta), got {pose}")
+        az = np.radians(np.array([o.azimuth_deg for o in observations], dtype=float))
+        if not np.all(np.isfinite(az)):
+            raise InputError("mapping: an observation has a non-finite azimuth")
+        power = np.array([o.power for o in observations], dtype=float)
+        labels = [o.label for o in observations]
+        self._t = t
+        ids = self._map.update(t, float(pose[0]), float(pose[1]), float(pose[2]), az, labels,
+                               power)
+        self._history.extend(_convert(s) for s in self._map.history_since(len(self._history)))
+        return MapSnapshot(
+            t=t,
+            sources=[_convert(s) for s in self._map.sources],
+            history=list(self._history),
+            assignments=list(ids),
+        )
+
+    @property
+    def history(self) -> list[MappedSource]:
+        """Ended sources so far."""
+        return list(self._history)
+
+
+def triangulate(
+    x: np.ndarray, y: np.ndarray, bearing: np.ndarray,
+    config: TriangulationConfig | None = None, salt: int = 0,
+) -> _core.SourceEstimate:
+    """Table I for one stream's window: robot positions x, y (m) and global bearings (rad),
+    oldest first. Returns the core SourceEstimate (kind, reason, position, covariance, ...)."""
+    x, y, bearing = (np.asarray(a, dtype=float) for a in (x, y, bearing))
+    if not (x.shape == y.shape == bearing.shape) or x.ndim != 1:
+        raise InputError("triangulate: x, y and bearing must be 1-D arrays of the same length")
+    tri = _core.RansacTriangulator(triangulation_params(config or TriangulationConfig()))
+    return tri.estimate(x, y, bearing, salt)
