@@ -40,7 +40,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("time_limit", &TrackingParams::time_limit)
       .def_readwrite("window", &TrackingParams::window)
       .def_readwrite("prediction_window", &TrackingParams::prediction_window)
-      .def_readwrite("min_observations", &TrackingParams::min_observations);
+      .def_readwrite("min_observations", &TrackingParams::min_observations)
+      .def_readwrite("exclusive_gate", &TrackingParams::exclusive_gate);
 
   py::class_<TriangulationParams>(m, "TriangulationParams")
       .def(py::init<>())
@@ -64,7 +65,9 @@ void bind_mapping(py::module_& m) {
   py::class_<FusionParams>(m, "FusionParams")
       .def(py::init<>())
       .def_readwrite("enabled", &FusionParams::enabled)
-      .def_readwrite("interval", &FusionParams::interval);
+      .def_readwrite("interval", &FusionParams::interval)
+      .def_readwrite("merge_chi2", &FusionParams::merge_chi2)
+      .def_readwrite("merge_radius", &FusionParams::merge_radius);
 
   py::class_<SourceEstimate>(m, "SourceEstimate")
       .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })
@@ -139,6 +142,7 @@ void bind_mapping(py::module_& m) {
           },
           py::arg("start"), "Ended sources from index `start` on (the history only grows)")
       .def_property_readonly("time", &SoundMap::time)
+      .def_property_readonly("merges", &SoundMap::merges)
       .def_property_readonly("live_streams",
                              [](const SoundMap& self) { return self.tracker().live().size(); });
 }

@@ -57,6 +57,45 @@ void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
   ++out.fused_count;
 }
 
+void SoundMap::merge_duplicates() {
+  if (fusion_.merge_chi2 <= 0.0) return;
+  const auto& live = tracker_.live();
+  for (size_t i = 0; i < live.size(); ++i) {
+    for (size_t j = i + 1; j < live.size(); ++j) {
+      auto a = state_.find(live[i].id), b = state_.find(live[j].id);
+      if (a == state_.end() || b == state_.end()) continue;
+      const SourceEstimate& ea = a->second.estimate;
+      const SourceEstimate& eb = b->second.estimate;
+      if (ea.kind != EstimateKind::Position || eb.kind != EstimateKind::Position) continue;
+      const std::string la = live[i].label(), lb = live[j].label();
+      if (la != lb || la == "unknown") continue;
+      const Eigen::Vector2d d = ea.position - eb.position;
+      const Eigen::Matrix2d c = ea.covariance + eb.covariance;
+      if (d.norm() >= fusion_.merge_radius && d.dot(c.ldlt().solve(d)) >= fusion_.merge_chi2) {
+        continue;
+      }
+      const bool i_older = live[i].first_seen <= live[j].first_seen;
+      const int into = i_older ? live[i].id : live[j].id;
+      const int from = i_older ? live[j].id : live[i].id;
+      merges_.emplace_back(from, into);
+      MappedSource& keep = state_[into];
+      const MappedSource& gone = state_[from];
+      if (!keep.has_fused && gone.has_fused) {
+        keep.has_fused = true;
+        keep.fused_position = gone.fused_position;
+        keep.fused_covariance = gone.fused_covariance;
+        keep.fused_count = gone.fused_count;
+      }
+      state_.erase(from);
+      last_fused_t_.erase(from);
+      tracker_.merge(into, from);
+      state_[into].observations = 0;  // force a fresh estimate from the merged samples
+      merge_duplicates();             // the live list changed: start over (few streams)
+      return;
+    }
+  }
+}
+
 std::vector<int> SoundMap::update(double t, const Pose2D& pose,
                                   const std::vector<Observation>& obs) {
   t_ = t;
@@ -70,6 +109,7 @@ std::vector<int> SoundMap::update(double t, const Pose2D& pose,
     }
     last_fused_t_.erase(id);
   }
+  merge_duplicates();
   sources_.clear();
   // Table I loop over streams.
   for (const SoundStream& s : tracker_.live()) {

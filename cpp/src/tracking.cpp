@@ -2,8 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <iterator>
+#include <limits>
 #include <stdexcept>
-#include <tuple>
 
 #include "soundmap/triangulation.hpp"  // wrap_angle
 
@@ -14,6 +15,58 @@ namespace {
 constexpr double kRadToDeg = 180.0 / M_PI;
 
 bool is_unknown(const std::string& label) { return label.empty() || label == "unknown"; }
+
+// Minimum-cost assignment of every row to a distinct column (rows <= cols), O(n^2 m)
+// Hungarian method with potentials. cost is rows x cols, row-major. Returns the column of each row.
+std::vector<int> hungarian(const std::vector<double>& cost, int rows, int cols) {
+  const double inf = std::numeric_limits<double>::infinity();
+  std::vector<double> u(static_cast<size_t>(rows) + 1, 0.0), v(static_cast<size_t>(cols) + 1, 0.0);
+  std::vector<int> p(static_cast<size_t>(cols) + 1, 0), way(static_cast<size_t>(cols) + 1, 0);
+  for (int i = 1; i <= rows; ++i) {
+    p[0] = i;
+    int j0 = 0;
+    std::vector<double> minv(static_cast<size_t>(cols) + 1, inf);
+    std::vector<char> used(static_cast<size_t>(cols) + 1, 0);
+    do {
+      used[static_cast<size_t>(j0)] = 1;
+      const int i0 = p[static_cast<size_t>(j0)];
+      double delta = inf;
+      int j1 = 0;
+      for (int j = 1; j <= cols; ++j) {
+        if (used[static_cast<size_t>(j)]) continue;
+        const double cur = cost[static_cast<size_t>((i0 - 1) * cols + (j - 1))] -
+                           u[static_cast<size_t>(i0)] - v[static_cast<size_t>(j)];
+        if (cur < minv[static_cast<size_t>(j)]) {
+          minv[static_cast<size_t>(j)] = cur;
+          way[static_cast<size_t>(j)] = j0;
+        }
+        if (minv[static_cast<size_t>(j)] < delta) {
+          delta = minv[static_cast<size_t>(j)];
+          j1 = j;
+        }
+      }
+      for (int j = 0; j <= cols; ++j) {
+        if (used[static_cast<size_t>(j)]) {
+          u[static_cast<size_t>(p[static_cast<size_t>(j)])] += delta;
+          v[static_cast<size_t>(j)] -= delta;
+        } else {
+          minv[static_cast<size_t>(j)] -= delta;
+        }
+      }
+      j0 = j1;
+    } while (p[static_cast<size_t>(j0)] != 0);
+    do {
+      const int j1 = way[static_cast<size_t>(j0)];
+      p[static_cast<size_t>(j0)] = p[static_cast<size_t>(j1)];
+      j0 = j1;
+    } while (j0 != 0);
+  }
+  std::vector<int> col_of_row(static_cast<size_t>(rows), -1);
+  for (int j = 1; j <= cols; ++j) {
+    if (p[static_cast<size_t>(j)] > 0) col_of_row[static_cast<size_t>(p[static_cast<size_t>(j)] - 1)] = j - 1;
+  }
+  return col_of_row;
+}
 
 }  // namespace
 
@@ -73,6 +126,24 @@ const SoundStream* StreamTracker::find_live(int id) const {
   return nullptr;
 }
 
+void StreamTracker::merge(int into, int from) {
+  auto a = std::find_if(live_.begin(), live_.end(), [&](const SoundStream& s) { return s.id == into; });
+  auto b = std::find_if(live_.begin(), live_.end(), [&](const SoundStream& s) { return s.id == from; });
+  if (a == live_.end() || b == live_.end() || a == b) {
+    throw std::invalid_argument("tracking: merge needs two distinct live streams");
+  }
+  std::deque<StreamSample> merged;
+  std::merge(a->samples.begin(), a->samples.end(), b->samples.begin(), b->samples.end(),
+             std::back_inserter(merged),
+             [](const StreamSample& p, const StreamSample& q) { return p.t < q.t; });
+  a->samples = std::move(merged);
+  for (const auto& [label, count] : b->votes) a->votes[label] += count;
+  a->observations += b->observations;
+  a->first_seen = std::min(a->first_seen, b->first_seen);
+  a->last_seen = std::max(a->last_seen, b->last_seen);
+  live_.erase(b);
+}
+
 void StreamTracker::set_position_hint(int id, std::optional<Eigen::Vector2d> position) {
   for (auto& s : live_) {
     if (s.id == id) s.position_hint = position;
@@ -99,38 +170,47 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
   // by the frame period, above by max_dt -- the prediction already follows the robot's motion,
   // so its error is measurement noise that does not grow with the gap, and dividing by a long
   // gap would let a stale stream capture another sound's observation.
-  struct Candidate {
-    double j;
-    size_t stream, obs;
-  };
-  std::vector<Candidate> candidates;
-  candidates.reserve(live_.size() * obs.size());
-  for (size_t n = 0; n < live_.size(); ++n) {
-    const SoundStream& s = live_[n];
+  const int n_obs = static_cast<int>(obs.size());
+  const int n_streams = static_cast<int>(live_.size());
+  // Columns: the live streams, then one 'new stream' column per observation costing D_thld,
+  // so an observation joins a stream only if J_p < D_thld (eq. 3). Pairs at or above D_thld are
+  // forbidden (a cost larger than any feasible total).
+  const int cols = n_streams + n_obs;
+  const double forbidden = 1e6 * params_.d_threshold * (n_obs + 1);
+  std::vector<double> cost(static_cast<size_t>(n_obs) * static_cast<size_t>(cols), forbidden);
+  std::vector<char> in_gate(obs.size(), 0);  // direction alone would join some stream
+  for (int n = 0; n < n_streams; ++n) {
+    const SoundStream& s = live_[static_cast<size_t>(n)];
     const double predicted =
         wrap_angle(s.predict_bearing(t, pose, params_.prediction_window) - pose.theta);
     const double dt = std::clamp(t - s.last_seen, params_.frame_period, params_.max_dt);
     const std::string stream_label = s.label();
-    for (size_t m = 0; m < obs.size(); ++m) {
-      const double dtheta = std::abs(wrap_angle(obs[m].azimuth - predicted)) * kRadToDeg;
+    for (int m = 0; m < n_obs; ++m) {
+      const Observation& o = obs[static_cast<size_t>(m)];
+      const double dtheta = std::abs(wrap_angle(o.azimuth - predicted)) * kRadToDeg;
       // L = 1 for the same label; an unidentified label is neutral (no penalty either way).
-      const bool mismatch = !is_unknown(obs[m].label) && !is_unknown(stream_label) &&
-                            obs[m].label != stream_label;
+      const bool mismatch =
+          !is_unknown(o.label) && !is_unknown(stream_label) && o.label != stream_label;
       const double j = dtheta / dt + (mismatch ? params_.epsilon : 0.0);
-      if (j < params_.d_threshold) candidates.push_back({j, n, m});
+      if (j < params_.d_threshold) cost[static_cast<size_t>(m * cols + n)] = j;
+      if (dtheta / dt < params_.d_threshold) in_gate[static_cast<size_t>(m)] = 1;
     }
   }
-  // eq. (3) argmin, without duplicates: greedy on ascending J (optimal for the well-separated
-  // case and cheap for the few streams of a frame).
-  std::sort(candidates.begin(), candidates.end(), [](const Candidate& a, const Candidate& b) {
-    return std::tie(a.j, a.stream, a.obs) < std::tie(b.j, b.stream, b.obs);
-  });
+  for (int m = 0; m < n_obs; ++m) {
+    cost[static_cast<size_t>(m * cols + n_streams + m)] = params_.d_threshold;
+  }
+  // eq. (3) argmin, made joint: one observation per stream per frame, minimising the frame's
+  // total J (a greedy argmin lets one mislabelled observation push the right one off its
+  // stream when two sounds are close).
   std::vector<int> stream_of_obs(obs.size(), -1);
-  std::vector<char> stream_taken(live_.size(), 0);
-  for (const Candidate& c : candidates) {
-    if (stream_taken[c.stream] || stream_of_obs[c.obs] >= 0) continue;
-    stream_taken[c.stream] = 1;
-    stream_of_obs[c.obs] = static_cast<int>(c.stream);
+  if (n_obs > 0) {
+    const std::vector<int> col = hungarian(cost, n_obs, cols);
+    for (int m = 0; m < n_obs; ++m) {
+      const int c = col[static_cast<size_t>(m)];
+      if (c >= 0 && c < n_streams && cost[static_cast<size_t>(m * cols + c)] < forbidden) {
+        stream_of_obs[static_cast<size_t>(m)] = c;
+      }
+    }
   }
 
   std::vector<int> ids(obs.size(), -1);
@@ -138,6 +218,11 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
     size_t index;
     if (stream_of_obs[m] >= 0) {
       index = static_cast<size_t>(stream_of_obs[m]);
+    } else if (params_.exclusive_gate && in_gate[m]) {
+      // Inside a stream's direction gate but not joined (the stream took a better observation
+      // this frame, or the label disagreed): a second detection of a tracked sound, not a new
+      // one -- starting a stream here makes two streams share one sound. Dropped (id -1).
+      continue;
     } else {  // J_p >= D_thld: a new stream
       SoundStream s;
       s.id = next_id_++;

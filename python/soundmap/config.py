@@ -62,6 +62,7 @@ class TrackingConfig:
     window: float = 2.0  # s of observations kept per stream (paper VI-A)
     prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
     min_observations: int = 5  # streams with fewer observations stay off the map
+    exclusive_gate: bool = True  # an unjoined observation inside a stream's gate is dropped
 
 
 @dataclass
@@ -85,6 +86,8 @@ class TriangulationConfig:
     max_relative_std: float = 0.35  # ... or above this fraction of the range
     fuse: bool = True  # fuse a stream's estimates from disjoint windows (static source)
     fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
+    merge_chi2: float = 9.21  # same-label streams whose positions agree this well are merged
+    merge_radius: float = 0.5  # m; ... or are closer than this
     seed: int = 0
 
 

@@ -96,7 +96,8 @@ class MappedSource:
 @dataclass
 class MapSnapshot:
     """The map at time t: live sources (by id), ended sources (history, in the order they
-    ended) and, for each input observation, the id of the stream it joined."""
+    ended) and, for each input observation, the id of the stream it joined (-1: dropped as a
+    second detection inside a tracked sound's gate)."""
 
     t: float
     sources: list[MappedSource]
@@ -107,7 +108,7 @@ class MapSnapshot:
 def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:
     p = _core.TrackingParams()
     for name in ("epsilon", "d_threshold", "frame_period", "max_dt", "time_limit", "window",
-                 "prediction_window", "min_observations"):
+                 "prediction_window", "min_observations", "exclusive_gate"):
         setattr(p, name, getattr(cfg, name))
     return p
 
@@ -162,6 +163,8 @@ class SoundMapper:
         fusion = _core.FusionParams()
         fusion.enabled = self.triangulation.fuse
         fusion.interval = self.triangulation.fusion_interval
+        fusion.merge_chi2 = self.triangulation.merge_chi2
+        fusion.merge_radius = self.triangulation.merge_radius
         try:
             self._map = _core.SoundMap(
                 tracking_params(self.tracking), triangulation_params(self.triangulation), fusion
@@ -199,6 +202,18 @@ class SoundMapper:
             history=list(self._history),
             assignments=list(ids),
         )
+
+    @property
+    def merges(self) -> list[tuple[int, int]]:
+        """(from, into) of every stream merge so far (two streams found to be one sound)."""
+        return [tuple(m) for m in self._map.merges]
+
+    def resolve(self, stream_id: int) -> int:
+        """The id a stream continues under after any merges."""
+        into = dict(self._map.merges)
+        while stream_id in into:
+            stream_id = into[stream_id]
+        return stream_id
 
     @property
     def history(self) -> list[MappedSource]:

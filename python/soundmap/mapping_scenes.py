@@ -106,10 +106,11 @@ def make_scene(
 
 @dataclass
 class TrackScore:
-    swaps: int = 0  # streams holding >= min_count unambiguous observations of a second source
-    splits: int = 0  # sources whose unambiguous observations are in >= 2 streams (>= min_count)
+    swaps: int = 0  # streams that followed another source for >= run observations in a row
+    splits: int = 0  # sources that were followed by another stream for >= run in a row
     wrong: int = 0  # unambiguous observations outside their source's main stream
     unambiguous: int = 0
+    dropped: int = 0  # unambiguous observations the tracker dropped (id -1)
     main_stream: dict[int, int] = field(default_factory=dict)  # source -> its main stream id
 
     @property
@@ -118,23 +119,39 @@ class TrackScore:
 
 
 def run_scene(scene: Scene, mapper: SoundMapper | None = None) -> tuple[list[MapSnapshot], list]:
-    """Feed every frame; returns the snapshots and the per-frame stream ids."""
+    """Feed every frame; returns the snapshots and the per-frame stream ids, resolved through
+    the stream merges made up to the end (a merged stream continues under its new id)."""
     mapper = mapper or SoundMapper()
     snaps, ids = [], []
     for f in scene.frames:
         snap = mapper.update(f.t, tuple(f.pose), f.observations)
         snaps.append(snap)
         ids.append(snap.assignments)
+    ids = [[mapper.resolve(i) if i >= 0 else -1 for i in fid] for fid in ids]
     return snaps, ids
 
 
+def _longest_foreign_run(seq: list[int], own: int) -> int:
+    best = cur = 0
+    for v in seq:
+        cur = cur + 1 if v != own else 0
+        best = max(best, cur)
+    return best
+
+
 def score_tracking(scene: Scene, ids: list[list[int]], ambiguous_deg: float = 10.0,
-                   min_count: int = 3) -> TrackScore:
-    """Swaps and splits, counted on the observations made while every pair of sources is more
-    than ambiguous_deg apart (closer than that, 3-deg-noise observations cannot be told apart
-    by direction, and which stream takes which is immaterial to the map)."""
+                   run: int = 5) -> TrackScore:
+    """Swaps and splits, on the observations made while every pair of sources is more than
+    ambiguous_deg apart (closer than that, 3-deg-noise observations cannot be told apart by
+    direction, and which stream takes which is immaterial to the map).
+
+    A swap: a stream's sequence of observations holds `run` or more in a row from a source other
+    than its main one (the stream changed identity); a split: a source's sequence holds `run`
+    or more in a row in a stream other than its main one (a second stream took it over). Single
+    stray mis-associations are counted in `wrong`, not as swaps."""
     n_src = len(scene.sources)
-    counts: dict[tuple[int, int], int] = {}
+    by_stream: dict[int, list[int]] = {}
+    by_source: dict[int, list[int]] = {k: [] for k in range(n_src)}
     score = TrackScore()
     for f, fid in zip(scene.frames, ids, strict=True):
         az = f.true_azimuth
@@ -147,20 +164,20 @@ def score_tracking(scene: Scene, ids: list[list[int]], ambiguous_deg: float = 10
         for src, sid in zip(f.truth, fid, strict=True):
             if src < 0:
                 continue
-            counts[(src, sid)] = counts.get((src, sid), 0) + 1
+            if sid < 0:
+                score.dropped += 1
+                continue
+            by_stream.setdefault(sid, []).append(src)
+            by_source[src].append(sid)
             score.unambiguous += 1
-    for src in range(n_src):
-        mine = {sid: c for (s, sid), c in counts.items() if s == src}
-        if not mine:
+    for src, seq in by_source.items():
+        if not seq:
             continue
-        main = max(mine, key=lambda k: mine[k])
+        main = max(set(seq), key=seq.count)
         score.main_stream[src] = main
-        score.wrong += sum(c for sid, c in mine.items() if sid != main)
-        if sum(1 for c in mine.values() if c >= min_count) >= 2:
-            score.splits += 1
-    streams = {sid for (_, sid) in counts}
-    for sid in streams:
-        holders = [c for (s, k), c in counts.items() if k == sid and c >= min_count]
-        if len(holders) >= 2:
-            score.swaps += 1
+        score.wrong += sum(1 for v in seq if v != main)
+        score.splits += _longest_foreign_run(seq, main) >= run
+    for seq in by_stream.values():
+        main = max(set(seq), key=seq.count)
+        score.swaps += _longest_foreign_run(seq, main) >= run
     return score

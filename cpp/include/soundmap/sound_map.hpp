@@ -5,6 +5,7 @@
 #include <Eigen/Core>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "soundmap/tracking.hpp"
@@ -17,6 +18,13 @@ struct FusionParams {
   /// s between fused estimates; = the triangulation window, so fused windows do not overlap
   /// and their errors are independent (fusing overlapping windows would be overconfident).
   double interval = 2.0;
+  /// Two live streams with the same known label whose positions agree (squared Mahalanobis
+  /// distance under the summed covariances below this; 9.21 = 99 % for 2 dof) are one sound
+  /// split by a mis-association: the younger is merged into the older. <= 0 disables.
+  double merge_chi2 = 9.21;
+  /// ... or whose positions are closer than this (m): a split stream's estimate is biased by the
+  /// other sound's observations it took, so its covariance understates the difference.
+  double merge_radius = 0.5;
 };
 
 /// One sound on the map at one time step.
@@ -52,9 +60,12 @@ class SoundMap {
   const std::vector<MappedSource>& history() const { return history_; }
   const StreamTracker& tracker() const { return tracker_; }
   double time() const { return t_; }
+  /// (from, into) of every merge so far: stream `from` continues as `into`.
+  const std::vector<std::pair<int, int>>& merges() const { return merges_; }
 
  private:
   void estimate_stream(const SoundStream& s, MappedSource& out);
+  void merge_duplicates();
 
   StreamTracker tracker_;
   RansacTriangulator triangulator_;
@@ -63,6 +74,7 @@ class SoundMap {
   std::map<int, double> last_fused_t_;
   std::vector<MappedSource> sources_;
   std::vector<MappedSource> history_;
+  std::vector<std::pair<int, int>> merges_;
   double t_ = 0.0;
   // Scratch buffers reused across steps (no per-step allocation of the window arrays).
   Eigen::VectorXd x_, y_, phi_;

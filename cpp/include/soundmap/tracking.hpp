@@ -44,6 +44,9 @@ struct TrackingParams {
   double window = 2.0;          ///< s of samples kept per stream (paper VI-A)
   double prediction_window = 0.5;  ///< s of global bearings fitted for the bearing-rate model
   int min_observations = 5;     ///< streams with fewer samples are not put on the map
+  /// An observation that is not joined but lies inside some stream's direction gate
+  /// (|dtheta|/dt < D_thld) starts no new stream (it is dropped, id -1).
+  bool exclusive_gate = true;
 };
 
 /// One tracked sound (paper's 'stream'): its recent samples, label votes and motion model.
@@ -71,7 +74,7 @@ class StreamTracker {
   const TrackingParams& params() const { return params_; }
 
   /// Joins each observation to a stream (or starts one); ends streams silent for time_limit.
-  /// Returns the stream id of every observation, in input order. Times must not decrease.
+  /// Returns the stream id of every observation, in input order (-1: dropped). Times must not decrease.
   std::vector<int> update(double t, const Pose2D& pose, const std::vector<Observation>& obs);
 
   const std::vector<SoundStream>& live() const { return live_; }
@@ -79,6 +82,9 @@ class StreamTracker {
   /// Streams ended by the last update() (also appended to ended()).
   const std::vector<int>& just_ended() const { return just_ended_; }
   const SoundStream* find_live(int id) const;
+  /// Moves stream `from` into stream `into` (samples by time, votes, counts); `from` vanishes
+  /// without entering the history. Used when two streams turn out to be one sound.
+  void merge(int into, int from);
   /// Sets the triangulated position a live stream's direction is predicted from (or clears it).
   void set_position_hint(int id, std::optional<Eigen::Vector2d> position);
 
