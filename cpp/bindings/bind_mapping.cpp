@@ -41,7 +41,7 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("window", &TrackingParams::window)
       .def_readwrite("prediction_window", &TrackingParams::prediction_window)
       .def_readwrite("min_observations", &TrackingParams::min_observations)
-      .def_readwrite("exclusive_gate", &TrackingParams::exclusive_gate);
+      .def_readwrite("duplicate_gate_deg", &TrackingParams::duplicate_gate_deg);
 
   py::class_<TriangulationParams>(m, "TriangulationParams")
       .def(py::init<>())
@@ -131,6 +131,44 @@ void bind_mapping(py::module_& m) {
           py::arg("t"), py::arg("x"), py::arg("y"), py::arg("theta"), py::arg("azimuth"),
           py::arg("labels"), py::arg("power"),
           "One time step; azimuth in rad (robot frame). Returns each observation's stream id.")
+      .def(
+          "run",
+          [](SoundMap& self, const Eigen::Ref<const Eigen::VectorXd>& t,
+             const Eigen::Ref<const Eigen::MatrixXd>& poses,
+             const Eigen::Ref<const Eigen::VectorXi>& frame,
+             const Eigen::Ref<const Eigen::VectorXd>& azimuth,
+             const std::vector<std::string>& labels,
+             const Eigen::Ref<const Eigen::VectorXd>& power) {
+            const Eigen::Index n = azimuth.size();
+            if (poses.rows() != t.size() || poses.cols() != 3) {
+              throw std::invalid_argument("poses must be (len(t), 3)");
+            }
+            if (frame.size() != n || power.size() != n || labels.size() != static_cast<size_t>(n)) {
+              throw std::invalid_argument("frame, azimuth, labels and power must have one length");
+            }
+            Eigen::VectorXi ids = Eigen::VectorXi::Constant(n, -1);
+            Eigen::Index k = 0;
+            std::vector<Observation> obs;
+            for (Eigen::Index f = 0; f < t.size(); ++f) {
+              if (k < n && frame[k] < f) throw std::invalid_argument("frame must be sorted");
+              const Eigen::Index first = k;
+              obs.clear();
+              for (; k < n && frame[k] == f; ++k) {
+                obs.push_back({azimuth[k], labels[static_cast<size_t>(k)], power[k]});
+              }
+              const std::vector<int> got =
+                  self.update(t[f], Pose2D{poses(f, 0), poses(f, 1), poses(f, 2)}, obs);
+              for (size_t m = 0; m < got.size(); ++m) {
+                ids[first + static_cast<Eigen::Index>(m)] = got[m];
+              }
+            }
+            if (k != n) throw std::invalid_argument("frame indices must be in [0, len(t))");
+            return ids;
+          },
+          py::arg("t"), py::arg("poses"), py::arg("frame"), py::arg("azimuth"), py::arg("labels"),
+          py::arg("power"),
+          "All frames at once: t (F,), poses (F, 3), and per observation its frame index "
+          "(sorted), azimuth (rad, robot frame), label and power. Returns the stream ids.")
       .def_property_readonly("sources", &SoundMap::sources)
       .def_property_readonly("history", &SoundMap::history)
       .def(

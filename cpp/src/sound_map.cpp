@@ -32,7 +32,12 @@ void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
   out.last_seen = s.last_seen;
   out.observations = s.observations;
   out.origin = Eigen::Vector2d(s.samples.back().pose.x, s.samples.back().pose.y);
-  out.estimate = triangulator_.estimate(x_, y_, phi_, static_cast<std::uint64_t>(s.id) + 1);
+  // The previous step's RANSAC point is one more start of this step's search (the windows
+  // overlap by all but one frame), which lets the search converge in a step or two.
+  std::optional<Eigen::Vector2d> warm;
+  if (out.estimate.inlier_cross_points > 0) warm = out.estimate.cross_point_mean;
+  out.estimate =
+      triangulator_.estimate(x_, y_, phi_, static_cast<std::uint64_t>(s.id) + 1, warm);
   const SourceEstimate& e = out.estimate;
   // The position feeds the next frame's direction prediction (tracking with robot motion).
   tracker_.set_position_hint(s.id, e.kind == EstimateKind::Position

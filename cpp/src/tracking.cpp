@@ -102,9 +102,11 @@ double SoundStream::predict_bearing(double t, const Pose2D& pose,
     stt += dt * dt;
     sta += dt * da;
   }
-  if (sw < 3.0) return last.bearing;
+  // A young stream (short span) has too noisy a slope: predict its mean bearing instead.
   const double var = stt / sw - (st / sw) * (st / sw);
-  if (var < 1e-6) return wrap_angle(last.bearing + sa / sw);
+  if (sw < 4.0 || var < 0.01 * prediction_window * prediction_window) {
+    return wrap_angle(last.bearing + sa / sw);
+  }
   const double slope = (sta / sw - (st / sw) * (sa / sw)) / var;
   const double offset = sa / sw - slope * st / sw;
   return wrap_angle(last.bearing + offset + slope * (t - last.t));
@@ -178,13 +180,15 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
   const int cols = n_streams + n_obs;
   const double forbidden = 1e6 * params_.d_threshold * (n_obs + 1);
   std::vector<double> cost(static_cast<size_t>(n_obs) * static_cast<size_t>(cols), forbidden);
-  std::vector<char> in_gate(obs.size(), 0);  // direction alone would join some stream
+  std::vector<char> in_gate(obs.size(), 0);  // within duplicate_gate_deg of a prediction
   for (int n = 0; n < n_streams; ++n) {
     const SoundStream& s = live_[static_cast<size_t>(n)];
     const double predicted =
         wrap_angle(s.predict_bearing(t, pose, params_.prediction_window) - pose.theta);
     const double dt = std::clamp(t - s.last_seen, params_.frame_period, params_.max_dt);
     const std::string stream_label = s.label();
+    const double dup_gate =
+        params_.duplicate_gate_deg == 0.0 ? params_.d_threshold * dt : params_.duplicate_gate_deg;
     for (int m = 0; m < n_obs; ++m) {
       const Observation& o = obs[static_cast<size_t>(m)];
       const double dtheta = std::abs(wrap_angle(o.azimuth - predicted)) * kRadToDeg;
@@ -193,7 +197,9 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
           !is_unknown(o.label) && !is_unknown(stream_label) && o.label != stream_label;
       const double j = dtheta / dt + (mismatch ? params_.epsilon : 0.0);
       if (j < params_.d_threshold) cost[static_cast<size_t>(m * cols + n)] = j;
-      if (dtheta / dt < params_.d_threshold) in_gate[static_cast<size_t>(m)] = 1;
+      if (s.observations >= params_.min_observations && dtheta < dup_gate) {
+        in_gate[static_cast<size_t>(m)] = 1;
+      }
     }
   }
   for (int m = 0; m < n_obs; ++m) {
@@ -218,10 +224,10 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
     size_t index;
     if (stream_of_obs[m] >= 0) {
       index = static_cast<size_t>(stream_of_obs[m]);
-    } else if (params_.exclusive_gate && in_gate[m]) {
-      // Inside a stream's direction gate but not joined (the stream took a better observation
-      // this frame, or the label disagreed): a second detection of a tracked sound, not a new
-      // one -- starting a stream here makes two streams share one sound. Dropped (id -1).
+    } else if (in_gate[m]) {
+      // Close to an established stream's predicted direction but not joined (the stream took a better
+      // observation this frame, or the label disagreed): a second detection of a tracked sound,
+      // not a new one -- starting a stream here makes two streams share one sound. Dropped.
       continue;
     } else {  // J_p >= D_thld: a new stream
       SoundStream s;

@@ -62,7 +62,9 @@ class TrackingConfig:
     window: float = 2.0  # s of observations kept per stream (paper VI-A)
     prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
     min_observations: int = 5  # streams with fewer observations stay off the map
-    exclusive_gate: bool = True  # an unjoined observation inside a stream's gate is dropped
+    # An unjoined observation this close (deg) to an established stream is a second detection
+    # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
+    duplicate_gate_deg: float = 0.0
 
 
 @dataclass

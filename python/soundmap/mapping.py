@@ -108,7 +108,7 @@ class MapSnapshot:
 def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:
     p = _core.TrackingParams()
     for name in ("epsilon", "d_threshold", "frame_period", "max_dt", "time_limit", "window",
-                 "prediction_window", "min_observations", "exclusive_gate"):
+                 "prediction_window", "min_observations", "duplicate_gate_deg"):
         setattr(p, name, getattr(cfg, name))
     return p
 
@@ -202,6 +202,43 @@ class SoundMapper:
             history=list(self._history),
             assignments=list(ids),
         )
+
+    def run(
+        self, t: np.ndarray, poses: np.ndarray, frame: np.ndarray, azimuth_deg: np.ndarray,
+        labels: Sequence[str], power: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Offline: every frame in one core call. t (F,) s increasing, poses (F, 3); per
+        observation its frame index (sorted), azimuth (deg, robot frame), label, power.
+        Returns each observation's stream id (-1 = dropped). The map state afterwards is that of
+        the last frame (``snapshot()``)."""
+        t = np.asarray(t, dtype=float)
+        poses = np.asarray(poses, dtype=float)
+        frame = np.asarray(frame, dtype=np.int32)
+        az = np.radians(np.asarray(azimuth_deg, dtype=float))
+        power = np.ones(len(az)) if power is None else np.asarray(power, dtype=float)
+        if poses.shape != (len(t), 3):
+            raise InputError(f"mapping: poses must be ({len(t)}, 3), got {poses.shape}")
+        if len(t) > 1 and np.any(np.diff(t) < 0):
+            raise InputError("mapping: frame times must not decrease")
+        if self._t is not None and len(t) and t[0] < self._t:
+            raise InputError("mapping: frame times go back before the previous update")
+        if not (len(frame) == len(az) == len(labels) == len(power)):
+            raise InputError("mapping: frame, azimuth, labels and power need one length")
+        if len(frame) and (np.any(np.diff(frame) < 0) or frame[0] < 0 or frame[-1] >= len(t)):
+            raise InputError("mapping: observation frame indices must be sorted and in range")
+        if not (np.all(np.isfinite(az)) and np.all(np.isfinite(poses)) and np.all(np.isfinite(t))):
+            raise InputError("mapping: non-finite time, pose or azimuth")
+        ids = self._map.run(t, poses, frame, az, list(labels), power)
+        if len(t):
+            self._t = float(t[-1])
+        self._history.extend(_convert(s) for s in self._map.history_since(len(self._history)))
+        return np.asarray(ids)
+
+    def snapshot(self) -> MapSnapshot:
+        """The current map (after the last update or run)."""
+        return MapSnapshot(t=self._t if self._t is not None else 0.0,
+                           sources=[_convert(s) for s in self._map.sources],
+                           history=list(self._history))
 
     @property
     def merges(self) -> list[tuple[int, int]]:

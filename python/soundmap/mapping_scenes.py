@@ -65,8 +65,29 @@ class Frame:
 
 @dataclass
 class Scene:
-    frames: list[Frame]
+    """Observations as flat arrays (one row per observation, sorted by frame)."""
+
     sources: list[Source]
+    t: np.ndarray  # (F,) s
+    poses: np.ndarray  # (F, 3) x, y, theta
+    true_azimuth: np.ndarray  # (F, S) rad, robot frame
+    frame: np.ndarray  # (K,) frame index of each observation
+    azimuth_deg: np.ndarray  # (K,) observed, robot frame, 0..360
+    labels: list[str]  # (K,)
+    truth: np.ndarray  # (K,) source index, -1 = gross outlier
+
+    @property
+    def frames(self) -> list[Frame]:
+        out = []
+        starts = np.searchsorted(self.frame, np.arange(len(self.t) + 1))
+        for f in range(len(self.t)):
+            sl = range(starts[f], starts[f + 1])
+            out.append(Frame(
+                float(self.t[f]), self.poses[f],
+                [Observation(float(self.azimuth_deg[k]), self.labels[k]) for k in sl],
+                [int(self.truth[k]) for k in sl], self.true_azimuth[f],
+            ))
+        return out
 
 
 def make_scene(
@@ -75,33 +96,34 @@ def make_scene(
 ) -> Scene:
     rng = np.random.default_rng(seed)
     n = int(path.duration() / FRAME_PERIOD)
-    times = (np.arange(n) + 1) * FRAME_PERIOD
-    poses = path.pose(times)
-    labels = [s.label for s in sources]
-    frames = []
-    for t, pose in zip(times, poses, strict=True):
-        true_az = np.array([np.arctan2(s.y - pose[1], s.x - pose[0]) - pose[2] for s in sources])
-        obs, truth = [], []
-        for k in range(len(sources)):
-            if rng.random() < miss_rate:
-                continue
-            az = true_az[k] + np.radians(noise_deg) * rng.standard_normal()
-            src = k
-            if rng.random() < outlier_rate:
-                az, src = rng.uniform(-np.pi, np.pi), -1
-            u = rng.random()
-            if u < label_correct:
-                lab = labels[k]
-            elif u < label_correct + (1 - label_correct) / 2 and len(labels) > 1:
-                lab = labels[(k + 1 + rng.integers(len(labels) - 1)) % len(labels)]
-            else:
-                lab = "unknown"
-            obs.append(Observation(float(np.degrees(az)) % 360.0, lab, 1.0))
-            truth.append(src)
-        order = rng.permutation(len(obs))  # the front end's order carries no identity
-        frames.append(Frame(float(t), pose, [obs[i] for i in order], [truth[i] for i in order],
-                            true_az))
-    return Scene(frames, sources)
+    t = (np.arange(n) + 1) * FRAME_PERIOD
+    poses = path.pose(t)
+    sx = np.array([s.x for s in sources])
+    sy = np.array([s.y for s in sources])
+    true_az = np.arctan2(sy[None, :] - poses[:, 1:2], sx[None, :] - poses[:, 0:1]) - poses[:, 2:3]
+    n_src = len(sources)
+    detected = rng.random((n, n_src)) >= miss_rate
+    az = true_az + np.radians(noise_deg) * rng.standard_normal((n, n_src))
+    outlier = rng.random((n, n_src)) < outlier_rate
+    az = np.where(outlier, rng.uniform(-np.pi, np.pi, (n, n_src)), az)
+    truth = np.where(outlier, -1, np.arange(n_src)[None, :])
+    u = rng.random((n, n_src))
+    other = (np.arange(n_src)[None, :] + 1 + rng.integers(0, max(n_src - 1, 1), (n, n_src))) % n_src
+    names = np.array([s.label for s in sources] + ["unknown"], dtype=object)
+    lab_idx = np.where(u < label_correct, np.arange(n_src)[None, :],
+                       np.where((u < label_correct + (1 - label_correct) / 2) & (n_src > 1),
+                                other, n_src))
+    # The front end's order carries no identity: shuffle the sources within each frame.
+    order = np.argsort(rng.random((n, n_src)), axis=1)
+    rows = np.repeat(np.arange(n), n_src)
+    cols = order.ravel()
+    keep = detected[rows, cols]
+    rows, cols = rows[keep], cols[keep]
+    return Scene(
+        sources=sources, t=t, poses=poses, true_azimuth=true_az, frame=rows,
+        azimuth_deg=np.degrees(az[rows, cols]) % 360.0,
+        labels=list(names[lab_idx[rows, cols]]), truth=truth[rows, cols],
+    )
 
 
 @dataclass
@@ -118,17 +140,12 @@ class TrackScore:
         return self.swaps == 0 and self.splits == 0
 
 
-def run_scene(scene: Scene, mapper: SoundMapper | None = None) -> tuple[list[MapSnapshot], list]:
-    """Feed every frame; returns the snapshots and the per-frame stream ids, resolved through
-    the stream merges made up to the end (a merged stream continues under its new id)."""
+def run_scene(scene: Scene, mapper: SoundMapper | None = None) -> np.ndarray:
+    """Feed every frame (one core call); returns each observation's stream id, resolved through
+    the merges made up to the end (a merged stream continues under its new id), -1 = dropped."""
     mapper = mapper or SoundMapper()
-    snaps, ids = [], []
-    for f in scene.frames:
-        snap = mapper.update(f.t, tuple(f.pose), f.observations)
-        snaps.append(snap)
-        ids.append(snap.assignments)
-    ids = [[mapper.resolve(i) if i >= 0 else -1 for i in fid] for fid in ids]
-    return snaps, ids
+    ids = mapper.run(scene.t, scene.poses, scene.frame, scene.azimuth_deg, scene.labels)
+    return np.array([mapper.resolve(int(i)) if i >= 0 else -1 for i in ids])
 
 
 def _longest_foreign_run(seq: list[int], own: int) -> int:
@@ -139,7 +156,7 @@ def _longest_foreign_run(seq: list[int], own: int) -> int:
     return best
 
 
-def score_tracking(scene: Scene, ids: list[list[int]], ambiguous_deg: float = 10.0,
+def score_tracking(scene: Scene, ids: np.ndarray, ambiguous_deg: float = 10.0,
                    run: int = 5) -> TrackScore:
     """Swaps and splits, on the observations made while every pair of sources is more than
     ambiguous_deg apart (closer than that, 3-deg-noise observations cannot be told apart by
@@ -150,34 +167,27 @@ def score_tracking(scene: Scene, ids: list[list[int]], ambiguous_deg: float = 10
     or more in a row in a stream other than its main one (a second stream took it over). Single
     stray mis-associations are counted in `wrong`, not as swaps."""
     n_src = len(scene.sources)
-    by_stream: dict[int, list[int]] = {}
-    by_source: dict[int, list[int]] = {k: [] for k in range(n_src)}
+    az = scene.true_azimuth
+    sep = np.full(len(scene.t), np.pi)
+    for i in range(n_src):
+        for j in range(i + 1, n_src):
+            sep = np.minimum(sep, np.abs(np.angle(np.exp(1j * (az[:, i] - az[:, j])))))
+    use = (np.degrees(sep[scene.frame]) > ambiguous_deg) & (scene.truth >= 0)
     score = TrackScore()
-    for f, fid in zip(scene.frames, ids, strict=True):
-        az = f.true_azimuth
-        sep = min(
-            (abs(np.angle(np.exp(1j * (az[i] - az[j])))) for i in range(n_src)
-             for j in range(i + 1, n_src)), default=np.pi,
-        )
-        if np.degrees(sep) <= ambiguous_deg:
-            continue
-        for src, sid in zip(f.truth, fid, strict=True):
-            if src < 0:
-                continue
-            if sid < 0:
-                score.dropped += 1
-                continue
-            by_stream.setdefault(sid, []).append(src)
-            by_source[src].append(sid)
-            score.unambiguous += 1
-    for src, seq in by_source.items():
+    score.unambiguous = int(use.sum())
+    score.dropped = int((use & (ids < 0)).sum())
+    use &= ids >= 0
+    src_seq, sid_seq = scene.truth[use], ids[use]
+    for src in range(n_src):
+        seq = list(sid_seq[src_seq == src])
         if not seq:
             continue
         main = max(set(seq), key=seq.count)
-        score.main_stream[src] = main
+        score.main_stream[src] = int(main)
         score.wrong += sum(1 for v in seq if v != main)
         score.splits += _longest_foreign_run(seq, main) >= run
-    for seq in by_stream.values():
+    for sid in set(sid_seq.tolist()):
+        seq = list(src_seq[sid_seq == sid])
         main = max(set(seq), key=seq.count)
         score.swaps += _longest_foreign_run(seq, main) >= run
     return score

@@ -44,9 +44,10 @@ struct TrackingParams {
   double window = 2.0;          ///< s of samples kept per stream (paper VI-A)
   double prediction_window = 0.5;  ///< s of global bearings fitted for the bearing-rate model
   int min_observations = 5;     ///< streams with fewer samples are not put on the map
-  /// An observation that is not joined but lies inside some stream's direction gate
-  /// (|dtheta|/dt < D_thld) starts no new stream (it is dropped, id -1).
-  bool exclusive_gate = true;
+  /// An observation that is not joined but lies within this angle (deg) of the predicted
+  /// direction of a stream with >= min_observations starts no new stream (it is dropped, id -1).
+  /// 0: the stream's own gate, D_thld * dt; < 0: never drop.
+  double duplicate_gate_deg = 0.0;
 };
 
 /// One tracked sound (paper's 'stream'): its recent samples, label votes and motion model.
