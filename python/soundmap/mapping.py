@@ -186,7 +186,9 @@ class SoundMapper:
                 f"mapping: time went backwards ({t} s after {self._t} s); feed frames in order"
             )
         if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
-            raise InputError(f"mapping: pose must be three finite numbers (x, y, theta), got {pose}")
+            raise InputError(
+                f"mapping: pose must be three finite numbers (x, y, theta), got {pose}"
+            )
         az = np.radians(np.array([o.azimuth_deg for o in observations], dtype=float))
         if not np.all(np.isfinite(az)):
             raise InputError("mapping: an observation has a non-finite azimuth")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from soundmap.mapping import MapSnapshot, Observation, SoundMapper
+from soundmap.mapping import Observation, SoundMapper
 
 FRAME_PERIOD = 0.032  # s, one 512-sample hop at 16 kHz
 
@@ -191,3 +191,23 @@ def score_tracking(scene: Scene, ids: np.ndarray, ambiguous_deg: float = 10.0,
         main = max(set(seq), key=seq.count)
         score.swaps += _longest_foreign_run(seq, main) >= run
     return score
+
+
+def window_bearings(
+    angle_deg: float, distance: float, seed: int, noise_deg: float = 3.0,
+    outlier_rate: float = 0.0, speed: float = 0.4, window: float = 2.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One stream's 2-s window for a robot driving straight along +x at `speed`: the source is
+    at `distance` from the window-centre position, `angle_deg` from the travel direction (the
+    paper's Fig. 8 angle). Returns (x, y, bearing, source (2,), outlier mask)."""
+    rng = np.random.default_rng(seed)
+    n = int(round(window / FRAME_PERIOD)) + 1
+    tc = np.arange(n) * FRAME_PERIOD
+    tc = tc - tc.mean()
+    x, y = speed * tc, np.zeros(n)
+    a = np.radians(angle_deg)
+    src = np.array([distance * np.cos(a), distance * np.sin(a)])
+    phi = np.arctan2(src[1] - y, src[0] - x) + np.radians(noise_deg) * rng.standard_normal(n)
+    out = rng.random(n) < outlier_rate
+    phi = np.where(out, rng.uniform(-np.pi, np.pi, n), phi)
+    return x, y, np.angle(np.exp(1j * phi)), src, out
