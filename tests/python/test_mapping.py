@@ -260,3 +260,38 @@ def test_acceptance_4_covariance_calibration():
     assert len(d2) > 550
     assert 0.88 <= cov95 <= 0.99
     assert 0.78 <= cov2s <= 0.93
+
+
+def test_cli_map(tmp_path):
+    import csv
+    import json
+
+    from soundmap.cli import main
+
+    scene = make_scene(*EXP5, seed=3)
+    obs = tmp_path / "obs.csv"
+    with obs.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "azimuth_deg", "label", "power"])
+        for f, a, lab in zip(scene.frame, scene.azimuth_deg, scene.labels, strict=True):
+            w.writerow([f"{scene.t[f]:.4f}", f"{a:.3f}", lab, 1.0])
+    poses = tmp_path / "poses.csv"
+    with poses.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "x", "y", "theta"])
+        for t, p in zip(scene.t, scene.poses, strict=True):
+            w.writerow([f"{t:.4f}", *p])
+    out = tmp_path / "out"
+    assert main(["map", str(obs), "--poses", str(poses), "--out", str(out), "--every", "10"]) == 0
+    data = json.loads((out / "sources.json").read_text())
+    labels = sorted(s["label"] for s in data["live"])
+    assert labels == ["female", "male"]
+    female = next(s for s in data["live"] if s["label"] == "female")
+    assert female["votes"]["female"] > 300
+    rows = list(csv.DictReader((out / "timeline.csv").open()))
+    pos = [r for r in rows if r["label"] == "female" and r["kind"] == "position"]
+    assert len(pos) > 20
+    assert np.median([math.hypot(float(r["x"]) + 3, float(r["y"])) for r in pos]) < 0.3
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,az\n0,1\n")
+    assert main(["map", str(bad), "--poses", str(poses), "--out", str(out)]) == 1
