@@ -280,15 +280,14 @@ SourceEstimate& RansacTriangulator::finish(SourceEstimate& est,
   Eigen::Vector2d s = mean;
   residuals(s);
   int n_in = select(robust_sigma());
-  if (params_.refine) {
-    // Two rounds: refine on the inliers, re-select with the new residuals, refine again.
-    for (int round = 0; round < 2 && n_in >= 3; ++round) {
-      Eigen::Vector2d trial = s;
-      if (!refine_position(x, y, bearing, use, params_.max_range, trial)) break;
-      s = trial;
-      residuals(s);
-      n_in = select(robust_sigma());
-    }
+  // Bearing-only least squares from the RANSAC point, on the inlier bearings (also in the
+  // paper mode, where it only serves the covariance). Two rounds: refine, re-select, refine.
+  for (int round = 0; round < 2 && n_in >= 3; ++round) {
+    Eigen::Vector2d trial = s;
+    if (!refine_position(x, y, bearing, use, params_.max_range, trial)) break;
+    s = trial;
+    residuals(s);
+    n_in = select(robust_sigma());
   }
   // Fisher information of the bearings about s, with sigma^2 from the inlier residuals
   // (unbiased: n - 2 for the two fitted coordinates).

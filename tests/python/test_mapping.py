@@ -295,3 +295,15 @@ def test_cli_map(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,az\n0,1\n")
     assert main(["map", str(bad), "--poses", str(poses), "--out", str(out)]) == 1
+
+
+def test_paper_mode_reports_cross_point_mean_with_bias_in_covariance():
+    x, y, phi, src, _ = window_bearings(90.0, 2.0, seed=4)
+    refined = triangulate(x, y, phi)
+    paper = triangulate(x, y, phi, TriangulationConfig(refine=False))
+    assert paper.kind == "position"
+    assert np.allclose(paper.position, paper.cross_point_mean)
+    assert np.allclose(paper.cross_point_mean, refined.cross_point_mean)
+    # The bias term (cross-point mean - least-squares point) widens the covariance.
+    bias = paper.position - refined.position
+    assert np.allclose(paper.covariance, refined.covariance + np.outer(bias, bias), atol=1e-9)
