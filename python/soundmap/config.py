@@ -50,12 +50,13 @@ class TrackingConfig:
     J_n = |theta_m - theta_hat_n| / dt + epsilon * (1 - L): a label that differs from the stream's
     majority label costs epsilon (an 'unknown' label costs nothing), so a matching label makes
     joining easier. dt is the stream's gap clamped to [frame_period, max_dt]. With 3 deg bearing
-    noise at 32 ms frames the angle term alone is ~100 deg/s per sigma, hence D_thld = 450 deg/s
-    (a 14 deg gate at one frame) and epsilon = 150 deg/s (worth ~5 deg at one frame).
+    noise at 32 ms frames the angle term alone is ~100 deg/s per sigma, hence D_thld = 600 deg/s
+    (a 19 deg gate at one frame) and epsilon = 150 deg/s (worth ~5 deg at one frame); chosen on
+    the exp4/exp5 crossings (seeds 0-199: 3 of 400 runs with a swap or split, vs 7 at 450).
     """
 
     epsilon: float = 150.0  # deg/s added to J_n when the labels differ
-    d_threshold: float = 450.0  # deg/s, D_thld: join if J_p < D_thld
+    d_threshold: float = 600.0  # deg/s, D_thld: join if J_p < D_thld
     frame_period: float = 0.032  # s, lower bound of dt in eq. (2) (one 512-sample hop)
     max_dt: float = 0.064  # s, upper bound of dt: a stale stream must not capture others
     time_limit: float = 0.5  # s; a stream not observed this long ends
@@ -64,7 +65,7 @@ class TrackingConfig:
     min_observations: int = 5  # streams with fewer observations stay off the map
     # An unjoined observation this close (deg) to an established stream is a second detection
     # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
-    duplicate_gate_deg: float = 0.0
+    duplicate_gate_deg: float = 12.0
 
 
 @dataclass

@@ -37,7 +37,7 @@ struct TrackingParams {
   /// eq. (2) label weight, deg/s: a label that differs from the stream's adds epsilon to J_n
   /// (we use the penalty form eps * (1 - L), so a matching label makes joining easier).
   double epsilon = 150.0;
-  double d_threshold = 450.0;   ///< D_thld, deg/s: join if J_p < D_thld (eq. 3)
+  double d_threshold = 600.0;   ///< D_thld, deg/s: join if J_p < D_thld (eq. 3)
   double frame_period = 0.032;  ///< s; lower bound of the Delta t of eq. (2)
   double max_dt = 0.064;        ///< s; upper bound of Delta t (see tracking.cpp)
   double time_limit = 0.5;      ///< s; a stream not observed this long ends
@@ -47,7 +47,7 @@ struct TrackingParams {
   /// An observation that is not joined but lies within this angle (deg) of the predicted
   /// direction of a stream with >= min_observations starts no new stream (it is dropped, id -1).
   /// 0: the stream's own gate, D_thld * dt; < 0: never drop.
-  double duplicate_gate_deg = 0.0;
+  double duplicate_gate_deg = 12.0;
 };
 
 /// One tracked sound (paper's 'stream'): its recent samples, label votes and motion model.
