@@ -38,6 +38,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("frame_period", &TrackingParams::frame_period)
       .def_readwrite("max_dt", &TrackingParams::max_dt)
       .def_readwrite("time_limit", &TrackingParams::time_limit)
+      .def_readwrite("occlusion_deg", &TrackingParams::occlusion_deg)
+      .def_readwrite("occlusion_time_limit", &TrackingParams::occlusion_time_limit)
       .def_readwrite("window", &TrackingParams::window)
       .def_readwrite("prediction_window", &TrackingParams::prediction_window)
       .def_readwrite("min_observations", &TrackingParams::min_observations)

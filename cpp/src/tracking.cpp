@@ -109,7 +109,9 @@ double SoundStream::predict_bearing(double t, const Pose2D& pose,
   }
   const double slope = (sta / sw - (st / sw) * (sa / sw)) / var;
   const double offset = sa / sw - slope * st / sw;
-  return wrap_angle(last.bearing + offset + slope * (t - last.t));
+  // The rate is extrapolated at most one prediction window ahead (a long-hidden stream would
+  // otherwise drift away from its sound).
+  return wrap_angle(last.bearing + offset + slope * std::min(t - last.t, prediction_window));
 }
 
 StreamTracker::StreamTracker(const TrackingParams& params) : params_(params) {
@@ -157,9 +159,34 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
   if (t < last_t_) throw std::invalid_argument("tracking: time went backwards");
   last_t_ = t;
   just_ended_.clear();
-  // Streams silent for time_limit end: the sound is gone (paper IV-C-1).
-  for (auto it = live_.begin(); it != live_.end();) {
-    if (t - it->last_seen > params_.time_limit) {
+  // Streams silent for time_limit end: the sound is gone (paper IV-C-1) -- unless the stream is
+  // occluded: its predicted direction lies within occlusion_deg of a stream that is being
+  // observed, where the front end cannot separate two sounds; it then waits (up to
+  // occlusion_time_limit) instead of ending and coming back as a new stream (a split).
+  auto occluded = [&](const SoundStream& s) {
+    if (params_.occlusion_deg <= 0.0 || t - s.last_seen > params_.occlusion_time_limit) {
+      return false;
+    }
+    const double mine = s.predict_bearing(t, pose, params_.prediction_window);
+    for (const Observation& o : obs) {  // a detection of this frame covers it
+      if (std::abs(wrap_angle(mine - pose.theta - o.azimuth)) * kRadToDeg < params_.occlusion_deg) {
+        return true;
+      }
+    }
+    for (const SoundStream& o : live_) {
+      if (&o == &s || t - o.last_seen > params_.time_limit) continue;
+      const double theirs = o.predict_bearing(t, pose, params_.prediction_window);
+      if (std::abs(wrap_angle(mine - theirs)) * kRadToDeg < params_.occlusion_deg) return true;
+    }
+    return false;
+  };
+  std::vector<char> end(live_.size(), 0);
+  for (size_t k = 0; k < live_.size(); ++k) {
+    end[k] = t - live_[k].last_seen > params_.time_limit && !occluded(live_[k]);
+  }
+  size_t index_of = 0;
+  for (auto it = live_.begin(); it != live_.end(); ++index_of) {
+    if (end[index_of]) {
       just_ended_.push_back(it->id);
       ended_.push_back(std::move(*it));
       it = live_.erase(it);

@@ -59,7 +59,9 @@ class TrackingConfig:
     d_threshold: float = 600.0  # deg/s, D_thld: join if J_p < D_thld
     frame_period: float = 0.032  # s, lower bound of dt in eq. (2) (one 512-sample hop)
     max_dt: float = 0.064  # s, upper bound of dt: a stale stream must not capture others
-    time_limit: float = 0.5  # s; a stream not observed this long ends
+    time_limit: float = 0.5  # s; a stream not observed this long ends, unless occluded:
+    occlusion_deg: float = 15.0  # predicted this close (deg) to an observed stream -> it waits
+    occlusion_time_limit: float = 8.0  # s, the longest wait of an occluded stream (0 = off)
     window: float = 2.0  # s of observations kept per stream (paper VI-A)
     prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
     min_observations: int = 5  # streams with fewer observations stay off the map

@@ -93,7 +93,10 @@ class Scene:
 def make_scene(
     sources: list[Source], path: Path, seed: int, noise_deg: float = 3.0,
     miss_rate: float = 0.1, label_correct: float = 0.8, outlier_rate: float = 0.0,
+    resolution_deg: float = 0.0,
 ) -> Scene:
+    """resolution_deg > 0 mimics a front end that cannot separate two sounds closer than that:
+    of two sources within it, only the louder (the one listed first) is detected."""
     rng = np.random.default_rng(seed)
     n = int(path.duration() / FRAME_PERIOD)
     t = (np.arange(n) + 1) * FRAME_PERIOD
@@ -103,6 +106,12 @@ def make_scene(
     true_az = np.arctan2(sy[None, :] - poses[:, 1:2], sx[None, :] - poses[:, 0:1]) - poses[:, 2:3]
     n_src = len(sources)
     detected = rng.random((n, n_src)) >= miss_rate
+    if resolution_deg > 0:
+        for i in range(n_src):
+            for j in range(i + 1, n_src):
+                close = np.abs(np.angle(np.exp(1j * (true_az[:, i] - true_az[:, j])))) < (
+                    np.radians(resolution_deg))
+                detected[:, j] &= ~close
     az = true_az + np.radians(noise_deg) * rng.standard_normal((n, n_src))
     outlier = rng.random((n, n_src)) < outlier_rate
     az = np.where(outlier, rng.uniform(-np.pi, np.pi, (n, n_src)), az)

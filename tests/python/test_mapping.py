@@ -307,3 +307,20 @@ def test_paper_mode_reports_cross_point_mean_with_bias_in_covariance():
     # The bias term (cross-point mean - least-squares point) widens the covariance.
     bias = paper.position - refined.position
     assert np.allclose(paper.covariance, refined.covariance + np.outer(bias, bias), atol=1e-9)
+
+
+def test_occluded_stream_waits_behind_an_observed_one():
+    """A front end cannot separate two sounds at nearly one direction: while only the louder
+    one is detected (sources within 8 deg), the hidden stream (predicted within occlusion_deg of
+    a detection) waits instead of ending and coming back as a new stream. Not an acceptance
+    check: this harder condition still splits in ~1/4 of the seeds (see the report)."""
+    ended_on = ended_off = clean_on = 0
+    for seed in range(20):
+        scene = make_scene(*EXP4, seed=seed, resolution_deg=8.0)
+        on, off = SoundMapper(), SoundMapper(TrackingConfig(occlusion_time_limit=0.0))
+        clean_on += score_tracking(scene, run_scene(scene, on)).clean
+        run_scene(scene, off)
+        ended_on += len(on.history)
+        ended_off += len(off.history)
+    assert ended_off >= 15  # without it the hidden stream ends in most seeds
+    assert ended_on <= ended_off / 2 and clean_on >= 10

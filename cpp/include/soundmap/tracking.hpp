@@ -40,7 +40,9 @@ struct TrackingParams {
   double d_threshold = 600.0;   ///< D_thld, deg/s: join if J_p < D_thld (eq. 3)
   double frame_period = 0.032;  ///< s; lower bound of the Delta t of eq. (2)
   double max_dt = 0.064;        ///< s; upper bound of Delta t (see tracking.cpp)
-  double time_limit = 0.5;      ///< s; a stream not observed this long ends
+  double time_limit = 0.5;      ///< s; a stream not observed this long ends ...
+  double occlusion_deg = 15.0;  ///< ... unless predicted this close (deg) to an observed stream
+  double occlusion_time_limit = 8.0;  ///< s; the longest wait of an occluded stream
   double window = 2.0;          ///< s of samples kept per stream (paper VI-A)
   double prediction_window = 0.5;  ///< s of global bearings fitted for the bearing-rate model
   int min_observations = 5;     ///< streams with fewer samples are not put on the map
