@@ -7,4 +7,5 @@ namespace soundmap::bindings {
 void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
 void bind_pcms(pybind11::module_& m);   // PCMs identification
 void bind_robot(pybind11::module_& m);  // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
+void bind_mapping(pybind11::module_& m);  // SoundStream tracking, RansacTriangulator, SoundMap
 }  // namespace soundmap::bindings

@@ -6,4 +6,5 @@ PYBIND11_MODULE(_core, m) {
   soundmap::bindings::bind_array(m);
   soundmap::bindings::bind_pcms(m);
   soundmap::bindings::bind_robot(m);
+  soundmap::bindings::bind_mapping(m);
 }
