@@ -158,7 +158,7 @@ class Pipeline:
         observations = [Observation(d.azimuth_deg, i.label, d.power)
                         for d, i in zip(fr.detections, ids, strict=True)]
         snap = self.mapper.update(t, pose, observations)
-        stream_ids = list(getattr(snap, "assignments", [-1] * len(observations)))
+        stream_ids = snap.assignments
         rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
                                int(sid))
                 for d, i, sid in zip(fr.detections, ids, stream_ids, strict=True)]
@@ -176,8 +176,9 @@ class Pipeline:
                 rec.estimates.append(EstimateRow(t, s.id, s.label, "position", s.x, s.y,
                                                  math.nan))
             else:
-                rec.estimates.append(EstimateRow(t, s.id, s.label, "direction", pose[0],
-                                                 pose[1], s.bearing))
+                ox, oy = s.origin  # robot position of the stream's newest observation
+                rec.estimates.append(EstimateRow(t, s.id, s.label, "direction", ox, oy,
+                                                 s.bearing))
 
     def run(self, samples: np.ndarray,
             on_frame: Callable[[int, int], None] | None = None) -> RunRecord:
