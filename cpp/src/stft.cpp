@@ -9,13 +9,10 @@
 
 namespace soundmap {
 
-namespace {
-// FFTW's planner is not thread-safe; execution of a finished plan is.
-std::mutex& planner_mutex() {
+std::mutex& fftw_planner_mutex() {
   static std::mutex m;
   return m;
 }
-}  // namespace
 
 struct Stft::Plans {
   int n = 0, channels = 0;
@@ -28,7 +25,7 @@ struct Stft::Plans {
 
   Plans(int n_, int ch) : n(n_), channels(ch) {
     const int nb = n / 2 + 1;
-    std::lock_guard<std::mutex> lock(planner_mutex());
+    std::lock_guard<std::mutex> lock(fftw_planner_mutex());
     in = fftwf_alloc_real(static_cast<size_t>(n) * ch);
     out = fftwf_alloc_complex(static_cast<size_t>(nb) * ch);
     inv_out = fftwf_alloc_real(n);
@@ -41,7 +38,7 @@ struct Stft::Plans {
                                                " transform");
   }
   ~Plans() {
-    std::lock_guard<std::mutex> lock(planner_mutex());
+    std::lock_guard<std::mutex> lock(fftw_planner_mutex());
     fftwf_destroy_plan(fwd);
     fftwf_destroy_plan(inv);
     fftwf_free(in);

@@ -4,8 +4,13 @@
 #include <Eigen/Core>
 #include <complex>
 #include <memory>
+#include <mutex>
 
 namespace soundmap {
+
+/// FFTW's planner is not thread-safe (execution of a finished plan is): every stage that makes
+/// FFTW plans takes this one lock.
+std::mutex& fftw_planner_mutex();
 
 /// Complex spectra of one frame: one row per channel, one column per bin (0 .. frame/2).
 using Spectra = Eigen::Matrix<std::complex<float>, Eigen::Dynamic, Eigen::Dynamic>;
