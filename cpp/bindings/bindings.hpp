@@ -4,5 +4,6 @@
 #include <pybind11/pybind11.h>
 
 namespace soundmap::bindings {
-void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
+void bind_array(pybind11::module_& m);     // ArrayGeometry, Stft
+void bind_frontend(pybind11::module_& m);  // Dsbf, MainLobeFitter, FBS, FrontEnd
 }  // namespace soundmap::bindings

@@ -4,4 +4,5 @@
 PYBIND11_MODULE(_core, m) {
   m.doc() = "soundmap C++ core (DSBF, MLF, FBS, PCMs, tracking, triangulation, robot)";
   soundmap::bindings::bind_array(m);
+  soundmap::bindings::bind_frontend(m);
 }

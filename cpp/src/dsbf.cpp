@@ -192,11 +192,12 @@ Spectra Dsbf::point_source(double azimuth_deg) const {
   const Eigen::VectorXd tau = delays(azimuth_deg);
   const double df = static_cast<double>(params_.sample_rate) / params_.frame_length;
   Spectra x(mics_, bins());
+  // e^{j w_k tau_m} by recursion over bins (double: no drift worth the name over 513 steps).
+  Eigen::ArrayXcd cur = Eigen::ArrayXcd::Ones(mics_), step(mics_);
+  for (int m = 0; m < mics_; ++m) step[m] = std::polar(1.0, kTwoPi * df * tau[m]);
   for (int k = 0; k < bins(); ++k) {
-    for (int m = 0; m < mics_; ++m) {
-      const double ph = kTwoPi * k * df * tau[m];
-      x(m, k) = {static_cast<float>(std::cos(ph)), static_cast<float>(std::sin(ph))};
-    }
+    x.col(k) = cur.cast<std::complex<float>>().matrix();
+    cur *= step;
   }
   return x;
 }

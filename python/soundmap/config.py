@@ -25,11 +25,16 @@ class FrontendConfig:
     hop_length: int = 512  # samples, 32 ms
     f_min: float = 700.0  # Hz, DSBF band (paper V-B)
     f_max: float = 3000.0  # Hz
-    azimuth_step_deg: float = 1.0  # spatial-spectrum grid
+    azimuth_step_deg: float = 1.0  # spatial-spectrum grid (must divide 360)
     focus_distance: float | None = None  # m; None = far field
+    subbands: int = 6  # log-spaced DSBF sub-bands; MLF fits its main-lobe model per band
+    whitening: float = 1.0  # per-bin weight (M/|X|^2)^w: 1 = PHAT-like, 0 = plain DSBF power
     max_sources: int = 6  # MLF stops after this many detections per frame
-    power_floor_db: float = 12.0  # MLF stops below (strongest peak - this) in dB
+    power_floor_db: float = 7.0  # MLF stops below (strongest peak - this) in dB
     max_fit_residual: float = 0.25  # MLF rejects peaks whose normalised misfit exceeds this
+    min_separation_deg: float = 8.0  # no two detections of one frame closer than this
+    max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
+    max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)
 
 
 @dataclass

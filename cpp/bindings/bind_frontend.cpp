@@ -1,0 +1,95 @@
+#include <pybind11/eigen.h>
+#include <pybind11/stl.h>
+
+#include "bindings.hpp"
+#include "soundmap/dsbf.hpp"
+#include "soundmap/fbs.hpp"
+#include "soundmap/frontend.hpp"
+#include "soundmap/mlf.hpp"
+
+namespace py = pybind11;
+
+namespace soundmap::bindings {
+
+void bind_frontend(py::module_& m) {
+  py::class_<DsbfParams>(m, "DsbfParams")
+      .def(py::init<>())
+      .def_readwrite("sample_rate", &DsbfParams::sample_rate)
+      .def_readwrite("frame_length", &DsbfParams::frame_length)
+      .def_readwrite("f_min", &DsbfParams::f_min)
+      .def_readwrite("f_max", &DsbfParams::f_max)
+      .def_readwrite("azimuth_step_deg", &DsbfParams::azimuth_step_deg)
+      .def_readwrite("subbands", &DsbfParams::subbands)
+      .def_readwrite("focus_distance", &DsbfParams::focus_distance)
+      .def_readwrite("whitening", &DsbfParams::whitening)
+      .def_readwrite("interpolation_margin", &DsbfParams::interpolation_margin);
+
+  py::class_<MlfParams>(m, "MlfParams")
+      .def(py::init<>())
+      .def_readwrite("max_sources", &MlfParams::max_sources)
+      .def_readwrite("power_floor_db", &MlfParams::power_floor_db)
+      .def_readwrite("max_fit_residual", &MlfParams::max_fit_residual)
+      .def_readwrite("min_separation_deg", &MlfParams::min_separation_deg)
+      .def_readwrite("max_window_deg", &MlfParams::max_window_deg)
+      .def_readwrite("max_candidates", &MlfParams::max_candidates);
+
+  py::class_<FrontEndParams>(m, "FrontEndParams")
+      .def(py::init<>())
+      .def_readwrite("stft", &FrontEndParams::stft)
+      .def_readwrite("dsbf", &FrontEndParams::dsbf)
+      .def_readwrite("mlf", &FrontEndParams::mlf);
+
+  py::class_<SpatialSpectrum>(m, "SpatialSpectrum")
+      .def_readonly("azimuths_deg", &SpatialSpectrum::azimuths_deg)
+      .def_readonly("band_power", &SpatialSpectrum::band_power)
+      .def_readonly("power", &SpatialSpectrum::power);
+
+  py::class_<Detection>(m, "Detection")
+      .def_readonly("azimuth_deg", &Detection::azimuth_deg)
+      .def_readonly("peak", &Detection::peak)
+      .def_readonly("power", &Detection::power)
+      .def_readonly("fit_residual", &Detection::fit_residual);
+
+  py::class_<FrameResult>(m, "FrameResult")
+      .def_readonly("t", &FrameResult::t)
+      .def_readonly("detections", &FrameResult::detections)
+      .def_readonly("separated", &FrameResult::separated)
+      .def_readonly("spectrum", &FrameResult::spectrum);
+
+  py::class_<Dsbf>(m, "Dsbf")
+      .def(py::init<const ArrayGeometry&, const DsbfParams&>(), py::arg("geometry"),
+           py::arg("params") = DsbfParams{})
+      .def_property_readonly("bands", &Dsbf::bands)
+      .def_property_readonly("directions", &Dsbf::directions)
+      .def_property_readonly("symmetric", &Dsbf::symmetric)
+      .def_property_readonly("band_weights", &Dsbf::band_weights)
+      .def("band_bins", &Dsbf::band_bins)
+      .def("scan_directions", &Dsbf::scan_directions)
+      .def("spectrum", py::overload_cast<const Spectra&>(&Dsbf::spectrum, py::const_),
+           py::arg("spectra"), "mics x bins complex64 -> SpatialSpectrum")
+      .def("direct_band_power", &Dsbf::direct_band_power)
+      .def("point_source", &Dsbf::point_source, py::arg("azimuth_deg"))
+      .def("enhance", &Dsbf::enhance, py::arg("spectra"), py::arg("azimuths_deg"));
+
+  py::class_<FrontEnd>(m, "FrontEnd")
+      .def(py::init<const ArrayGeometry&, const FrontEndParams&>(), py::arg("geometry"),
+           py::arg("params") = FrontEndParams{})
+      .def("process", &FrontEnd::process, py::arg("frame"), py::arg("t") = 0.0,
+           py::call_guard<py::gil_scoped_release>())
+      .def("process_spectra", &FrontEnd::process_spectra, py::arg("spectra"), py::arg("t") = 0.0,
+           py::call_guard<py::gil_scoped_release>())
+      .def("process_recording", &FrontEnd::process_recording, py::arg("samples"),
+           py::call_guard<py::gil_scoped_release>(),
+           "mics x samples float32 -> [FrameResult] for every full frame (loops in C++)")
+      .def_property_readonly("stft", &FrontEnd::stft, py::return_value_policy::reference_internal)
+      .def_property_readonly("dsbf", &FrontEnd::dsbf, py::return_value_policy::reference_internal);
+
+  m.def("frequency_band_selection",
+        [](const Eigen::MatrixXcf& enhanced) {
+          const Separation s = FrequencyBandSelector::select(enhanced);
+          return py::make_tuple(s.separated, s.owner);
+        },
+        py::arg("enhanced"), "n_det x bins enhanced spectra -> (separated, owner per bin)");
+}
+
+}  // namespace soundmap::bindings

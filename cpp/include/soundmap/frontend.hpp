@@ -1,0 +1,54 @@
+// The array front-end of one frame (paper Fig. 1, III-A): STFT -> DSBF spatial spectrum ->
+// MLF detections -> FBS separated spectra. Plain data out; the same code serves the Python
+// API, the CLI and the C++ example.
+#pragma once
+
+#include <Eigen/Core>
+#include <vector>
+
+#include "soundmap/array.hpp"
+#include "soundmap/dsbf.hpp"
+#include "soundmap/fbs.hpp"
+#include "soundmap/mlf.hpp"
+#include "soundmap/stft.hpp"
+
+namespace soundmap {
+
+struct FrontEndParams {
+  StftParams stft;
+  DsbfParams dsbf;
+  MlfParams mlf;
+};
+
+struct FrameResult {
+  double t = 0.0;                    ///< frame centre (s)
+  std::vector<Detection> detections;  ///< strongest first
+  Eigen::MatrixXcf separated;         ///< n_det x bins (FBS)
+  SpatialSpectrum spectrum;
+};
+
+class FrontEnd {
+ public:
+  FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params = {});
+
+  /// One frame: mics x frame_length samples; t is copied into the result.
+  FrameResult process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t = 0.0) const;
+  /// From spectra (mics x bins), for callers that already hold them.
+  FrameResult process_spectra(const Spectra& x, double t = 0.0) const;
+  /// Every full frame of a recording (mics x samples): frame i covers samples
+  /// [hop i, hop i + frame_length), t = (hop i + frame_length / 2) / sample_rate.
+  std::vector<FrameResult> process_recording(const Eigen::Ref<const Eigen::MatrixXf>& samples) const;
+
+  const Stft& stft() const { return stft_; }
+  const Dsbf& dsbf() const { return dsbf_; }
+  const MainLobeFitter& mlf() const { return mlf_; }
+  const FrontEndParams& params() const { return params_; }
+
+ private:
+  FrontEndParams params_;
+  Stft stft_;
+  Dsbf dsbf_;
+  MainLobeFitter mlf_;
+};
+
+}  // namespace soundmap

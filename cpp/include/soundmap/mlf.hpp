@@ -1,0 +1,90 @@
+// Main-Lobe Fitting (MLF, paper III-A and its ref. [8]): find point sources in the spatial
+// spectrum by fitting the array's own main lobe at peaks, rejecting deformed peaks.
+#pragma once
+
+#include <Eigen/Core>
+#include <vector>
+
+#include "soundmap/dsbf.hpp"
+
+namespace soundmap {
+
+/// The array's DSBF response to a unit point source (flat spectrum within each sub-band), per
+/// sub-band and per steering direction of the output grid: soundmap32 is not rotationally
+/// symmetric, so the lobe is computed honestly for every direction, not shifted from one.
+/// Stored relative to the source: pattern(b, s)[o] = response at azimuth s + o (grid steps).
+class MainLobeModel {
+ public:
+  explicit MainLobeModel(const Dsbf& dsbf);
+
+  int bands() const { return bands_; }
+  int directions() const { return dirs_; }
+  /// Response of band b for a source at grid direction s, at offset o (any integer, wraps).
+  float at(int b, int s, int o) const;
+  /// Same at a fractional offset (cubic Catmull-Rom between grid steps): the sub-grid shift of
+  /// the lobe for a source at s + delta is at(b, s, x - delta).
+  float at(int b, int s, double x) const;
+  /// First nulls of band b's main lobe for direction s: offsets (grid steps) to the first local
+  /// minimum on the left (negative side) and on the right.
+  int null_left(int b, int s) const { return null_left_(b, s); }
+  int null_right(int b, int s) const { return null_right_(b, s); }
+
+ private:
+  int bands_ = 0, dirs_ = 0;
+  Eigen::MatrixXf rel_;  ///< (bands * dirs) x dirs: row b * dirs + s, column o
+  Eigen::MatrixXi null_left_, null_right_;
+};
+
+struct MlfParams {
+  int max_sources = 6;           ///< detections per frame at most
+  double power_floor_db = 7.0;   ///< stop below (strongest detection - this) dB
+  double max_fit_residual = 0.25;  ///< accept a peak only if its normalised misfit is below
+  double min_separation_deg = 8.0;  ///< no second detection this close to an accepted one
+  /// Fit window per band: the main lobe between its first nulls, capped at this half-width so
+  /// the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away.
+  double max_window_deg = 20.0;
+  int max_candidates = 16;  ///< peaks examined per frame (accepted or rejected)
+};
+
+/// One located point source (paper III-A): azimuth in the robot frame (deg, 0..360),
+/// the fitted peak height (SpatialSpectrum units) and the normalised fit residual.
+struct Detection {
+  double azimuth_deg = 0.0;
+  double peak = 0.0;
+  double power = 0.0;  ///< set by the front-end: DSBF output power toward the source
+  double fit_residual = 0.0;
+};
+
+/// MLF: at the highest remaining peak, fit the main-lobe model band by band (amplitude and
+/// background by least squares, position refined below the grid step); the residual is the
+/// peak-weighted mean over bands of 1 - R^2 within the fit windows. A peak that fits is a
+/// detection and its whole pattern (main lobe and side-lobes, every band) is subtracted, so
+/// weaker sources emerge; one that does not (reflections, two merged sources) is masked and
+/// not reported. Repeats up to max_sources, above the power floor.
+///
+/// Why per band: the main lobe is ~4x wider at 700 Hz than at 3 kHz, so one broadband model
+/// would depend on each source's spectrum; per band the model is the array's response to a
+/// flat spectrum, which a whitened spatial spectrum (DsbfParams::whitening) matches.
+class MainLobeFitter {
+ public:
+  /// Builds the main-lobe model of this DSBF (its geometry, grid and sub-bands).
+  explicit MainLobeFitter(const Dsbf& dsbf, const MlfParams& params = {});
+
+  /// Detections strongest first.
+  std::vector<Detection> fit(const SpatialSpectrum& spectrum) const;
+
+  const MlfParams& params() const { return params_; }
+  const MainLobeModel& model() const { return model_; }
+
+ private:
+  struct Fit;
+  using BandMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  Fit fit_at(const BandMatrix& residual, int s, double delta) const;
+
+  MainLobeModel model_;
+  Eigen::VectorXf band_weights_;
+  double step_;
+  MlfParams params_;
+};
+
+}  // namespace soundmap

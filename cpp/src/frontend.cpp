@@ -1,0 +1,77 @@
+#include "soundmap/frontend.hpp"
+
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+namespace soundmap {
+
+namespace {
+DsbfParams with_stft(DsbfParams d, const StftParams& s) {
+  d.sample_rate = s.sample_rate;
+  d.frame_length = s.frame_length;
+  return d;
+}
+}  // namespace
+
+FrontEnd::FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params)
+    : params_(params),
+      stft_(geometry.size(), params.stft),
+      dsbf_(geometry, with_stft(params.dsbf, params.stft)),
+      mlf_(dsbf_, params.mlf) {
+  params_.dsbf = dsbf_.params();
+}
+
+FrameResult FrontEnd::process_spectra(const Spectra& x, double t) const {
+  FrameResult r;
+  r.t = t;
+  dsbf_.spectrum(x, r.spectrum);
+  r.detections = mlf_.fit(r.spectrum);
+  const FrequencyBandSelector fbs(dsbf_);
+  Separation sep = fbs.separate(x, r.detections);
+  // Detection power: DSBF output power toward the source, per-bin mean over the DSBF band
+  // (same scale as |Stft|^2 of a mono signal at the array centre).
+  for (size_t i = 0; i < r.detections.size(); ++i) {
+    double p = 0.0;
+    int n = 0;
+    for (int b = 0; b < dsbf_.bands(); ++b) {
+      const auto [k0, k1] = dsbf_.band_bins(b);
+      p += sep.enhanced.row(static_cast<Eigen::Index>(i)).segment(k0, k1 - k0 + 1).squaredNorm();
+      n += k1 - k0 + 1;
+    }
+    r.detections[i].power = p / std::max(n, 1);
+  }
+  r.separated = std::move(sep.separated);
+  return r;
+}
+
+FrameResult FrontEnd::process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t) const {
+  return process_spectra(stft_.forward(frame), t);
+}
+
+std::vector<FrameResult> FrontEnd::process_recording(
+    const Eigen::Ref<const Eigen::MatrixXf>& samples) const {
+  const int n = params_.stft.frame_length, hop = params_.stft.hop_length;
+  if (samples.rows() != stft_.channels()) {
+    throw std::invalid_argument("recording has " + std::to_string(samples.rows()) +
+                                " channels but the array has " +
+                                std::to_string(stft_.channels()) + " mics");
+  }
+  if (samples.cols() < n) {
+    throw std::invalid_argument("recording has " + std::to_string(samples.cols()) +
+                                " samples, shorter than one frame (" + std::to_string(n) + ")");
+  }
+  if (!samples.allFinite()) throw std::invalid_argument("recording contains NaN or Inf samples");
+  const Eigen::Index frames = (samples.cols() - n) / hop + 1;
+  std::vector<FrameResult> out;
+  out.reserve(static_cast<size_t>(frames));
+  Spectra x;
+  for (Eigen::Index i = 0; i < frames; ++i) {
+    stft_.forward(samples.middleCols(i * hop, n), x);
+    out.push_back(process_spectra(
+        x, static_cast<double>(i * hop + n / 2) / params_.stft.sample_rate));
+  }
+  return out;
+}
+
+}  // namespace soundmap

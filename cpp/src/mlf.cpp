@@ -1,0 +1,181 @@
+#include "soundmap/mlf.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+namespace soundmap {
+
+namespace {
+int wrap(int i, int n) { return ((i % n) + n) % n; }
+}  // namespace
+
+MainLobeModel::MainLobeModel(const Dsbf& dsbf) : bands_(dsbf.bands()), dirs_(dsbf.directions()) {
+  rel_.resize(static_cast<Eigen::Index>(bands_) * dirs_, dirs_);
+  null_left_.resize(bands_, dirs_);
+  null_right_.resize(bands_, dirs_);
+  SpatialSpectrum sp;
+  for (int s = 0; s < dirs_; ++s) {
+    // The model is the DSBF's own output for a unit point source at this direction.
+    dsbf.spectrum(dsbf.point_source(dsbf.azimuths_deg()[s]), sp);
+    for (int b = 0; b < bands_; ++b) {
+      auto row = rel_.row(static_cast<Eigen::Index>(b) * dirs_ + s);
+      for (int o = 0; o < dirs_; ++o) row[o] = sp.band_power(b, (s + o) % dirs_);
+      int r = 1;
+      while (r < dirs_ / 2 && row[r] < row[r - 1]) ++r;
+      null_right_(b, s) = r - 1;
+      int l = 1;
+      while (l < dirs_ / 2 && row[wrap(-l, dirs_)] < row[wrap(-l + 1, dirs_)]) ++l;
+      null_left_(b, s) = l - 1;
+    }
+  }
+}
+
+float MainLobeModel::at(int b, int s, int o) const {
+  return rel_(static_cast<Eigen::Index>(b) * dirs_ + s, wrap(o, dirs_));
+}
+
+float MainLobeModel::at(int b, int s, double x) const {
+  const double f = std::floor(x);
+  const int i = static_cast<int>(f);
+  const float t = static_cast<float>(x - f);
+  const float p0 = at(b, s, i - 1), p1 = at(b, s, i), p2 = at(b, s, i + 1), p3 = at(b, s, i + 2);
+  // Catmull-Rom: exact for the lobe's smooth shape at 1-degree sampling to ~1e-3.
+  return p1 + 0.5f * t * (p2 - p0 + t * (2.0f * p0 - 5.0f * p1 + 4.0f * p2 - p3 +
+                                         t * (3.0f * (p1 - p2) + p3 - p0)));
+}
+
+struct MainLobeFitter::Fit {
+  Eigen::VectorXf amplitude;  // per band: lobe peak height A_b
+  double residual = 1.0;      // peak-weighted mean of 1 - R^2 over bands
+  double height = 0.0;        // sum_b w_b A_b: the fitted peak of SpatialSpectrum::power
+};
+
+MainLobeFitter::MainLobeFitter(const Dsbf& dsbf, const MlfParams& params)
+    : model_(dsbf),
+      band_weights_(dsbf.band_weights()),
+      step_(dsbf.params().azimuth_step_deg),
+      params_(params) {
+  if (params.max_sources < 1) throw std::invalid_argument("MLF: max_sources must be >= 1");
+  if (!(params.max_fit_residual > 0)) throw std::invalid_argument("MLF: max_fit_residual > 0");
+}
+
+MainLobeFitter::Fit MainLobeFitter::fit_at(const BandMatrix& residual, int s, double delta) const {
+  const int B = model_.bands(), D = model_.directions();
+  const int cap = std::max(1, static_cast<int>(std::lround(params_.max_window_deg / step_)));
+  Fit f;
+  f.amplitude.setZero(B);
+  double wsum = 0.0, rsum = 0.0;
+  for (int b = 0; b < B; ++b) {
+    const int lo = -std::min(cap, std::max(1, model_.null_left(b, s)));
+    const int hi = std::min(cap, std::max(1, model_.null_right(b, s)));
+    // Least squares of residual ~ A * lobe + c over the window (2 x 2 normal equations).
+    double n = 0, sm = 0, sr = 0, smm = 0, smr = 0, srr = 0;
+    for (int o = lo; o <= hi; ++o) {
+      const double m = model_.at(b, s, o - delta);
+      const double r = residual(b, wrap(s + o, D));
+      n += 1;
+      sm += m;
+      sr += r;
+      smm += m * m;
+      smr += m * r;
+      srr += r * r;
+    }
+    const double det = n * smm - sm * sm;
+    double a = det > 1e-20 ? (n * smr - sm * sr) / det : 0.0;
+    if (a < 0) a = 0;
+    const double c = (sr - a * sm) / n;
+    const double sse = srr - 2 * a * smr - 2 * c * sr + a * a * smm + 2 * a * c * sm + c * c * n;
+    const double sst = srr - sr * sr / n;
+    const double r2 = sst > 1e-20 ? std::clamp(sse / sst, 0.0, 1.0) : 1.0;
+    f.amplitude[b] = static_cast<float>(a);
+    const double w = band_weights_[b] * a;
+    wsum += w;
+    rsum += w * r2;
+  }
+  f.height = f.amplitude.dot(band_weights_);
+  f.residual = wsum > 0 ? rsum / wsum : 1.0;
+  return f;
+}
+
+std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) const {
+  const int B = model_.bands(), D = model_.directions();
+  if (spectrum.band_power.rows() != B || spectrum.band_power.cols() != D) {
+    throw std::invalid_argument("MLF: spectrum does not match the model's bands x directions");
+  }
+  BandMatrix residual = spectrum.band_power;
+  std::vector<char> masked(D, 0);
+  std::vector<Detection> out;
+  Eigen::VectorXf combined = residual.transpose() * band_weights_;
+  const double floor_ratio = std::pow(10.0, -params_.power_floor_db / 10.0);
+  const int sep = static_cast<int>(std::lround(params_.min_separation_deg / step_));
+  double reference = 0.0;
+
+  auto mask = [&](int centre, int half) {
+    for (int o = -half; o <= half; ++o) masked[wrap(centre + o, D)] = 1;
+  };
+
+  for (int cand = 0; cand < params_.max_candidates; ++cand) {
+    if (static_cast<int>(out.size()) >= params_.max_sources) break;
+    // Highest unmasked local maximum of the (residual) spatial spectrum.
+    int best = -1;
+    for (int i = 0; i < D; ++i) {
+      if (masked[i]) continue;
+      const float v = combined[i];
+      if (v < combined[wrap(i - 1, D)] || v < combined[wrap(i + 1, D)]) continue;
+      if (best < 0 || v > combined[best]) best = i;
+    }
+    if (best < 0) break;
+
+    // Sub-grid position: scan delta in [-1.5, 1.5] steps (a neighbour's lobe can pull the grid
+    // maximum off by a step), then a parabola through the minimum.
+    constexpr int kSteps = 31;
+    double res[kSteps];
+    int arg = 0;
+    for (int j = 0; j < kSteps; ++j) {
+      res[j] = fit_at(residual, best, -1.5 + 0.1 * j).residual;
+      if (res[j] < res[arg]) arg = j;
+    }
+    double delta = -1.5 + 0.1 * arg;
+    if (arg > 0 && arg < kSteps - 1) {
+      const double den = res[arg - 1] - 2 * res[arg] + res[arg + 1];
+      if (den > 1e-12) delta += 0.05 * (res[arg - 1] - res[arg + 1]) / den;
+    }
+    const Fit f = fit_at(residual, best, delta);
+
+    if (reference == 0.0) reference = f.height;
+    if (f.height <= 0.0 || f.height < floor_ratio * reference) {
+      if (f.height <= 0.0) {
+        mask(best, sep);
+        continue;
+      }
+      break;  // everything left is below the power floor
+    }
+    if (f.residual >= params_.max_fit_residual) {
+      // A deformed peak (reflection, merged sources): not a point source; look elsewhere.
+      int half = 1;
+      for (int b = 0; b < B; ++b) half = std::max(half, model_.null_right(b, best) / 3);
+      mask(best, std::min(half, std::max(1, sep / 2)));
+      continue;
+    }
+    Detection d;
+    double az = (best + delta) * step_;
+    az = std::fmod(std::fmod(az, 360.0) + 360.0, 360.0);
+    d.azimuth_deg = az;
+    d.peak = f.height;
+    d.power = f.height;
+    d.fit_residual = f.residual;
+    out.push_back(d);
+    // Subtract the source's whole pattern (main lobe and side-lobes) in every band.
+    for (int b = 0; b < B; ++b) {
+      const float a = f.amplitude[b];
+      if (a == 0.0f) continue;
+      for (int o = 0; o < D; ++o) residual(b, wrap(best + o, D)) -= a * model_.at(b, best, o - delta);
+    }
+    combined = residual.transpose() * band_weights_;
+    mask(best, sep);
+  }
+  return out;
+}
+
+}  // namespace soundmap
