@@ -60,20 +60,49 @@ MainLobeFitter::MainLobeFitter(const Dsbf& dsbf, const MlfParams& params)
   if (!(params.max_fit_residual > 0)) throw std::invalid_argument("MLF: max_fit_residual > 0");
 }
 
-MainLobeFitter::Fit MainLobeFitter::fit_at(const BandMatrix& residual, int s, double delta) const {
+struct MainLobeFitter::Window {
+  int lo = 0, hi = 0;       // offsets of the window (grid steps)
+  std::vector<float> lobe;  // model at offsets lo - 4 .. hi + 4 (room for shift + cubic)
+  std::vector<float> data;  // residual spectrum at offsets lo .. hi
+};
+
+std::vector<MainLobeFitter::Window> MainLobeFitter::windows(const BandMatrix& residual,
+                                                            int s) const {
   const int B = model_.bands(), D = model_.directions();
   const int cap = std::max(1, static_cast<int>(std::lround(params_.max_window_deg / step_)));
+  std::vector<Window> out(B);
+  for (int b = 0; b < B; ++b) {
+    Window& w = out[b];
+    w.lo = -std::min(cap, std::max(1, model_.null_left(b, s)));
+    w.hi = std::min(cap, std::max(1, model_.null_right(b, s)));
+    for (int o = w.lo - 4; o <= w.hi + 4; ++o) w.lobe.push_back(model_.at(b, s, o));
+    for (int o = w.lo; o <= w.hi; ++o) w.data.push_back(residual(b, wrap(s + o, D)));
+  }
+  return out;
+}
+
+MainLobeFitter::Fit MainLobeFitter::fit_at(const std::vector<Window>& win, double delta) const {
+  const int B = model_.bands();
   Fit f;
   f.amplitude.setZero(B);
   double wsum = 0.0, rsum = 0.0;
+  // The lobe of a source at s + delta, sampled at offset o, is the model at o - delta:
+  // Catmull-Rom between grid samples with a constant fractional part.
+  const double fl = std::floor(-delta);
+  const int shift = static_cast<int>(fl);
+  const double t = -delta - fl;
+  const double c0 = t * ((2 - t) * t - 1) / 2, c1 = (t * t * (3 * t - 5) + 2) / 2;
+  const double c2 = t * ((4 - 3 * t) * t + 1) / 2, c3 = (t - 1) * t * t / 2;
   for (int b = 0; b < B; ++b) {
-    const int lo = -std::min(cap, std::max(1, model_.null_left(b, s)));
-    const int hi = std::min(cap, std::max(1, model_.null_right(b, s)));
+    const Window& w = win[b];
     // Least squares of residual ~ A * lobe + c over the window (2 x 2 normal equations).
     double n = 0, sm = 0, sr = 0, smm = 0, smr = 0, srr = 0;
-    for (int o = lo; o <= hi; ++o) {
-      const double m = model_.at(b, s, o - delta);
-      const double r = residual(b, wrap(s + o, D));
+    for (int o = w.lo; o <= w.hi; ++o) {
+      const int i = o + shift - w.lo + 4;  // index of the model sample at floor(o - delta)
+      const int ic = std::clamp(i, 1, static_cast<int>(w.lobe.size()) - 3);
+      const double m = c0 * w.lobe[ic - 1] + c1 * w.lobe[ic] + c2 * w.lobe[ic + 1] +
+                       c3 * w.lobe[ic + 2];
+      const double r = w.data[o - w.lo];
       n += 1;
       sm += m;
       sr += r;
@@ -89,9 +118,9 @@ MainLobeFitter::Fit MainLobeFitter::fit_at(const BandMatrix& residual, int s, do
     const double sst = srr - sr * sr / n;
     const double r2 = sst > 1e-20 ? std::clamp(sse / sst, 0.0, 1.0) : 1.0;
     f.amplitude[b] = static_cast<float>(a);
-    const double w = band_weights_[b] * a;
-    wsum += w;
-    rsum += w * r2;
+    const double wgt = band_weights_[b] * a;
+    wsum += wgt;
+    rsum += wgt * r2;
   }
   f.height = f.amplitude.dot(band_weights_);
   f.residual = wsum > 0 ? rsum / wsum : 1.0;
@@ -110,6 +139,7 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
   const double floor_ratio = std::pow(10.0, -params_.power_floor_db / 10.0);
   const int sep = static_cast<int>(std::lround(params_.min_separation_deg / step_));
   double reference = 0.0;
+  std::vector<float> scratch;
 
   auto mask = [&](int centre, int half) {
     for (int o = -half; o <= half; ++o) masked[wrap(centre + o, D)] = 1;
@@ -127,21 +157,37 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     }
     if (best < 0) break;
 
-    // Sub-grid position: scan delta in [-1.5, 1.5] steps (a neighbour's lobe can pull the grid
-    // maximum off by a step), then a parabola through the minimum.
-    constexpr int kSteps = 31;
-    double res[kSteps];
-    int arg = 0;
-    for (int j = 0; j < kSteps; ++j) {
-      res[j] = fit_at(residual, best, -1.5 + 0.1 * j).residual;
+    // Cheap floor test before fitting: the peak over the spectrum's median (its background).
+    if (reference > 0.0) {
+      scratch.assign(combined.data(), combined.data() + D);
+      std::nth_element(scratch.begin(), scratch.begin() + D / 2, scratch.end());
+      if (combined[best] - scratch[D / 2] < floor_ratio * reference) break;
+    }
+
+    // Sub-grid position: coarse scan of delta in [-1.5, 1.5] steps (a neighbour's lobe can
+    // pull the grid maximum off by a step), fine 0.1 steps around the best, then a parabola.
+    const std::vector<Window> win = windows(residual, best);
+    double delta = 0.0, best_res = 2.0;
+    for (int j = -3; j <= 3; ++j) {
+      const double r = fit_at(win, 0.5 * j).residual;
+      if (r < best_res) {
+        best_res = r;
+        delta = 0.5 * j;
+      }
+    }
+    double res[11];
+    int arg = 5;
+    const double centre = delta;
+    for (int j = 0; j < 11; ++j) {
+      res[j] = j == 5 ? best_res : fit_at(win, centre + 0.1 * (j - 5)).residual;
       if (res[j] < res[arg]) arg = j;
     }
-    double delta = -1.5 + 0.1 * arg;
-    if (arg > 0 && arg < kSteps - 1) {
+    delta = centre + 0.1 * (arg - 5);
+    if (arg > 0 && arg < 10) {
       const double den = res[arg - 1] - 2 * res[arg] + res[arg + 1];
       if (den > 1e-12) delta += 0.05 * (res[arg - 1] - res[arg + 1]) / den;
     }
-    const Fit f = fit_at(residual, best, delta);
+    const Fit f = fit_at(win, delta);
 
     if (reference == 0.0) reference = f.height;
     if (f.height <= 0.0 || f.height < floor_ratio * reference) {
@@ -166,11 +212,28 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     d.power = f.height;
     d.fit_residual = f.residual;
     out.push_back(d);
-    // Subtract the source's whole pattern (main lobe and side-lobes) in every band.
-    for (int b = 0; b < B; ++b) {
-      const float a = f.amplitude[b];
-      if (a == 0.0f) continue;
-      for (int o = 0; o < D; ++o) residual(b, wrap(best + o, D)) -= a * model_.at(b, best, o - delta);
+    // Subtract the source's whole pattern (main lobe and side-lobes) in every band: the model
+    // row shifted by delta (Catmull-Rom with one fractional part), indices wrapped by hand.
+    {
+      const double fl = std::floor(-delta);
+      const int shift = static_cast<int>(fl);
+      const float t = static_cast<float>(-delta - fl);
+      const float c0 = t * ((2 - t) * t - 1) / 2, c1 = (t * t * (3 * t - 5) + 2) / 2;
+      const float c2 = t * ((4 - 3 * t) * t + 1) / 2, c3 = (t - 1) * t * t / 2;
+      for (int b = 0; b < B; ++b) {
+        const float a = f.amplitude[b];
+        if (a == 0.0f) continue;
+        const float* row = model_.row(b, best);
+        int j = wrap(shift - 1, D);  // model index of the first cubic tap for offset 0
+        int d = best;                // residual direction for offset 0
+        for (int o = 0; o < D; ++o) {
+          const int j1 = j + 1 < D ? j + 1 : j + 1 - D, j2 = j1 + 1 < D ? j1 + 1 : j1 + 1 - D;
+          const int j3 = j2 + 1 < D ? j2 + 1 : j2 + 1 - D;
+          residual(b, d) -= a * (c0 * row[j] + c1 * row[j1] + c2 * row[j2] + c3 * row[j3]);
+          j = j1;
+          d = d + 1 < D ? d + 1 : 0;
+        }
+      }
     }
     combined = residual.transpose() * band_weights_;
     mask(best, sep);

@@ -24,6 +24,8 @@ class MainLobeModel {
   /// Same at a fractional offset (cubic Catmull-Rom between grid steps): the sub-grid shift of
   /// the lobe for a source at s + delta is at(b, s, x - delta).
   float at(int b, int s, double x) const;
+  /// The whole pattern of band b for direction s (directions() values, offset 0 first).
+  const float* row(int b, int s) const { return rel_.data() + (static_cast<Eigen::Index>(b) * dirs_ + s) * dirs_; }
   /// First nulls of band b's main lobe for direction s: offsets (grid steps) to the first local
   /// minimum on the left (negative side) and on the right.
   int null_left(int b, int s) const { return null_left_(b, s); }
@@ -31,7 +33,8 @@ class MainLobeModel {
 
  private:
   int bands_ = 0, dirs_ = 0;
-  Eigen::MatrixXf rel_;  ///< (bands * dirs) x dirs: row b * dirs + s, column o
+  /// Row-major (bands * dirs) x dirs: row b * dirs + s, column o.
+  Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> rel_;
   Eigen::MatrixXi null_left_, null_right_;
 };
 
@@ -78,8 +81,11 @@ class MainLobeFitter {
 
  private:
   struct Fit;
+  struct Window;
   using BandMatrix = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-  Fit fit_at(const BandMatrix& residual, int s, double delta) const;
+  /// Fit windows of every band around grid direction s (model and residual copied out once).
+  std::vector<Window> windows(const BandMatrix& residual, int s) const;
+  Fit fit_at(const std::vector<Window>& w, double delta) const;
 
   MainLobeModel model_;
   Eigen::VectorXf band_weights_;
