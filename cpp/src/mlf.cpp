@@ -127,6 +127,13 @@ MainLobeFitter::Fit MainLobeFitter::fit_at(const std::vector<Window>& win, doubl
   return f;
 }
 
+struct MainLobeFitter::Candidate {
+  int index = 0;       // grid direction of the peak
+  double delta = 0.0;  // sub-grid offset (grid steps)
+  Fit fit;
+  BandMatrix lobes;  // its fitted pattern, bands x directions
+};
+
 std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) const {
   const int B = model_.bands(), D = model_.directions();
   if (spectrum.band_power.rows() != B || spectrum.band_power.cols() != D) {
@@ -140,13 +147,17 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
   const int sep = static_cast<int>(std::lround(params_.min_separation_deg / step_));
   double reference = 0.0;
   std::vector<float> scratch;
+  // Pass 1 accepts lobes with a lenient misfit: a true source next to another one is deformed
+  // by its neighbour's lobe until that neighbour is found and subtracted too.
+  const double lenient = std::min(1.0, 2.0 * params_.max_fit_residual);
+  std::vector<Candidate> found;
 
   auto mask = [&](int centre, int half) {
     for (int o = -half; o <= half; ++o) masked[wrap(centre + o, D)] = 1;
   };
 
   for (int cand = 0; cand < params_.max_candidates; ++cand) {
-    if (static_cast<int>(out.size()) >= params_.max_sources) break;
+    if (static_cast<int>(found.size()) >= params_.max_sources) break;
     // Highest unmasked local maximum of the (residual) spatial spectrum.
     int best = -1;
     for (int i = 0; i < D; ++i) {
@@ -197,46 +208,77 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
       }
       break;  // everything left is below the power floor
     }
-    if (f.residual >= params_.max_fit_residual) {
+    if (f.residual >= lenient) {
       // A deformed peak (reflection, merged sources): not a point source; look elsewhere.
       int half = 1;
       for (int b = 0; b < B; ++b) half = std::max(half, model_.null_right(b, best) / 3);
       mask(best, std::min(half, std::max(1, sep / 2)));
       continue;
     }
+    Candidate c{best, delta, f, pattern(best, delta, f.amplitude)};
+    residual -= c.lobes;
+    found.push_back(std::move(c));
+    combined = residual.transpose() * band_weights_;
+    mask(best, sep);
+  }
+
+  // Pass 2: refit every candidate alone, on the spectrum minus all the other fitted lobes; only
+  // shapes that then match the main-lobe model are point sources (paper III-A: deformed peaks
+  // from reflections or two merged sources are rejected).
+  for (size_t i = 0; i < found.size(); ++i) {
+    const Candidate& c = found[i];
+    const BandMatrix alone = residual + c.lobes;
+    const std::vector<Window> win = windows(alone, c.index);
+    double delta = c.delta, best_res = fit_at(win, delta).residual;
+    for (double step : {0.2, 0.1, 0.05}) {
+      for (double d : {delta - step, delta + step}) {
+        const double r = fit_at(win, d).residual;
+        if (r < best_res) {
+          best_res = r;
+          delta = d;
+        }
+      }
+    }
+    const Fit f = fit_at(win, delta);
+    if (f.residual >= params_.max_fit_residual || f.height <= 0.0) continue;
     Detection d;
-    double az = (best + delta) * step_;
+    double az = (c.index + delta) * step_;
     az = std::fmod(std::fmod(az, 360.0) + 360.0, 360.0);
     d.azimuth_deg = az;
     d.peak = f.height;
     d.power = f.height;
     d.fit_residual = f.residual;
     out.push_back(d);
-    // Subtract the source's whole pattern (main lobe and side-lobes) in every band: the model
-    // row shifted by delta (Catmull-Rom with one fractional part), indices wrapped by hand.
-    {
-      const double fl = std::floor(-delta);
-      const int shift = static_cast<int>(fl);
-      const float t = static_cast<float>(-delta - fl);
-      const float c0 = t * ((2 - t) * t - 1) / 2, c1 = (t * t * (3 * t - 5) + 2) / 2;
-      const float c2 = t * ((4 - 3 * t) * t + 1) / 2, c3 = (t - 1) * t * t / 2;
-      for (int b = 0; b < B; ++b) {
-        const float a = f.amplitude[b];
-        if (a == 0.0f) continue;
-        const float* row = model_.row(b, best);
-        int j = wrap(shift - 1, D);  // model index of the first cubic tap for offset 0
-        int d = best;                // residual direction for offset 0
-        for (int o = 0; o < D; ++o) {
-          const int j1 = j + 1 < D ? j + 1 : j + 1 - D, j2 = j1 + 1 < D ? j1 + 1 : j1 + 1 - D;
-          const int j3 = j2 + 1 < D ? j2 + 1 : j2 + 1 - D;
-          residual(b, d) -= a * (c0 * row[j] + c1 * row[j1] + c2 * row[j2] + c3 * row[j3]);
-          j = j1;
-          d = d + 1 < D ? d + 1 : 0;
-        }
-      }
+  }
+  std::stable_sort(out.begin(), out.end(),
+                   [](const Detection& a, const Detection& b) { return a.peak > b.peak; });
+  return out;
+}
+
+MainLobeFitter::BandMatrix MainLobeFitter::pattern(int best, double delta,
+                                                   const Eigen::VectorXf& amplitude) const {
+  // The source's whole pattern (main lobe and side-lobes) in every band: the model row shifted
+  // by delta (Catmull-Rom with one fractional part), indices wrapped by hand.
+  const int B = model_.bands(), D = model_.directions();
+  BandMatrix out = BandMatrix::Zero(B, D);
+  const double fl = std::floor(-delta);
+  const int shift = static_cast<int>(fl);
+  const float t = static_cast<float>(-delta - fl);
+  const float c0 = t * ((2 - t) * t - 1) / 2, c1 = (t * t * (3 * t - 5) + 2) / 2;
+  const float c2 = t * ((4 - 3 * t) * t + 1) / 2, c3 = (t - 1) * t * t / 2;
+  for (int b = 0; b < B; ++b) {
+    const float a = amplitude[b];
+    if (a == 0.0f) continue;
+    const float* row = model_.row(b, best);
+    int j = wrap(shift - 1, D);  // model index of the first cubic tap for offset 0
+    int d = best;                // direction of offset 0
+    for (int o = 0; o < D; ++o) {
+      const int j1 = j + 1 < D ? j + 1 : j + 1 - D, j2 = j1 + 1 < D ? j1 + 1 : j1 + 1 - D;
+      const int j3 = j2 + 1 < D ? j2 + 1 : j2 + 1 - D;
+      out(b, d) = a * (c0 * row[j] + c1 * row[j1] + c2 * row[j2] + c3 * row[j3]);
+      j = j1;
+      d = d + 1 < D ? d + 1 : 0;
     }
-    combined = residual.transpose() * band_weights_;
-    mask(best, sep);
   }
   return out;
 }

@@ -10,7 +10,7 @@ import sys
 from soundmap.errors import SoundmapError
 
 # Pipeline order: front-end, identification, simulation, robot, the whole chain.
-COMMANDS = ("info",)
+COMMANDS = ("localize", "info")
 
 EPILOG = """\
 Start with `soundmap demo` (simulate the paper's 11-loudspeaker room, map it, score it).

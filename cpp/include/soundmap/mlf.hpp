@@ -86,6 +86,8 @@ class MainLobeFitter {
   /// Fit windows of every band around grid direction s (model and residual copied out once).
   std::vector<Window> windows(const BandMatrix& residual, int s) const;
   Fit fit_at(const std::vector<Window>& w, double delta) const;
+  struct Candidate;
+  BandMatrix pattern(int s, double delta, const Eigen::VectorXf& amplitude) const;
 
   MainLobeModel model_;
   Eigen::VectorXf band_weights_;
