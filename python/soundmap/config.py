@@ -31,7 +31,7 @@ class FrontendConfig:
     whitening: float = 1.0  # per-bin weight (M/|X|^2)^w: 1 = PHAT-like, 0 = plain DSBF power
     max_sources: int = 6  # MLF stops after this many detections per frame
     power_floor_db: float = 7.0  # MLF stops below (strongest peak - this) in dB
-    max_fit_residual: float = 0.25  # MLF rejects peaks whose normalised misfit exceeds this
+    max_fit_residual: float = 0.2  # MLF rejects peaks whose normalised misfit exceeds this
     min_separation_deg: float = 8.0  # no two detections of one frame closer than this
     max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
     max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)

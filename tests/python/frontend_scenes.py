@@ -38,6 +38,7 @@ class Scene:
     samples: np.ndarray  # (M, N) float32
     azimuths: np.ndarray  # deg, robot frame
     onset: int  # first sample where all sources are heard at the array
+    images: np.ndarray  # (n_src, M, N): each source's noise-free signal at the mics
 
 
 def simulate(geo: ArrayGeometry, azimuths_deg, powers_db=None, *, rng: np.random.Generator,
@@ -64,12 +65,12 @@ def simulate(geo: ArrayGeometry, azimuths_deg, powers_db=None, *, rng: np.random
         sig = harmonic(rng, seconds) * 10 ** (p / 20) * 0.05 * distance
         r.add_source(pos, signal=sig)
     r.add_microphone_array(pra.MicrophoneArray(mics, FS))
-    r.simulate()
-    x = r.mic_array.signals[:, : int(seconds * FS)]
+    premix = r.simulate(return_premix=True)[:, :, : int(seconds * FS)]
+    x = premix.sum(axis=0)
     sig_pow = np.mean(x[:, int(0.05 * FS):] ** 2)
     x = x + rng.standard_normal(x.shape) * np.sqrt(sig_pow / 10 ** (snr_db / 10))
     onset = int((distance / 343.0 + 0.01) * FS) + 40  # + pra's fractional-delay filter
-    return Scene(x.astype(np.float32), az, onset)
+    return Scene(x.astype(np.float32), az, onset, premix.astype(np.float32))
 
 
 def frames(scene: Scene, count: int, hop: int = 512) -> list[np.ndarray]:
@@ -80,6 +81,15 @@ def frames(scene: Scene, count: int, hop: int = 512) -> list[np.ndarray]:
         out.append(scene.samples[:, start:start + 1024])
         start += hop
     return out
+
+
+def spread_azimuths(rng: np.random.Generator, n: int, min_sep: float, max_sep: float = 120.0
+                    ) -> np.ndarray:
+    """n azimuths with consecutive gaps in [min_sep, max_sep] deg (and >= min_sep all round)."""
+    while True:
+        gaps = rng.uniform(min_sep, max_sep, n - 1)
+        if gaps.sum() <= 360.0 - min_sep:
+            return (rng.uniform(0, 360) + np.concatenate([[0.0], np.cumsum(gaps)])) % 360.0
 
 
 def angle_error(a, b) -> np.ndarray:

@@ -41,7 +41,7 @@ class MainLobeModel {
 struct MlfParams {
   int max_sources = 6;           ///< detections per frame at most
   double power_floor_db = 7.0;   ///< stop below (strongest detection - this) dB
-  double max_fit_residual = 0.25;  ///< accept a peak only if its normalised misfit is below
+  double max_fit_residual = 0.2;  ///< accept a peak only if its normalised misfit is below
   double min_separation_deg = 8.0;  ///< no second detection this close to an accepted one
   /// Fit window per band: the main lobe between its first nulls, capped at this half-width so
   /// the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away.

@@ -55,6 +55,7 @@ def read_audio(
             raise InputError(f"audio file {p} does not exist")
         if p.stat().st_size == 0:
             raise InputError(f"audio file {p} is empty (0 bytes)")
+        _check_wav_complete(p)
         try:
             data, fs = sf.read(str(p), dtype="float32", always_2d=True)
         except (RuntimeError, sf.LibsndfileError) as e:
@@ -88,6 +89,29 @@ def read_audio(
         samples = resample_to(samples, rate, sample_rate)
         rate = sample_rate
     return Audio(samples, rate)
+
+
+def _check_wav_complete(p: Path) -> None:
+    """libsndfile silently shortens a truncated WAV to what is there; compare the header's data
+    size with the file instead, so a cut-off copy is an error, not a shorter recording."""
+    import struct
+
+    size = p.stat().st_size
+    with p.open("rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+            return  # not a plain RIFF/WAVE file (RF64, FLAC...): libsndfile checks those
+        pos = 12
+        while pos + 8 <= size:
+            f.seek(pos)
+            cid, n = struct.unpack("<4sI", f.read(8))
+            if cid == b"data":
+                if pos + 8 + n > size:
+                    raise InputError(
+                        f"audio file {p} is truncated: its header announces {n} bytes of "
+                        f"samples but only {size - pos - 8} are there (incomplete copy?)")
+                return
+            pos += 8 + n + (n & 1)
 
 
 def resample_to(samples: np.ndarray, rate: int, target: int) -> np.ndarray:

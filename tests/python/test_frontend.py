@@ -1,0 +1,284 @@
+"""Acceptance tests of the array front-end (issue 2): pyroomacoustics scenes, 15 dB SNR,
+speech-like harmonic sources, single 64-ms frames, the shipped soundmap32 array.
+
+The measured figures are printed (run with -s to see them)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from frontend_scenes import angle_error, frames, simulate, spread_azimuths
+from soundmap import _core
+from soundmap.cli import main
+from soundmap.config import FrontendConfig
+from soundmap.errors import InputError
+from soundmap.frontend import Frontend
+from soundmap.io import ArrayGeometry, read_audio, write_audio
+
+FRAMES_PER_SCENE = 4
+PAPER_ROOM = (10.0, 18.0, 3.0)
+
+
+@pytest.fixture(scope="module")
+def geo() -> ArrayGeometry:
+    return ArrayGeometry.load("soundmap32")
+
+
+@pytest.fixture(scope="module")
+def fe(geo) -> Frontend:
+    return Frontend(geo)
+
+
+def run_scenes(fe, geo, rng, n_scenes, make_azimuths, powers=None, **sim):
+    """Per frame: (true azimuths, detected azimuths)."""
+    out = []
+    for _ in range(n_scenes):
+        az = make_azimuths()
+        sc = simulate(geo, az, powers, rng=rng, **sim)
+        for f in frames(sc, FRAMES_PER_SCENE):
+            r = fe.process(f)
+            out.append((az, np.array([d.azimuth_deg for d in r.detections])))
+    return out
+
+
+def hit_rates(results) -> np.ndarray:
+    """Fraction of frames in which each source (by index) has a detection within 5 deg."""
+    n = len(results[0][0])
+    hits = np.zeros(n)
+    for az, det in results:
+        for i, a in enumerate(az):
+            hits[i] += bool(len(det)) and angle_error(det, a).min() <= 5.0
+    return hits / len(results)
+
+
+def test_dsbf_coarse_scan_matches_direct(geo, rng):
+    d = _core.Dsbf(geo.to_core())
+    x = (rng.standard_normal((32, 513)) + 1j * rng.standard_normal((32, 513))).astype(np.complex64)
+    x += 3 * d.point_source(77.0)
+    s = d.spectrum(x)
+    ref = d.direct_band_power(x)
+    assert np.max(np.abs(s.band_power - ref)) / ref.max() < 1e-4
+    assert [d.scan_directions(b) for b in range(d.bands)] < [360] * d.bands
+
+
+def test_one_source(fe, geo):
+    rng = np.random.default_rng(11)
+    res = run_scenes(fe, geo, rng, 25, lambda: rng.uniform(0, 360, 1))
+    err = np.array([angle_error(det, az[0]).min() if len(det) else 180.0 for az, det in res])
+    med, p95 = np.median(err), np.percentile(err, 95)
+    print(f"\n[1] one source, {len(err)} frames: median error {med:.2f} deg, p95 {p95:.2f} deg, "
+          f"max {err.max():.2f} deg")
+    assert med <= 1.0
+    assert p95 <= 3.0
+
+
+def test_two_sources_equal_power(fe, geo):
+    rng = np.random.default_rng(12)
+    res = run_scenes(fe, geo, rng, 25, lambda: spread_azimuths(rng, 2, 30.0, 90.0))
+    rates = hit_rates(res)
+    print(f"\n[2] two equal sources >= 30 deg apart, {len(res)} frames: within 5 deg {rates}")
+    assert rates.min() >= 0.95
+
+
+def test_two_sources_10db_apart(fe, geo):
+    rng = np.random.default_rng(13)
+    res = run_scenes(fe, geo, rng, 25, lambda: spread_azimuths(rng, 2, 30.0, 90.0),
+                     powers=[0.0, -10.0])
+    rates = hit_rates(res)
+    print(f"\n[2] two sources 10 dB apart, {len(res)} frames: within 5 deg {rates} "
+          "(strong, weak)")
+    assert rates.min() >= 0.85
+
+
+def test_two_sources_20deg_apart_report(fe, geo):
+    """Not an acceptance threshold in the issue: report the rate and how often a merged peak
+    (a detection between the two, > 5 deg from both) is reported."""
+    rng = np.random.default_rng(14)
+    res = run_scenes(fe, geo, rng, 15, lambda: (rng.uniform(0, 360) + np.array([0, 20])) % 360)
+    rates = hit_rates(res)
+    merged = 0
+    for az, det in res:
+        mid = az[0] + 10.0
+        merged += any(angle_error(d, mid) < 7.0 and angle_error(d, az).min() > 5.0 for d in det)
+    print(f"\n[2] two sources 20 deg apart, {len(res)} frames: within 5 deg {rates}, "
+          f"merged-peak frames {merged / len(res):.3f}")
+    assert merged / len(res) <= 0.10  # MLF exists to reject these
+
+
+def test_three_sources(fe, geo):
+    rng = np.random.default_rng(15)
+    res = run_scenes(fe, geo, rng, 25, lambda: spread_azimuths(rng, 3, 30.0, 120.0))
+    rates = hit_rates(res)
+    print(f"\n[3] three equal sources >= 30 deg apart, {len(res)} frames: within 5 deg {rates}")
+    assert rates.min() >= 0.90
+
+
+def test_reverberant_spurious(fe, geo):
+    rng = np.random.default_rng(16)
+    total = spurious = 0
+    found = []
+    for rt in (0.15, 0.25, 0.35):
+        for n_src in (1, 2, 3):
+            for _ in range(3):
+                az = spread_azimuths(rng, n_src, 40.0, 120.0)
+                sc = simulate(geo, az, rng=rng, rt60=rt, room=PAPER_ROOM,
+                              distance=rng.uniform(1.5, 3.0))
+                for f in frames(sc, FRAMES_PER_SCENE):
+                    det = [d.azimuth_deg for d in fe.process(f).detections]
+                    total += len(det)
+                    spurious += sum(angle_error(d, az).min() > 5.0 for d in det)
+                    found += [bool(det) and angle_error(det, a).min() <= 5 for a in az]
+    rate = spurious / max(total, 1)
+    print(f"\n[4] reverberant (RT 0.15-0.35 s, 10 x 18 x 3 m): {total} detections, spurious "
+          f"{rate:.3f}; sources found within 5 deg {np.mean(found):.3f}")
+    assert rate <= 0.10
+
+
+def test_fbs_sir_gain(fe, geo):
+    """SIR of each FBS output (energy over 4 frames of a scene) against the best single mic's
+    SIR for that source, in the DSBF band 700-3000 Hz (asserted) and 100-8000 Hz (reported)."""
+    rng = np.random.default_rng(17)
+    dsbf = _core.Dsbf(geo.to_core())
+    stft = fe.stft
+    bands = {"700-3000 Hz": slice(45, 193), "100-8000 Hz": slice(7, 513)}
+    gains: dict[str, list[float]] = {k: [] for k in bands}
+    for _ in range(8):
+        az = spread_azimuths(rng, 2, 40.0, 120.0)
+        sc = simulate(geo, az, rng=rng, seconds=0.5)
+        acc = {k: np.zeros((2, 2)) for k in bands}  # [target i, component j] FBS output energy
+        mic = {k: np.zeros((2, 32)) for k in bands}
+        for n in range(4):
+            seg = slice(sc.onset + 512 * n, sc.onset + 512 * n + 1024)
+            r = fe.process(sc.samples[:, seg])
+            imgs = [stft.forward(np.ascontiguousarray(im[:, seg])) for im in sc.images]
+            for i, a in enumerate(az):
+                d = [k for k, x in enumerate(r.detections) if angle_error(x.azimuth_deg, a) <= 5]
+                assert d, "FBS test needs both sources detected"
+                k = d[0]
+                mask = np.abs(r.separated[k]) > 0
+                for j, x in enumerate(imgs):
+                    y = np.abs(dsbf.enhance(x, [r.detections[k].azimuth_deg])[0] * mask) ** 2
+                    for name, band in bands.items():
+                        acc[name][i, j] += y[band].sum()
+                        mic[name][j] += np.sum(np.abs(x[:, band]) ** 2, axis=1)
+        for name in bands:
+            for i in range(2):
+                sir_out = 10 * np.log10(acc[name][i, i] / acc[name][i, 1 - i])
+                sir_mic = 10 * np.log10(np.max(mic[name][i] / mic[name][1 - i]))
+                gains[name].append(sir_out - sir_mic)
+    for name, g in gains.items():
+        g = np.array(g)
+        print(f"\n[5] FBS SIR gain over the best single mic, {name}: mean {g.mean():.1f} dB, "
+              f"min {g.min():.1f} dB ({len(g)} sources in 8 two-source scenes)")
+    assert min(gains["700-3000 Hz"]) >= 10.0
+
+
+def test_separated_scale_and_overlap_add(fe, geo):
+    """A lone source: the FBS spectrum has the scale of the mono signal's Stft at the centre."""
+    rng = np.random.default_rng(18)
+    sc = simulate(geo, [123.0], rng=rng, snr_db=40.0)
+    seg = slice(sc.onset, sc.onset + 1024)
+    r = fe.process(sc.samples[:, seg])
+    assert len(r.detections) == 1 and r.separated.shape == (1, 513)
+    # Reference: the noise-free image, delay-aligned to the array centre (the DSBF output).
+    dsbf = _core.Dsbf(geo.to_core())
+    ref = dsbf.enhance(fe.stft.forward(np.ascontiguousarray(sc.images[0][:, seg])), [123.0])[0]
+    e_out = np.sum(np.abs(r.separated[0][45:193]) ** 2)
+    e_ref = np.sum(np.abs(ref[45:193]) ** 2)
+    assert 0.7 < e_out / e_ref < 1.3
+
+
+def test_process_recording_times_and_speed_path(fe, geo):
+    rng = np.random.default_rng(19)
+    sc = simulate(geo, [10.0, 200.0], rng=rng, seconds=1.0)
+    res = fe.process_recording(sc.samples)
+    n = (sc.samples.shape[1] - 1024) // 512 + 1
+    assert len(res) == n
+    assert res[3].t == pytest.approx((512 * 3 + 512) / 16000)
+    assert res[3].spectrum.power.shape == (360,) and res[3].spectrum.azimuths[1] == 1.0
+    late = [d.azimuth_deg for r in res[5:] for d in r.detections]
+    assert np.mean([angle_error(a, [10.0, 200.0]).min() <= 5 for a in late]) > 0.9
+
+
+def test_near_field_focus(geo):
+    fe = Frontend(geo, FrontendConfig(focus_distance=1.2))
+    rng = np.random.default_rng(20)
+    sc = simulate(geo, [250.0], rng=rng, distance=1.2)
+    r = fe.process(sc.samples[:, sc.onset:sc.onset + 1024])
+    assert angle_error(r.detections[0].azimuth_deg, 250.0) <= 2.0
+
+
+def test_bad_input_errors(fe, geo, tmp_path):
+    x = np.zeros((32, 1024), np.float32)
+    with pytest.raises(InputError, match="8 channels but array 'soundmap32' has 32 mics"):
+        fe.process(np.zeros((8, 1024), np.float32))
+    bad = x.copy()
+    bad[3, 100] = np.nan
+    with pytest.raises(InputError, match="NaN or Inf .* channel 3, sample 100"):
+        fe.process(bad)
+    with pytest.raises(InputError, match="need at least 1024"):
+        fe.process_recording(np.zeros((32, 500), np.float32))
+    with pytest.raises(InputError, match="exactly 1024"):
+        fe.process(np.zeros((32, 2048), np.float32))
+    # Files: empty, truncated, NaN, wrong channel count, bad geometry.
+    empty = tmp_path / "empty.wav"
+    empty.write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        read_audio(empty, channels=32)
+    good = tmp_path / "rec.wav"
+    write_audio(good, np.random.default_rng(0).uniform(-0.5, 0.5, (32, 4000)), 16000)
+    trunc = tmp_path / "trunc.wav"
+    trunc.write_bytes(good.read_bytes()[:200000])
+    with pytest.raises(InputError, match="truncated"):
+        read_audio(trunc, channels=32)
+    with pytest.raises(InputError, match="32 channels but the array has 8 mics"):
+        read_audio(good, channels=8)
+    nan = tmp_path / "nan.wav"
+    y = np.zeros((32, 2000), np.float32)
+    y[5, 7] = np.inf
+    import soundfile as sf
+
+    sf.write(str(nan), y.T, 16000, subtype="FLOAT")
+    with pytest.raises(InputError, match="NaN or Inf"):
+        read_audio(nan)
+    dup = tmp_path / "dup.json"
+    dup.write_text(json.dumps({"name": "d", "mics": [[0, 0, 0], [0.1, 0, 0], [0, 0, 0]]}))
+    with pytest.raises(InputError, match="same position"):
+        ArrayGeometry.from_json(dup)
+    missing = tmp_path / "missing.json"
+    missing.write_text(json.dumps({"name": "m", "mics": [[0, 0, 0], [0.1, 0]]}))
+    with pytest.raises(InputError, match=r"mics\[1\] must be \[x, y, z\]"):
+        ArrayGeometry.from_json(missing)
+    nomics = tmp_path / "nomics.json"
+    nomics.write_text(json.dumps({"name": "m"}))
+    with pytest.raises(InputError, match="needs a \"mics\" list"):
+        ArrayGeometry.from_json(nomics)
+    # The CLI turns these into one-line errors (exit 1), no traceback.
+    assert main(["localize", "--audio", str(good), "--array", "circular8",
+                 "--csv", str(tmp_path / "o.csv")]) == 1
+    assert main(["localize", "--audio", str(trunc), "--csv", str(tmp_path / "o.csv")]) == 1
+    with pytest.raises(InputError, match="azimuth_step_deg must divide 360"):
+        Frontend(geo, FrontendConfig(azimuth_step_deg=0.7))
+
+
+def test_cli_localize(geo, tmp_path):
+    rng = np.random.default_rng(21)
+    sc = simulate(geo, [45.0, 160.0], rng=rng, seconds=0.8)
+    wav = tmp_path / "rec.wav"
+    write_audio(wav, sc.samples / np.abs(sc.samples).max() * 0.9, 16000)
+    out = tmp_path / "out.csv"
+    sep = tmp_path / "sep"
+    png = tmp_path / "sp.png"
+    assert main(["localize", "--audio", str(wav), "--array", "soundmap32", "--csv", str(out),
+                 "--separate", str(sep), "--plot", str(png)]) == 0
+    lines = out.read_text().splitlines()
+    assert lines[0] == "t,azimuth_deg,power,fit_residual"
+    rows = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    assert np.mean([angle_error(a, [45.0, 160.0]).min() <= 5 for a in rows[:, 1]]) > 0.9
+    assert rows[0, 0] == pytest.approx(0.032)
+    tracks = (sep / "tracks.csv").read_text().splitlines()
+    assert len(tracks) >= 3 and len(list(sep.glob("track_*.wav"))) == len(tracks) - 1
+    assert png.stat().st_size > 1000
