@@ -69,11 +69,15 @@ if(SOUNDMAP_BUILD_PYTHON)
   endif()
 endif()
 
+# enable_testing() must come before the examples register their smoke runs with add_test.
+if(SOUNDMAP_BUILD_TESTS)
+  enable_testing()
+endif()
+
 if(SOUNDMAP_BUILD_EXAMPLES)
   add_subdirectory(cpp/examples)
 endif()
 
 if(SOUNDMAP_BUILD_TESTS)
-  enable_testing()
   add_subdirectory(tests/cpp)
 endif()

@@ -14,5 +14,5 @@ function(soundmap_example name)
 endfunction()
 
 set(SOUNDMAP_DATA ${PROJECT_SOURCE_DIR}/python/soundmap/data)
-soundmap_example(stft_info ${SOUNDMAP_DATA}/arrays/circular8.json)
+soundmap_example(stft_info ${SOUNDMAP_DATA}/arrays/soundmap32.json)
 soundmap_example(localize_wav ${SOUNDMAP_DATA}/arrays/soundmap32.json --synthetic)

@@ -1,5 +1,6 @@
 #include "soundmap/frontend.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -27,8 +28,9 @@ FrameResult FrontEnd::process_spectra(const Spectra& x, double t) const {
   r.t = t;
   dsbf_.spectrum(x, r.spectrum);
   r.detections = mlf_.fit(r.spectrum);
-  const FrequencyBandSelector fbs(dsbf_);
-  Separation sep = fbs.separate(x, r.detections);
+  std::vector<double> az;
+  for (const Detection& d : r.detections) az.push_back(d.azimuth_deg);
+  Eigen::MatrixXcf enhanced = dsbf_.enhance(x, az);
   // Detection power: DSBF output power toward the source, per-bin mean over the DSBF band
   // (same scale as |Stft|^2 of a mono signal at the array centre).
   for (size_t i = 0; i < r.detections.size(); ++i) {
@@ -36,11 +38,26 @@ FrameResult FrontEnd::process_spectra(const Spectra& x, double t) const {
     int n = 0;
     for (int b = 0; b < dsbf_.bands(); ++b) {
       const auto [k0, k1] = dsbf_.band_bins(b);
-      p += sep.enhanced.row(static_cast<Eigen::Index>(i)).segment(k0, k1 - k0 + 1).squaredNorm();
+      p += enhanced.row(static_cast<Eigen::Index>(i)).segment(k0, k1 - k0 + 1).squaredNorm();
       n += k1 - k0 + 1;
     }
     r.detections[i].power = p / std::max(n, 1);
   }
+  // Strongest first by that power (MLF's own order follows the whitened peak heights).
+  std::vector<size_t> order(r.detections.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+    return r.detections[a].power > r.detections[b].power;
+  });
+  std::vector<Detection> sorted;
+  Eigen::MatrixXcf enhanced_sorted(enhanced.rows(), enhanced.cols());
+  for (size_t i = 0; i < order.size(); ++i) {
+    sorted.push_back(r.detections[order[i]]);
+    enhanced_sorted.row(static_cast<Eigen::Index>(i)) =
+        enhanced.row(static_cast<Eigen::Index>(order[i]));
+  }
+  r.detections = std::move(sorted);
+  Separation sep = FrequencyBandSelector::select(std::move(enhanced_sorted));
   r.separated = std::move(sep.separated);
   return r;
 }
