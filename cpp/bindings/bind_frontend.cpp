@@ -29,6 +29,8 @@ void bind_frontend(py::module_& m) {
       .def_readwrite("max_sources", &MlfParams::max_sources)
       .def_readwrite("power_floor_db", &MlfParams::power_floor_db)
       .def_readwrite("max_fit_residual", &MlfParams::max_fit_residual)
+      .def_readwrite("weak_floor_db", &MlfParams::weak_floor_db)
+      .def_readwrite("weak_max_fit_residual", &MlfParams::weak_max_fit_residual)
       .def_readwrite("min_separation_deg", &MlfParams::min_separation_deg)
       .def_readwrite("max_window_deg", &MlfParams::max_window_deg)
       .def_readwrite("max_candidates", &MlfParams::max_candidates);

@@ -143,7 +143,10 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
   std::vector<char> masked(D, 0);
   std::vector<Detection> out;
   Eigen::VectorXf combined = residual.transpose() * band_weights_;
-  const double floor_ratio = std::pow(10.0, -params_.power_floor_db / 10.0);
+  // Pass 1 searches down to the deeper of the two floors; pass 2 applies the two-tier test.
+  const double floor_ratio =
+      std::pow(10.0, -std::max(params_.power_floor_db, params_.weak_floor_db) / 10.0);
+  const double strong_ratio = std::pow(10.0, -params_.power_floor_db / 10.0);
   const int sep = static_cast<int>(std::lround(params_.min_separation_deg / step_));
   double reference = 0.0;
   std::vector<float> scratch;
@@ -176,7 +179,7 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     }
 
     // Sub-grid position: coarse scan of delta in [-1.5, 1.5] steps (a neighbour's lobe can
-    // pull the grid maximum off by a step), fine 0.1 steps around the best, then a parabola.
+    // pull the grid maximum off by a step).
     const std::vector<Window> win = windows(residual, best);
     double delta = 0.0, best_res = 2.0;
     for (int j = -3; j <= 3; ++j) {
@@ -186,18 +189,7 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
         delta = 0.5 * j;
       }
     }
-    double res[11];
-    int arg = 5;
-    const double centre = delta;
-    for (int j = 0; j < 11; ++j) {
-      res[j] = j == 5 ? best_res : fit_at(win, centre + 0.1 * (j - 5)).residual;
-      if (res[j] < res[arg]) arg = j;
-    }
-    delta = centre + 0.1 * (arg - 5);
-    if (arg > 0 && arg < 10) {
-      const double den = res[arg - 1] - 2 * res[arg] + res[arg + 1];
-      if (den > 1e-12) delta += 0.05 * (res[arg - 1] - res[arg + 1]) / den;
-    }
+    // (Pass 2 refines delta to 0.05 steps; here the 0.5 grid is enough to subtract it.)
     const Fit f = fit_at(win, delta);
 
     if (reference == 0.0) reference = f.height;
@@ -225,6 +217,9 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
   // Pass 2: refit every candidate alone, on the spectrum minus all the other fitted lobes; only
   // shapes that then match the main-lobe model are point sources (paper III-A: deformed peaks
   // from reflections or two merged sources are rejected).
+  std::vector<Fit> fits;
+  std::vector<double> deltas;
+  double top = 0.0;
   for (size_t i = 0; i < found.size(); ++i) {
     const Candidate& c = found[i];
     const BandMatrix alone = residual + c.lobes;
@@ -239,8 +234,21 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
         }
       }
     }
-    const Fit f = fit_at(win, delta);
+    fits.push_back(fit_at(win, delta));
+    deltas.push_back(delta);
+    if (fits.back().residual < params_.max_fit_residual) top = std::max(top, fits.back().height);
+  }
+  for (size_t i = 0; i < found.size(); ++i) {
+    const Fit& f = fits[i];
     if (f.residual >= params_.max_fit_residual || f.height <= 0.0) continue;
+    // Two tiers: a peak more than power_floor_db below the strongest is kept only if its
+    // shape is a clean main lobe (weak_max_fit_residual) and it is above weak_floor_db.
+    if (f.height < strong_ratio * top &&
+        (f.residual >= params_.weak_max_fit_residual || f.height < floor_ratio * top)) {
+      continue;
+    }
+    const Candidate& c = found[i];
+    const double delta = deltas[i];
     Detection d;
     double az = (c.index + delta) * step_;
     az = std::fmod(std::fmod(az, 360.0) + 360.0, 360.0);

@@ -30,7 +30,10 @@ class FrontendConfig:
     subbands: int = 6  # log-spaced DSBF sub-bands; MLF fits its main-lobe model per band
     whitening: float = 1.0  # per-bin weight (M/|X|^2)^w: 1 = PHAT-like, 0 = plain DSBF power
     max_sources: int = 6  # MLF stops after this many detections per frame
-    power_floor_db: float = 7.0  # MLF stops below (strongest peak - this) in dB
+    power_floor_db: float = 7.0  # MLF: peaks below (strongest - this) dB must also...
+    weak_max_fit_residual: float = 0.1  # ...fit the main lobe this well (clean lobe)...
+    weak_floor_db: float = 7.0  # ...and be above (strongest - this) dB; 7 = tier off: in
+    # reverberant rooms wall reflections are clean lobes too (12 dB raised spurious to 18 %)
     max_fit_residual: float = 0.2  # MLF rejects peaks whose normalised misfit exceeds this
     min_separation_deg: float = 8.0  # no two detections of one frame closer than this
     max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)

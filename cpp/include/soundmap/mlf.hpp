@@ -40,7 +40,9 @@ class MainLobeModel {
 
 struct MlfParams {
   int max_sources = 6;           ///< detections per frame at most
-  double power_floor_db = 7.0;   ///< stop below (strongest detection - this) dB
+  double power_floor_db = 7.0;   ///< peaks below (strongest detection - this) dB need...
+  double weak_max_fit_residual = 0.1;  ///< ...a misfit below this (a clean main lobe)...
+  double weak_floor_db = 7.0;   ///< ...and to be above (strongest - this) dB (= off)
   double max_fit_residual = 0.2;  ///< accept a peak only if its normalised misfit is below
   double min_separation_deg = 8.0;  ///< no second detection this close to an accepted one
   /// Fit window per band: the main lobe between its first nulls, capped at this half-width so
