@@ -32,6 +32,7 @@ void bind_frontend(py::module_& m) {
       .def_readwrite("weak_floor_db", &MlfParams::weak_floor_db)
       .def_readwrite("weak_max_fit_residual", &MlfParams::weak_max_fit_residual)
       .def_readwrite("min_separation_deg", &MlfParams::min_separation_deg)
+      .def_readwrite("min_peak_to_background", &MlfParams::min_peak_to_background)
       .def_readwrite("max_window_deg", &MlfParams::max_window_deg)
       .def_readwrite("max_candidates", &MlfParams::max_candidates);
 
@@ -50,7 +51,8 @@ void bind_frontend(py::module_& m) {
       .def_readonly("azimuth_deg", &Detection::azimuth_deg)
       .def_readonly("peak", &Detection::peak)
       .def_readonly("power", &Detection::power)
-      .def_readonly("fit_residual", &Detection::fit_residual);
+      .def_readonly("fit_residual", &Detection::fit_residual)
+      .def_readonly("background", &Detection::background);
 
   py::class_<FrameResult>(m, "FrameResult")
       .def_readonly("t", &FrameResult::t)

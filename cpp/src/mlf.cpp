@@ -49,6 +49,7 @@ struct MainLobeFitter::Fit {
   Eigen::VectorXf amplitude;  // per band: lobe peak height A_b
   double residual = 1.0;      // peak-weighted mean of 1 - R^2 over bands
   double height = 0.0;        // sum_b w_b A_b: the fitted peak of SpatialSpectrum::power
+  double background = 0.0;    // sum_b w_b c_b: the fitted level under the peak
 };
 
 MainLobeFitter::MainLobeFitter(const Dsbf& dsbf, const MlfParams& params)
@@ -118,6 +119,7 @@ MainLobeFitter::Fit MainLobeFitter::fit_at(const std::vector<Window>& win, doubl
     const double sst = srr - sr * sr / n;
     const double r2 = sst > 1e-20 ? std::clamp(sse / sst, 0.0, 1.0) : 1.0;
     f.amplitude[b] = static_cast<float>(a);
+    f.background += band_weights_[b] * c;
     const double wgt = band_weights_[b] * a;
     wsum += wgt;
     rsum += wgt * r2;
@@ -236,11 +238,17 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     }
     fits.push_back(fit_at(win, delta));
     deltas.push_back(delta);
-    if (fits.back().residual < params_.max_fit_residual) top = std::max(top, fits.back().height);
+    if (fits.back().residual < params_.max_fit_residual &&
+        fits.back().height >= params_.min_peak_to_background * fits.back().background) {
+      top = std::max(top, fits.back().height);
+    }
   }
   for (size_t i = 0; i < found.size(); ++i) {
     const Fit& f = fits[i];
     if (f.residual >= params_.max_fit_residual || f.height <= 0.0) continue;
+    // Diffuse reverberation raises the background under every lobe; a wall reflection's lobe
+    // barely rises above it, a direct sound does (measured: median 7x vs 1.7x, whitened).
+    if (f.height < params_.min_peak_to_background * f.background) continue;
     // Two tiers: a peak more than power_floor_db below the strongest is kept only if its
     // shape is a clean main lobe (weak_max_fit_residual) and it is above weak_floor_db.
     if (f.height < strong_ratio * top &&
@@ -256,6 +264,7 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     d.peak = f.height;
     d.power = f.height;
     d.fit_residual = f.residual;
+    d.background = f.background;
     out.push_back(d);
   }
   std::stable_sort(out.begin(), out.end(),

@@ -36,6 +36,7 @@ class FrontendConfig:
     # reverberant rooms wall reflections are clean lobes too (12 dB raised spurious to 18 %)
     max_fit_residual: float = 0.2  # MLF rejects peaks whose normalised misfit exceeds this
     min_separation_deg: float = 8.0  # no two detections of one frame closer than this
+    min_peak_to_background: float = 2.0  # MLF: lobe height / background under it (reverb)
     max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
     max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)
 

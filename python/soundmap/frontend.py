@@ -89,6 +89,7 @@ def core_params(config: FrontendConfig):  # -> soundmap._core.FrontEndParams
     m.max_sources, m.power_floor_db, m.max_fit_residual = (
         c.max_sources, c.power_floor_db, c.max_fit_residual)
     m.weak_floor_db, m.weak_max_fit_residual = c.weak_floor_db, c.weak_max_fit_residual
+    m.min_peak_to_background = c.min_peak_to_background
     m.min_separation_deg, m.max_window_deg, m.max_candidates = (
         c.min_separation_deg, c.max_window_deg, c.max_candidates)
     p.mlf = m

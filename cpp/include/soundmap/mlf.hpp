@@ -45,6 +45,9 @@ struct MlfParams {
   double weak_floor_db = 7.0;   ///< ...and to be above (strongest - this) dB (= off)
   double max_fit_residual = 0.2;  ///< accept a peak only if its normalised misfit is below
   double min_separation_deg = 8.0;  ///< no second detection this close to an accepted one
+  /// Fitted lobe height over the fitted background under it: reverberant reflections sit on
+  /// the diffuse background (reverberant tests: spurious 11 % -> ~6 % at 2, free field same).
+  double min_peak_to_background = 2.0;
   /// Fit window per band: the main lobe between its first nulls, capped at this half-width so
   /// the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away.
   double max_window_deg = 20.0;
@@ -58,6 +61,7 @@ struct Detection {
   double peak = 0.0;
   double power = 0.0;  ///< set by the front-end: DSBF output power toward the source
   double fit_residual = 0.0;
+  double background = 0.0;  ///< fitted spatial-spectrum level under the lobe (same units as peak)
 };
 
 /// MLF: at the highest remaining peak, fit the main-lobe model band by band (amplitude and
