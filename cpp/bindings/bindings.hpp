@@ -8,4 +8,6 @@ void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
 void bind_pcms(pybind11::module_& m);   // PCMs identification
 void bind_robot(pybind11::module_& m);  // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
 void bind_mapping(pybind11::module_& m);  // SoundStream tracking, RansacTriangulator, SoundMap
+void bind_array(pybind11::module_& m);     // ArrayGeometry, Stft
+void bind_frontend(pybind11::module_& m);  // Dsbf, MainLobeFitter, FBS, FrontEnd
 }  // namespace soundmap::bindings
