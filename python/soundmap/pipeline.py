@@ -37,10 +37,16 @@ class GivenPoses(PoseProvider):
 
     def __init__(self, poses: Poses):
         self.poses = poses
+        self._theta = np.unwrap(poses.theta)  # once, not per frame
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
-        x, y, th = self.poses.interpolate(np.array([t]))[0]
-        return float(x), float(y), float(th)
+        p = self.poses
+        if not p.t[0] - 1e-9 <= t <= p.t[-1] + 1e-9:
+            raise InputError(f"poses cover t = {p.t[0]:.3f}..{p.t[-1]:.3f} s but a frame needs "
+                             f"t = {t:.3f} s")
+        th = float(np.interp(t, p.t, self._theta))
+        return (float(np.interp(t, p.t, p.x)), float(np.interp(t, p.t, p.y)),
+                math.remainder(th, 2 * math.pi))
 
 
 @dataclass

@@ -127,7 +127,10 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
     if speakers is not None:
         from soundmap.evaluate import evaluate, write_metrics
 
-        metrics = evaluate(rec, speakers)
+        from soundmap.results import read_run
+
+        # Score what was written, so `soundmap evaluate DIR` later gives the same numbers.
+        metrics = evaluate(read_run(out), speakers)
         write_metrics(metrics, out)
     plot_map(rec, out / "map.png", speakers=speakers, occupancy=occupancy,
              true_poses=true_poses, title=title)

@@ -1,0 +1,120 @@
+"""The whole chain (issue 7): online == offline, `soundmap run` contracts and errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from soundmap import Config, InputError
+from soundmap.cli import main
+from soundmap.io import ArrayGeometry, read_poses, write_audio
+from soundmap.pipeline import GivenPoses, LocalizedPoses, Pipeline
+
+
+@pytest.fixture(scope="module")
+def exp5(tmp_path_factory):
+    """6 s of the paper's exp5 scene (two talkers), rendered by the simulator."""
+    from soundmap.sim import Scenario, render
+
+    out = tmp_path_factory.mktemp("exp5")
+    return render(Scenario.load("paper-exp5"), out_dir=out, duration=6.0)
+
+
+@pytest.fixture(scope="module")
+def models():
+    from soundmap.runner import load_models
+
+    return load_models(None, Config())
+
+
+def test_online_equals_offline_with_particle_filter(exp5, models):
+    from soundmap.runner import localize_simulated
+    from soundmap.sim import Scenario
+
+    cfg = Config()
+    scn = Scenario.load("paper-exp5")
+    geo = ArrayGeometry.load(scn.array)
+    # Offline: the whole recording and the whole sensor log at once.
+    provider, _ = localize_simulated(scn, exp5.poses, cfg)
+    offline = Pipeline(geo, models, provider, cfg).run(exp5.audio)
+    # Online: sensor steps and audio hops arrive interleaved, as on the robot.
+    provider2, _ = localize_simulated(scn, exp5.poses, cfg)
+    steps = list(provider2._pending)
+    online_loc = LocalizedPoses(provider2.localizer, [], start=provider2.estimates[0])
+    pipe = Pipeline(geo, models, online_loc, cfg)
+    hop = cfg.frontend.hop_length
+    for k in range(exp5.audio.shape[1] // hop):
+        t_end = (k + 1) * hop / exp5.sample_rate
+        while steps and steps[0].t <= t_end:
+            online_loc.add(steps.pop(0))
+        pipe.push(exp5.audio[:, k * hop:(k + 1) * hop])
+    online = pipe.record
+    pipe.finish()
+    assert len(offline.frame_times) == len(online.frame_times) > 150
+    assert offline.final_map == online.final_map
+    assert offline.estimates == online.estimates
+    assert offline.observations == online.observations
+    assert any(e.kind == "position" for e in offline.estimates)
+
+
+def test_run_writes_the_documented_files(exp5, tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["run", "--audio", str(exp5.out_dir / "audio.wav"), "--array", "soundmap32",
+               "--poses", str(exp5.out_dir / "poses.csv"), "--out", str(out),
+               "--truth", str(exp5.out_dir / "truth.json")])
+    assert rc == 0
+    header = (out / "estimates.csv").read_text().splitlines()[0]
+    assert header == "t,stream_id,label,kind,x,y,bearing"
+    m = json.loads((out / "map.json").read_text())
+    assert {"sources", "history"} <= set(m)
+    for s in m["sources"] + m["history"]:
+        assert {"id", "label", "kind"} <= set(s)
+        assert ("x" in s and "covariance" in s) if s["kind"] == "position" else "bearing" in s
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["recognition"]) == {"correct", "wrong", "unknown"}
+    assert {"id", "label", "distance_error_mm", "correct", "wrong", "unknown", "mapped"} <= set(
+        metrics["speakers"][0])
+    assert (out / "map.png").stat().st_size > 10_000
+    # evaluate on the same folder gives the same numbers
+    assert main(["evaluate", str(out), "--truth", str(exp5.out_dir / "truth.json")]) == 0
+    assert json.loads((out / "metrics.json").read_text()) == metrics
+
+
+def _run_error(args, capsys) -> str:
+    assert main(args) == 1
+    return capsys.readouterr().err
+
+
+def test_run_refuses_mismatches_and_writes_nothing(exp5, tmp_path, capsys):
+    wav = exp5.out_dir / "audio.wav"
+    poses = str(exp5.out_dir / "poses.csv")
+    out = tmp_path / "never"
+    base = ["run", "--array", "soundmap32", "--out", str(out)]
+    err = _run_error(base + ["--audio", str(wav), "--array", "circular8", "--poses", poses],
+                     capsys)
+    assert "32 channels but the array has 8 mics" in err
+    short = tmp_path / "short.csv"
+    p = read_poses(poses)
+    keep = p.t < 3.0
+    short.write_text("t,x,y,theta\n" + "".join(
+        f"{a},{b},{c},{d}\n" for a, b, c, d in zip(p.t[keep], p.x[keep], p.y[keep],
+                                                   p.theta[keep], strict=True)))
+    err = _run_error(base + ["--audio", str(wav), "--poses", str(short)], capsys)
+    assert "covers t = 0.000.." in err and "frames need" in err
+    low = tmp_path / "low.wav"
+    write_audio(low, exp5.audio[:, :48000:2] * 0.5, 8000)
+    err = _run_error(base + ["--audio", str(low), "--poses", poses], capsys)
+    assert "8000 Hz" in err and "16000 Hz" in err
+    err = _run_error(base + ["--audio", str(wav)], capsys)
+    assert "--poses" in err
+    assert not out.exists()
+
+
+def test_push_checks_its_input(exp5, models):
+    pipe = Pipeline(ArrayGeometry.load("soundmap32"), models, GivenPoses(exp5.poses), Config())
+    with pytest.raises(InputError, match="push expects 32 x 512"):
+        pipe.push(np.zeros((31, 512), np.float32))
+    bad = np.zeros((32, 512), np.float32)
+    bad[3, 7] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        pipe.push(bad)
