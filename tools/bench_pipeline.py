@@ -1,0 +1,156 @@
+"""Benchmark of the whole audition chain (issue 7, acceptance 5): the online pipeline
+(DSBF > MLF > FBS > PCMs > streams > RANSAC triangulation, poses given) on the paper-mapping
+scene, 32 channels, one core, audio streamed from the file hop by hop; its real-time factor and
+peak memory, next to a peer measured in the same run: the "pile of pyroomacoustics scripts" a
+user would write instead (per frame: pyroomacoustics STFT + SRP-PHAT localization told the true
+source count + MFCC/k-NN identification from scikit-learn, on the reference mic).
+
+Each side runs in its own process pinned to one core, so peak RSS is its own. The peer is timed
+on --peer-frames frames spread over the recording and extrapolated (it is too slow to run all).
+
+    PYTHONPATH=python python tools/bench_pipeline.py [--seconds 60] [--peer-frames 60]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+# Peak memory is the process's own VmHWM: ru_maxrss would carry the parent's peak across exec.
+HWM = r"""
+def hwm_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+"""
+
+SOUNDMAP_CHILD = HWM + r"""
+import json, os, sys, time
+os.sched_setaffinity(0, {0})
+import numpy as np, soundfile as sf
+from soundmap import Config
+from soundmap.io import ArrayGeometry, read_poses
+from soundmap.pipeline import GivenPoses, Pipeline
+from soundmap.runner import load_models
+d = sys.argv[1]
+cfg = Config()
+geo = ArrayGeometry.load("soundmap32")
+pipe = Pipeline(geo, load_models(None, cfg), GivenPoses(read_poses(d + "/poses.csv")), cfg)
+base = hwm_mb()
+hop = cfg.frontend.hop_length
+t0 = time.perf_counter(); frames = 0
+with sf.SoundFile(d + "/audio.wav") as f:
+    duration = f.frames / f.samplerate
+    while True:
+        x = f.read(hop, dtype="float32", always_2d=True)
+        if len(x) < hop:
+            break
+        if pipe.push(np.ascontiguousarray(x.T)) is not None:
+            frames += 1
+wall = time.perf_counter() - t0
+pipe.finish()
+print(json.dumps({"wall": wall, "frames": frames, "duration": duration,
+                  "sources": len(pipe.record.final_map["sources"]),
+                  "rss_mb": hwm_mb(), "rss_before_mb": base}))
+"""
+
+PEER_CHILD = HWM + r"""
+import json, os, sys, time
+os.sched_setaffinity(0, {0})
+import numpy as np, soundfile as sf, pyroomacoustics as pra
+from sklearn.neighbors import KNeighborsClassifier
+from soundmap.io import ArrayGeometry, read_audio
+from soundmap import library
+d, n_eval = sys.argv[1], int(sys.argv[2])
+geo = ArrayGeometry.load("soundmap32")
+fs, n, hop = 16000, 1024, 512
+freq_bins = np.arange(int(700 / fs * n), int(3000 / fs * n) + 1)
+doa = pra.doa.algorithms["SRP"](geo.mics[:, :2].T, fs, n, c=343.0, num_src=3,
+                                azimuth=np.radians(np.arange(360.0)))
+def mfcc(frame):
+    spec = np.abs(np.fft.rfft(frame * np.hanning(n))) ** 2
+    mel = np.linspace(0, 2595 * np.log10(1 + 8000 / 700), 42)
+    hz = 700 * (10 ** (mel / 2595) - 1)
+    bins = np.floor((n + 1) * hz / fs).astype(int)
+    fb = np.zeros((40, n // 2 + 1))
+    for m in range(1, 41):
+        a, b, c = bins[m - 1], bins[m], bins[m + 1]
+        fb[m - 1, a:b] = (np.arange(a, b) - a) / max(b - a, 1)
+        fb[m - 1, b:c] = (c - np.arange(b, c)) / max(c - b, 1)
+    e = np.log(fb @ spec + 1e-10)
+    k = np.arange(40)
+    return np.cos(np.pi / 40 * (k[:, None] + 0.5) * np.arange(13)[None, :]).T @ e
+X, y = [], []
+for label in library.classes():
+    for p in library.clips(label, "train")[:3]:
+        s = read_audio(p).samples[0]
+        for i in range(0, len(s) - n, 4 * hop):
+            X.append(mfcc(s[i:i + n])); y.append(label)
+knn = KNeighborsClassifier(5).fit(np.array(X), y)
+base = hwm_mb()
+audio = read_audio(d + "/audio.wav", channels=geo.size).samples
+total = (audio.shape[1] - n) // hop + 1
+picks = np.linspace(0, total - 1, n_eval).astype(int)
+t0 = time.perf_counter()
+for i in picks:
+    block = audio[:, i * hop:i * hop + n]
+    X = pra.transform.stft.analysis(block.T, n, n // 2).transpose([2, 1, 0])  # mics x bins x frames
+    doa.locate_sources(X, freq_bins=freq_bins)
+    knn.predict(mfcc(block[0])[None, :])
+per_frame = (time.perf_counter() - t0) / len(picks)
+print(json.dumps({"per_frame": per_frame, "frames": int(total), "evaluated": len(picks),
+                  "duration": audio.shape[1] / fs,
+                  "rss_mb": hwm_mb(), "rss_before_mb": base}))
+"""
+
+
+def child(code: str, *args: str) -> dict:
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                       env={**os.environ}, check=False)
+    if r.returncode != 0:
+        sys.exit(f"benchmark child failed:\n{r.stderr}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=60.0, help="seconds of paper-mapping")
+    ap.add_argument("--peer-frames", type=int, default=60, help="frames the peer is timed on")
+    args = ap.parse_args()
+    from soundmap.sim import Scenario, render
+
+    out = Path(tempfile.mkdtemp(prefix="soundmap-bench-pipeline-"))
+    sim = render(Scenario.load("paper-mapping"), out_dir=out, duration=args.seconds)
+    print(f"scene: paper-mapping, {sim.audio.shape[1] / sim.sample_rate:.0f} s, "
+          f"{sim.audio.shape[0]} channels, 11 loudspeakers ({out})")
+    del sim
+    s = child(SOUNDMAP_CHILD, str(out))
+    p = child(PEER_CHILD, str(out), str(args.peer_frames))
+    s_frame = s["wall"] / s["frames"]
+    rt = s["duration"] / s["wall"]
+    print(f"soundmap online pipeline : {s['frames']} frames in {s['wall']:.2f} s = "
+          f"{1000 * s_frame:.3f} ms/frame, {rt:.1f}x real time on one core "
+          f"(target >= 30x: {'PASS' if rt >= 30 else 'FAIL'})")
+    print(f"  peak RSS {s['rss_mb']:.0f} MB (after set-up, before the first hop: "
+          f"{s['rss_before_mb']:.0f} MB; target <= 200 MB: "
+          f"{'PASS' if s['rss_mb'] <= 200 else 'FAIL'})")
+    p_rt = 0.032 / p["per_frame"]
+    print(f"peer (pra STFT + SRP-PHAT + MFCC/k-NN): {1000 * p['per_frame']:.1f} ms/frame "
+          f"(timed on {p['evaluated']} frames), {p_rt:.2f}x real time; peak RSS "
+          f"{p['rss_mb']:.0f} MB")
+    print(f"ratio: soundmap is {p['per_frame'] / s_frame:.0f}x faster per frame than the peer")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
