@@ -126,7 +126,6 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
         speakers = load_truth(truth)
     if speakers is not None:
         from soundmap.evaluate import evaluate, write_metrics
-
         from soundmap.results import read_run
 
         # Score what was written, so `soundmap evaluate DIR` later gives the same numbers.
@@ -134,5 +133,5 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
         write_metrics(metrics, out)
     plot_map(rec, out / "map.png", speakers=speakers, occupancy=occupancy,
              true_poses=true_poses, title=title)
-    plot_tracks(rec, out / "tracks.png")
+    plot_tracks(rec, out / "tracks.png", speakers=speakers)
     return metrics

@@ -78,9 +78,20 @@ def plot_map(rec: RunRecord, out: Path, *, speakers=None, occupancy=None, true_p
     return Path(out)
 
 
-def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound directions") -> Path:
-    """Azimuth in the robot frame over time, one colour per stream, labelled by majority."""
+def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound directions",
+                speakers=None) -> Path:
+    """Azimuth in the robot frame over time, one colour per stream, labelled by its majority
+    known label; with ``speakers``, their true directions as thin grey lines (Fig. 7, 10)."""
     fig, ax = plt.subplots(figsize=(11, 4.5))
+    times, poses = frame_pose_array(rec)
+    if speakers and len(times):
+        for sp in speakers:
+            az = np.degrees(np.arctan2(sp.y - poses[:, 1], sp.x - poses[:, 0]) - poses[:, 2])
+            az = (az + 180.0) % 360.0 - 180.0
+            az[np.abs(np.diff(az, prepend=az[0])) > 180] = np.nan  # no line across +-180
+            ax.plot(times, az, "-", color="0.75", lw=0.8, zorder=0)
+            ax.annotate(f"{sp.id}:{sp.label}", (times[0], az[0]), fontsize=6, color="0.5")
+        ax.plot([], [], "-", color="0.75", lw=0.8, label="true directions")
     obs = rec.observations
     if obs:
         t = np.array([o.t for o in obs])
@@ -89,8 +100,9 @@ def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound direction
         cmap = plt.get_cmap("tab20")
         for k, s in enumerate(sorted(set(sid.tolist()))):
             m = sid == s
-            labels = [o.label for o, mm in zip(obs, m, strict=True) if mm]
-            top = max(set(labels), key=labels.count)
+            labels = [o.label for o, mm in zip(obs, m, strict=True)
+                      if mm and o.label != "unknown"] or ["unknown"]
+            top = max(sorted(set(labels)), key=labels.count)
             ax.scatter(t[m], az[m], s=4, color=cmap(k % 20) if s >= 0 else "0.6",
                        label=f"#{s} {top}" if s >= 0 else "unassigned")
     ax.set_xlabel("time [s]")
