@@ -43,7 +43,12 @@ class PcmsConfig:
     Decision: nearest model; unknown when its distance exceeds the model's threshold (mean +
     threshold_sigmas * std of its own training frames' distances, times unknown_scale) or when
     the runner-up model is less than min_margin nats farther. multi_condition adds reverberant,
-    noisy copies of the training audio.
+    noisy copies of the training audio. With calibrate_max_wrong > 0, training first holds out
+    every third source file of each class (by source file, within the TRAIN data only), fits
+    models on the rest and picks the (unknown_scale, min_margin) pair that maximises correct
+    frames on the held-out part subject to wrong <= calibrate_max_wrong; the final models are
+    then trained on all training data with that decision. calibrate_min_open_unknown adds an
+    open-set bound (see soundmap.pcms.calibrate_decision).
     """
 
     clusters: int = 15
@@ -51,7 +56,7 @@ class PcmsConfig:
     f_min: float = 100.0  # Hz, band of the binarized spectrum
     f_max: float = 8000.0
     unknown_scale: float = 1.0  # multiplies each model's distance threshold
-    bands: int = 24
+    bands: int = 32
     levels_db: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0)
     slope_plane: bool = True
     pitch_f_min: float = 62.0  # Hz
@@ -66,7 +71,12 @@ class PcmsConfig:
     # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
     # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
     # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
-    multi_condition: int = 1
+    # Off by default: it cost clean accuracy on every check measured (README 'PCMs').
+    multi_condition: int = 0
+    calibrate_max_wrong: float = 0.04  # 0 = keep unknown_scale / min_margin as given
+    # ... and, held-out frames with their own class's model struck out (open-set proxy), at
+    # least this fraction must come out unknown (when both bounds can hold together).
+    calibrate_min_open_unknown: float = 0.6
 
 
 @dataclass

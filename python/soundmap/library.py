@@ -167,6 +167,15 @@ def clips(label: str, split: str = "train") -> list[Path]:
     return files
 
 
+def sources(label: str, split: str = "train") -> list[str]:
+    """The source-file key of each clip of clips(label, split), in the same order: clips cut from
+    one recording share it (PCMs calibration keeps them together)."""
+    files = clips(label, split)
+    by_file = {c["file"]: c["source"] for c in manifest()["clips"]}
+    root = library_root()
+    return [by_file.get(f.relative_to(root).as_posix(), f.stem) for f in files]
+
+
 def manifest() -> dict:
     p = library_root() / "manifest.json"
     if not p.is_file():

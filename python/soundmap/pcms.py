@@ -111,7 +111,10 @@ def _settings(cfg: PcmsConfig, dims: int) -> dict:
             "pitch_levels": list(cfg.pitch_levels), "threshold_sigmas": cfg.threshold_sigmas,
             "min_margin": cfg.min_margin, "probability_floor": cfg.probability_floor,
             "unknown_scale": cfg.unknown_scale, "silence_floor_db": cfg.silence_floor_db,
-            "clusters": cfg.clusters, "seed": cfg.seed, "dims": dims}
+            "clusters": cfg.clusters, "seed": cfg.seed, "dims": dims,
+            "multi_condition": cfg.multi_condition,
+            "calibrate_max_wrong": cfg.calibrate_max_wrong,
+            "calibrate_min_open_unknown": cfg.calibrate_min_open_unknown}
 
 
 def room_noise_copy(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -162,6 +165,8 @@ class PcmsModelSet:
     spread_mean: np.ndarray
     spread_std: np.ndarray
     config: PcmsConfig = field(default_factory=PcmsConfig)
+    # How the decision was calibrated (validation rates, frames), None when it was not.
+    calibration: dict | None = None
 
     def __post_init__(self) -> None:
         c = _core()
@@ -188,10 +193,29 @@ class PcmsModelSet:
 
     @classmethod
     def train(cls, clips: Mapping[str, Sequence[np.ndarray]],
-              config: PcmsConfig | None = None) -> PcmsModelSet:
+              config: PcmsConfig | None = None,
+              groups: Mapping[str, Sequence[str]] | None = None) -> PcmsModelSet:
         """clips: {label: [mono 16 kHz float signals]}. Frames below the silence floor are left
-        out. Raises InputError for an empty class or one with fewer frames than clusters."""
+        out. Raises InputError for an empty class or one with fewer frames than clusters.
+
+        groups: {label: [source-file key per clip]} so that clips cut from one recording stay
+        together when the decision is calibrated (config.calibrate_max_wrong > 0); without it
+        every clip counts as its own source file."""
         cfg = config or PcmsConfig()
+        calibration = None
+        if cfg.calibrate_max_wrong > 0:
+            fit, val = split_by_source(clips, groups)
+            if len(val) >= 2:
+                trial = cls._fit(fit, cfg)
+                us, margin, calibration = calibrate_decision(
+                    trial, val, cfg.calibrate_max_wrong, cfg.calibrate_min_open_unknown)
+                cfg = dataclasses.replace(cfg, unknown_scale=us, min_margin=margin)
+        models = cls._fit(clips, cfg)
+        models.calibration = calibration
+        return models
+
+    @classmethod
+    def _fit(cls, clips: Mapping[str, Sequence[np.ndarray]], cfg: PcmsConfig) -> PcmsModelSet:
         if not clips:
             raise InputError("no classes to train: give at least one label with audio")
         c = _core()
@@ -255,7 +279,7 @@ class PcmsModelSet:
             unknown_scale=self.config.unknown_scale if unknown_scale is None else unknown_scale,
             min_margin=self.config.min_margin if min_margin is None else min_margin)
         return PcmsModelSet(self.labels, self.codebooks, self.thresholds, self.spread_mean,
-                            self.spread_std, cfg)
+                            self.spread_std, cfg, self.calibration)
 
     # ------------------------------------------------------------------ files
 
@@ -263,6 +287,7 @@ class PcmsModelSet:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         settings = _settings(self.config, int(self.codebooks.shape[2]))
+        settings["calibration"] = self.calibration
         with open(p, "wb") as f:
             np.savez_compressed(
                 f, format=np.array(FORMAT), version=np.array(VERSION),
@@ -329,7 +354,88 @@ class PcmsModelSet:
             raise InputError(f"{p}: bad settings ({e})") from e
         return cls(labels, books, np.asarray(data["thresholds"], np.float32),
                    np.asarray(data["spread_mean"], np.float32),
-                   np.asarray(data["spread_std"], np.float32), cfg)
+                   np.asarray(data["spread_std"], np.float32), cfg, s.get("calibration"))
+
+
+# ---------------------------------------------------------------------- decision calibration
+
+
+def split_by_source(clips: Mapping[str, Sequence[np.ndarray]],
+                    groups: Mapping[str, Sequence[str]] | None = None
+                    ) -> tuple[dict[str, list[np.ndarray]], dict[str, list[np.ndarray]]]:
+    """Training data -> (fit, validation), cut by source file: per class the source files are
+    ordered by length (longest first) and every third one from the second on (1, 4, 7, ...) is
+    held out, the way the library cuts train/test. A class with one source file stays whole in
+    fit (it then has no validation frames)."""
+    fit: dict[str, list[np.ndarray]] = {}
+    val: dict[str, list[np.ndarray]] = {}
+    for label, sigs in clips.items():
+        sigs = list(sigs)
+        keys = list(groups[label]) if groups is not None else [str(i) for i in range(len(sigs))]
+        if len(keys) != len(sigs):
+            raise InputError(f"class '{label}': {len(keys)} source keys for {len(sigs)} clips")
+        length: dict[str, int] = {}
+        for s, k in zip(sigs, keys, strict=True):
+            length[k] = length.get(k, 0) + len(s)
+        order = sorted(length, key=lambda k: (-length[k], k))
+        held = set(order[1::3]) if len(order) > 1 else set()
+        fit[label] = [s for s, k in zip(sigs, keys, strict=True) if k not in held]
+        if held:
+            val[label] = [s for s, k in zip(sigs, keys, strict=True) if k in held]
+    return fit, val
+
+
+def calibrate_decision(models: PcmsModelSet, val: Mapping[str, Sequence[np.ndarray]],
+                       max_wrong: float, min_open_unknown: float = 0.0
+                       ) -> tuple[float, float, dict]:
+    """The (unknown_scale, min_margin) maximising correct frames of `val` (clips of the models'
+    classes that they were not trained on) subject to wrong <= max_wrong and, as an open-set
+    proxy, to the same frames coming out unknown >= min_open_unknown of the time when their own
+    class's model is struck out (what a class left out of training meets). Grid 0.6-3.0 x
+    0-30 nats; when both bounds cannot hold together, only the wrong bound is kept. Returns the
+    pair and a record of the validation rates."""
+    labels = {n: i for i, n in enumerate(models.labels)}
+    spectra, truth = [], []
+    for c, sigs in val.items():
+        for sig in sigs:
+            sp = frame_spectra(sig)
+            sp = sp[spectrum_level_db(sp) > models.config.silence_floor_db] if len(sp) else sp
+            spectra.append(sp)
+            truth.append(np.full(len(sp), labels[c]))
+    d = models.distances(np.concatenate(spectra))
+    truth = np.concatenate(truth)
+    thr = models.thresholds.astype(np.float64)
+
+    def decision_inputs(dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        order = np.argsort(dist, axis=1)[:, :2]
+        rows = np.arange(len(dist))
+        best, second = dist[rows, order[:, 0]], dist[rows, order[:, 1]]
+        return order[:, 0], best / thr[order[:, 0]], second - best
+
+    nearest, ratio, margin = decision_inputs(d)
+    open_d = d.copy()
+    open_d[np.arange(len(d)), truth] = np.inf  # as if the frame's class had no model
+    _, open_ratio, open_margin = decision_inputs(open_d)
+    right = nearest == truth
+    scales = np.round(np.arange(0.6, 3.0001, 0.05), 2)
+    margins = np.arange(0.0, 30.0001, 0.5)
+    grid = []
+    for us in scales:
+        close, open_close = ratio <= us, open_ratio <= us
+        for g in margins:
+            acc = close & (margin >= g)
+            open_unknown = 1.0 - float(np.mean(open_close & (open_margin >= g)))
+            grid.append((float(np.mean(acc & right)), float(np.mean(acc & ~right)),
+                         open_unknown, float(us), float(g)))
+    feasible = [r for r in grid if r[1] <= max_wrong and r[2] >= min_open_unknown]
+    both = bool(feasible)
+    if not feasible:
+        feasible = [r for r in grid if r[1] <= max_wrong] or [min(grid, key=lambda r: r[1])]
+    ok, wr, op, us, g = max(feasible, key=lambda r: (r[0], r[2]))
+    return us, g, {"validation_frames": int(len(truth)), "validation_correct": ok,
+                   "validation_wrong": wr, "validation_open_unknown": op,
+                   "max_wrong": max_wrong, "min_open_unknown": min_open_unknown,
+                   "open_set_bound_met": both, "unknown_scale": us, "min_margin": g}
 
 
 # ---------------------------------------------------------------------- evaluation

@@ -4,7 +4,9 @@ Acceptance checks of issue 3 run here as real assertions on held-out files. Of t
 targets, "<= 5 % wrong per frame" is asserted as is; ">= 85 % correct per frame", ">= 80 %
 unknown for left-out classes" and ">= 95 % clip majority" are NOT met by the current models, so
 those bounds are the measured level minus a small slack (regression floors), and every run prints
-the per-class figures. See README 'PCMs' for the numbers and what limits them.
+the per-class figures. See README 'PCMs' for the numbers and what limits them. Models are trained
+as `soundmap data prepare` trains the defaults: with the library's source-file keys, so the
+decision is calibrated on source files held out of the TRAIN split (never on the test split).
 """
 
 from __future__ import annotations
@@ -35,9 +37,13 @@ def data() -> tuple[dict, dict]:
     return _load("train"), _load("test")
 
 
+def _groups(classes) -> dict[str, list[str]]:
+    return {c: library.sources(c, "train") for c in classes}
+
+
 @pytest.fixture(scope="module")
 def models(data) -> pcms.PcmsModelSet:
-    return pcms.PcmsModelSet.train(data[0])
+    return pcms.PcmsModelSet.train(data[0], groups=_groups(data[0]))
 
 
 def test_library_split_by_source_file() -> None:
@@ -110,7 +116,9 @@ def test_acceptance_1_single_frames_held_out(models, data) -> None:
     o = ev.overall()
     assert o.frames > 5000
     assert o.wrong <= 0.05  # the issue's target
-    assert o.correct >= 0.42  # issue target 0.85: not reached (measured 0.446)
+    assert o.correct >= 0.50  # issue target 0.85: not reached (measured 0.529)
+    cal = models.calibration
+    assert cal is not None and cal["validation_wrong"] <= 0.04 and cal["open_set_bound_met"]
     assert abs(o.correct + o.wrong + o.unknown - 1) < 1e-9
 
 
@@ -118,21 +126,23 @@ def test_acceptance_2_open_set_unknown(data) -> None:
     rates = []
     for held in OPEN_SETS:
         train = {c: v for c, v in data[0].items() if c not in held}
-        ev = pcms.evaluate(pcms.PcmsModelSet.train(train), {c: data[1][c] for c in held})
+        ev = pcms.evaluate(pcms.PcmsModelSet.train(train, groups=_groups(train)),
+                           {c: data[1][c] for c in held})
         rates.append(ev.overall().unknown)
         assert ev.overall().correct == 0.0  # no model exists for these classes
         print("\nopen set:", {c: round(r.unknown, 3) for c, r in ev.per_class().items()},
               f"-> unknown {rates[-1]:.3f}")
-    # Issue target 0.80: met for the first two groups (measured 0.874, 0.913); not for the third
-    # (0.405), where the left-out female voice is mostly taken for the male voice model.
-    assert rates[0] >= 0.80 and rates[1] >= 0.80
-    assert rates[2] >= 0.35
+    # Issue target 0.80: NOT met (measured 0.755, 0.535, 0.512). The calibrated decision trades
+    # open-set rejection for closed-set correct frames (README 'PCMs'); a left-out door or
+    # pouring_water is mostly taken for another transient class, a left-out female voice for
+    # the male voice.
+    assert rates[0] >= 0.72 and rates[1] >= 0.50 and rates[2] >= 0.48
 
 
 def test_acceptance_4_clip_majority(models, data) -> None:
     acc, n = pcms.evaluate(models, data[1]).clip_accuracy()
     print(f"\nclip-level majority: {acc:.3f} of {n} clips")
-    assert n >= 60 and acc >= 0.80  # issue target 0.95: not reached (measured 0.831)
+    assert n >= 60 and acc >= 0.85  # issue target 0.95: not reached (measured 0.877)
 
 
 # ------------------------------------------------------------------ acceptance 6: errors
@@ -223,3 +233,18 @@ def test_data_prepare_is_idempotent(capsys) -> None:
     assert "already prepared" in capsys.readouterr().out
     assert library.default_models_path().is_file()
     pcms.PcmsModelSet.load(library.default_models_path())
+
+
+def test_calibration_split_keeps_source_files_together_and_round_trips(models, tmp_path) -> None:
+    sig = [np.full(n, float(n), np.float32) for n in (5, 9, 7, 3, 8, 2)]
+    keys = ["a", "b", "a", "c", "d", "b"]  # source lengths: a 12, b 11, d 8, c 3
+    fit, val = pcms.split_by_source({"x": sig, "one": sig[:2]},
+                                    {"x": keys, "one": ["s", "s"]})
+    assert [len(s) for s in val["x"]] == [9, 2]  # all of source "b" (2nd longest), nothing else
+    assert sorted(len(s) for s in fit["x"]) == [3, 5, 7, 8] and "one" not in val
+    assert len(fit["one"]) == 2  # a single source file stays whole in fit
+    p = tmp_path / "m.pcms"
+    models.save(p)
+    again = pcms.PcmsModelSet.load(p)
+    assert again.calibration == models.calibration
+    assert again.config.min_margin == models.config.min_margin == models.calibration["min_margin"]

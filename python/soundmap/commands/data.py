@@ -35,6 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def train_default(force: bool = False) -> bool:
     """Train the default models from the library's train split; True when (re)trained."""
+    import dataclasses
+
     import soundfile as sf
 
     from soundmap import library
@@ -46,13 +48,18 @@ def train_default(force: bool = False) -> bool:
     stamp = library.library_root() / "manifest.json"
     if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
         try:
-            if PcmsModelSet.load(out).config == PcmsConfig():
+            want, have = PcmsConfig(), PcmsModelSet.load(out).config
+            if want.calibrate_max_wrong > 0:  # the decision was calibrated at training
+                have = dataclasses.replace(have, unknown_scale=want.unknown_scale,
+                                           min_margin=want.min_margin)
+            if have == want:
                 return False  # same library, same settings: up to date
         except InputError:
             pass  # a corrupt or old-format file is simply retrained
     data = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
             for c in library.classes()}
-    PcmsModelSet.train(data).save(out)
+    groups = {c: library.sources(c, "train") for c in library.classes()}
+    PcmsModelSet.train(data, groups=groups).save(out)
     return True
 
 
