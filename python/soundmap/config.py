@@ -25,11 +25,20 @@ class FrontendConfig:
     hop_length: int = 512  # samples, 32 ms
     f_min: float = 700.0  # Hz, DSBF band (paper V-B)
     f_max: float = 3000.0  # Hz
-    azimuth_step_deg: float = 1.0  # spatial-spectrum grid
+    azimuth_step_deg: float = 1.0  # spatial-spectrum grid (must divide 360)
     focus_distance: float | None = None  # m; None = far field
+    subbands: int = 6  # log-spaced DSBF sub-bands; MLF fits its main-lobe model per band
+    whitening: float = 1.0  # per-bin weight (M/|X|^2)^w: 1 = PHAT-like, 0 = plain DSBF power
     max_sources: int = 6  # MLF stops after this many detections per frame
-    power_floor_db: float = 12.0  # MLF stops below (strongest peak - this) in dB
-    max_fit_residual: float = 0.25  # MLF rejects peaks whose normalised misfit exceeds this
+    power_floor_db: float = 7.0  # MLF: peaks below (strongest - this) dB must also...
+    weak_max_fit_residual: float = 0.1  # ...fit the main lobe this well (clean lobe)...
+    weak_floor_db: float = 7.0  # ...and be above (strongest - this) dB; 7 = tier off: in
+    # reverberant rooms wall reflections are clean lobes too (12 dB raised spurious to 18 %)
+    max_fit_residual: float = 0.2  # MLF rejects peaks whose normalised misfit exceeds this
+    min_separation_deg: float = 8.0  # no two detections of one frame closer than this
+    min_peak_to_background: float = 2.0  # MLF: lobe height / background under it (reverb)
+    max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
+    max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)
 
 
 @dataclass
@@ -81,36 +90,86 @@ class PcmsConfig:
 
 @dataclass
 class TrackingConfig:
-    """Sound streams, eq. (2)-(3) of the paper (IV-C-1)."""
+    """Sound streams, eq. (2)-(3) of the paper (IV-C-1).
 
-    epsilon: float = 20.0  # deg/s bonus for a matching label in J_n
-    d_threshold: float = 60.0  # deg/s, D_thld: join if J_p < D_thld
-    time_limit: float = 0.5  # s; a stream not observed this long ends
-    window: float = 2.0  # s of observations kept for mapping (paper VI-A)
+    J_n = |theta_m - theta_hat_n| / dt + epsilon * (1 - L): a label that differs from the stream's
+    majority label costs epsilon (an 'unknown' label costs nothing), so a matching label makes
+    joining easier. dt is the stream's gap clamped to [frame_period, max_dt]. With 3 deg bearing
+    noise at 32 ms frames the angle term alone is ~100 deg/s per sigma, hence D_thld = 600 deg/s
+    (a 19 deg gate at one frame) and epsilon = 150 deg/s (worth ~5 deg at one frame); chosen on
+    the exp4/exp5 crossings (seeds 0-199: 3 of 400 runs with a swap or split, vs 7 at 450).
+    """
+
+    epsilon: float = 150.0  # deg/s added to J_n when the labels differ
+    d_threshold: float = 600.0  # deg/s, D_thld: join if J_p < D_thld
+    frame_period: float = 0.032  # s, lower bound of dt in eq. (2) (one 512-sample hop)
+    max_dt: float = 0.064  # s, upper bound of dt: a stale stream must not capture others
+    time_limit: float = 0.5  # s; a stream not observed this long ends, unless occluded:
+    occlusion_deg: float = 15.0  # predicted this close (deg) to an observed stream -> it waits
+    occlusion_time_limit: float = 8.0  # s, the longest wait of an occluded stream (0 = off)
+    window: float = 2.0  # s of observations kept per stream (paper VI-A)
+    prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
+    min_observations: int = 5  # streams with fewer observations stay off the map
+    # An unjoined observation this close (deg) to an established stream is a second detection
+    # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
+    duplicate_gate_deg: float = 12.0
 
 
 @dataclass
 class TriangulationConfig:
-    """RANSAC motion triangulation, Table I of the paper (IV-C-2)."""
+    """RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability."""
 
     window: float = 2.0  # s of bearings used (paper VI-A)
+    max_bearings: int = 24  # N: even subsample of the window for the N(N-1)/2 cross points
     min_bearing_spread_deg: float = 5.0  # below this the bearings are 'nearly parallel'
     min_pair_angle_deg: float = 3.0  # cross points of pairs closer than this are dropped
-    min_baseline: float = 0.15  # m between the two robot positions of a pair
-    max_range: float = 15.0  # m; cross points further away are dropped
+    min_baseline: float = 0.3  # m between the two robot positions of a pair (paper: 330 mm)
+    max_range: float = 15.0  # m; cross points / positions further away are dropped
+    min_cross_points: int = 6  # fewer valid cross points -> no position
+    ransac_starts: int = 4  # random starts of the least-squares search (+ median + warm start)
+    trim: float = 0.5  # the search's first i = trim * K points of least mean squared error
+    inlier_cutoff: float = 2.5  # grow i with the points within this x the robust radius
+    refine: bool = True  # bearing-only least squares from the RANSAC inliers (False: paper mean)
+    bearing_noise_floor_deg: float = 0.5  # lower bound of the estimated bearing noise
+    bearing_inlier_sigmas: float = 4.0  # bearings further from the estimate are outliers
+    max_position_std: float = 1.5  # m; 1-sigma major axis above this -> direction only
+    max_relative_std: float = 0.35  # ... or above this fraction of the range
+    fuse: bool = True  # fuse a stream's estimates from disjoint windows (static source)
+    fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
+    merge_chi2: float = 9.21  # same-label streams whose positions agree this well are merged
+    merge_radius: float = 0.5  # m; ... or are closer than this
     seed: int = 0
 
 
 @dataclass
 class LocalizationConfig:
-    """MRPT particle filter (paper IV-A)."""
+    """MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot)."""
 
-    min_particles: int = 1000
-    max_particles: int = 3000
+    min_particles: int = 1000  # KLD lower bound
+    max_particles: int = 3000  # KLD upper bound while tracking
+    global_particles: int = 40000  # uniform prior for global localization
     kld_epsilon: float = 0.02
-    laser_rays: int = 181
-    laser_max_range: float = 8.0  # m
-    laser_noise_std: float = 0.01  # m
+    kld_delta: float = 0.01
+    kld_bin_xy: float = 0.1  # m
+    kld_bin_phi_deg: float = 2.5
+    laser_rays: int = 181  # SICK-like scanner, 180 deg (paper V-A)
+    laser_fov_deg: float = 180.0
+    laser_max_range: float = 20.0  # m
+    laser_noise_std: float = 0.01  # m (simulated scanner)
+    laser_outlier_rate: float = 0.01  # simulated clutter returns
+    lf_sigma: float = 0.1  # m, likelihood-field hit std (MRPT default 0.35)
+    lf_decimation: int = 5  # every n-th ray weighs the particles
+    lf_max_corr_distance: float = 0.3  # m
+    lf_z_random: float = 0.05
+    lf_cache: bool = True
+    pow_factor: float = 1.0
+    global_pow_factor: float = 0.1  # tempered weights while globally localizing (keeps modes)
+    odom_std_xy: float = 0.03  # m per step: the odometry's noise (motion model = sensor model)
+    odom_std_phi_deg: float = 1.5  # deg per step
+    refine: bool = True  # scan-to-map Gauss-Newton refinement of the PF mean
+    refine_iterations: int = 8
+    refine_feedback: bool = True  # re-centre the particles on the refined pose
+    rate_hz: float = 10.0  # localization steps per second (odometry + scan pairs)
     seed: int = 0
 
 
@@ -120,10 +179,19 @@ class PlanningConfig:
 
     robot_radius: float = 0.3  # m, obstacle inflation
     subgoal_distance: float = 5.0  # m along the global path
+    min_subgoal_distance: float = 0.4  # m, shortest subgoal step when pulling subgoals in
     mean_speed: float = 0.4  # m/s (paper VI-A)
     max_speed: float = 1.1  # m/s
     max_angular_speed: float = 1.3  # rad/s
+    max_accel: float = 0.5  # m/s^2
+    max_curvature_rate: float = 1.0  # 1/(m s), steering-rate limit
+    max_angular_accel: float = 1.5  # rad/s^2 of the in-place turn at the start
+    spin_threshold_deg: float = 45.0  # turn in place first if the start heading is off by more
+    stop_turn_deg: float = 100.0  # stop and turn in place at a goal where the path turns more
     rate_hz: float = 20.0  # trajectory sample rate
+    path_clearance: float = 0.2  # m extra margin of the followed global path
+    ompl_simplify: bool = True  # shorten the A* path with OMPL's PathSimplifier
+    seed: int = 0
 
 
 @dataclass

@@ -1,0 +1,135 @@
+#include "soundmap/sound_map.hpp"
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <optional>
+
+namespace soundmap {
+
+SoundMap::SoundMap(const TrackingParams& tracking, const TriangulationParams& triangulation,
+                   const FusionParams& fusion)
+    : tracker_(tracking), triangulator_(triangulation), fusion_(fusion) {}
+
+void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
+  const double t0 = t_ - triangulator_.params().window - 1e-9;
+  Eigen::Index n = 0;
+  for (const StreamSample& q : s.samples) n += q.t >= t0;
+  x_.resize(n);
+  y_.resize(n);
+  phi_.resize(n);
+  Eigen::Index k = 0;
+  for (const StreamSample& q : s.samples) {
+    if (q.t < t0) continue;
+    x_[k] = q.pose.x;
+    y_[k] = q.pose.y;
+    phi_[k] = q.bearing;
+    ++k;
+  }
+  out.id = s.id;
+  out.label = s.label();
+  out.votes = s.votes;
+  out.first_seen = s.first_seen;
+  out.last_seen = s.last_seen;
+  out.observations = s.observations;
+  out.origin = Eigen::Vector2d(s.samples.back().pose.x, s.samples.back().pose.y);
+  // The previous step's RANSAC point is one more start of this step's search (the windows
+  // overlap by all but one frame), which lets the search converge in a step or two.
+  std::optional<Eigen::Vector2d> warm;
+  if (out.estimate.inlier_cross_points > 0) warm = out.estimate.cross_point_mean;
+  out.estimate =
+      triangulator_.estimate(x_, y_, phi_, static_cast<std::uint64_t>(s.id) + 1, warm);
+  const SourceEstimate& e = out.estimate;
+  // The position feeds the next frame's direction prediction (tracking with robot motion).
+  tracker_.set_position_hint(s.id, e.kind == EstimateKind::Position
+                                       ? std::optional<Eigen::Vector2d>(e.position)
+                                       : std::nullopt);
+  if (!fusion_.enabled || e.kind != EstimateKind::Position) return;
+  auto it = last_fused_t_.find(s.id);
+  if (it != last_fused_t_.end() && t_ - it->second < fusion_.interval - 1e-9) return;
+  last_fused_t_[s.id] = t_;
+  // Information-form fusion of estimates from disjoint windows of one static source.
+  const Eigen::Matrix2d info_new = e.covariance.inverse();
+  if (!out.has_fused) {
+    out.fused_position = e.position;
+    out.fused_covariance = e.covariance;
+  } else {
+    const Eigen::Matrix2d info_old = out.fused_covariance.inverse();
+    const Eigen::Matrix2d cov = (info_old + info_new).inverse();
+    out.fused_position = cov * (info_old * out.fused_position + info_new * e.position);
+    out.fused_covariance = cov;
+  }
+  out.has_fused = true;
+  ++out.fused_count;
+}
+
+void SoundMap::merge_duplicates() {
+  if (fusion_.merge_chi2 <= 0.0) return;
+  const auto& live = tracker_.live();
+  for (size_t i = 0; i < live.size(); ++i) {
+    for (size_t j = i + 1; j < live.size(); ++j) {
+      auto a = state_.find(live[i].id), b = state_.find(live[j].id);
+      if (a == state_.end() || b == state_.end()) continue;
+      const SourceEstimate& ea = a->second.estimate;
+      const SourceEstimate& eb = b->second.estimate;
+      if (ea.kind != EstimateKind::Position || eb.kind != EstimateKind::Position) continue;
+      const std::string la = live[i].label(), lb = live[j].label();
+      if (la != lb || la == "unknown") continue;
+      const Eigen::Vector2d d = ea.position - eb.position;
+      const Eigen::Matrix2d c = ea.covariance + eb.covariance;
+      if (d.norm() >= fusion_.merge_radius && d.dot(c.ldlt().solve(d)) >= fusion_.merge_chi2) {
+        continue;
+      }
+      const bool i_older = live[i].first_seen <= live[j].first_seen;
+      const int into = i_older ? live[i].id : live[j].id;
+      const int from = i_older ? live[j].id : live[i].id;
+      merges_.emplace_back(from, into);
+      MappedSource& keep = state_[into];
+      const MappedSource& gone = state_[from];
+      if (!keep.has_fused && gone.has_fused) {
+        keep.has_fused = true;
+        keep.fused_position = gone.fused_position;
+        keep.fused_covariance = gone.fused_covariance;
+        keep.fused_count = gone.fused_count;
+      }
+      state_.erase(from);
+      last_fused_t_.erase(from);
+      tracker_.merge(into, from);
+      state_[into].observations = 0;  // force a fresh estimate from the merged samples
+      merge_duplicates();             // the live list changed: start over (few streams)
+      return;
+    }
+  }
+}
+
+std::vector<int> SoundMap::update(double t, const Pose2D& pose,
+                                  const std::vector<Observation>& obs) {
+  t_ = t;
+  std::vector<int> ids = tracker_.update(t, pose, obs);
+  const int min_obs = tracker_.params().min_observations;
+  for (int id : tracker_.just_ended()) {
+    auto it = state_.find(id);
+    if (it != state_.end()) {
+      if (it->second.observations >= min_obs) history_.push_back(std::move(it->second));
+      state_.erase(it);
+    }
+    last_fused_t_.erase(id);
+  }
+  merge_duplicates();
+  sources_.clear();
+  // Table I loop over streams.
+  for (const SoundStream& s : tracker_.live()) {
+    MappedSource& out = state_[s.id];
+    if (s.last_seen == t || out.observations == 0) {
+      estimate_stream(s, out);
+    } else {
+      // Not observed this frame: keep its last estimate (same window data until it ends).
+      out.last_seen = s.last_seen;
+    }
+    if (out.observations >= min_obs) sources_.push_back(out);
+  }
+  std::sort(sources_.begin(), sources_.end(),
+            [](const MappedSource& a, const MappedSource& b) { return a.id < b.id; });
+  return ids;
+}
+
+}  // namespace soundmap
