@@ -71,12 +71,15 @@ def main() -> None:
     n = len(te_spec)
     print(f"frames: {len(tr_spec)} train, {n} held-out test (16 classes, 64 ms each)")
 
-    # soundmap PCMs, trained on the same clean frames as the baselines (multi_condition = 0)
+    # soundmap PCMs, trained on the same clean frames as the baselines (multi_condition = 0),
+    # its decision calibrated on source files held out of the train split (as the defaults)
     import dataclasses
 
     train_data = dict(zip(library.classes(), tr_sigs, strict=True))
+    groups = {c: library.sources(c, "train") for c in library.classes()}
     clean_cfg = dataclasses.replace(cfg, multi_condition=0)
-    t_train, models = _timed(lambda: pcms.PcmsModelSet.train(train_data, clean_cfg), repeat=1)
+    t_train, models = _timed(lambda: pcms.PcmsModelSet.train(train_data, clean_cfg, groups),
+                             repeat=1)
     mags = np.abs(te_spec).astype(np.float32)
     t_id, (model, nearest, _, _) = _timed(lambda: models.identify_arrays(mags))
     pc_raw = float(np.mean(nearest == te_y))
@@ -123,11 +126,12 @@ def main() -> None:
           "(numpy checks + binding overhead)")
     print(f"soundmap PCMs (clean-trained) with its unknown decision: correct {100 * pc_ok:.1f}%, "
           f"wrong {100 * pc_wrong:.1f}%, unknown {100 * (1 - pc_ok - pc_wrong):.1f}%")
-    t_mc, mc = _timed(lambda: pcms.PcmsModelSet.train(train_data, cfg), repeat=1)
+    mc_cfg = dataclasses.replace(cfg, multi_condition=1)
+    t_mc, mc = _timed(lambda: pcms.PcmsModelSet.train(train_data, mc_cfg, groups), repeat=1)
     m2, n2, _, _ = mc.identify_arrays(mags)
     ok2, wr2 = float(np.mean(m2 == te_y)), float(np.mean((m2 >= 0) & (m2 != te_y)))
-    print(f"soundmap PCMs default (multi-condition, {cfg.multi_condition} room/noise copy per "
-          f"clip; trains in {t_mc:.2f} s): top-1 {100 * np.mean(n2 == te_y):.1f}%, correct "
+    print(f"soundmap PCMs multi-condition (1 room/noise copy per clip, not the default; "
+          f"trains in {t_mc:.2f} s): top-1 {100 * np.mean(n2 == te_y):.1f}%, correct "
           f"{100 * ok2:.1f}%, wrong {100 * wr2:.1f}%, unknown {100 * (1 - ok2 - wr2):.1f}%")
     print("\nratios (baseline / soundmap):")
     for name, acc, per, tr in rows[1:]:
