@@ -149,6 +149,13 @@ def default_models_path() -> Path:
     return Path(env) if env else Path(__file__).parent / "data" / "models" / "default.pcms"
 
 
+def room_models_path() -> Path:
+    """Where ``soundmap data prepare`` writes the room-condition PCMs models (multi-condition
+    training: for separated, reverberant input)."""
+    env = os.environ.get("SOUNDMAP_ROOM_MODELS")
+    return Path(env) if env else default_models_path().with_name("default-room.pcms")
+
+
 def classes() -> list[str]:
     """The library's class labels, in model order."""
     return list(CLASSES)

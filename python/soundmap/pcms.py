@@ -385,6 +385,25 @@ def split_by_source(clips: Mapping[str, Sequence[np.ndarray]],
     return fit, val
 
 
+def counted_fraction(cfg: PcmsConfig, spectra: np.ndarray) -> np.ndarray:
+    """Per frame, the fraction of binarizer bits that are not missing (pcms.hpp: a band with no
+    non-zero bin is missing, with its level bits and the slope bits next to it)."""
+    mags = _magnitudes(spectra)
+    def mel(f):
+        return 2595.0 * np.log10(1.0 + f / 700.0)
+
+    pts = 700.0 * (10 ** (np.linspace(mel(cfg.f_min), mel(cfg.f_max), cfg.bands + 2) / 2595.0)
+                   - 1.0)
+    f = np.arange(BINS) * SAMPLE_RATE / FRAME
+    present = np.stack([(mags[:, (f > pts[b]) & (f < pts[b + 2])] > 0).any(axis=1)
+                        for b in range(cfg.bands)], axis=1)
+    dims = _core().SpectrumBinarizer(_binarizer_params(cfg)).dims
+    missing = (~present).sum(axis=1) * len(cfg.levels_db)
+    if cfg.slope_plane:
+        missing += (~(present[:, 1:] & present[:, :-1])).sum(axis=1)
+    return (dims - missing) / dims
+
+
 def calibrate_decision(models: PcmsModelSet, val: Mapping[str, Sequence[np.ndarray]],
                        max_wrong: float, min_open_unknown: float = 0.0
                        ) -> tuple[float, float, dict]:
@@ -402,15 +421,27 @@ def calibrate_decision(models: PcmsModelSet, val: Mapping[str, Sequence[np.ndarr
             sp = sp[spectrum_level_db(sp) > models.config.silence_floor_db] if len(sp) else sp
             spectra.append(sp)
             truth.append(np.full(len(sp), labels[c]))
-    d = models.distances(np.concatenate(spectra))
-    truth = np.concatenate(truth)
+    return calibrate_decision_frames(models, np.concatenate(spectra), np.concatenate(truth),
+                                     max_wrong, min_open_unknown)
+
+
+def calibrate_decision_frames(models: PcmsModelSet, spectra: np.ndarray, truth: np.ndarray,
+                              max_wrong: float, min_open_unknown: float = 0.0
+                              ) -> tuple[float, float, dict]:
+    """calibrate_decision on given validation frames: (n, 513) spectra (complex or magnitude,
+    e.g. FBS-separated) and the model index of each frame's true class."""
+    truth = np.asarray(truth, dtype=int)
+    d = models.distances(spectra).astype(np.float64)
+    # A frame with missing bands (FBS zeroed all their bins) is judged against thresholds
+    # shrunk to the fraction of bits it still has, as PcmsModelSet::identify does.
     thr = models.thresholds.astype(np.float64)
+    frac = counted_fraction(models.config, spectra)
 
     def decision_inputs(dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         order = np.argsort(dist, axis=1)[:, :2]
         rows = np.arange(len(dist))
         best, second = dist[rows, order[:, 0]], dist[rows, order[:, 1]]
-        return order[:, 0], best / thr[order[:, 0]], second - best
+        return order[:, 0], best / (thr[order[:, 0]] * frac), second - best
 
     nearest, ratio, margin = decision_inputs(d)
     open_d = d.copy()

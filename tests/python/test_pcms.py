@@ -232,7 +232,10 @@ def test_data_prepare_is_idempotent(capsys) -> None:
     assert main(["data", "prepare"]) == 0
     assert "already prepared" in capsys.readouterr().out
     assert library.default_models_path().is_file()
-    pcms.PcmsModelSet.load(library.default_models_path())
+    clean = pcms.PcmsModelSet.load(library.default_models_path())
+    room = pcms.PcmsModelSet.load(library.room_models_path())
+    assert clean.config.multi_condition == 0 and room.config.multi_condition == 1
+    assert clean.calibration and room.calibration  # both decisions calibrated on train sources
 
 
 def test_calibration_split_keeps_source_files_together_and_round_trips(models, tmp_path) -> None:

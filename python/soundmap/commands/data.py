@@ -24,8 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="build the library and train the default models (skipped when already done)",
         description="Idempotent: when manifest.json matches this soundmap and every clip's "
         "SHA-256 checks out, nothing is rebuilt; the default models "
-        "(python/soundmap/data/models/default.pcms) are retrained only when missing or older "
-        "than the library.")
+        "(python/soundmap/data/models/default.pcms, clean training) and the room-condition "
+        "models (default-room.pcms, multi-condition training for separated, reverberant input: "
+        "pass it as --models) are retrained only when missing, older than the library or made "
+        "with other settings.")
     prep.add_argument("--force", action="store_true", help="rebuild everything")
     prep.set_defaults(func=run_prepare)
     ls = s.add_parser("list", help="print the classes with their clip counts and sources")
@@ -33,33 +35,51 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=lambda a: p.print_help() or 2)
 
 
+def _model_sets():
+    """(path, config) of the models `data prepare` trains: the defaults (clean training) and the
+    room-condition set (multi_condition = 1: for separated, reverberant input)."""
+    import dataclasses
+
+    from soundmap import library
+    from soundmap.config import PcmsConfig
+
+    clean = PcmsConfig()
+    return [(library.default_models_path(), clean),
+            (library.room_models_path(), dataclasses.replace(clean, multi_condition=1))]
+
+
 def train_default(force: bool = False) -> bool:
-    """Train the default models from the library's train split; True when (re)trained."""
+    """Train the default (and room-condition) models from the library's train split, each only
+    when missing, older than the library or made with other settings; True when any was."""
     import dataclasses
 
     import soundfile as sf
 
     from soundmap import library
-    from soundmap.config import PcmsConfig
     from soundmap.errors import InputError
     from soundmap.pcms import PcmsModelSet
 
-    out = library.default_models_path()
     stamp = library.library_root() / "manifest.json"
-    if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
-        try:
-            want, have = PcmsConfig(), PcmsModelSet.load(out).config
-            if want.calibrate_max_wrong > 0:  # the decision was calibrated at training
-                have = dataclasses.replace(have, unknown_scale=want.unknown_scale,
-                                           min_margin=want.min_margin)
-            if have == want:
-                return False  # same library, same settings: up to date
-        except InputError:
-            pass  # a corrupt or old-format file is simply retrained
+    todo = []
+    for out, want in _model_sets():
+        if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
+            try:
+                have = PcmsModelSet.load(out).config
+                if want.calibrate_max_wrong > 0:  # the decision was calibrated at training
+                    have = dataclasses.replace(have, unknown_scale=want.unknown_scale,
+                                               min_margin=want.min_margin)
+                if have == want:
+                    continue  # same library, same settings: up to date
+            except InputError:
+                pass  # a corrupt or old-format file is simply retrained
+        todo.append((out, want))
+    if not todo:
+        return False
     data = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
             for c in library.classes()}
     groups = {c: library.sources(c, "train") for c in library.classes()}
-    PcmsModelSet.train(data, groups=groups).save(out)
+    for out, cfg in todo:
+        PcmsModelSet.train(data, cfg, groups=groups).save(out)
     return True
 
 
@@ -74,8 +94,9 @@ def run_prepare(args: argparse.Namespace) -> int:
           f"({'already prepared' if was else 'prepared'}; synthesized: "
           f"{', '.join(m['synthesized_classes'])})")
     trained = train_default(force=args.force or not was)
-    print(f"default PCMs models: {library.default_models_path()} "
-          f"({'trained' if trained else 'up to date'}); {time.perf_counter() - t0:.1f} s")
+    print(f"default PCMs models: {library.default_models_path()}, room-condition models: "
+          f"{library.room_models_path()} ({'trained' if trained else 'up to date'}); "
+          f"{time.perf_counter() - t0:.1f} s")
     return 0
 
 
