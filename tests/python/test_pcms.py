@@ -251,3 +251,24 @@ def test_calibration_split_keeps_source_files_together_and_round_trips(models, t
     again = pcms.PcmsModelSet.load(p)
     assert again.calibration == models.calibration
     assert again.config.min_margin == models.config.min_margin == models.calibration["min_margin"]
+
+
+def test_calibration_on_fbs_frames_reproduces_the_core_decision(models, data, rng) -> None:
+    # FBS-like input: a quarter of the bins zeroed, whole low bands sometimes; the calibration's
+    # per-frame threshold fraction must give exactly the C++ decision.
+    spec = np.concatenate([pcms.frame_spectra(data[1][c][0])[:40] for c in ("dog", "male_voice",
+                                                                          "cicada")])
+    spec[rng.random(spec.shape) < 0.25] = 0
+    spec[::3, :40] = 0
+    frac = pcms.counted_fraction(models.config, spec)
+    assert frac.min() < 1.0 and frac.max() == 1.0
+    d = models.distances(spec)
+    near = d.argmin(axis=1)
+    two = np.sort(d, axis=1)
+    ok = (two[:, 0] <= models.thresholds[near] * models.config.unknown_scale * frac) & \
+        (two[:, 1] - two[:, 0] >= models.config.min_margin)
+    model, nearest, _, _ = models.identify_arrays(spec)
+    assert np.array_equal(np.where(ok, near, -1), model) and np.array_equal(near, nearest)
+    truth = np.full(len(spec), models.labels.index("dog"))
+    us, g, rec = pcms.calibrate_decision_frames(models, spec, truth, max_wrong=0.5)
+    assert 0.6 <= us <= 3.0 and 0.0 <= g <= 30.0 and rec["validation_wrong"] <= 0.5
