@@ -19,6 +19,16 @@ analysis settings; see README 'PCMs model file'). The default models trained by
 """
 
 
+TRAIN_HELP = """Train one K-codeword model per class folder.
+
+With pcms.calibrate_max_wrong > 0 (default 0.04) the unknown decision is calibrated
+first: every third file of each class (by length) is held out, models are fit on the
+rest, and the threshold scale and margin with the most correct held-out frames at
+wrong <= calibrate_max_wrong (and, for frames whose own class is struck out, unknown
+>= calibrate_min_open_unknown) are kept. Each file counts as one source recording:
+do not put pieces of one recording in several files."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "pcms", help="Pitch-Cluster-Maps sound identification: train, identify, evaluate",
@@ -29,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = p.add_subparsers(dest="pcms_command", metavar="ACTION")
 
     t = s.add_parser("train", help="train models from DATA_DIR/<class>/*.wav",
+                     description=TRAIN_HELP,
                      epilog=FORMATS, formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("data_dir", metavar="DATA_DIR")
     t.add_argument("-o", "--output", required=True, metavar="MODELS", help="model file to write")
@@ -80,6 +91,15 @@ def run_train(args: argparse.Namespace) -> int:
           f"{time.perf_counter() - t0:.1f} s -> {args.output}")
     for lab, thr in zip(models.labels, models.thresholds, strict=True):
         print(f"  {lab:18s} threshold {thr:8.2f}")
+    cal = models.calibration
+    if cal:
+        ok, wrong = 100 * cal["validation_correct"], 100 * cal["validation_wrong"]
+        print(f"decision calibrated on {cal['validation_frames']} held-out frames: unknown_scale "
+              f"{cal['unknown_scale']}, min_margin {cal['min_margin']} nats (held-out correct "
+              f"{ok:.1f}%, wrong {wrong:.1f}%)")
+    else:
+        print(f"decision not calibrated (unknown_scale {models.config.unknown_scale}, min_margin "
+              f"{models.config.min_margin}): needs 2+ classes with 2+ files, or it is off")
     return 0
 
 
