@@ -149,6 +149,13 @@ def default_models_path() -> Path:
     return Path(env) if env else Path(__file__).parent / "data" / "models" / "default.pcms"
 
 
+def room_models_path() -> Path:
+    """Where ``soundmap data prepare`` writes the room-condition PCMs models (multi-condition
+    training: for separated, reverberant input)."""
+    env = os.environ.get("SOUNDMAP_ROOM_MODELS")
+    return Path(env) if env else default_models_path().with_name("default-room.pcms")
+
+
 def classes() -> list[str]:
     """The library's class labels, in model order."""
     return list(CLASSES)
@@ -165,6 +172,15 @@ def clips(label: str, split: str = "train") -> list[Path]:
     if not files:
         raise InputError(f"no prepared clips in {d}; run `soundmap data prepare`")
     return files
+
+
+def sources(label: str, split: str = "train") -> list[str]:
+    """The source-file key of each clip of clips(label, split), in the same order: clips cut from
+    one recording share it (PCMs calibration keeps them together)."""
+    files = clips(label, split)
+    by_file = {c["file"]: c["source"] for c in manifest()["clips"]}
+    root = library_root()
+    return [by_file.get(f.relative_to(root).as_posix(), f.stem) for f in files]
 
 
 def manifest() -> dict:
