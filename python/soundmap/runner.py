@@ -17,9 +17,11 @@ def load_models(path: Path | None, cfg: Config):
     from soundmap.pcms import PcmsModelSet
 
     if path is None:
-        from soundmap.library import default_models_path
+        # The pipeline identifies FBS-separated spectra of a reverberant room: the models
+        # trained with room + noise copies of the clips make far fewer wrong labels there.
+        from soundmap.library import room_models_path
 
-        path = default_models_path()
+        path = room_models_path()
         if not Path(path).exists():
             raise InputError(f"no default PCMs models at {path}: run `soundmap data prepare` "
                              "(tools/setup.sh does) or pass --models")

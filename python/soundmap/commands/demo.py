@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, help="seconds of motion (default: the scenario's)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, help="TOML/YAML/JSON overriding the paper defaults")
+    p.add_argument("--models", type=Path,
+                   help="PCMs models (default: the built-in library's room-condition models, "
+                   "trained for separated reverberant input)")
     p.add_argument("--true-poses", action="store_true",
                    help="use the simulator's true poses instead of the particle filter")
     p.set_defaults(func=run)
@@ -49,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     cfg = Config.load(args.config) if args.config else Config()
     scenario = Scenario.load(args.scenario)
-    models = load_models(None, cfg)
+    models = load_models(args.models, cfg)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
 

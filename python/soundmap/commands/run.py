@@ -26,7 +26,7 @@ Inputs
                                    row); SCANS.npz: arrays t (= the odometry times) and ranges
                                    (N x rays, metres, NaN = no return; rays as in the
                                    [localization] config); MAP.yaml: ROS map_server format
-  --models MODELS                  PCMs models (default: the built-in library's models)
+  --models MODELS                  PCMs models (default: the built-in room-condition models)
 
 Outputs in DIR (written only when the whole run succeeded)
   map.json          final map: sources with id, label, kind, x, y, covariance, or bearing
