@@ -17,3 +17,6 @@ set(SOUNDMAP_DATA ${PROJECT_SOURCE_DIR}/python/soundmap/data)
 soundmap_example(robot_drive ${SOUNDMAP_DATA}/maps/paper_room.yaml ${CMAKE_BINARY_DIR}/robot_drive_smoke --seconds 20)
 soundmap_example(stft_info ${SOUNDMAP_DATA}/arrays/soundmap32.json)
 soundmap_example(localize_wav ${SOUNDMAP_DATA}/arrays/soundmap32.json --synthetic)
+# The whole chain on files (DSBF/MLF/FBS -> PCMs -> streams -> triangulation); the smoke run uses
+# its built-in synthetic scene and library and fails unless a position was estimated.
+soundmap_example(map_recording --synthetic --array ${SOUNDMAP_DATA}/arrays/soundmap32.json --out ${CMAKE_BINARY_DIR}/map_recording_smoke)

@@ -1,0 +1,736 @@
+// map_recording: the whole audition chain of soundmap in C++, no Python - the labelled sound map
+// of a recording made by a moving robot (paper Fig. 1 and IV-C):
+//
+//   audio frame -> STFT -> DSBF -> MLF -> FBS (FrontEnd) -> PCMs identification of each
+//   separated spectrum -> sound streams (eq. 1-3) + RANSAC triangulation (Table I) -> map
+//
+//   map_recording --audio REC.wav --array ARRAY.json --poses POSES.csv --library DIR
+//                 --out OUTDIR [--seconds S]
+//   map_recording --synthetic --array ARRAY.json --out OUTDIR     (built-in test scene)
+//
+// Inputs (the formats of `soundmap run`):
+//   REC.wav     one channel per mic of ARRAY.json, 16 kHz (WAV/FLAC, anything libsndfile reads)
+//   ARRAY.json  {"name": ..., "mics": [[x, y, z], ...]}, metres, robot frame (x forward, y left)
+//   POSES.csv   header t,x,y,theta: s from the first audio sample, m and rad in the map frame,
+//               strictly increasing, covering every frame centre t = (512 i + 512) / 16000
+//   DIR         sound library: DIR/<class>/train/*.wav (the layout `soundmap data prepare`
+//               writes, class order from DIR/manifest.json) or DIR/<class>/*.wav (sorted)
+// Outputs in OUTDIR (the formats of python/soundmap/results.py, so `soundmap evaluate OUTDIR
+// --truth truth.json` scores them): map.json, estimates.csv, observations.csv, poses.csv. They
+// are written to a scratch folder and renamed into place, so a failed run leaves nothing
+// half-done. A per-stage timing summary and the real-time factor go to stdout.
+#include <algorithm>
+#include <cctype>
+#include <chrono>
+#include <cmath>
+#include <complex>
+#include <cstdarg>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <exception>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <random>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "soundmap/array_io.hpp"
+#include "soundmap/frontend.hpp"
+#include "soundmap/pcms.hpp"
+#include "soundmap/sound_map.hpp"
+
+using namespace soundmap;
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr int kRate = 16000, kFrame = 1024, kHop = 512;
+constexpr double kPi = 3.14159265358979323846;
+const std::string kUnknown = "unknown";
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+/// A user-fixable problem: printed as "map_recording: error: ..." with exit code 1.
+struct InputError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// ------------------------------------------------------------------------------------ options
+
+struct Options {
+  std::string audio, array, poses, library, out;
+  std::optional<double> seconds;
+  bool synthetic = false;
+};
+
+const char* kUsage =
+    "usage: map_recording --audio REC.wav --array ARRAY.json --poses POSES.csv --library DIR\n"
+    "                     --out OUTDIR [--seconds S]\n"
+    "       map_recording --synthetic --array ARRAY.json --out OUTDIR [--seconds S]\n"
+    "Runs DSBF -> MLF -> FBS -> PCMs -> streams -> RANSAC triangulation on a recording and\n"
+    "writes OUTDIR/{map.json,estimates.csv,observations.csv,poses.csv} (soundmap run formats).\n"
+    "  --audio     multichannel 16 kHz WAV/FLAC, channel i = mic i of the array file\n"
+    "  --array     {\"name\": ..., \"mics\": [[x, y, z], ...]} (m, robot frame)\n"
+    "  --poses     CSV header t,x,y,theta (s from the first sample; m, rad, map frame)\n"
+    "  --library   DIR/<class>/train/*.wav or DIR/<class>/*.wav: PCMs training clips\n"
+    "  --seconds   only the first S seconds of the audio\n"
+    "  --synthetic a built-in 6-s scene (two harmonic sources, straight robot path, two\n"
+    "              synthetic classes); fails unless a source position was estimated\n";
+
+Options parse_options(int argc, char** argv) {
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) throw InputError(a + " needs a value\n" + kUsage);
+      return argv[++i];
+    };
+    if (a == "--audio") o.audio = value();
+    else if (a == "--array") o.array = value();
+    else if (a == "--poses") o.poses = value();
+    else if (a == "--library") o.library = value();
+    else if (a == "--out") o.out = value();
+    else if (a == "--synthetic") o.synthetic = true;
+    else if (a == "--seconds") {
+      const std::string v = value();
+      char* end = nullptr;
+      const double s = std::strtod(v.c_str(), &end);
+      if (end == v.c_str() || *end != '\0' || !(s > 0.0))
+        throw InputError("--seconds must be a positive number of seconds, got '" + v + "'");
+      o.seconds = s;
+    } else {
+      throw InputError("unknown argument '" + a + "'\n" + kUsage);
+    }
+  }
+  if (o.array.empty() || o.out.empty()) throw InputError(std::string("--array and --out are required\n") + kUsage);
+  if (o.synthetic) {
+    if (!o.audio.empty() || !o.poses.empty() || !o.library.empty())
+      throw InputError("--synthetic makes its own audio, poses and library: drop --audio, "
+                       "--poses and --library");
+  } else if (o.audio.empty() || o.poses.empty() || o.library.empty()) {
+    throw InputError(std::string("give --audio, --poses and --library (or --synthetic)\n") + kUsage);
+  }
+  return o;
+}
+
+// ------------------------------------------------------------------------------------ poses
+
+/// Timed array poses, interpolated to frame times like soundmap.pipeline.GivenPoses: x, y
+/// linearly, the heading linearly on its unwrapped (continuous) sequence, then wrapped.
+struct PoseTrack {
+  std::vector<double> t, x, y, theta;  ///< theta unwrapped (np.unwrap)
+
+  void add(double ti, double xi, double yi, double thi) {
+    if (!theta.empty()) {
+      // np.unwrap: steps of |d| >= pi are taken the short way round.
+      const double prev_wrapped = std::remainder(theta.back(), 2 * kPi);
+      double d = thi - prev_wrapped;
+      if (std::abs(d) >= kPi) d = std::remainder(d, 2 * kPi);
+      thi = theta.back() + d;
+    }
+    t.push_back(ti);
+    x.push_back(xi);
+    y.push_back(yi);
+    theta.push_back(thi);
+  }
+
+  Pose2D at(double ti) const {
+    if (ti < t.front() - 1e-9 || ti > t.back() + 1e-9) {
+      throw InputError("poses cover t = " + std::to_string(t.front()) + ".." +
+                       std::to_string(t.back()) + " s but a frame needs t = " +
+                       std::to_string(ti) + " s");
+    }
+    const auto it = std::upper_bound(t.begin(), t.end(), ti);
+    if (it == t.begin()) return {x.front(), y.front(), std::remainder(theta.front(), 2 * kPi)};
+    if (it == t.end()) return {x.back(), y.back(), std::remainder(theta.back(), 2 * kPi)};
+    const size_t k = static_cast<size_t>(it - t.begin()) - 1;
+    const double w = (ti - t[k]) / (t[k + 1] - t[k]);
+    auto lerp = [&](const std::vector<double>& v) { return v[k] + w * (v[k + 1] - v[k]); };
+    return {lerp(x), lerp(y), std::remainder(lerp(theta), 2 * kPi)};
+  }
+};
+
+std::vector<std::string> split_csv(const std::string& line) {
+  std::vector<std::string> out;
+  std::stringstream ss(line);
+  std::string cell;
+  while (std::getline(ss, cell, ',')) {
+    const auto b = cell.find_first_not_of(" \t\r");
+    const auto e = cell.find_last_not_of(" \t\r");
+    out.push_back(b == std::string::npos ? "" : cell.substr(b, e - b + 1));
+  }
+  return out;
+}
+
+PoseTrack read_poses_csv(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw InputError("poses file " + path + " does not exist or cannot be read");
+  std::string line;
+  if (!std::getline(in, line)) throw InputError(path + " is empty; expected header t,x,y,theta");
+  const std::vector<std::string> header = split_csv(line);
+  if (header.size() < 4 || header[0] != "t" || header[1] != "x" || header[2] != "y" ||
+      header[3] != "theta") {
+    throw InputError(path + ": header must start with t,x,y,theta, got '" + line + "'");
+  }
+  PoseTrack p;
+  int row = 1;
+  while (std::getline(in, line)) {
+    ++row;
+    if (line.find_first_not_of(" \t\r,") == std::string::npos) continue;
+    const std::vector<std::string> c = split_csv(line);
+    if (c.size() < 4) throw InputError(path + ": row " + std::to_string(row) + " has fewer than 4 columns");
+    double v[4];
+    for (int k = 0; k < 4; ++k) {
+      char* end = nullptr;
+      v[k] = std::strtod(c[static_cast<size_t>(k)].c_str(), &end);
+      if (c[static_cast<size_t>(k)].empty() || *end != '\0')
+        throw InputError(path + ": row " + std::to_string(row) + ": '" + c[static_cast<size_t>(k)] +
+                         "' is not a number");
+      if (!std::isfinite(v[k]))
+        throw InputError(path + ": row " + std::to_string(row) + " has a NaN or Inf value");
+    }
+    if (!p.t.empty() && !(v[0] > p.t.back())) {
+      throw InputError(path + ": times must increase strictly; row " + std::to_string(row) +
+                       " (t = " + c[0] + ") is not after the previous row. Sort the file by t.");
+    }
+    p.add(v[0], v[1], v[2], v[3]);
+  }
+  if (p.t.empty()) throw InputError(path + " has a header but no poses");
+  return p;
+}
+
+// ------------------------------------------------------------------------------------ PCMs
+
+/// The defaults of python/soundmap/config.py PcmsConfig (the binarizer and decision defaults of
+/// pcms.hpp are the same numbers; spelled out here so a change on either side shows).
+struct PcmsSettings {
+  int clusters = 15;
+  std::uint64_t seed = 0;
+  double threshold_sigmas = 3.0;
+  double probability_floor = 0.01;
+  double silence_floor_db = -40.0;  ///< dBFS; quieter training frames are left out
+  BinarizerParams binarizer;        ///< f 100-8000 Hz, 24 mel bands, levels -15..15 dB, slopes
+  DecisionParams decision;          ///< unknown_scale 1, min_margin 8 nats, floor 0.01
+};
+
+struct LabelledClips {
+  std::string label;
+  std::vector<Eigen::VectorXf> signals;  ///< mono, 16 kHz
+};
+
+/// Frame level in dBFS from a Hann-windowed spectrum (Parseval; Hann mean power 3/8), as
+/// soundmap.pcms.spectrum_level_db.
+double spectrum_level_db(const Eigen::Ref<const Eigen::VectorXf>& power) {
+  const Eigen::Index n = power.size();
+  const double energy =
+      (power[0] + power[n - 1] + 2.0 * power.segment(1, n - 2).cast<double>().sum()) / kFrame;
+  return 10.0 * std::log10(energy / (kFrame * 0.375) + 1e-20);
+}
+
+/// One PitchClusterMap per class, exactly the steps of soundmap.pcms.PcmsModelSet.train except
+/// one: the Python training adds multi-condition copies of every clip (PcmsConfig.multi_condition
+/// = 1: a random reverberant response plus 10-25 dB noise), which this example leaves out - it
+/// trains on the clean clips only, so its models are not the ones `soundmap data prepare` ships.
+PcmsModelSet train_models(const std::vector<LabelledClips>& classes, const PcmsSettings& s) {
+  if (classes.empty()) throw InputError("no classes to train");
+  const SpectrumBinarizer binz(s.binarizer);
+  const Stft stft(1);
+  std::vector<PitchClusterMap> models;
+  Spectra x;
+  for (size_t i = 0; i < classes.size(); ++i) {
+    const LabelledClips& c = classes[i];
+    if (c.label == kUnknown)
+      throw InputError("'unknown' is reserved for rejected frames; rename that class");
+    std::vector<Eigen::VectorXf> rows;
+    for (const Eigen::VectorXf& sig : c.signals) {
+      const Eigen::Index frames = sig.size() < kFrame ? 0 : (sig.size() - kFrame) / kHop + 1;
+      for (Eigen::Index f = 0; f < frames; ++f) {
+        stft.forward(sig.segment(f * kHop, kFrame).transpose(), x);
+        const Eigen::VectorXf power = x.row(0).cwiseAbs2().transpose();
+        if (spectrum_level_db(power) > s.silence_floor_db) rows.push_back(power.cwiseSqrt());
+      }
+    }
+    if (static_cast<int>(rows.size()) < s.clusters) {
+      throw InputError("class '" + c.label + "' has " + std::to_string(rows.size()) +
+                       " frames above the silence floor (" + std::to_string(s.silence_floor_db) +
+                       " dBFS); at least " + std::to_string(s.clusters) +
+                       " (K) are needed - add audio or check that its files are not silent");
+    }
+    SpectrumRows mags(static_cast<Eigen::Index>(rows.size()), binz.bins());
+    for (size_t r = 0; r < rows.size(); ++r) mags.row(static_cast<Eigen::Index>(r)) = rows[r].transpose();
+    const BinaryFrames bits = binz.binarize(mags);
+    // Seed per class as in Python: seed + 7919 * class index.
+    models.push_back(PitchClusterMap::train(c.label, bits, s.clusters, s.seed + 7919 * i,
+                                            s.threshold_sigmas, s.probability_floor));
+  }
+  return PcmsModelSet(s.binarizer, std::move(models), s.decision);
+}
+
+Eigen::VectorXf mono(const Recording& r, const std::string& path) {
+  if (r.sample_rate != kRate) {
+    throw InputError(path + " is at " + std::to_string(r.sample_rate) +
+                     " Hz; the library must be 16000 Hz (`soundmap data prepare` writes it so)");
+  }
+  return r.samples.colwise().mean().transpose();
+}
+
+/// DIR/<class>/train/*.wav (prepared library) or DIR/<class>/*.{wav,flac}. Class order: the
+/// manifest's (= the order of the shipped models) if DIR/manifest.json exists, else sorted.
+std::vector<LabelledClips> read_library(const std::string& dir) {
+  const fs::path root(dir);
+  if (!fs::is_directory(root)) throw InputError("library folder " + dir + " does not exist");
+  std::vector<std::string> names;
+  if (fs::is_regular_file(root / "manifest.json")) {
+    std::ifstream in(root / "manifest.json");
+    nlohmann::json m;
+    try {
+      in >> m;
+      for (const auto& c : m.at("classes")) names.push_back(c.get<std::string>());
+    } catch (const nlohmann::json::exception& e) {
+      throw InputError((root / "manifest.json").string() + ": no \"classes\" list (" + e.what() + ")");
+    }
+  } else {
+    for (const auto& e : fs::directory_iterator(root))
+      if (e.is_directory()) names.push_back(e.path().filename().string());
+    std::sort(names.begin(), names.end());
+  }
+  if (names.empty()) throw InputError(dir + " has no class sub-folders (expected DIR/<class>/*.wav)");
+  std::vector<LabelledClips> out;
+  for (const std::string& name : names) {
+    fs::path d = root / name;
+    if (fs::is_directory(d / "train")) d /= "train";
+    if (!fs::is_directory(d)) throw InputError("class folder " + d.string() + " does not exist");
+    std::vector<fs::path> files;
+    for (const auto& e : fs::directory_iterator(d)) {
+      std::string ext = e.path().extension().string();
+      std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char ch) { return std::tolower(ch); });
+      if (e.is_regular_file() && (ext == ".wav" || ext == ".flac")) files.push_back(e.path());
+    }
+    std::sort(files.begin(), files.end());
+    if (files.empty()) throw InputError("class folder " + d.string() + " holds no WAV/FLAC files");
+    LabelledClips c{name, {}};
+    for (const fs::path& f : files) c.signals.push_back(mono(load_audio(f.string()), f.string()));
+    out.push_back(std::move(c));
+  }
+  return out;
+}
+
+// ------------------------------------------------------------------------------------ synthetic
+
+/// A harmonic sound with vibrato: f(t) = f0 (1 + depth sin(2 pi rate t)), harmonic h weighted
+/// by gain(h f0); evaluated at any time, so delays to every mic are exact.
+struct HarmonicSource {
+  std::string label;
+  double f0 = 200.0, vibrato_depth = 0.03, vibrato_rate = 5.0;
+  double formant = 1000.0, formant_width = 1.0;  ///< log-Gaussian envelope, octaves
+  double f_top = 4000.0;
+  std::vector<std::complex<double>> phase;       ///< e^{j phi_h} per harmonic
+  std::vector<double> gain;
+
+  void prepare(std::uint32_t seed) {
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<double> u(0.0, 2 * kPi);
+    phase.clear();
+    gain.clear();
+    for (int h = 1; h * f0 * (1 + vibrato_depth) < f_top; ++h) {
+      phase.push_back(std::polar(1.0, u(rng)));
+      const double oct = std::log2(h * f0 / formant) / formant_width;
+      gain.push_back(std::exp(-0.5 * oct * oct) / std::sqrt(static_cast<double>(h)));
+    }
+  }
+  double operator()(double t) const {
+    // sum_h g_h Im(e^{j h psi} e^{j phi_h}), e^{j h psi} by recurrence (no sin per harmonic).
+    const double psi =
+        2 * kPi * f0 * (t - vibrato_depth * std::cos(2 * kPi * vibrato_rate * t) / (2 * kPi * vibrato_rate));
+    const std::complex<double> z = std::polar(1.0, psi);
+    std::complex<double> zh = z;
+    double v = 0.0;
+    for (size_t h = 0; h < gain.size(); ++h, zh *= z) v += gain[h] * (zh * phase[h]).imag();
+    return v;
+  }
+};
+
+struct SyntheticScene {
+  Recording rec;
+  PoseTrack poses;
+  std::vector<LabelledClips> library;
+  std::vector<std::pair<std::string, Eigen::Vector2d>> truth;
+};
+
+/// Two static harmonic sources heard by the array on a robot driving straight along y = 0 at
+/// 0.5 m/s (heading 0); spherical propagation (delay and 1/r from each source to each mic at
+/// each sample), white sensor noise. The training library holds other takes (other f0 and
+/// vibrato) of the same two sound types.
+SyntheticScene synthetic(const ArrayGeometry& g, double seconds) {
+  SyntheticScene s;
+  HarmonicSource hum{"hum", 150.0, 0.03, 4.0, 500.0, 1.0, 1700.0, {}, {}};
+  HarmonicSource chime{"chime", 330.0, 0.02, 6.0, 2500.0, 0.8, 5000.0, {}, {}};
+  hum.prepare(1);
+  chime.prepare(2);
+  const Eigen::Vector2d src[2] = {{0.5, 2.0}, {-0.6, -2.2}};
+  s.truth = {{hum.label, src[0]}, {chime.label, src[1]}};
+  const double x0 = -1.5, speed = 0.5;
+  for (int k = 0; k <= static_cast<int>(seconds * 100) + 1; ++k) s.poses.add(0.01 * k, x0 + speed * 0.01 * k, 0.0, 0.0);
+
+  const int n = static_cast<int>(seconds * kRate);
+  s.rec.sample_rate = kRate;
+  s.rec.samples.setZero(g.size(), n);
+  const Eigen::Matrix3Xd rel = g.mics().colwise() - g.centre();
+  std::mt19937 rng(3);
+  std::normal_distribution<float> noise(0.0f, 0.003f);
+  const HarmonicSource* sources[2] = {&hum, &chime};
+  for (int m = 0; m < g.size(); ++m) {
+    for (int i = 0; i < n; ++i) {
+      const double t = static_cast<double>(i) / kRate;
+      const Eigen::Vector2d mic(x0 + speed * t + rel(0, m), rel(1, m));  // heading 0: no rotation
+      double v = 0.0;
+      for (int k = 0; k < 2; ++k) {
+        const double r = (mic - src[k]).norm();
+        v += 0.08 * (*sources[k])(t - r / kSpeedOfSound) / r;
+      }
+      s.rec.samples(m, i) = static_cast<float>(v) + noise(rng);
+    }
+  }
+  // Training takes: 2 s each, f0 and vibrato varied, mono at the array centre, same noise.
+  for (const HarmonicSource* base : sources) {
+    LabelledClips c{base->label, {}};
+    for (int take = 0; take < 3; ++take) {
+      HarmonicSource h = *base;
+      h.f0 *= 0.94 + 0.06 * take;
+      h.vibrato_rate *= 0.8 + 0.2 * take;
+      h.prepare(10u + static_cast<std::uint32_t>(take));
+      Eigen::VectorXf sig(2 * kRate);
+      for (Eigen::Index i = 0; i < sig.size(); ++i)
+        sig[i] = static_cast<float>(0.04 * h(static_cast<double>(i) / kRate)) + noise(rng) * 0.18f;
+      c.signals.push_back(std::move(sig));
+    }
+    s.library.push_back(std::move(c));
+  }
+  return s;
+}
+
+// ------------------------------------------------------------------------------------ outputs
+
+struct EstimateRow {
+  double t;
+  int stream_id;
+  std::string label, kind;
+  double x, y;
+  std::optional<double> bearing;  ///< direction rows only
+};
+
+struct ObservationRow {
+  double t, azimuth_deg, power, fit_residual;
+  std::string label;
+  double distance;
+  int stream_id;
+};
+
+using Json = nlohmann::ordered_json;  // keys in soundmap.pipeline._source_json's order
+
+Json source_json(const MappedSource& s) {
+  Json j;
+  j["id"] = s.id;
+  j["label"] = s.label;
+  const bool position = s.estimate.kind == EstimateKind::Position;
+  j["kind"] = position ? "position" : "direction";
+  Json votes = Json::object();
+  for (const auto& [label, n] : s.votes) votes[label] = n;
+  j["votes"] = votes;
+  j["first_seen"] = s.first_seen;
+  j["last_seen"] = s.last_seen;
+  if (position) {
+    j["x"] = s.estimate.position.x();
+    j["y"] = s.estimate.position.y();
+    const Eigen::Matrix2d& c = s.estimate.covariance;
+    j["covariance"] = Json::array({Json::array({c(0, 0), c(0, 1)}), Json::array({c(1, 0), c(1, 1)})});
+  } else {
+    if (s.estimate.kind == EstimateKind::None) j["bearing"] = nullptr;
+    else j["bearing"] = s.estimate.bearing;
+    j["reason"] = s.estimate.reason;
+  }
+  return j;
+}
+
+struct Outputs {
+  std::vector<EstimateRow> estimates;
+  std::vector<ObservationRow> observations;
+  std::vector<double> frame_t;
+  std::vector<Pose2D> frame_pose;
+  Json final_map;
+};
+
+void write_text(const fs::path& p, const std::string& text) {
+  std::ofstream f(p);
+  f << text;
+  if (!f) throw std::runtime_error("cannot write " + p.string());
+}
+
+std::string format(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
+std::string format(const char* fmt, ...) {
+  char buf[512];
+  va_list ap;
+  va_start(ap, fmt);
+  const int n = std::vsnprintf(buf, sizeof buf, fmt, ap);
+  va_end(ap);
+  return std::string(buf, static_cast<size_t>(std::clamp(n, 0, static_cast<int>(sizeof buf) - 1)));
+}
+
+/// The number formats of python/soundmap/results.py RunRecord.write.
+void write_outputs(const Outputs& o, const fs::path& out) {
+  const fs::path parent = out.has_parent_path() ? out.parent_path() : fs::path(".");
+  fs::create_directories(parent);
+  const fs::path tmp = parent / ("." + out.filename().string() + ".partial");
+  fs::remove_all(tmp);
+  fs::create_directories(tmp);
+  write_text(tmp / "map.json", o.final_map.dump(1) + "\n");
+  std::string csv = "t,stream_id,label,kind,x,y,bearing\n";
+  for (const EstimateRow& e : o.estimates) {
+    csv += format("%.4f,%d,%s,%s,%.4f,%.4f,", e.t, e.stream_id, e.label.c_str(), e.kind.c_str(), e.x, e.y);
+    if (e.bearing) csv += format("%.5f", *e.bearing);
+    csv += "\n";
+  }
+  write_text(tmp / "estimates.csv", csv);
+  csv = "t,azimuth_deg,power,fit_residual,label,distance,stream_id\n";
+  for (const ObservationRow& r : o.observations) {
+    csv += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d\n", r.t, r.azimuth_deg, r.power, r.fit_residual,
+                  r.label.c_str(), r.distance, r.stream_id);
+  }
+  write_text(tmp / "observations.csv", csv);
+  csv = "t,x,y,theta\n";
+  for (size_t i = 0; i < o.frame_t.size(); ++i) {
+    const Pose2D& p = o.frame_pose[i];
+    csv += format("%.4f,%.5f,%.5f,%.6f\n", o.frame_t[i], p.x, p.y, p.theta);
+  }
+  write_text(tmp / "poses.csv", csv);
+  fs::remove_all(out);
+  fs::rename(tmp, out);
+}
+
+// ------------------------------------------------------------------------------------ the chain
+
+struct Timing {
+  double load = 0, train = 0, stft = 0, frontend = 0, pcms = 0, mapping = 0, write = 0;
+};
+
+struct ChainStats {
+  int frames = 0, detections = 0, identified = 0, dropped = 0, position_rows = 0;
+};
+
+/// Frame by frame, as soundmap.pipeline.Pipeline._process: pose(t) -> FrontEnd -> PCMs ->
+/// SoundMap::update -> rows. FrontEnd::process(frame) is process_spectra(stft.forward(frame));
+/// the two halves are called apart here only to time the STFT on its own.
+Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const PoseTrack& poses,
+                  const PcmsModelSet& models, Timing& timing, ChainStats& st) {
+  const FrontEnd fe(g);
+  const Eigen::Index frames = (samples.cols() - kFrame) / kHop + 1;
+  SoundMap map;  // TrackingParams / TriangulationParams / FusionParams defaults = config.py's
+  Outputs out;
+  Spectra x;
+  std::vector<Observation> obs;
+  for (Eigen::Index i = 0; i < frames; ++i) {
+    const double t = static_cast<double>(kHop * i + kFrame / 2) / kRate;
+    const Pose2D pose = poses.at(t);
+    auto t0 = Clock::now();
+    fe.stft().forward(samples.middleCols(i * kHop, kFrame), x);
+    timing.stft += ms_since(t0);
+    t0 = Clock::now();
+    const FrameResult fr = fe.process_spectra(x, t);
+    timing.frontend += ms_since(t0);
+
+    t0 = Clock::now();
+    std::vector<Identification> ids;
+    if (!fr.detections.empty()) {
+      const SpectrumRows mags = fr.separated.cwiseAbs();
+      ids = models.identify_batch(mags);
+    }
+    timing.pcms += ms_since(t0);
+
+    obs.clear();
+    for (size_t k = 0; k < fr.detections.size(); ++k) {
+      const Identification& id = ids[k];
+      const std::string& label = id.model >= 0 ? models.models()[static_cast<size_t>(id.model)].label : kUnknown;
+      obs.push_back({fr.detections[k].azimuth_deg * kPi / 180.0, label, fr.detections[k].power});
+    }
+    t0 = Clock::now();
+    const std::vector<int> stream = map.update(t, pose, obs);
+    timing.mapping += ms_since(t0);
+
+    out.frame_t.push_back(t);
+    out.frame_pose.push_back(pose);
+    for (size_t k = 0; k < fr.detections.size(); ++k) {
+      const Detection& d = fr.detections[k];
+      out.observations.push_back({t, d.azimuth_deg, d.power, d.fit_residual, obs[k].label,
+                                  static_cast<double>(ids[k].distance), stream[k]});
+      st.identified += obs[k].label != kUnknown;
+      st.dropped += stream[k] < 0;
+    }
+    st.detections += static_cast<int>(fr.detections.size());
+    for (const MappedSource& s : map.sources()) {
+      if (s.estimate.kind == EstimateKind::Position) {
+        out.estimates.push_back({t, s.id, s.label, "position", s.estimate.position.x(),
+                                 s.estimate.position.y(), std::nullopt});
+        ++st.position_rows;
+      } else {
+        // A direction is drawn from the robot position of the stream's newest observation.
+        out.estimates.push_back({t, s.id, s.label, "direction", s.origin.x(), s.origin.y(),
+                                 s.estimate.bearing});
+      }
+    }
+  }
+  st.frames = static_cast<int>(frames);
+  Json sources = Json::array(), history = Json::array();
+  for (const MappedSource& s : map.sources()) sources.push_back(source_json(s));
+  for (const MappedSource& s : map.history()) history.push_back(source_json(s));
+  out.final_map["sources"] = sources;
+  out.final_map["history"] = history;
+  return out;
+}
+
+void print_map(const Json& m) {
+  for (const char* part : {"sources", "history"}) {
+    for (const auto& s : m[part]) {
+      const std::string label = s["label"].get<std::string>();
+      if (s["kind"] == "position") {
+        const auto& c = s["covariance"];
+        const double sd = std::sqrt(std::max(c[0][0].get<double>(), c[1][1].get<double>()));
+        std::printf("  %-7s stream %3d %-16s position (%6.2f, %6.2f) m  +-%.2f m  seen %.2f-%.2f s\n",
+                    part, s["id"].get<int>(), label.c_str(), s["x"].get<double>(), s["y"].get<double>(), sd,
+                    s["first_seen"].get<double>(), s["last_seen"].get<double>());
+      } else {
+        const double b = s["bearing"].is_null() ? std::nan("") : s["bearing"].get<double>() * 180 / kPi;
+        std::printf("  %-7s stream %3d %-16s direction %7.1f deg (%s)  seen %.2f-%.2f s\n", part,
+                    s["id"].get<int>(), label.c_str(), b, s["reason"].get<std::string>().c_str(),
+                    s["first_seen"].get<double>(), s["last_seen"].get<double>());
+      }
+    }
+  }
+}
+
+int run(const Options& o) {
+  Timing timing;
+  auto t0 = Clock::now();
+  const ArrayGeometry g = load_array_json(o.array);
+  Recording rec;
+  PoseTrack poses;
+  std::vector<LabelledClips> library;
+  std::optional<SyntheticScene> scene;
+  if (o.synthetic) {
+    scene = synthetic(g, o.seconds.value_or(6.0));
+    rec = scene->rec;
+    poses = scene->poses;
+  } else {
+    rec = load_audio(o.audio);
+    poses = read_poses_csv(o.poses);
+  }
+  if (rec.samples.rows() != g.size()) {
+    throw InputError(o.audio + " has " + std::to_string(rec.samples.rows()) + " channels but " +
+                     o.array + " has " + std::to_string(g.size()) +
+                     " mics: channel i must be mic i of the array file");
+  }
+  if (rec.sample_rate != kRate) {
+    throw InputError(o.audio + " is at " + std::to_string(rec.sample_rate) +
+                     " Hz; soundmap analyses 16000 Hz audio - resample it (e.g. `soundmap run "
+                     "--resample`, or sox REC.wav -r 16000 OUT.wav)");
+  }
+  Eigen::Index n = rec.samples.cols();
+  if (o.seconds && !o.synthetic) n = std::min<Eigen::Index>(n, static_cast<Eigen::Index>(*o.seconds * kRate));
+  if (n < kFrame) {
+    throw InputError("the audio is " + std::to_string(static_cast<double>(n) / kRate) +
+                     " s long; one frame needs " + std::to_string(kFrame / double(kRate)) + " s");
+  }
+  const Eigen::Index frames = (n - kFrame) / kHop + 1;
+  const double first = static_cast<double>(kFrame / 2) / kRate;
+  const double last = static_cast<double>(kHop * (frames - 1) + kFrame / 2) / kRate;
+  if (poses.t.front() > first + 1e-9 || poses.t.back() < last - 1e-9) {
+    throw InputError(format("%s covers t = %.3f..%.3f s but the audio's frames need t = %.3f..%.3f s "
+                            "(t counts from the first audio sample)",
+                            o.poses.c_str(), poses.t.front(), poses.t.back(), first, last));
+  }
+  timing.load = ms_since(t0);
+
+  t0 = Clock::now();
+  library = o.synthetic ? scene->library : read_library(o.library);
+  const PcmsModelSet models = train_models(library, PcmsSettings{});
+  timing.train = ms_since(t0);
+  int clips = 0;
+  for (const LabelledClips& c : library) clips += static_cast<int>(c.signals.size());
+
+  ChainStats st;
+  const Outputs out = run_chain(g, rec.samples.leftCols(n), poses, models, timing, st);
+  t0 = Clock::now();
+  write_outputs(out, o.out);
+  timing.write = ms_since(t0);
+
+  const double audio_s = static_cast<double>(n) / kRate;
+  std::printf("map_recording: %d frames (%.2f s of %d-channel audio), %d detections (%d identified, "
+              "%d dropped as duplicates), %zu estimate rows (%d with a position)\n",
+              st.frames, audio_s, g.size(), st.detections, st.identified, st.dropped,
+              out.estimates.size(), st.position_rows);
+  std::printf("final map (%zu live, %zu ended):\n", out.final_map["sources"].size(), out.final_map["history"].size());
+  print_map(out.final_map);
+  const double chain = timing.stft + timing.frontend + timing.pcms + timing.mapping;
+  std::printf("timing (wall, one thread):\n");
+  std::printf("  load array, audio, poses    %9.1f ms\n", timing.load);
+  std::printf("  train PCMs (%2zu classes, %3d clean clips) %9.1f ms\n", models.models().size(), clips, timing.train);
+  const double f = std::max(st.frames, 1);
+  std::printf("  STFT                        %9.1f ms  %7.3f ms/frame\n", timing.stft, timing.stft / f);
+  std::printf("  DSBF + MLF + FBS            %9.1f ms  %7.3f ms/frame\n", timing.frontend, timing.frontend / f);
+  std::printf("  PCMs identification         %9.1f ms  %7.3f ms/frame\n", timing.pcms, timing.pcms / f);
+  std::printf("  streams + triangulation     %9.1f ms  %7.3f ms/frame\n", timing.mapping, timing.mapping / f);
+  std::printf("  write outputs               %9.1f ms\n", timing.write);
+  std::printf("  audition chain              %9.1f ms  %7.3f ms/frame = %.1fx real time (%.2f s audio)\n",
+              chain, chain / f, audio_s * 1e3 / std::max(chain, 1e-9), audio_s);
+  std::printf("wrote %s/{map.json,estimates.csv,observations.csv,poses.csv}\n", o.out.c_str());
+
+  if (o.synthetic) {
+    // The smoke check: the chain must have put a source on the map with a position.
+    if (st.position_rows == 0) {
+      std::fprintf(stderr, "map_recording: error: the synthetic scene produced no position estimate\n");
+      return 1;
+    }
+    for (const auto& [label, p] : scene->truth) {
+      double best = 1e300;
+      std::string got;
+      for (const char* part : {"sources", "history"})
+        for (const auto& s : out.final_map[part])
+          if (s["kind"] == "position") {
+            const double d = std::hypot(s["x"].get<double>() - p.x(), s["y"].get<double>() - p.y());
+            if (d < best) {
+              best = d;
+              got = s["label"].get<std::string>();
+            }
+          }
+      if (best < 1e300)
+        std::printf("synthetic %-5s at (%.2f, %.2f): nearest mapped position %.0f mm away, labelled %s\n",
+                    label.c_str(), p.x(), p.y(), 1e3 * best, got.c_str());
+      else
+        std::printf("synthetic %-5s at (%.2f, %.2f): no mapped position\n", label.c_str(), p.x(), p.y());
+    }
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    const Options o = parse_options(argc, argv);
+    return run(o);
+  } catch (const InputError& e) {
+    std::fprintf(stderr, "map_recording: error: %s\n", e.what());
+    return 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "map_recording: error: %s\n", e.what());
+    return 1;
+  }
+}
