@@ -125,22 +125,28 @@ Options parse_options(int argc, char** argv) {
 // ------------------------------------------------------------------------------------ poses
 
 /// Timed array poses, interpolated to frame times like soundmap.pipeline.GivenPoses: x, y
-/// linearly, the heading linearly on its unwrapped (continuous) sequence, then wrapped.
+/// linearly, the heading linearly on its unwrapped (continuous) sequence, then wrapped. The
+/// arithmetic is numpy's (np.unwrap, np.interp), so the poses match the Python run bit for bit.
 struct PoseTrack {
   std::vector<double> t, x, y, theta;  ///< theta unwrapped (np.unwrap)
 
   void add(double ti, double xi, double yi, double thi) {
     if (!theta.empty()) {
-      // np.unwrap: steps of |d| >= pi are taken the short way round.
-      const double prev_wrapped = std::remainder(theta.back(), 2 * kPi);
-      double d = thi - prev_wrapped;
-      if (std::abs(d) >= kPi) d = std::remainder(d, 2 * kPi);
-      thi = theta.back() + d;
+      // np.unwrap: a step d of |d| >= pi gets the correction mod(d + pi, 2 pi) - pi - d.
+      const double d = thi - raw_prev_;
+      if (std::abs(d) >= kPi) {
+        double m = std::fmod(d + kPi, 2 * kPi);
+        if (m != 0.0 && m < 0.0) m += 2 * kPi;
+        m -= kPi;
+        if (m == -kPi && d > 0) m = kPi;
+        correction_ += m - d;
+      }
     }
+    raw_prev_ = thi;
     t.push_back(ti);
     x.push_back(xi);
     y.push_back(yi);
-    theta.push_back(thi);
+    theta.push_back(thi + correction_);
   }
 
   Pose2D at(double ti) const {
@@ -153,10 +159,15 @@ struct PoseTrack {
     if (it == t.begin()) return {x.front(), y.front(), std::remainder(theta.front(), 2 * kPi)};
     if (it == t.end()) return {x.back(), y.back(), std::remainder(theta.back(), 2 * kPi)};
     const size_t k = static_cast<size_t>(it - t.begin()) - 1;
-    const double w = (ti - t[k]) / (t[k + 1] - t[k]);
-    auto lerp = [&](const std::vector<double>& v) { return v[k] + w * (v[k + 1] - v[k]); };
+    // np.interp: slope * (t - t_k) + v_k.
+    auto lerp = [&](const std::vector<double>& v) {
+      return (v[k + 1] - v[k]) / (t[k + 1] - t[k]) * (ti - t[k]) + v[k];
+    };
     return {lerp(x), lerp(y), std::remainder(lerp(theta), 2 * kPi)};
   }
+
+ private:
+  double raw_prev_ = 0.0, correction_ = 0.0;
 };
 
 std::vector<std::string> split_csv(const std::string& line) {
@@ -559,7 +570,7 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
     for (size_t k = 0; k < fr.detections.size(); ++k) {
       const Identification& id = ids[k];
       const std::string& label = id.model >= 0 ? models.models()[static_cast<size_t>(id.model)].label : kUnknown;
-      obs.push_back({fr.detections[k].azimuth_deg * kPi / 180.0, label, fr.detections[k].power});
+      obs.push_back({fr.detections[k].azimuth_deg * (kPi / 180.0), label, fr.detections[k].power});
     }
     t0 = Clock::now();
     const std::vector<int> stream = map.update(t, pose, obs);
