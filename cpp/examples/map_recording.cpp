@@ -84,7 +84,8 @@ const char* kUsage =
     "  --library   DIR/<class>/train/*.wav or DIR/<class>/*.wav: PCMs training clips\n"
     "  --seconds   only the first S seconds of the audio\n"
     "  --synthetic a built-in 6-s scene (two harmonic sources, straight robot path, two\n"
-    "              synthetic classes); fails unless a source position was estimated\n";
+    "              synthetic classes); fails unless both sources are mapped, labelled,\n"
+    "              within 0.5 m\n";
 
 Options parse_options(int argc, char** argv) {
   Options o;
@@ -343,7 +344,7 @@ struct HarmonicSource {
   std::string label;
   double f0 = 200.0, vibrato_depth = 0.03, vibrato_rate = 5.0;
   double formant = 1000.0, formant_width = 1.0;  ///< log-Gaussian envelope, octaves
-  double f_top = 4000.0;
+  double f_top = 4000.0, f_bottom = 0.0;  ///< Hz: harmonics outside are silent
   std::vector<std::complex<double>> phase;       ///< e^{j phi_h} per harmonic
   std::vector<double> gain;
 
@@ -355,7 +356,7 @@ struct HarmonicSource {
     for (int h = 1; h * f0 * (1 + vibrato_depth) < f_top; ++h) {
       phase.push_back(std::polar(1.0, u(rng)));
       const double oct = std::log2(h * f0 / formant) / formant_width;
-      gain.push_back(std::exp(-0.5 * oct * oct) / std::sqrt(static_cast<double>(h)));
+      gain.push_back(h * f0 < f_bottom ? 0.0 : std::exp(-0.5 * oct * oct) / std::sqrt(static_cast<double>(h)));
     }
   }
   double operator()(double t) const {
@@ -383,8 +384,10 @@ struct SyntheticScene {
 /// vibrato) of the same two sound types.
 SyntheticScene synthetic(const ArrayGeometry& g, double seconds) {
   SyntheticScene s;
-  HarmonicSource hum{"hum", 150.0, 0.03, 4.0, 500.0, 1.0, 1700.0, {}, {}};
-  HarmonicSource chime{"chime", 330.0, 0.02, 6.0, 2500.0, 0.8, 5000.0, {}, {}};
+  // Frequency-disjoint sound types (hum below 1.1 kHz, chime above 1.2 kHz), so that FBS's
+  // W-disjoint assumption holds and each separated spectrum looks like its training clips.
+  HarmonicSource hum{"hum", 150.0, 0.03, 4.0, 500.0, 1.0, 1100.0, 0.0, {}, {}};
+  HarmonicSource chime{"chime", 600.0, 0.02, 6.0, 2500.0, 0.8, 5000.0, 1200.0, {}, {}};
   hum.prepare(1);
   chime.prepare(2);
   const Eigen::Vector2d src[2] = {{0.5, 2.0}, {-0.6, -2.2}};
@@ -411,7 +414,8 @@ SyntheticScene synthetic(const ArrayGeometry& g, double seconds) {
       s.rec.samples(m, i) = static_cast<float>(v) + noise(rng);
     }
   }
-  // Training takes: 2 s each, f0 and vibrato varied, mono at the array centre, same noise.
+  // Training takes: 2 s each, f0 and vibrato varied, mono at the array centre, with the noise
+  // level the separated spectra have (per-mic noise / sqrt(32): DSBF averages the mics).
   for (const HarmonicSource* base : sources) {
     LabelledClips c{base->label, {}};
     for (int take = 0; take < 3; ++take) {
@@ -709,6 +713,8 @@ int run(const Options& o) {
       std::fprintf(stderr, "map_recording: error: the synthetic scene produced no position estimate\n");
       return 1;
     }
+    // ... and every synthetic source must be on it with its label, within 0.5 m.
+    bool all_found = true;
     for (const auto& [label, p] : scene->truth) {
       double best = 1e300;
       std::string got;
@@ -721,11 +727,18 @@ int run(const Options& o) {
               got = s["label"].get<std::string>();
             }
           }
+      const bool ok = best < 0.5 && got == label;
+      all_found = all_found && ok;
       if (best < 1e300)
-        std::printf("synthetic %-5s at (%.2f, %.2f): nearest mapped position %.0f mm away, labelled %s\n",
-                    label.c_str(), p.x(), p.y(), 1e3 * best, got.c_str());
+        std::printf("synthetic %-5s at (%.2f, %.2f): nearest mapped position %.0f mm away, labelled %s%s\n",
+                    label.c_str(), p.x(), p.y(), 1e3 * best, got.c_str(), ok ? "" : "  <- FAIL");
       else
-        std::printf("synthetic %-5s at (%.2f, %.2f): no mapped position\n", label.c_str(), p.x(), p.y());
+        std::printf("synthetic %-5s at (%.2f, %.2f): no mapped position  <- FAIL\n", label.c_str(), p.x(), p.y());
+    }
+    if (!all_found) {
+      std::fprintf(stderr, "map_recording: error: a synthetic source is not mapped within 0.5 m "
+                           "with its label\n");
+      return 1;
     }
   }
   return 0;
