@@ -695,7 +695,7 @@ int run(const Options& o) {
   print_map(out.final_map);
   const double chain = timing.stft + timing.frontend + timing.pcms + timing.mapping;
   std::printf("timing (wall, one thread):\n");
-  std::printf("  load array, audio, poses    %9.1f ms\n", timing.load);
+  std::printf("  load (or synthesize) input  %9.1f ms\n", timing.load);
   std::printf("  train PCMs (%2zu classes, %3d clean clips) %9.1f ms\n", models.models().size(), clips, timing.train);
   const double f = std::max(st.frames, 1);
   std::printf("  STFT                        %9.1f ms  %7.3f ms/frame\n", timing.stft, timing.stft / f);
