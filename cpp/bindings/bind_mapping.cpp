@@ -69,7 +69,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("enabled", &FusionParams::enabled)
       .def_readwrite("interval", &FusionParams::interval)
       .def_readwrite("merge_chi2", &FusionParams::merge_chi2)
-      .def_readwrite("merge_radius", &FusionParams::merge_radius);
+      .def_readwrite("merge_radius", &FusionParams::merge_radius)
+      .def_readwrite("consensus_chi2", &FusionParams::consensus_chi2);
 
   py::class_<SourceEstimate>(m, "SourceEstimate")
       .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })

@@ -44,22 +44,52 @@ void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
                                        ? std::optional<Eigen::Vector2d>(e.position)
                                        : std::nullopt);
   if (!fusion_.enabled || e.kind != EstimateKind::Position) return;
+  auto& samples = fusion_samples_[s.id];
   auto it = last_fused_t_.find(s.id);
-  if (it != last_fused_t_.end() && t_ - it->second < fusion_.interval - 1e-9) return;
-  last_fused_t_[s.id] = t_;
-  // Information-form fusion of estimates from disjoint windows of one static source.
-  const Eigen::Matrix2d info_new = e.covariance.inverse();
-  if (!out.has_fused) {
-    out.fused_position = e.position;
-    out.fused_covariance = e.covariance;
-  } else {
-    const Eigen::Matrix2d info_old = out.fused_covariance.inverse();
-    const Eigen::Matrix2d cov = (info_old + info_new).inverse();
-    out.fused_position = cov * (info_old * out.fused_position + info_new * e.position);
-    out.fused_covariance = cov;
+  if (it == last_fused_t_.end() || t_ - it->second >= fusion_.interval - 1e-9) {
+    last_fused_t_[s.id] = t_;
+    samples.emplace_back(e.position, e.covariance);
   }
+  // Candidates: the stored disjoint-window estimates plus the current one (the newest data).
+  const size_t nc = samples.size() + 1;
+  auto cand = [&](size_t k) -> std::pair<Eigen::Vector2d, Eigen::Matrix2d> {
+    return k + 1 < nc ? samples[k] : std::make_pair(e.position, e.covariance);
+  };
+  // Consensus: the member whose chi2 gate holds the most candidates (ties: the later one).
+  std::vector<char> best(nc, 1), members(nc, 0);
+  if (fusion_.consensus_chi2 > 0.0) {
+    size_t best_count = 0;
+    for (size_t k = 0; k < nc; ++k) {
+      const auto [pk, ck] = cand(k);
+      size_t count = 0;
+      for (size_t j = 0; j < nc; ++j) {
+        const auto [pj, cj] = cand(j);
+        const Eigen::Vector2d d = pj - pk;
+        members[j] = d.dot((cj + ck).ldlt().solve(d)) < fusion_.consensus_chi2;
+        count += members[j];
+      }
+      if (count >= best_count) {
+        best_count = count;
+        best = members;
+      }
+    }
+  }
+  // Information-form fusion of the consensus set (estimates of one static source).
+  Eigen::Matrix2d info = Eigen::Matrix2d::Zero();
+  Eigen::Vector2d vec = Eigen::Vector2d::Zero();
+  int used = 0;
+  for (size_t k = 0; k < nc; ++k) {
+    if (!best[k]) continue;
+    const auto [pk, ck] = cand(k);
+    const Eigen::Matrix2d ik = ck.inverse();
+    info += ik;
+    vec += ik * pk;
+    ++used;
+  }
+  out.fused_covariance = info.inverse();
+  out.fused_position = out.fused_covariance * vec;
   out.has_fused = true;
-  ++out.fused_count;
+  out.fused_count = used;
 }
 
 void SoundMap::merge_duplicates() {
@@ -91,6 +121,9 @@ void SoundMap::merge_duplicates() {
         keep.fused_covariance = gone.fused_covariance;
         keep.fused_count = gone.fused_count;
       }
+      auto& into_samples = fusion_samples_[into];
+      for (const auto& q : fusion_samples_[from]) into_samples.push_back(q);
+      fusion_samples_.erase(from);
       state_.erase(from);
       last_fused_t_.erase(from);
       tracker_.merge(into, from);
@@ -113,6 +146,7 @@ std::vector<int> SoundMap::update(double t, const Pose2D& pose,
       state_.erase(it);
     }
     last_fused_t_.erase(id);
+    fusion_samples_.erase(id);
   }
   merge_duplicates();
   sources_.clear();

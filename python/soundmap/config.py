@@ -128,6 +128,10 @@ class TriangulationConfig:
     fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
     merge_chi2: float = 9.21  # same-label streams whose positions agree this well are merged
     merge_radius: float = 0.5  # m; ... or are closer than this
+    # Fusion keeps the largest set of a stream's window estimates that agree (chi2 under the
+    # summed covariances) and drops the rest: windows that mixed in another sound's bearings
+    # give confident wrong positions. <= 0 fuses all. The map reports the fused position.
+    consensus_chi2: float = 9.21
     seed: int = 0
 
 

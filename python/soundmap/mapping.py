@@ -166,6 +166,7 @@ class SoundMapper:
         fusion.interval = self.triangulation.fusion_interval
         fusion.merge_chi2 = self.triangulation.merge_chi2
         fusion.merge_radius = self.triangulation.merge_radius
+        fusion.consensus_chi2 = self.triangulation.consensus_chi2
         try:
             self._map = _core.SoundMap(
                 tracking_params(self.tracking), triangulation_params(self.triangulation), fusion

@@ -179,8 +179,8 @@ class Pipeline:
         rec.observations.extend(rows)
         for s in snap.sources:
             if s.kind == "position":
-                rec.estimates.append(EstimateRow(t, s.id, s.label, "position", s.x, s.y,
-                                                 math.nan))
+                x, y, _ = _map_position(s)
+                rec.estimates.append(EstimateRow(t, s.id, s.label, "position", x, y, math.nan))
             else:
                 ox, oy = s.origin  # robot position of the stream's newest observation
                 rec.estimates.append(EstimateRow(t, s.id, s.label, "direction", ox, oy,
@@ -209,14 +209,22 @@ class Pipeline:
         return self.record.final_map
 
 
+def _map_position(s) -> tuple[float, float, np.ndarray | None]:
+    """The map's position of a source: the fusion of its stream's consistent window estimates
+    (soundmap.mapping, consensus_chi2) when there is one, else the current window's."""
+    if getattr(s, "fused_x", None) is not None:
+        return s.fused_x, s.fused_y, s.fused_covariance
+    return s.x, s.y, s.covariance
+
+
 def _source_json(s) -> dict:
     d = {"id": int(s.id), "label": s.label, "kind": s.kind,
          "votes": {k: int(v) for k, v in dict(s.votes).items()},
          "first_seen": float(s.first_seen), "last_seen": float(s.last_seen)}
     if s.kind == "position":
-        d.update(x=float(s.x), y=float(s.y),
-                 covariance=np.asarray(s.covariance, float).tolist()
-                 if s.covariance is not None else None)
+        x, y, cov = _map_position(s)
+        d.update(x=float(x), y=float(y),
+                 covariance=np.asarray(cov, float).tolist() if cov is not None else None)
     else:
         d.update(bearing=float(s.bearing), reason=getattr(s, "reason", ""))
     return d

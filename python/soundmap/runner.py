@@ -126,7 +126,6 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
         speakers = load_truth(truth)
     if speakers is not None:
         from soundmap.evaluate import evaluate, write_metrics
-
         from soundmap.results import read_run
 
         # Score what was written, so `soundmap evaluate DIR` later gives the same numbers.

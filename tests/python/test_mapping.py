@@ -34,6 +34,7 @@ def test_config_defaults_match_core():
     fusion = _core.FusionParams()
     assert fusion.interval == TriangulationConfig().fusion_interval
     assert fusion.merge_chi2 == pytest.approx(TriangulationConfig().merge_chi2)
+    assert fusion.consensus_chi2 == pytest.approx(TriangulationConfig().consensus_chi2)
 
 
 def test_noiseless_rays_cross_at_the_source():

@@ -25,6 +25,12 @@ struct FusionParams {
   /// ... or whose positions are closer than this (m): a split stream's estimate is biased by the
   /// other sound's observations it took, so its covariance understates the difference.
   double merge_radius = 0.5;
+  /// Consensus gate of the fusion: of the stream's disjoint-window estimates (and the current
+  /// one), the largest set agreeing with one member (squared Mahalanobis distance under the
+  /// summed covariances below this) is fused; the rest are outliers -- windows that mixed in
+  /// another sound's bearings (a stream switch, a near-coincident direction) give confident
+  /// but wrong positions that plain information fusion would let dominate. <= 0: fuse all.
+  double consensus_chi2 = 9.21;
 };
 
 /// One sound on the map at one time step.
@@ -72,6 +78,8 @@ class SoundMap {
   FusionParams fusion_;
   std::map<int, MappedSource> state_;  ///< latest MappedSource of every live stream
   std::map<int, double> last_fused_t_;
+  /// Disjoint-window estimates (position, covariance) of every live stream, for the fusion.
+  std::map<int, std::vector<std::pair<Eigen::Vector2d, Eigen::Matrix2d>>> fusion_samples_;
   std::vector<MappedSource> sources_;
   std::vector<MappedSource> history_;
   std::vector<std::pair<int, int>> merges_;
