@@ -43,7 +43,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("window", &TrackingParams::window)
       .def_readwrite("prediction_window", &TrackingParams::prediction_window)
       .def_readwrite("min_observations", &TrackingParams::min_observations)
-      .def_readwrite("duplicate_gate_deg", &TrackingParams::duplicate_gate_deg);
+      .def_readwrite("duplicate_gate_deg", &TrackingParams::duplicate_gate_deg)
+      .def_readwrite("max_join_deg", &TrackingParams::max_join_deg);
 
   py::class_<TriangulationParams>(m, "TriangulationParams")
       .def(py::init<>())

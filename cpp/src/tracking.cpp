@@ -223,7 +223,8 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
       const bool mismatch =
           !is_unknown(o.label) && !is_unknown(stream_label) && o.label != stream_label;
       const double j = dtheta / dt + (mismatch ? params_.epsilon : 0.0);
-      if (j < params_.d_threshold) cost[static_cast<size_t>(m * cols + n)] = j;
+      const bool capped = params_.max_join_deg > 0.0 && dtheta >= params_.max_join_deg;
+      if (j < params_.d_threshold && !capped) cost[static_cast<size_t>(m * cols + n)] = j;
       if (s.observations >= params_.min_observations && dtheta < dup_gate) {
         in_gate[static_cast<size_t>(m)] = 1;
       }

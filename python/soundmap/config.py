@@ -103,6 +103,10 @@ class TrackingConfig:
     # An unjoined observation this close (deg) to an established stream is a second detection
     # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
     duplicate_gate_deg: float = 12.0
+    # deg: an observation further than this from a stream's prediction never joins it, whatever
+    # the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap; in the 11-speaker room
+    # stale streams jumped to other sounds there). exp4/exp5 crossings unchanged. <= 0 = no cap.
+    max_join_deg: float = 15.0
 
 
 @dataclass

@@ -109,7 +109,8 @@ def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:
     p = _core.TrackingParams()
     for name in ("epsilon", "d_threshold", "frame_period", "max_dt", "time_limit",
                  "occlusion_deg", "occlusion_time_limit", "window",
-                 "prediction_window", "min_observations", "duplicate_gate_deg"):
+                 "prediction_window", "min_observations", "duplicate_gate_deg",
+                 "max_join_deg"):
         setattr(p, name, getattr(cfg, name))
     return p
 

@@ -50,6 +50,9 @@ struct TrackingParams {
   /// direction of a stream with >= min_observations starts no new stream (it is dropped, id -1).
   /// 0: the stream's own gate, D_thld * dt; < 0: never drop.
   double duplicate_gate_deg = 12.0;
+  /// deg; an observation further than this from a stream's prediction never joins it, whatever
+  /// the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap). <= 0: no cap.
+  double max_join_deg = 15.0;
 };
 
 /// One tracked sound (paper's 'stream'): its recent samples, label votes and motion model.
