@@ -43,7 +43,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("window", &TrackingParams::window)
       .def_readwrite("prediction_window", &TrackingParams::prediction_window)
       .def_readwrite("min_observations", &TrackingParams::min_observations)
-      .def_readwrite("duplicate_gate_deg", &TrackingParams::duplicate_gate_deg);
+      .def_readwrite("duplicate_gate_deg", &TrackingParams::duplicate_gate_deg)
+      .def_readwrite("max_join_deg", &TrackingParams::max_join_deg);
 
   py::class_<TriangulationParams>(m, "TriangulationParams")
       .def(py::init<>())
@@ -69,7 +70,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("enabled", &FusionParams::enabled)
       .def_readwrite("interval", &FusionParams::interval)
       .def_readwrite("merge_chi2", &FusionParams::merge_chi2)
-      .def_readwrite("merge_radius", &FusionParams::merge_radius);
+      .def_readwrite("merge_radius", &FusionParams::merge_radius)
+      .def_readwrite("consensus_chi2", &FusionParams::consensus_chi2);
 
   py::class_<SourceEstimate>(m, "SourceEstimate")
       .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })

@@ -113,6 +113,10 @@ class TrackingConfig:
     # An unjoined observation this close (deg) to an established stream is a second detection
     # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
     duplicate_gate_deg: float = 12.0
+    # deg: an observation further than this from a stream's prediction never joins it, whatever
+    # the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap; in the 11-speaker room
+    # stale streams jumped to other sounds there). exp4/exp5 crossings unchanged. <= 0 = no cap.
+    max_join_deg: float = 15.0
 
 
 @dataclass
@@ -138,6 +142,10 @@ class TriangulationConfig:
     fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
     merge_chi2: float = 9.21  # same-label streams whose positions agree this well are merged
     merge_radius: float = 0.5  # m; ... or are closer than this
+    # Fusion keeps the largest set of a stream's window estimates that agree (chi2 under the
+    # summed covariances) and drops the rest: windows that mixed in another sound's bearings
+    # give confident wrong positions. <= 0 fuses all. The map reports the fused position.
+    consensus_chi2: float = 9.21
     seed: int = 0
 
 

@@ -109,7 +109,8 @@ def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:
     p = _core.TrackingParams()
     for name in ("epsilon", "d_threshold", "frame_period", "max_dt", "time_limit",
                  "occlusion_deg", "occlusion_time_limit", "window",
-                 "prediction_window", "min_observations", "duplicate_gate_deg"):
+                 "prediction_window", "min_observations", "duplicate_gate_deg",
+                 "max_join_deg"):
         setattr(p, name, getattr(cfg, name))
     return p
 
@@ -166,6 +167,7 @@ class SoundMapper:
         fusion.interval = self.triangulation.fusion_interval
         fusion.merge_chi2 = self.triangulation.merge_chi2
         fusion.merge_radius = self.triangulation.merge_radius
+        fusion.consensus_chi2 = self.triangulation.consensus_chi2
         try:
             self._map = _core.SoundMap(
                 tracking_params(self.tracking), triangulation_params(self.triangulation), fusion
