@@ -118,3 +118,45 @@ def test_push_checks_its_input(exp5, models):
     bad[3, 7] = np.nan
     with pytest.raises(InputError, match="NaN"):
         pipe.push(bad)
+
+
+def test_exp5_talkers_tracked_through_the_crossing_with_their_labels(models):
+    """Issue 7, acceptance 3: the paper's exp5 as shipped (seed 0; directions cross at ~5 s).
+    Not yet robust over seeds: with scenario seeds 1-5, seeds 1 and 2 split one talker's stream
+    at the crossing (measured 2026-12-13)."""
+    import math
+    from collections import Counter
+
+    from soundmap.evaluate import load_truth
+    from soundmap.runner import localize_simulated
+    from soundmap.sim import Scenario, render
+
+    cfg = Config()
+    scn = Scenario.load("paper-exp5")
+    sim = render(scn)  # the scenario as shipped (15 s)
+    provider, _ = localize_simulated(scn, sim.poses, cfg)
+    rec = Pipeline(ArrayGeometry.load(scn.array), models, provider, cfg).run(sim.audio)
+    speakers = load_truth(sim.out_dir / "truth.json")
+    times, poses = np.asarray(rec.frame_times), np.asarray(rec.frame_poses)
+    owner: dict[int, Counter] = {s.id: Counter() for s in speakers}
+    before_after = {s.id: set() for s in speakers}
+    for o in rec.observations:
+        k = int(np.searchsorted(times, o.t))
+        x, y, th = poses[min(k, len(times) - 1)]
+        b = [math.atan2(s.y - y, s.x - x) - th - math.radians(o.azimuth_deg) for s in speakers]
+        d = np.degrees(np.abs(np.angle(np.exp(1j * np.array(b)))))
+        if d.min() < 4.0 and np.sort(d)[1] > 10.0:  # clearly one talker, not at the crossing
+            sid = speakers[int(np.argmin(d))].id
+            owner[sid][o.stream_id] += 1
+            if o.stream_id >= 0:
+                before_after[sid].add((o.t > 5.5, o.stream_id))
+    main_stream = {sid: c.most_common(1)[0][0] for sid, c in owner.items()}
+    assert len(set(main_stream.values())) == 2, main_stream  # two distinct streams
+    for s in speakers:
+        sid = main_stream[s.id]
+        # the same stream carries the talker before and after the crossing
+        assert (False, sid) in before_after[s.id] and (True, sid) in before_after[s.id]
+        assert owner[s.id][sid] >= 0.6 * sum(owner[s.id].values())
+        labels = Counter(o.label for o in rec.observations
+                         if o.stream_id == sid and o.label != "unknown")
+        assert labels.most_common(1)[0][0] == s.label, labels
