@@ -110,7 +110,9 @@ def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio, cfg: Confi
 
     rec = pipe.run(audio.samples, on_frame=tick)
     wall = time.perf_counter() - t0
-    print(f"audition chain: {len(rec.frame_times)} frames, {audio.duration:.1f} s of audio in "
+    what = "audition chain + particle filter" if isinstance(poses, LocalizedPoses) else \
+        "audition chain"
+    print(f"{what}: {len(rec.frame_times)} frames, {audio.duration:.1f} s of audio in "
           f"{wall:.1f} s ({audio.duration / max(wall, 1e-9):.1f}x real time)")
     return rec
 
