@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -67,7 +68,7 @@ class LocalizedPoses(PoseProvider):
     def __init__(self, localizer, steps: list[SensorStep] | None = None,
                  start: tuple[float, np.ndarray] | None = None):
         self.localizer = localizer
-        self._pending: list[SensorStep] = list(steps or [])
+        self._pending: deque[SensorStep] = deque(steps or [])
         # (t, pose) pairs the filter produced, starting with the known start pose if given.
         self.estimates: list[tuple[float, np.ndarray]] = (
             [(float(start[0]), np.asarray(start[1], float))] if start is not None else [])
@@ -80,7 +81,7 @@ class LocalizedPoses(PoseProvider):
 
     def _advance(self, t: float) -> None:
         while self._pending and self._pending[0].t <= t + 1e-9:
-            s = self._pending.pop(0)
+            s = self._pending.popleft()
             est = self.localizer.step(np.asarray(s.odometry, float), np.asarray(s.ranges, float),
                                       s.t)
             self.estimates.append((s.t, np.asarray(est.mean, float)))
@@ -186,12 +187,16 @@ class Pipeline:
                 rec.estimates.append(EstimateRow(t, s.id, s.label, "direction", ox, oy,
                                                  s.bearing))
 
+    def frame_count(self, n_samples: int) -> int:
+        """Full frames in a recording of n_samples (frame i covers [hop i, hop i + n))."""
+        return max((n_samples - self._n) // self._hop + 1, 0)
+
     def run(self, samples: np.ndarray,
             on_frame: Callable[[int, int], None] | None = None) -> RunRecord:
         """Offline: push a whole (M, N) recording hop by hop; returns the run record."""
         samples = np.asarray(samples, np.float32)
         n_hops = samples.shape[1] // self._hop
-        total = max(n_hops - (self._n // self._hop - 1), 0)
+        total = self.frame_count(samples.shape[1])
         done = 0
         for k in range(n_hops):
             if self.push(samples[:, k * self._hop:(k + 1) * self._hop]) is not None:

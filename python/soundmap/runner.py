@@ -9,7 +9,7 @@ from soundmap.config import Config
 from soundmap.errors import InputError
 from soundmap.io.audio import Audio
 from soundmap.pipeline import LocalizedPoses, Pipeline, PoseProvider, SensorStep
-from soundmap.progress import progress
+from soundmap.progress import progress_bar
 from soundmap.results import RunRecord
 
 
@@ -99,16 +99,13 @@ def localize_simulated(scenario, true_poses, cfg: Config):
 def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio, cfg: Config) -> RunRecord:
     """Offline run with a progress bar; prints the real-time factor."""
     pipe = Pipeline(geometry, models, poses, cfg)
-    hop, n = cfg.frontend.hop_length, cfg.frontend.frame_length
-    total = max((audio.samples.shape[1] - n) // hop + 1, 0)
-    bar = progress(range(total), desc="audition chain", total=total, unit="frame")
-    it = iter(bar)
+    bar = progress_bar(desc="audition chain", total=pipe.frame_count(audio.samples.shape[1]),
+                       unit="frame")
     t0 = time.perf_counter()
-
-    def tick(done: int, _total: int) -> None:
-        next(it, None)
-
-    rec = pipe.run(audio.samples, on_frame=tick)
+    try:
+        rec = pipe.run(audio.samples, on_frame=lambda _done, _total: bar.update(1))
+    finally:
+        bar.close()
     wall = time.perf_counter() - t0
     what = "audition chain + particle filter" if isinstance(poses, LocalizedPoses) else \
         "audition chain"
