@@ -19,6 +19,8 @@ void bind_pcms(py::module_& m) {
       .def_readwrite("bands", &BinarizerParams::bands)
       .def_readwrite("levels_db", &BinarizerParams::levels_db)
       .def_readwrite("slope_plane", &BinarizerParams::slope_plane)
+      .def_readwrite("peak_reference", &BinarizerParams::peak_reference)
+      .def_readwrite("marginalize_missing", &BinarizerParams::marginalize_missing)
       .def_readwrite("pitch_f_min", &BinarizerParams::pitch_f_min)
       .def_readwrite("pitch_f_max", &BinarizerParams::pitch_f_max)
       .def_readwrite("pitch_lags", &BinarizerParams::pitch_lags)

@@ -248,10 +248,10 @@ double spectrum_level_db(const Eigen::Ref<const Eigen::VectorXf>& power) {
   return 10.0 * std::log10(energy / (kFrame * 0.375) + 1e-20);
 }
 
-/// One PitchClusterMap per class, exactly the steps of soundmap.pcms.PcmsModelSet.train except
-/// one: the Python training adds multi-condition copies of every clip (PcmsConfig.multi_condition
-/// = 1: a random reverberant response plus 10-25 dB noise), which this example leaves out - it
-/// trains on the clean clips only, so its models are not the ones `soundmap data prepare` ships.
+/// One PitchClusterMap per class, exactly the steps of soundmap.pcms.PcmsModelSet.train on clean
+/// clips (the clean default.pcms settings). The room-condition models `soundmap data prepare`
+/// ships also train on front-end-separated frames of simulated rooms (soundmap.room_training,
+/// which needs the Python simulator), so this example's models are not those.
 PcmsModelSet train_models(const std::vector<LabelledClips>& classes, const PcmsSettings& s) {
   if (classes.empty()) throw InputError("no classes to train");
   const SpectrumBinarizer binz(s.binarizer);

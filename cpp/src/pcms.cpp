@@ -111,7 +111,10 @@ bool SpectrumBinarizer::encode(const float* magnitude, FrameCode& code) const {
   }
   if (!(total > 0.0)) return false;  // silent (or FBS gave this source no bin): no bit set
   code.silent = false;
-  // Level over the band's present bins; bands with none are missing.
+  // Level over the band's present bins; bands with none are missing. Without marginalization
+  // every band is present and an emptied bin simply adds no power.
+  if (!params_.marginalize_missing)
+    for (int b = 0; b < n_bands_; ++b) present[b] = band_weight_[b];
   float peak = 0.0f;
   for (int b = 0; b < n_bands_; ++b) {
     if (present[b] > 0.0f) level[b] *= band_weight_[b] / present[b];
@@ -126,6 +129,7 @@ bool SpectrumBinarizer::encode(const float* magnitude, FrameCode& code) const {
     ++n_present;
   }
   mean /= std::max(1, n_present);
+  const double reference = params_.peak_reference ? 10.0 * std::log10(peak) : mean;
   const int n_levels = static_cast<int>(params_.levels_db.size());
   for (int b = 0; b < n_bands_; ++b) {
     if (!(present[b] > 0.0f)) {
@@ -134,7 +138,7 @@ bool SpectrumBinarizer::encode(const float* magnitude, FrameCode& code) const {
       continue;
     }
     int c = 0;
-    while (c < n_levels && level[b] > static_cast<float>(mean + params_.levels_db[c])) ++c;
+    while (c < n_levels && level[b] > static_cast<float>(reference + params_.levels_db[c])) ++c;
     code.levels_set[b] = c;
   }
   int offset = n_levels * n_bands_;

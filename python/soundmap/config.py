@@ -68,6 +68,11 @@ class PcmsConfig:
     bands: int = 32
     levels_db: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0)
     slope_plane: bool = True
+    # Level planes relative to the frame's strongest band instead of the mean band level:
+    # robust to room noise and FBS leakage (the room-condition models use it).
+    peak_reference: bool = False
+    # FBS-emptied bands: marginalized out of the distance (True) or read as all-zero bits.
+    marginalize_missing: bool = True
     pitch_f_min: float = 62.0  # Hz
     pitch_f_max: float = 500.0
     pitch_lags: int = 32
@@ -82,6 +87,12 @@ class PcmsConfig:
     # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
     # Off by default: it cost clean accuracy on every check measured (README 'PCMs').
     multi_condition: int = 0
+    # Room-condition training (soundmap.room_training): this many simulated rooms whose
+    # loudspeakers play the fit part of the training clips; the front-end's separated spectra
+    # of their detections join the training frames, and room_validation_scenes rooms playing the
+    # held-out part calibrate the decision. 0 = none (clean frames only).
+    room_scenes: int = 0
+    room_validation_scenes: int = 0
     calibrate_max_wrong: float = 0.04  # 0 = keep unknown_scale / min_margin as given
     # ... and, held-out frames with their own class's model struck out (open-set proxy), at
     # least this fraction must come out unknown (when both bounds can hold together).

@@ -12,7 +12,8 @@ Model file (``.pcms``): a NumPy ``.npz`` archive (no pickles) holding
   ``labels`` (M,) str, ``codebooks`` (M, K, D) float32 bit probabilities,
   ``thresholds``, ``spread_mean``, ``spread_std`` (M,) float32,
   ``settings`` a JSON string: sample_rate, frame_length, hop_length, window, binarizer settings
-  (f_min, f_max, bands, levels_db, slope_plane, pitch_*), decision settings
+  (f_min, f_max, bands, levels_db, slope_plane, peak_reference, marginalize_missing,
+  pitch_*), decision settings
   (threshold_sigmas, min_margin, probability_floor, unknown_scale), silence_floor_db, clusters,
   seed, dims.
 Files of another format/version, with inconsistent shapes or for other analysis settings are
@@ -106,13 +107,15 @@ def _settings(cfg: PcmsConfig, dims: int) -> dict:
     return {"sample_rate": SAMPLE_RATE, "frame_length": FRAME, "hop_length": HOP,
             "window": "hann-periodic", "f_min": cfg.f_min, "f_max": cfg.f_max,
             "bands": cfg.bands, "levels_db": list(cfg.levels_db),
-            "slope_plane": cfg.slope_plane, "pitch_f_min": cfg.pitch_f_min,
+            "slope_plane": cfg.slope_plane, "peak_reference": cfg.peak_reference,
+            "marginalize_missing": cfg.marginalize_missing, "pitch_f_min": cfg.pitch_f_min,
             "pitch_f_max": cfg.pitch_f_max, "pitch_lags": cfg.pitch_lags,
             "pitch_levels": list(cfg.pitch_levels), "threshold_sigmas": cfg.threshold_sigmas,
             "min_margin": cfg.min_margin, "probability_floor": cfg.probability_floor,
             "unknown_scale": cfg.unknown_scale, "silence_floor_db": cfg.silence_floor_db,
             "clusters": cfg.clusters, "seed": cfg.seed, "dims": dims,
-            "multi_condition": cfg.multi_condition,
+            "multi_condition": cfg.multi_condition, "room_scenes": cfg.room_scenes,
+            "room_validation_scenes": cfg.room_validation_scenes,
             "calibrate_max_wrong": cfg.calibrate_max_wrong,
             "calibrate_min_open_unknown": cfg.calibrate_min_open_unknown}
 
@@ -141,6 +144,8 @@ def _binarizer_params(cfg: PcmsConfig):
     p.bands = int(cfg.bands)
     p.levels_db = [float(v) for v in cfg.levels_db]
     p.slope_plane = bool(cfg.slope_plane)
+    p.peak_reference = bool(cfg.peak_reference)
+    p.marginalize_missing = bool(cfg.marginalize_missing)
     p.pitch_f_min, p.pitch_f_max = float(cfg.pitch_f_min), float(cfg.pitch_f_max)
     p.pitch_lags = int(cfg.pitch_lags)
     p.pitch_levels = [float(v) for v in cfg.pitch_levels]
@@ -194,28 +199,63 @@ class PcmsModelSet:
     @classmethod
     def train(cls, clips: Mapping[str, Sequence[np.ndarray]],
               config: PcmsConfig | None = None,
-              groups: Mapping[str, Sequence[str]] | None = None) -> PcmsModelSet:
+              groups: Mapping[str, Sequence[str]] | None = None,
+              frames: Mapping[str, np.ndarray] | None = None,
+              validation_frames: Mapping[str, np.ndarray] | None = None) -> PcmsModelSet:
         """clips: {label: [mono 16 kHz float signals]}. Frames below the silence floor are left
         out. Raises InputError for an empty class or one with fewer frames than clusters.
 
         groups: {label: [source-file key per clip]} so that clips cut from one recording stay
         together when the decision is calibrated (config.calibrate_max_wrong > 0); without it
-        every clip counts as its own source file."""
+        every clip counts as its own source file.
+
+        frames: {label: (n, 513) magnitude spectra} added to that class's training frames as
+        they are (e.g. FBS-separated spectra from simulated rooms, soundmap.room_training), drawn
+        from the source files split_by_source keeps for fitting. validation_frames: spectra of
+        the held-out source files in the same condition; when given, the decision is calibrated
+        on them instead of on the held-out clean clips, and the final models train on both."""
         cfg = config or PcmsConfig()
         calibration = None
+        if cfg.room_scenes > 0 and frames is None:
+            from soundmap import room_training
+
+            fit, val = split_by_source(clips, groups)
+            frames = room_training.collect(fit, cfg.room_scenes, cfg.seed,
+                                           cfg.silence_floor_db, desc="rooms (fit)")
+            if cfg.room_validation_scenes > 0 and len(val) >= 2 and validation_frames is None:
+                validation_frames = room_training.collect(
+                    val, cfg.room_validation_scenes, cfg.seed + 1, cfg.silence_floor_db,
+                    desc="rooms (validation)")
+        frames = dict(frames or {})
+        for label in [*frames, *(validation_frames or {})]:
+            if label not in clips:
+                raise InputError(f"frames given for '{label}', which has no training clips")
         if cfg.calibrate_max_wrong > 0:
             fit, val = split_by_source(clips, groups)
-            if len(val) >= 2:
-                trial = cls._fit(fit, cfg)
+            if validation_frames:
+                trial = cls._fit(fit, cfg, frames)
+                labels = {n: i for i, n in enumerate(trial.labels)}
+                spectra = np.concatenate([np.asarray(v) for v in validation_frames.values()])
+                truth = np.concatenate([np.full(len(v), labels[k])
+                                        for k, v in validation_frames.items()])
+                us, margin, calibration = calibrate_decision_frames(
+                    trial, spectra, truth, cfg.calibrate_max_wrong,
+                    cfg.calibrate_min_open_unknown)
+                cfg = dataclasses.replace(cfg, unknown_scale=us, min_margin=margin)
+            elif len(val) >= 2:
+                trial = cls._fit(fit, cfg, frames)
                 us, margin, calibration = calibrate_decision(
                     trial, val, cfg.calibrate_max_wrong, cfg.calibrate_min_open_unknown)
                 cfg = dataclasses.replace(cfg, unknown_scale=us, min_margin=margin)
-        models = cls._fit(clips, cfg)
+        for label, v in (validation_frames or {}).items():
+            frames[label] = np.concatenate([frames[label], v]) if label in frames else v
+        models = cls._fit(clips, cfg, frames)
         models.calibration = calibration
         return models
 
     @classmethod
-    def _fit(cls, clips: Mapping[str, Sequence[np.ndarray]], cfg: PcmsConfig) -> PcmsModelSet:
+    def _fit(cls, clips: Mapping[str, Sequence[np.ndarray]], cfg: PcmsConfig,
+             frames: Mapping[str, np.ndarray] | None = None) -> PcmsModelSet:
         if not clips:
             raise InputError("no classes to train: give at least one label with audio")
         c = _core()
@@ -230,6 +270,8 @@ class PcmsModelSet:
                         if np.any(s)]
             spectra = [frame_spectra(s) for s in signals]
             spectra = [s[spectrum_level_db(s) > cfg.silence_floor_db] for s in spectra if len(s)]
+            if frames and label in frames and len(frames[label]):
+                spectra.append(_magnitudes(frames[label]))
             mags = np.abs(np.concatenate(spectra)) if spectra else np.zeros((0, BINS))
             if len(mags) < cfg.clusters:
                 raise InputError(
@@ -389,6 +431,9 @@ def counted_fraction(cfg: PcmsConfig, spectra: np.ndarray) -> np.ndarray:
     """Per frame, the fraction of binarizer bits that are not missing (pcms.hpp: a band with no
     non-zero bin is missing, with its level bits and the slope bits next to it)."""
     mags = _magnitudes(spectra)
+    if not cfg.marginalize_missing:
+        return np.ones(len(mags))
+
     def mel(f):
         return 2595.0 * np.log10(1.0 + f / 700.0)
 

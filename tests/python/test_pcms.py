@@ -234,7 +234,8 @@ def test_data_prepare_is_idempotent(capsys) -> None:
     assert library.default_models_path().is_file()
     clean = pcms.PcmsModelSet.load(library.default_models_path())
     room = pcms.PcmsModelSet.load(library.room_models_path())
-    assert clean.config.multi_condition == 0 and room.config.multi_condition == 1
+    assert clean.config.room_scenes == 0 and not clean.config.peak_reference
+    assert room.config.room_scenes > 0 and room.config.peak_reference
     assert clean.calibration and room.calibration  # both decisions calibrated on train sources
 
 

@@ -8,14 +8,18 @@
 // Binarization rule (documented choice, see README "PCMs"):
 //   * bands: `bands` triangular filters equally spaced on the mel (perceived-pitch) scale from
 //     f_min to f_max; band level L_b = 10 log10(sum_k w_bk |X_k|^2);
-//   * level planes: bit (b, j) = L_b > mean_b(L) + levels_db[j] - a thermometer code of the
-//     spectral envelope around the frame's own mean level (the frame-adaptive threshold), so
-//     the bits do not depend on the source's loudness;
+//   * level planes: bit (b, j) = L_b > R + levels_db[j] - a thermometer code of the spectral
+//     envelope around a frame-adaptive reference R, so the bits do not depend on the source's
+//     loudness. R = mean_b(L) (clean input) or, with peak_reference, R = max_b(L): bits then
+//     mark the bands within |levels_db| of the frame's strongest band, which background noise
+//     and leakage 15-30 dB down leave alone (the mean of log levels moves with whatever fills
+//     the quiet bands, so in a noisy room the whole code shifts);
 //   * slope plane: bit b = L_b > L_{b-1} (where the envelope rises: its peaks and valleys);
 //   * FBS-separated spectra are exactly zero in bins given to other sources: a band's level is
 //     taken over its non-zero bins only, and a band with none is *missing*: its bits are
 //     marginalized out of the distance (neither 0 nor 1), and the model thresholds shrink in
-//     proportion to the bits left;
+//     proportion to the bits left (marginalize_missing; otherwise such a band simply reads as
+//     below every level: the other source was stronger there);
 //   * optional pitch plane (off by default, pitch_levels empty): the normalised autocorrelation
 //     r(tau) = sum_k |X_k|^2 cos(2 pi k tau / N) / sum_k |X_k|^2 at log-spaced lags for
 //     f0 = pitch_f_min .. pitch_f_max, bits r > each of pitch_levels.
@@ -41,6 +45,8 @@ struct BinarizerParams {
   int bands = 24;  ///< mel-spaced triangular bands
   std::vector<double> levels_db = {-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0};  ///< vs frame mean
   bool slope_plane = true;
+  bool peak_reference = false;     ///< levels relative to the strongest band, not the mean
+  bool marginalize_missing = true; ///< FBS-emptied bands: marginalized (true) or all-zero bits
   double pitch_f_min = 62.0;  ///< Hz, autocorrelation lags cover f0 in [pitch_f_min, pitch_f_max]
   double pitch_f_max = 500.0;
   int pitch_lags = 32;

@@ -25,9 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Idempotent: when manifest.json matches this soundmap and every clip's "
         "SHA-256 checks out, nothing is rebuilt; the default models "
         "(python/soundmap/data/models/default.pcms, clean training) and the room-condition "
-        "models (default-room.pcms, multi-condition training for separated, reverberant input: "
-        "pass it as --models) are retrained only when missing, older than the library or made "
-        "with other settings.")
+        "models (default-room.pcms, trained with the front-end's separated frames of "
+        "simulated rooms; the demo's default) are retrained only when missing, older than "
+        "the library or made with other settings.")
     prep.add_argument("--force", action="store_true", help="rebuild everything")
     prep.set_defaults(func=run_prepare)
     ls = s.add_parser("list", help="print the classes with their clip counts and sources")
@@ -37,7 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _model_sets():
     """(path, config) of the models `data prepare` trains: the defaults (clean training) and the
-    room-condition set (multi_condition = 1: for separated, reverberant input)."""
+    room-condition set for separated, reverberant input (soundmap.room_training: 24 simulated
+    rooms of the front-end's separated frames join the clean frames, 8 more rooms playing the
+    held-out source files calibrate the decision; peak-referenced 300-5000 Hz binarization with
+    FBS-emptied bands read as zero bits)."""
     import dataclasses
 
     from soundmap import library
@@ -45,7 +48,9 @@ def _model_sets():
 
     clean = PcmsConfig()
     return [(library.default_models_path(), clean),
-            (library.room_models_path(), dataclasses.replace(clean, multi_condition=1))]
+            (library.room_models_path(), dataclasses.replace(
+                clean, peak_reference=True, marginalize_missing=False, f_min=300.0, f_max=5000.0,
+                room_scenes=24, room_validation_scenes=8, calibrate_max_wrong=0.05))]
 
 
 def train_default(force: bool = False) -> bool:

@@ -1,0 +1,158 @@
+"""Room-condition PCMs training data: the front-end's own separated output in simulated rooms.
+
+Models trained on clean clips meet something else on the robot: a reverberant, noisy room, and
+spectra that FBS cut out of DSBF-enhanced signals (bins of louder sources zeroed, leakage of the
+others). This module renders random rooms (soundmap.sim: shoebox, RT20 0.10-0.35 s, pink
+diffuse noise at 10-20 dB SNR) in which 3-8 loudspeakers play the library's TRAINING clips of
+distinct classes while the robot drives a loop, runs the real front-end (DSBF > MLF > FBS) and
+keeps each detection's separated spectrum with the label of the one loudspeaker within
+``GATE_DEG`` of its map-frame bearing (as soundmap.evaluate associates detections), when that
+loudspeaker's dry signal is above the PCMs silence floor in the frame.
+
+Rooms, positions and clip orders are drawn from a seed: the frames are the same on every
+machine. The built-in scenarios (paper-*) play the library's TEST clips, so models trained on
+these frames never heard the sounds they are scored on.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+GATE_DEG = 8.0
+SCENE_SECONDS = 30.0
+
+
+def scene(index: int, seed: int, sound_files: Mapping[str, Path]) -> dict:
+    """Scenario dict (soundmap.sim.Scenario.from_dict) of training room `index`: classes are
+    the keys of sound_files, each loudspeaker plays one class's file."""
+    rng = np.random.default_rng([seed, 7001, index])
+    labels = sorted(sound_files)
+    length, width = rng.uniform(8.0, 18.0), rng.uniform(6.0, 10.0)
+    n = int(rng.integers(min(3, len(labels)), min(8, len(labels)) + 1))
+    # Every class gets its turn: the scene's first class cycles through the list.
+    first = labels[index % len(labels)]
+    rest = [c for c in labels if c != first]
+    chosen = [first, *rng.choice(rest, n - 1, replace=False).tolist()]
+    speakers = []
+    for j, label in enumerate(chosen):
+        while True:  # away from the robot's lane (|y| < 1 m)
+            p = [rng.uniform(-length / 2 + 0.5, length / 2 - 0.5),
+                 rng.uniform(-width / 2 + 0.5, width / 2 - 0.5), rng.uniform(0.8, 1.2)]
+            if abs(p[1]) > 1.0:
+                break
+        speakers.append({"id": j + 1, "position": p, "label": label,
+                         "sound": str(sound_files[label]), "gain_db": float(rng.uniform(-4, 4))})
+    y0 = rng.uniform(-0.5, 0.5)
+    lx, ly = length / 2, y0
+    return {
+        "name": f"room-training-{index}", "seed": int(seed * 1000 + index),
+        "duration": SCENE_SECONDS,
+        "room": {"size": [length, width, 3.0], "origin": [-length / 2, -width / 2, 0.0],
+                 "rt20": float(rng.uniform(0.10, 0.35))},
+        "array": {"name": "soundmap32", "height": 0.8},
+        "noise": {"snr_db": float(rng.uniform(10.0, 20.0)), "color": "pink",
+                  "sensor_snr_db": 40.0},
+        "speakers": speakers,
+        "trajectory": {"kind": "polyline", "speed": 0.4, "loop": True,
+                       "waypoints": [[-lx + 1.0, ly - 0.8], [lx - 1.0, ly - 0.8],
+                                     [lx - 1.5, ly + 0.8], [-lx + 1.5, ly + 0.8]]},
+    }
+
+
+def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
+                     ) -> dict[str, np.ndarray]:
+    """Render one scenario, run the front-end, return {label: (n, 513) float32 magnitudes} of
+    the detections associated with a loudspeaker (module docstring)."""
+    from soundmap.config import Config
+    from soundmap.frontend import Frontend
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.sim import Scenario, render
+    from soundmap.sim.acoustics import C_SOUND
+
+    scn = Scenario.from_dict(scenario_dict, base_dir=".")
+    sim = render(scn, cache=False, show_progress=False)
+    try:
+        geo = ArrayGeometry.load(scn.array)
+        cfg = Config().frontend
+        results = Frontend(geo, cfg).process_recording(sim.audio)
+    finally:
+        shutil.rmtree(sim.out_dir, ignore_errors=True)
+    spk = sim.truth["speakers"]
+    xy = np.array([[s["x"], s["y"]] for s in spk])
+    dry = sim.sources
+    n, fs = cfg.frame_length, cfg.sample_rate
+    out: dict[str, list[np.ndarray]] = {}
+    gate = math.radians(GATE_DEG)
+    for fr in results:
+        if not fr.detections:
+            continue
+        x, y, th = sim.poses.interpolate(np.array([fr.t]))[0]
+        true_b = np.arctan2(xy[:, 1] - y, xy[:, 0] - x)
+        for d, sp in zip(fr.detections, fr.separated, strict=True):
+            diff = np.abs(np.angle(np.exp(1j * (true_b - (th + math.radians(d.azimuth_deg))))))
+            near = np.flatnonzero(diff < gate)
+            if len(near) != 1:
+                continue
+            k = int(near[0])
+            if dry is not None:  # the loudspeaker's own signal in this frame (propagation delay)
+                delay = int(np.hypot(xy[k, 0] - x, xy[k, 1] - y) / C_SOUND * fs)
+                a = max(int(round(fr.t * fs)) - n // 2 - delay, 0)
+                seg = dry[k, a:a + n].astype(np.float64)
+                level = 10 * np.log10(np.mean(seg**2) + 1e-20) if len(seg) else -np.inf
+                if level <= silence_floor_db:
+                    continue
+            if not np.any(sp):
+                continue
+            out.setdefault(spk[k]["label"], []).append(np.abs(sp).astype(np.float32))
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def _job(args: tuple[dict, float]) -> dict[str, np.ndarray]:
+    return separated_frames(*args)
+
+
+def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
+            silence_floor_db: float = -40.0, workers: int = 2, desc: str = "room training"
+            ) -> dict[str, np.ndarray]:
+    """Separated frames of `scenes` random rooms whose loudspeakers play `clips` ({label: [mono
+    16 kHz signals]}, concatenated per class with 0.25 s gaps). Uses `workers` processes."""
+    import multiprocessing as mp
+
+    import soundfile as sf
+
+    from soundmap.progress import progress_bar
+
+    work = Path(tempfile.mkdtemp(prefix="soundmap-room-training-"))
+    try:
+        files = {}
+        gap = np.zeros(4000, np.float32)
+        for label, sigs in clips.items():
+            parts = [p for s in sigs if len(s) for p in (np.asarray(s, np.float32), gap)]
+            if parts:
+                files[label] = work / f"{label}.wav"
+                sf.write(str(files[label]), np.concatenate(parts), 16000, subtype="FLOAT")
+        jobs = [(scene(i, seed, files), silence_floor_db) for i in range(scenes)]
+        found: dict[str, list[np.ndarray]] = {}
+        bar = progress_bar(total=scenes, desc=desc, unit="room")
+        with bar:
+            if workers > 1:
+                with mp.get_context("fork").Pool(workers) as pool:
+                    results = pool.imap(_job, jobs)
+                    for r in results:
+                        for k, v in r.items():
+                            found.setdefault(k, []).append(v)
+                        bar.update(1)
+            else:
+                for j in jobs:
+                    for k, v in _job(j).items():
+                        found.setdefault(k, []).append(v)
+                    bar.update(1)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return {k: np.concatenate(v) for k, v in found.items()}
