@@ -86,6 +86,8 @@ def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
     spk = sim.truth["speakers"]
     xy = np.array([[s["x"], s["y"]] for s in spk])
     dry = sim.sources
+    if dry is not None:
+        scale = 0.9 / np.maximum(np.max(np.abs(dry), axis=1), 1e-12)
     n, fs = cfg.frame_length, cfg.sample_rate
     out: dict[str, list[np.ndarray]] = {}
     gate = math.radians(GATE_DEG)
@@ -103,7 +105,10 @@ def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
             if dry is not None:  # the loudspeaker's own signal in this frame (propagation delay)
                 delay = int(np.hypot(xy[k, 0] - x, xy[k, 1] - y) / C_SOUND * fs)
                 a = max(int(round(fr.t * fs)) - n // 2 - delay, 0)
-                seg = dry[k, a:a + n].astype(np.float64)
+                # On the library's scale (clips peak at 0.9), so the floor gates these frames as
+                # it gates the clean training frames: the simulator scales every loudspeaker to
+                # one RMS, which would lift the quiet tails of sparse sounds (doors) far above it.
+                seg = dry[k, a:a + n].astype(np.float64) * scale[k]
                 level = 10 * np.log10(np.mean(seg**2) + 1e-20) if len(seg) else -np.inf
                 if level <= silence_floor_db:
                     continue

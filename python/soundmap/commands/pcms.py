@@ -26,7 +26,13 @@ first: every third file of each class (by length) is held out, models are fit on
 rest, and the threshold scale and margin with the most correct held-out frames at
 wrong <= calibrate_max_wrong (and, for frames whose own class is struck out, unknown
 >= calibrate_min_open_unknown) are kept. Each file counts as one source recording:
-do not put pieces of one recording in several files."""
+do not put pieces of one recording in several files.
+
+For a robot in a room, set pcms.room_scenes (e.g. 24) and pcms.room_validation_scenes
+(e.g. 8) with pcms.peak_reference = true and pcms.marginalize_missing = false: the
+fit files then also play in that many simulated rooms, the front-end separates them
+and its separated frames join the training (the held-out files' rooms calibrate the
+decision); about 8 s per room and core. The built-in default-room.pcms is made so."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
