@@ -24,6 +24,10 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
   std::sort(params_.levels_db.begin(), params_.levels_db.end());  // thermometer order
   if (params_.levels_db.empty() && !params_.slope_plane && params_.pitch_levels.empty())
     throw std::invalid_argument("PCMs binarizer has no bit plane enabled");
+  if (params_.peak_reference && !params_.levels_db.empty() && params_.levels_db.back() >= 0.0)
+    throw std::invalid_argument(
+        "with peak_reference the levels_db must all be below 0 dB (no band is above the "
+        "strongest one, so those bits would never be set)");
   // Mel-spaced triangle corners; a triangle narrower than two bins would miss the FFT grid.
   auto mel = [](double f) { return 2595.0 * std::log10(1.0 + f / 700.0); };
   auto imel = [](double m) { return 700.0 * (std::pow(10.0, m / 2595.0) - 1.0); };

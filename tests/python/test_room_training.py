@@ -12,6 +12,7 @@ from soundmap.config import PcmsConfig
 from soundmap.sim import Scenario
 
 FS = 16000
+LEVELS = (-30.0, -20.0, -12.0, -6.0, -3.0)
 
 
 def _tone(f0: float, seconds: float, rng: np.random.Generator) -> np.ndarray:
@@ -42,8 +43,15 @@ def test_peak_reference_bits_ignore_a_raised_noise_floor() -> None:
     assert peak_ref < 0.02 and mean_ref > 2 * peak_ref, (mean_ref, peak_ref)
 
 
+def test_peak_reference_refuses_levels_at_or_above_the_peak() -> None:
+    with pytest.raises(pcms.InputError, match="below 0 dB"):
+        pcms.PcmsModelSet(["a"], np.full((1, 15, 255), 0.5, np.float32), np.ones(1, np.float32),
+                          np.ones(1, np.float32), np.ones(1, np.float32),
+                          PcmsConfig(peak_reference=True))
+
+
 def test_unmarginalized_missing_bands_read_as_zero_bits() -> None:
-    cfg = PcmsConfig(peak_reference=True, marginalize_missing=False)
+    cfg = PcmsConfig(peak_reference=True, marginalize_missing=False, levels_db=LEVELS)
     from soundmap import _core
 
     b = _core.SpectrumBinarizer(pcms._binarizer_params(cfg))
@@ -111,7 +119,8 @@ def test_collect_labels_separated_detections_of_each_loudspeaker(room_frames) ->
 def test_train_with_room_frames_and_calibration_on_them(room_frames) -> None:
     rng = np.random.default_rng(1)
     clips = {k: [_band_noise(lo, hi, 2.0, rng)] for k, (lo, hi) in BANDS.items()}
-    cfg = PcmsConfig(peak_reference=True, marginalize_missing=False, f_min=300.0, f_max=5000.0)
+    cfg = PcmsConfig(peak_reference=True, marginalize_missing=False, f_min=200.0, f_max=6000.0,
+                     bands=40, levels_db=LEVELS)
     half = {k: v[::2] for k, v in room_frames.items()}
     rest = {k: v[1::2] for k, v in room_frames.items()}
     m = pcms.PcmsModelSet.train(clips, cfg, frames=half, validation_frames=rest)
