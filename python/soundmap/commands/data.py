@@ -92,6 +92,10 @@ def train_default(force: bool = False) -> bool:
             for c in library.classes()}
     groups = {c: library.sources(c, "train") for c in library.classes()}
     for out, cfg in todo:
+        if cfg.room_scenes > 0:
+            print(f"training {out.name}: simulating {cfg.room_scenes} + "
+                  f"{cfg.room_validation_scenes} rooms of separated frames (about 8 s per room "
+                  "and core)", flush=True)
         PcmsModelSet.train(data, cfg, groups=groups).save(out)
     return True
 
