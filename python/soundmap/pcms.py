@@ -216,6 +216,7 @@ class PcmsModelSet:
         on them instead of on the held-out clean clips, and the final models train on both."""
         cfg = config or PcmsConfig()
         calibration = None
+        room_record = None
         if cfg.room_scenes > 0 and frames is None:
             from soundmap import room_training
 
@@ -226,6 +227,10 @@ class PcmsModelSet:
                 validation_frames = room_training.collect(
                     val, cfg.room_validation_scenes, cfg.seed + 1, cfg.silence_floor_db,
                     desc="rooms (validation)")
+            room_record = {"version": room_training.VERSION,
+                           "fit_frames": {k: len(v) for k, v in frames.items()},
+                           "validation_frames": {k: len(v)
+                                                 for k, v in (validation_frames or {}).items()}}
         frames = dict(frames or {})
         for label in [*frames, *(validation_frames or {})]:
             if label not in clips:
@@ -250,6 +255,8 @@ class PcmsModelSet:
         for label, v in (validation_frames or {}).items():
             frames[label] = np.concatenate([frames[label], v]) if label in frames else v
         models = cls._fit(clips, cfg, frames)
+        if room_record is not None:  # which room-training code made the frames, and how many
+            calibration = {**(calibration or {}), "room_training": room_record}
         models.calibration = calibration
         return models
 

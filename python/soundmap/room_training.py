@@ -25,6 +25,9 @@ from pathlib import Path
 import numpy as np
 
 GATE_DEG = 8.0
+# Bump when the frames this module makes change: `soundmap data prepare` then retrains models
+# whose record (calibration["room_training"]["version"]) is older.
+VERSION = 2
 SCENE_SECONDS = 30.0
 
 

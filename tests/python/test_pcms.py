@@ -236,6 +236,12 @@ def test_data_prepare_is_idempotent(capsys) -> None:
     room = pcms.PcmsModelSet.load(library.room_models_path())
     assert clean.config.room_scenes == 0 and not clean.config.peak_reference
     assert room.config.room_scenes > 0 and room.config.peak_reference
+    from soundmap import room_training
+
+    record = room.calibration["room_training"]  # which room-training code made its frames
+    assert record["version"] == room_training.VERSION
+    assert set(record["fit_frames"]) == set(library.classes())
+    assert sum(record["validation_frames"].values()) == room.calibration["validation_frames"]
     assert clean.calibration and room.calibration  # both decisions calibrated on train sources
 
 

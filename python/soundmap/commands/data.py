@@ -77,7 +77,14 @@ def train_default(force: bool = False) -> bool:
     for out, want in _model_sets():
         if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
             try:
-                have = PcmsModelSet.load(out).config
+                loaded = PcmsModelSet.load(out)
+                have = loaded.config
+                if want.room_scenes > 0:
+                    from soundmap import room_training
+
+                    made = (loaded.calibration or {}).get("room_training", {}).get("version")
+                    if made != room_training.VERSION:
+                        raise InputError("room frames made by other code")  # retrain below
                 if want.calibrate_max_wrong > 0:  # the decision was calibrated at training
                     have = dataclasses.replace(have, unknown_scale=want.unknown_scale,
                                                min_margin=want.min_margin)
