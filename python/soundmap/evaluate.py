@@ -94,6 +94,17 @@ def load_truth(path: str | Path) -> list[Speaker]:
     return speakers
 
 
+def speakers_near_bearing(origin: tuple[float, float], bearing: float, speakers_xy: np.ndarray,
+                          gate: float, active: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the (active) speakers whose map-frame bearing from origin is within gate
+    (radians) of bearing: the detection-to-speaker rule of the module docstring."""
+    true_b = np.arctan2(speakers_xy[:, 1] - origin[1], speakers_xy[:, 0] - origin[0])
+    diff = np.abs(np.angle(np.exp(1j * (true_b - bearing))))
+    if active is not None:
+        diff[~active] = np.inf
+    return np.flatnonzero(diff < gate)
+
+
 def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float = 8.0,
              stream_gate_m: float = 2.0) -> Metrics:
     times, poses = frame_pose_array(rec)
@@ -110,12 +121,9 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
         counts["detections"] += 1
         k = min(int(np.searchsorted(times, o.t)), len(times) - 1)
         x, y, th = poses[k]
-        bearing = th + math.radians(o.azimuth_deg)
-        true_b = np.arctan2(spk_xy[:, 1] - y, spk_xy[:, 0] - x)
-        diff = np.abs(np.angle(np.exp(1j * (true_b - bearing))))
         active = np.array([s.is_active(o.t) for s in speakers])
-        diff[~active] = np.inf
-        near = np.flatnonzero(diff < gate)
+        near = speakers_near_bearing((x, y), th + math.radians(o.azimuth_deg), spk_xy, gate,
+                                     active)
         if len(near) == 0:
             counts["spurious_detections"] += 1
             continue

@@ -217,10 +217,12 @@ class PcmsModelSet:
         cfg = config or PcmsConfig()
         calibration = None
         room_record = None
-        if cfg.room_scenes > 0 and frames is None:
+        room = cfg.room_scenes > 0 and frames is None
+        fit, val = (split_by_source(clips, groups) if room or cfg.calibrate_max_wrong > 0
+                    else (dict(clips), {}))
+        if room:
             from soundmap import room_training
 
-            fit, val = split_by_source(clips, groups)
             frames = room_training.collect(fit, cfg.room_scenes, cfg.seed,
                                            cfg.silence_floor_db, desc="rooms (fit)")
             if cfg.room_validation_scenes > 0 and len(val) >= 2 and validation_frames is None:
@@ -235,10 +237,9 @@ class PcmsModelSet:
         for label in [*frames, *(validation_frames or {})]:
             if label not in clips:
                 raise InputError(f"frames given for '{label}', which has no training clips")
-        if cfg.calibrate_max_wrong > 0:
-            fit, val = split_by_source(clips, groups)
+        if cfg.calibrate_max_wrong > 0 and (validation_frames or len(val) >= 2):
+            trial = cls._fit(fit, cfg, frames)
             if validation_frames:
-                trial = cls._fit(fit, cfg, frames)
                 labels = {n: i for i, n in enumerate(trial.labels)}
                 spectra = np.concatenate([np.asarray(v) for v in validation_frames.values()])
                 truth = np.concatenate([np.full(len(v), labels[k])
@@ -246,12 +247,10 @@ class PcmsModelSet:
                 us, margin, calibration = calibrate_decision_frames(
                     trial, spectra, truth, cfg.calibrate_max_wrong,
                     cfg.calibrate_min_open_unknown)
-                cfg = dataclasses.replace(cfg, unknown_scale=us, min_margin=margin)
-            elif len(val) >= 2:
-                trial = cls._fit(fit, cfg, frames)
+            else:
                 us, margin, calibration = calibrate_decision(
                     trial, val, cfg.calibrate_max_wrong, cfg.calibrate_min_open_unknown)
-                cfg = dataclasses.replace(cfg, unknown_scale=us, min_margin=margin)
+            cfg = dataclasses.replace(cfg, unknown_scale=us, min_margin=margin)
         for label, v in (validation_frames or {}).items():
             frames[label] = np.concatenate([frames[label], v]) if label in frames else v
         models = cls._fit(clips, cfg, frames)

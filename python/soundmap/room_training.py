@@ -31,9 +31,10 @@ VERSION = 2
 SCENE_SECONDS = 30.0
 
 
-def scene(index: int, seed: int, sound_files: Mapping[str, Path]) -> dict:
-    """Scenario dict (soundmap.sim.Scenario.from_dict) of training room `index`: classes are
-    the keys of sound_files, each loudspeaker plays one class's file."""
+def scene(index: int, seed: int, sound_files: Mapping[str, Path],
+          seconds: float = SCENE_SECONDS) -> dict:
+    """Scenario dict (soundmap.sim.Scenario.from_dict) of training room `index`, `seconds`
+    long: classes are the keys of sound_files, each loudspeaker plays one class's file."""
     rng = np.random.default_rng([seed, 7001, index])
     labels = sorted(sound_files)
     length, width = rng.uniform(8.0, 18.0), rng.uniform(6.0, 10.0)
@@ -55,7 +56,7 @@ def scene(index: int, seed: int, sound_files: Mapping[str, Path]) -> dict:
     lx, ly = length / 2, y0
     return {
         "name": f"room-training-{index}", "seed": int(seed * 1000 + index),
-        "duration": SCENE_SECONDS,
+        "duration": seconds,
         "room": {"size": [length, width, 3.0], "origin": [-length / 2, -width / 2, 0.0],
                  "rt20": float(rng.uniform(0.10, 0.35))},
         "array": {"name": "soundmap32", "height": 0.8},
@@ -73,13 +74,14 @@ def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
     """Render one scenario, run the front-end, return {label: (n, 513) float32 magnitudes} of
     the detections associated with a loudspeaker (module docstring)."""
     from soundmap.config import Config
+    from soundmap.evaluate import speakers_near_bearing
     from soundmap.frontend import Frontend
     from soundmap.io.arrays import ArrayGeometry
     from soundmap.sim import Scenario, render
     from soundmap.sim.acoustics import C_SOUND
 
     scn = Scenario.from_dict(scenario_dict, base_dir=".")
-    sim = render(scn, cache=False, show_progress=False)
+    sim = render(scn, cache=False, show_progress=False)  # a fresh render keeps the dry signals
     try:
         geo = ArrayGeometry.load(scn.array)
         cfg = Config().frontend
@@ -89,8 +91,10 @@ def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
     spk = sim.truth["speakers"]
     xy = np.array([[s["x"], s["y"]] for s in spk])
     dry = sim.sources
-    if dry is not None:
-        scale = 0.9 / np.maximum(np.max(np.abs(dry), axis=1), 1e-12)
+    # On the library's scale (clips peak at 0.9), so the floor gates these frames as it gates
+    # the clean training frames: the simulator scales every loudspeaker to one RMS, which would
+    # lift the quiet tails of sparse sounds (doors) far above it.
+    scale = 0.9 / np.maximum(np.max(np.abs(dry), axis=1), 1e-12)
     n, fs = cfg.frame_length, cfg.sample_rate
     out: dict[str, list[np.ndarray]] = {}
     gate = math.radians(GATE_DEG)
@@ -98,24 +102,16 @@ def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
         if not fr.detections:
             continue
         x, y, th = sim.poses.interpolate(np.array([fr.t]))[0]
-        true_b = np.arctan2(xy[:, 1] - y, xy[:, 0] - x)
         for d, sp in zip(fr.detections, fr.separated, strict=True):
-            diff = np.abs(np.angle(np.exp(1j * (true_b - (th + math.radians(d.azimuth_deg))))))
-            near = np.flatnonzero(diff < gate)
-            if len(near) != 1:
+            near = speakers_near_bearing((x, y), th + math.radians(d.azimuth_deg), xy, gate)
+            if len(near) != 1 or not np.any(sp):
                 continue
             k = int(near[0])
-            if dry is not None:  # the loudspeaker's own signal in this frame (propagation delay)
-                delay = int(np.hypot(xy[k, 0] - x, xy[k, 1] - y) / C_SOUND * fs)
-                a = max(int(round(fr.t * fs)) - n // 2 - delay, 0)
-                # On the library's scale (clips peak at 0.9), so the floor gates these frames as
-                # it gates the clean training frames: the simulator scales every loudspeaker to
-                # one RMS, which would lift the quiet tails of sparse sounds (doors) far above it.
-                seg = dry[k, a:a + n].astype(np.float64) * scale[k]
-                level = 10 * np.log10(np.mean(seg**2) + 1e-20) if len(seg) else -np.inf
-                if level <= silence_floor_db:
-                    continue
-            if not np.any(sp):
+            # the loudspeaker's own signal in this frame, delayed by the propagation time
+            delay = int(np.hypot(xy[k, 0] - x, xy[k, 1] - y) / C_SOUND * fs)
+            a = max(int(round(fr.t * fs)) - n // 2 - delay, 0)
+            seg = dry[k, a:a + n].astype(np.float64) * scale[k]
+            if not len(seg) or 10 * np.log10(np.mean(seg**2) + 1e-20) <= silence_floor_db:
                 continue
             out.setdefault(spk[k]["label"], []).append(np.abs(sp).astype(np.float32))
     return {k: np.stack(v) for k, v in out.items()}
@@ -126,10 +122,12 @@ def _job(args: tuple[dict, float]) -> dict[str, np.ndarray]:
 
 
 def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
-            silence_floor_db: float = -40.0, workers: int = 2, desc: str = "room training"
-            ) -> dict[str, np.ndarray]:
-    """Separated frames of `scenes` random rooms whose loudspeakers play `clips` ({label: [mono
-    16 kHz signals]}, concatenated per class with 0.25 s gaps). Uses `workers` processes."""
+            silence_floor_db: float = -40.0, workers: int = 2, desc: str = "room training",
+            seconds: float = SCENE_SECONDS) -> dict[str, np.ndarray]:
+    """Separated frames of `scenes` random rooms of `seconds` whose loudspeakers play `clips`
+    ({label: [mono 16 kHz signals]}, concatenated per class with 0.25 s gaps). Uses `workers`
+    processes."""
+    import contextlib
     import multiprocessing as mp
 
     import soundfile as sf
@@ -137,6 +135,7 @@ def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
     from soundmap.progress import progress_bar
 
     work = Path(tempfile.mkdtemp(prefix="soundmap-room-training-"))
+    found: dict[str, list[np.ndarray]] = {}
     try:
         files = {}
         gap = np.zeros(4000, np.float32)
@@ -145,22 +144,18 @@ def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
             if parts:
                 files[label] = work / f"{label}.wav"
                 sf.write(str(files[label]), np.concatenate(parts), 16000, subtype="FLOAT")
-        jobs = [(scene(i, seed, files), silence_floor_db) for i in range(scenes)]
-        found: dict[str, list[np.ndarray]] = {}
-        bar = progress_bar(total=scenes, desc=desc, unit="room")
-        with bar:
+        jobs = [(scene(i, seed, files, seconds), silence_floor_db) for i in range(scenes)]
+        with contextlib.ExitStack() as stack:
+            bar = stack.enter_context(progress_bar(total=scenes, desc=desc, unit="room"))
             if workers > 1:
-                with mp.get_context("fork").Pool(workers) as pool:
-                    results = pool.imap(_job, jobs)
-                    for r in results:
-                        for k, v in r.items():
-                            found.setdefault(k, []).append(v)
-                        bar.update(1)
+                pool = stack.enter_context(mp.get_context("fork").Pool(workers))
+                results = pool.imap(_job, jobs)  # in order: the frames do not depend on timing
             else:
-                for j in jobs:
-                    for k, v in _job(j).items():
-                        found.setdefault(k, []).append(v)
-                    bar.update(1)
+                results = map(_job, jobs)
+            for r in results:
+                for k, v in r.items():
+                    found.setdefault(k, []).append(v)
+                bar.update(1)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return {k: np.concatenate(v) for k, v in found.items()}

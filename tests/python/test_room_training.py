@@ -95,12 +95,8 @@ BANDS = {"low": (600.0, 1400.0), "mid": (1200.0, 2400.0), "high": (2000.0, 4000.
 def room_frames() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
     clips = {k: [_band_noise(lo, hi, 3.0, rng)] for k, (lo, hi) in BANDS.items()}
-    orig = room_training.SCENE_SECONDS
-    room_training.SCENE_SECONDS = 6.0  # a short room keeps the test quick
-    try:
-        return room_training.collect(clips, scenes=1, seed=0, workers=1)
-    finally:
-        room_training.SCENE_SECONDS = orig
+    # one short room keeps the test quick
+    return room_training.collect(clips, scenes=1, seed=0, workers=1, seconds=6.0)
 
 
 def test_collect_labels_separated_detections_of_each_loudspeaker(room_frames) -> None:

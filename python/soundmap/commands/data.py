@@ -61,10 +61,27 @@ def _model_sets():
                 calibrate_max_wrong=0.05))]
 
 
+def _up_to_date(loaded, want) -> bool:
+    """Whether loaded models (PcmsModelSet) were made with the settings `want` and, for
+    room-trained ones, by this soundmap.room_training (its VERSION in the calibration record)."""
+    import dataclasses
+
+    have = loaded.config
+    if want.calibrate_max_wrong > 0:  # the decision was calibrated at training
+        have = dataclasses.replace(have, unknown_scale=want.unknown_scale,
+                                   min_margin=want.min_margin)
+    if want.room_scenes > 0:
+        from soundmap import room_training
+
+        made = (loaded.calibration or {}).get("room_training", {}).get("version")
+        if made != room_training.VERSION:
+            return False
+    return have == want
+
+
 def train_default(force: bool = False) -> bool:
     """Train the default (and room-condition) models from the library's train split, each only
     when missing, older than the library or made with other settings; True when any was."""
-    import dataclasses
 
     import soundfile as sf
 
@@ -78,20 +95,10 @@ def train_default(force: bool = False) -> bool:
         if not force and out.is_file() and out.stat().st_mtime >= stamp.stat().st_mtime:
             try:
                 loaded = PcmsModelSet.load(out)
-                have = loaded.config
-                if want.room_scenes > 0:
-                    from soundmap import room_training
-
-                    made = (loaded.calibration or {}).get("room_training", {}).get("version")
-                    if made != room_training.VERSION:
-                        raise InputError("room frames made by other code")  # retrain below
-                if want.calibrate_max_wrong > 0:  # the decision was calibrated at training
-                    have = dataclasses.replace(have, unknown_scale=want.unknown_scale,
-                                               min_margin=want.min_margin)
-                if have == want:
-                    continue  # same library, same settings: up to date
             except InputError:
-                pass  # a corrupt or old-format file is simply retrained
+                loaded = None  # a corrupt or old-format file is simply retrained
+            if loaded is not None and _up_to_date(loaded, want):
+                continue  # same library, same settings (and room-training code): up to date
         todo.append((out, want))
     if not todo:
         return False
