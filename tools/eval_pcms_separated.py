@@ -80,23 +80,12 @@ def run_interim(args: argparse.Namespace) -> int:
     ang = 2 * np.pi * np.arange(32) / 32
     mics = np.stack([0.25 * np.cos(ang), 0.25 * np.sin(ang), np.zeros(32)], axis=1)
     geo = ArrayGeometry("interim-circle32", mics)
-    rng = np.random.default_rng(0)
-    n = int(args.seconds * FS)
     classes = library.classes()
-    pairs = list(itertools.combinations(range(len(classes)), 2))
-    rng.shuffle(pairs)
     tally = {c: np.zeros(3, int) for c in classes}
-    for a, b in pairs[: args.pairs]:
-        labs = [classes[a], classes[b]]
-        sigs = _scene_signals(labs, n, rng)
-        az = [float(rng.uniform(0, 360))]
-        az.append((az[0] + rng.uniform(60, 300)) % 360)
-        y = simulate(geo, sigs, az, args.snr, rng)
+    for labs, az, y, active_frames in _scenes(args, geo, classes, models):
         sep = interim_separation(y, geo.mics, az)
         for j, s in enumerate(sep):
-            active = pcms.spectrum_level_db(pcms.frame_spectra(sigs[j] / np.max(np.abs(sigs[j]))
-                                                              * 0.9)) > \
-                models.config.silence_floor_db
+            active = active_frames[j]
             m = min(len(active), len(s))
             res = models.identify_batch(s[:m][active[:m]]) if active[:m].any() else []
             for r in res:
@@ -104,6 +93,25 @@ def run_interim(args: argparse.Namespace) -> int:
                 tally[labs[j]][col] += 1
         print(f"scene {labs[0]}@{az[0]:.0f} + {labs[1]}@{az[1]:.0f}")
     return _report(tally, unmatched=None, label="INTERIM oracle-direction DSBF+FBS stand-in")
+
+
+def _scenes(args: argparse.Namespace, geo, classes: list[str], models: pcms.PcmsModelSet):
+    """The two-source scenes both paths score, drawn in one seeded order: per scene the two
+    labels, their azimuths, the simulated mic signals and, per source, which
+    64-ms frames of its dry signal are above the PCMs silence floor."""
+    rng = np.random.default_rng(0)
+    n = int(args.seconds * FS)
+    pairs = list(itertools.combinations(range(len(classes)), 2))
+    rng.shuffle(pairs)
+    for a, b in pairs[: args.pairs]:
+        labs = [classes[a], classes[b]]
+        sigs = _scene_signals(labs, n, rng)
+        az = [float(rng.uniform(0, 360))]
+        az.append((az[0] + rng.uniform(60, 300)) % 360)
+        y = simulate(geo, sigs, az, args.snr, rng)
+        active = [pcms.spectrum_level_db(pcms.frame_spectra(s / np.max(np.abs(s)) * 0.9))
+                  > models.config.silence_floor_db for s in sigs]
+        yield labs, az, y, active
 
 
 def _scene_signals(labs: list[str], n: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -158,22 +166,11 @@ def main() -> int:
     library.prepare(verbose=False)
     models = pcms.PcmsModelSet.load(args.models or library.default_models_path())
     geo = ArrayGeometry.load(args.array)
-    rng = np.random.default_rng(0)
-    n = int(args.seconds * FS)
     classes = library.classes()
-    pairs = list(itertools.combinations(range(len(classes)), 2))
-    rng.shuffle(pairs)
     label_idx = {c: i for i, c in enumerate(models.labels)}
     tally = {c: np.zeros(3, int) for c in classes}  # correct, wrong, unknown
     unmatched = 0
-    for a, b in pairs[: args.pairs]:
-        labs = [classes[a], classes[b]]
-        sigs = _scene_signals(labs, n, rng)
-        az = [float(rng.uniform(0, 360))]
-        az.append((az[0] + rng.uniform(60, 300)) % 360)
-        y = simulate(geo, sigs, az, args.snr, rng)
-        active = [pcms.spectrum_level_db(pcms.frame_spectra(s / np.max(np.abs(s)) * 0.9))
-                  > models.config.silence_floor_db for s in sigs]
+    for labs, az, y, active in _scenes(args, geo, classes, models):
         fe = Frontend(geo, FrontendConfig())
         results = fe.process_recording(y)
         for i, fr in enumerate(results):
