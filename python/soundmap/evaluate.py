@@ -1,5 +1,8 @@
 """Table II metrics of a run against the truth: per speaker, mean position error and the
-correct / wrong / unknown rates of the frame-level identification of its detections.
+correct / wrong / unknown rates of the frame-level identification of its detections
+(``recognition``), and of the labels the map gives its estimates (``map_recognition``: every
+time step's position or direction estimate carries its stream's voted label, Table I-3; the
+paper's Fig. 13 / Table II text counts "estimated sound positions ... had the correct label").
 
 Association rules (stated so the numbers can be checked):
 - a detection belongs to the active speaker whose true map-frame bearing (from the frame's pose)
@@ -7,7 +10,9 @@ Association rules (stated so the numbers can be checked):
   are ambiguous and counted apart, detections near none are spurious;
 - a stream belongs to the speaker nearest on average to its position estimates; a stream whose
   mean distance exceeds ``stream_gate_m`` is spurious. Every position estimate of a speaker's
-  streams counts toward its distance error (paper Fig. 13: all estimates during the run).
+  streams counts toward its distance error (paper Fig. 13: all estimates during the run);
+- for the map labels, a position estimate belongs to its stream's speaker, a direction estimate
+  to the one active speaker within ``bearing_gate_deg`` of its ray (none or two: left out).
 """
 
 from __future__ import annotations
@@ -46,6 +51,10 @@ class SpeakerMetrics:
     mapped: bool
     detections: int
     position_estimates: int
+    map_correct: float = 0.0
+    map_wrong: float = 0.0
+    map_unknown: float = 0.0
+    map_estimates: int = 0
 
 
 @dataclass
@@ -54,6 +63,7 @@ class Metrics:
     recognition: dict[str, float]
     speakers: list[SpeakerMetrics]
     counts: dict[str, int] = field(default_factory=dict)
+    map_recognition: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -61,18 +71,27 @@ class Metrics:
 
     def table(self) -> str:
         """A table like the paper's Table II."""
-        lines = ["speaker  label              distance error mm   correct %  wrong %  unknown %",
+        def rates(c: float, w: float, u: float) -> str:
+            return f"{100 * c:5.1f} {100 * w:5.1f} {100 * u:5.1f}"
+
+        lines = ["                            distance     correct / wrong / unknown %",
+                 "speaker  label              error mm     frame labels        map labels",
                  "-" * 78]
         for s in self.speakers:
-            err = f"{s.distance_error_mm:8.0f}" if s.distance_error_mm is not None else "   (none)"
-            lines.append(f"{s.id:>7}  {s.label:<18} {err:>17}   {100 * s.correct:8.1f}  "
-                         f"{100 * s.wrong:7.1f}  {100 * s.unknown:9.1f}")
+            err = f"{s.distance_error_mm:8.0f}" if s.distance_error_mm is not None else "  (none)"
+            lines.append(f"{s.id:>7}  {s.label:<18} {err:>8}     "
+                         f"{rates(s.correct, s.wrong, s.unknown)}   "
+                         f"{rates(s.map_correct, s.map_wrong, s.map_unknown)}")
         lines.append("-" * 78)
         err = (f"{self.mean_distance_error_mm:8.0f}" if self.mean_distance_error_mm is not None
-               else "   (none)")
-        r = self.recognition
-        lines.append(f"{'average':>7}  {'':<18} {err:>17}   {100 * r['correct']:8.1f}  "
-                     f"{100 * r['wrong']:7.1f}  {100 * r['unknown']:9.1f}")
+               else "  (none)")
+        r, m = self.recognition, self.map_recognition or {"correct": 0.0, "wrong": 0.0,
+                                                          "unknown": 0.0}
+        lines.append(f"{'average':>7}  {'':<18} {err:>8}     "
+                     f"{rates(r['correct'], r['wrong'], r['unknown'])}   "
+                     f"{rates(m['correct'], m['wrong'], m['unknown'])}")
+        lines.append("(frame labels: PCMs on each detection; map labels: the voted label of each "
+                     "time step's estimate)")
         lines.append("(paper, Table II: 282 mm; 70.7 % correct, 8.8 % wrong, 20.4 % unknown)")
         return "\n".join(lines)
 
@@ -140,7 +159,8 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
         if e.kind == "position":
             by_stream.setdefault(e.stream_id, []).append((e.x, e.y))
     errors: dict[int, list[float]] = {s.id: [] for s in speakers}
-    for pts in by_stream.values():
+    stream_speaker: dict[int, int] = {}
+    for sid, pts in by_stream.items():
         counts["streams"] += 1
         p = np.asarray(pts)
         d = np.linalg.norm(p[:, None, :] - spk_xy[None, :, :], axis=-1)  # (n, speakers)
@@ -148,26 +168,53 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
         if d[:, best].mean() > stream_gate_m:
             counts["spurious_streams"] += 1
             continue
+        stream_speaker[sid] = best
         errors[speakers[best].id].extend(d[:, best].tolist())
+
+    # Map labels: every time step's estimate with its stream's voted label.
+    map_counts = {s.id: {"correct": 0, "wrong": 0, "unknown": 0} for s in speakers}
+    counts["map_estimates_unassigned"] = 0
+    for e in rec.estimates:
+        if e.kind == "position":
+            k = stream_speaker.get(e.stream_id)
+        else:
+            active = np.array([s.is_active(e.t) for s in speakers])
+            near = speakers_near_bearing((e.x, e.y), e.bearing, spk_xy, gate, active)
+            k = int(near[0]) if len(near) == 1 else None
+        if k is None:
+            counts["map_estimates_unassigned"] += 1
+            continue
+        s = speakers[k]
+        key = "unknown" if e.label == "unknown" else ("correct" if e.label == s.label else "wrong")
+        map_counts[s.id][key] += 1
 
     out: list[SpeakerMetrics] = []
     tot = {"correct": 0, "wrong": 0, "unknown": 0}
+    map_tot = dict.fromkeys(tot, 0)
     for s in speakers:
-        c = rec_counts[s.id]
-        n = sum(c.values())
+        c, mc = rec_counts[s.id], map_counts[s.id]
+        n, nm = sum(c.values()), sum(mc.values())
         for k in tot:
             tot[k] += c[k]
+            map_tot[k] += mc[k]
         err = errors[s.id]
         out.append(SpeakerMetrics(
             id=s.id, label=s.label,
             distance_error_mm=1000.0 * float(np.mean(err)) if err else None,
             correct=c["correct"] / n if n else 0.0, wrong=c["wrong"] / n if n else 0.0,
             unknown=c["unknown"] / n if n else 0.0, mapped=bool(err), detections=n,
-            position_estimates=len(err)))
+            position_estimates=len(err),
+            map_correct=mc["correct"] / nm if nm else 0.0,
+            map_wrong=mc["wrong"] / nm if nm else 0.0,
+            map_unknown=mc["unknown"] / nm if nm else 0.0, map_estimates=nm))
     mapped = [m.distance_error_mm for m in out if m.distance_error_mm is not None]
-    n_tot = sum(tot.values())
-    recognition = {k: (v / n_tot if n_tot else 0.0) for k, v in tot.items()}
-    return Metrics(float(np.mean(mapped)) if mapped else None, recognition, out, counts)
+    return Metrics(float(np.mean(mapped)) if mapped else None, _rates(tot), out, counts,
+                   _rates(map_tot))
+
+
+def _rates(counts: dict[str, int]) -> dict[str, float]:
+    n = sum(counts.values())
+    return {k: (v / n if n else 0.0) for k, v in counts.items()}
 
 
 def write_metrics(metrics: Metrics, out_dir: Path) -> Path:

@@ -26,8 +26,12 @@ def _record() -> RunRecord:
         rec.observations.append(ObservationRow(t, az2, 1.0, 0.1,
                                                "bell" if k % 2 else "dog", 1.0, 2))
         rec.observations.append(ObservationRow(t, az1 + 90, 1.0, 0.1, "dog", 1.0, 3))  # spurious
-        rec.estimates.append(EstimateRow(t, 1, "duck", "position", 0.1, 3.2, math.nan))
-        rec.estimates.append(EstimateRow(t, 2, "bell", "direction", pose[0], 0.0, -0.5))
+        # map labels: speaker 1's stream unknown for its first 5 steps, speaker 2's ray
+        # mislabelled for its first 10
+        rec.estimates.append(EstimateRow(t, 1, "duck" if k >= 5 else "unknown", "position",
+                                         0.1, 3.2, math.nan))
+        rec.estimates.append(EstimateRow(t, 2, "bell" if k >= 10 else "dog", "direction",
+                                         pose[0], 0.0, -0.5))
     rec.final_map = {"sources": [], "history": []}
     return rec
 
@@ -43,7 +47,12 @@ def test_table2_metrics_follow_the_association_rules():
     assert m.counts["spurious_detections"] == 50
     assert m.recognition["correct"] == pytest.approx(65 / 100)
     assert m.mean_distance_error_mm == pytest.approx(s1.distance_error_mm)
-    assert "282 mm" in m.table()
+    # map labels: position estimates by their stream's speaker, rays by bearing
+    assert (s1.map_correct, s1.map_wrong, s1.map_unknown) == pytest.approx((0.9, 0.0, 0.1))
+    assert (s2.map_correct, s2.map_wrong, s2.map_unknown) == pytest.approx((0.8, 0.2, 0.0))
+    assert (s1.map_estimates, s2.map_estimates) == (50, 50)
+    assert m.map_recognition == pytest.approx({"correct": 0.85, "wrong": 0.1, "unknown": 0.05})
+    assert "282 mm" in m.table() and "map labels" in m.table()
 
 
 def test_run_folder_roundtrip(tmp_path):
