@@ -73,6 +73,14 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("merge_radius", &FusionParams::merge_radius)
       .def_readwrite("consensus_chi2", &FusionParams::consensus_chi2);
 
+  py::class_<LabelVoteParams>(m, "LabelVoteParams")
+      .def(py::init<>())
+      .def_readwrite("min_votes", &LabelVoteParams::min_votes)
+      .def_readwrite("min_ratio", &LabelVoteParams::min_ratio);
+  m.def("vote_label", &vote_label, py::arg("votes"), py::arg("params") = LabelVoteParams{},
+        "The map label of a stream's label votes (Table I-3): 'unknown' unless the winner has "
+        "min_votes identified frames and min_ratio x the runner-up's.");
+
   py::class_<SourceEstimate>(m, "SourceEstimate")
       .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })
       .def_readonly("reason", &SourceEstimate::reason)
@@ -111,9 +119,11 @@ void bind_mapping(py::module_& m) {
       .def_readonly("fused_count", &MappedSource::fused_count);
 
   py::class_<SoundMap>(m, "SoundMap")
-      .def(py::init<const TrackingParams&, const TriangulationParams&, const FusionParams&>(),
+      .def(py::init<const TrackingParams&, const TriangulationParams&, const FusionParams&,
+                    const LabelVoteParams&>(),
            py::arg("tracking") = TrackingParams{},
-           py::arg("triangulation") = TriangulationParams{}, py::arg("fusion") = FusionParams{})
+           py::arg("triangulation") = TriangulationParams{}, py::arg("fusion") = FusionParams{},
+           py::arg("labels") = LabelVoteParams{})
       .def(
           "update",
           [](SoundMap& self, double t, double x, double y, double theta,

@@ -3,12 +3,33 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <optional>
+#include <stdexcept>
 
 namespace soundmap {
 
+std::string vote_label(const std::map<std::string, int>& votes, const LabelVoteParams& params) {
+  std::string best = "unknown";
+  int first = 0, second = 0;
+  for (const auto& [label, count] : votes) {
+    if (label.empty() || label == "unknown") continue;
+    if (count > first) {
+      second = first;
+      first = count;
+      best = label;
+    } else if (count > second) {
+      second = count;
+    }
+  }
+  if (first < std::max(params.min_votes, 1) || first < params.min_ratio * second) return "unknown";
+  return best;
+}
+
 SoundMap::SoundMap(const TrackingParams& tracking, const TriangulationParams& triangulation,
-                   const FusionParams& fusion)
-    : tracker_(tracking), triangulator_(triangulation), fusion_(fusion) {}
+                   const FusionParams& fusion, const LabelVoteParams& labels)
+    : tracker_(tracking), triangulator_(triangulation), fusion_(fusion), labels_(labels) {
+  if (labels.min_votes < 1) throw std::invalid_argument("label min_votes must be >= 1");
+  if (!(labels.min_ratio >= 1.0)) throw std::invalid_argument("label min_ratio must be >= 1");
+}
 
 void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
   const double t0 = t_ - triangulator_.params().window - 1e-9;
@@ -26,7 +47,7 @@ void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
     ++k;
   }
   out.id = s.id;
-  out.label = s.label();
+  out.label = vote_label(s.votes, labels_);
   out.votes = s.votes;
   out.first_seen = s.first_seen;
   out.last_seen = s.last_seen;

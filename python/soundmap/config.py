@@ -157,6 +157,12 @@ class TriangulationConfig:
     # summed covariances) and drops the rest: windows that mixed in another sound's bearings
     # give confident wrong positions. <= 0 fuses all. The map reports the fused position.
     consensus_chi2: float = 9.21
+    # Table I-3, the label on the map: the stream's majority label only when it has this many
+    # identified frames and this many times the runner-up's votes, else "unknown" (a stray
+    # frame or two of a wrong model, or a close vote, is a guess). Chosen on rooms of training
+    # clips, not on the demo (README 'Map labels'); 1 and 1.0 give the plain majority.
+    label_min_votes: int = 2
+    label_vote_ratio: float = 1.5
     seed: int = 0
 
 

@@ -168,9 +168,13 @@ class SoundMapper:
         fusion.merge_chi2 = self.triangulation.merge_chi2
         fusion.merge_radius = self.triangulation.merge_radius
         fusion.consensus_chi2 = self.triangulation.consensus_chi2
+        labels = _core.LabelVoteParams()
+        labels.min_votes = self.triangulation.label_min_votes
+        labels.min_ratio = self.triangulation.label_vote_ratio
         try:
             self._map = _core.SoundMap(
-                tracking_params(self.tracking), triangulation_params(self.triangulation), fusion
+                tracking_params(self.tracking), triangulation_params(self.triangulation), fusion,
+                labels,
             )
         except ValueError as e:
             raise InputError(f"mapping config: {e}") from e

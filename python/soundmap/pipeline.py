@@ -10,6 +10,7 @@ Offline and online are the same loop: ``Pipeline.run`` only pushes a file's hops
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections import deque
@@ -178,14 +179,7 @@ class Pipeline:
         rec.frame_times.append(t)
         rec.frame_poses.append(pose)
         rec.observations.extend(rows)
-        for s in snap.sources:
-            if s.kind == "position":
-                x, y, _ = _map_position(s)
-                rec.estimates.append(EstimateRow(t, s.id, s.label, "position", x, y, math.nan))
-            else:
-                ox, oy = s.origin  # robot position of the stream's newest observation
-                rec.estimates.append(EstimateRow(t, s.id, s.label, "direction", ox, oy,
-                                                 s.bearing))
+        rec.estimates.extend(_estimate_rows(t, snap))
 
     def frame_count(self, n_samples: int) -> int:
         """Full frames in a recording of n_samples (frame i covers [hop i, hop i + n))."""
@@ -212,6 +206,47 @@ class Pipeline:
         self.record.final_map = snapshot_to_json(snap) if snap is not None else {
             "sources": [], "history": []}
         return self.record.final_map
+
+
+def _estimate_rows(t: float, snap) -> list[EstimateRow]:
+    """estimates.csv rows of one time step's map."""
+    rows = []
+    for s in snap.sources:
+        if s.kind == "position":
+            x, y, _ = _map_position(s)
+            rows.append(EstimateRow(t, s.id, s.label, "position", x, y, math.nan))
+        else:
+            ox, oy = s.origin  # robot position of the stream's newest observation
+            rows.append(EstimateRow(t, s.id, s.label, "direction", ox, oy, s.bearing))
+    return rows
+
+
+def remap(rec: RunRecord, config: Config | None = None) -> RunRecord:
+    """Streams, triangulation and the map again from a run's recorded detections and labels
+    (observations, frame times and poses), under another mapping config: tracking and map
+    parameters can be tried without the front-end and PCMs. With the run's own config the
+    result equals the run (tested)."""
+    from soundmap.mapping import Observation, SoundMapper
+
+    cfg = config or Config()
+    mapper = SoundMapper(cfg.tracking, cfg.triangulation)
+    out = RunRecord()
+    by_t: dict[float, list[ObservationRow]] = {}
+    for o in rec.observations:
+        by_t.setdefault(o.t, []).append(o)
+    snap = None
+    for t, pose in zip(rec.frame_times, rec.frame_poses, strict=True):
+        obs = by_t.get(t, [])
+        snap = mapper.update(t, pose, [Observation(o.azimuth_deg, o.label, o.power)
+                                       for o in obs])
+        out.frame_times.append(t)
+        out.frame_poses.append(pose)
+        out.observations.extend(dataclasses.replace(o, stream_id=int(sid))
+                                for o, sid in zip(obs, snap.assignments, strict=True))
+        out.estimates.extend(_estimate_rows(t, snap))
+    out.final_map = snapshot_to_json(snap) if snap is not None else {"sources": [],
+                                                                      "history": []}
+    return out
 
 
 def _map_position(s) -> tuple[float, float, np.ndarray | None]:

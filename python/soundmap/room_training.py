@@ -121,6 +121,21 @@ def _job(args: tuple[dict, float]) -> dict[str, np.ndarray]:
     return separated_frames(*args)
 
 
+def class_files(clips: Mapping[str, Sequence[np.ndarray]], folder: Path) -> dict[str, Path]:
+    """One WAV per class in folder: its clips ({label: [mono 16 kHz signals]}) one after the
+    other with 0.25 s gaps, what a scene's loudspeaker of that class plays."""
+    import soundfile as sf
+
+    files = {}
+    gap = np.zeros(4000, np.float32)
+    for label, sigs in clips.items():
+        parts = [p for s in sigs if len(s) for p in (np.asarray(s, np.float32), gap)]
+        if parts:
+            files[label] = Path(folder) / f"{label}.wav"
+            sf.write(str(files[label]), np.concatenate(parts), 16000, subtype="FLOAT")
+    return files
+
+
 def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
             silence_floor_db: float = -40.0, workers: int = 2, desc: str = "room training",
             seconds: float = SCENE_SECONDS) -> dict[str, np.ndarray]:
@@ -130,20 +145,12 @@ def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
     import contextlib
     import multiprocessing as mp
 
-    import soundfile as sf
-
     from soundmap.progress import progress_bar
 
     work = Path(tempfile.mkdtemp(prefix="soundmap-room-training-"))
     found: dict[str, list[np.ndarray]] = {}
     try:
-        files = {}
-        gap = np.zeros(4000, np.float32)
-        for label, sigs in clips.items():
-            parts = [p for s in sigs if len(s) for p in (np.asarray(s, np.float32), gap)]
-            if parts:
-                files[label] = work / f"{label}.wav"
-                sf.write(str(files[label]), np.concatenate(parts), 16000, subtype="FLOAT")
+        files = class_files(clips, work)
         jobs = [(scene(i, seed, files, seconds), silence_floor_db) for i in range(scenes)]
         with contextlib.ExitStack() as stack:
             bar = stack.enter_context(progress_bar(total=scenes, desc=desc, unit="room"))

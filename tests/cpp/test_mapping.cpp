@@ -135,3 +135,28 @@ TEST(SoundMap, StreamEndsIntoHistory) {
   EXPECT_EQ(map.history()[0].label, "bird");
   EXPECT_TRUE(map.history()[0].has_fused);
 }
+
+TEST(SoundMap, MapLabelNeedsVotesAndAClearWinner) {
+  const LabelVoteParams p;  // 2 votes, 1.5 x the runner-up
+  EXPECT_EQ(vote_label({{"unknown", 40}, {"bell", 1}}, p), "unknown");   // one stray frame
+  EXPECT_EQ(vote_label({{"unknown", 40}, {"bell", 2}}, p), "bell");
+  EXPECT_EQ(vote_label({{"bell", 4}, {"phone", 3}}, p), "unknown");      // a close vote
+  EXPECT_EQ(vote_label({{"bell", 3}, {"phone", 2}}, p), "bell");
+  EXPECT_EQ(vote_label({}, p), "unknown");
+  const LabelVoteParams plain{1, 1.0};  // the plain majority of SoundStream::label
+  EXPECT_EQ(vote_label({{"unknown", 40}, {"bell", 1}}, plain), "bell");
+  EXPECT_THROW(SoundMap({}, {}, {}, LabelVoteParams{0, 1.0}), std::invalid_argument);
+  EXPECT_THROW(SoundMap({}, {}, {}, LabelVoteParams{2, 0.5}), std::invalid_argument);
+
+  // A stream that PCMs rejects but for one frame: the stream's own label (tracking) takes the
+  // frame's model, the map says unknown.
+  SoundMap map;
+  for (int k = 0; k < 40; ++k) {
+    const double t = 0.032 * (k + 1);
+    map.update(t, Pose2D{0.4 * t, 0.0, 0.0},
+               {{std::atan2(2.0, -0.4 * t), k == 7 ? "bell" : "unknown", 1.0}});
+  }
+  ASSERT_EQ(map.sources().size(), 1u);
+  EXPECT_EQ(map.tracker().live()[0].label(), "bell");
+  EXPECT_EQ(map.sources()[0].label, "unknown");
+}

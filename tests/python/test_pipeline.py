@@ -8,7 +8,7 @@ import pytest
 from soundmap import Config, InputError
 from soundmap.cli import main
 from soundmap.io import ArrayGeometry, read_poses, write_audio
-from soundmap.pipeline import GivenPoses, LocalizedPoses, Pipeline
+from soundmap.pipeline import GivenPoses, LocalizedPoses, Pipeline, remap
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +55,20 @@ def test_online_equals_offline_with_particle_filter(exp5, models):
     assert offline.estimates == online.estimates
     assert offline.observations == online.observations
     assert any(e.kind == "position" for e in offline.estimates)
+    # The recorded detections replayed through the mapper give the run back ...
+    assert remap(offline, cfg) == offline
+    # ... and another map-label rule changes the labels only (streams and positions stay).
+    plain = Config()
+    plain.triangulation.label_min_votes, plain.triangulation.label_vote_ratio = 1, 1.0
+    other = remap(offline, plain)
+    assert other.observations == offline.observations
+    assert [(e.t, e.stream_id, e.kind, e.x, e.y) for e in other.estimates] == [
+        (e.t, e.stream_id, e.kind, e.x, e.y) for e in offline.estimates]
+    for src in other.final_map["sources"]:  # the plain majority of the known votes
+        known = {k: v for k, v in src["votes"].items() if k != "unknown"}
+        assert (src["label"] in known and known[src["label"]] == max(known.values())
+                ) if known else src["label"] == "unknown"
+    assert [e.label for e in other.estimates] != [e.label for e in offline.estimates]
 
 
 def test_run_writes_the_documented_files(exp5, tmp_path, capsys):

@@ -33,10 +33,23 @@ struct FusionParams {
   double consensus_chi2 = 9.21;
 };
 
+/// Table I-3, the label the map reports for a stream: the majority of its identified frames,
+/// but only when the evidence is more than a guess. One or two stray frames of a wrong model in a
+/// stream that PCMs otherwise rejects (a sound unlike any model) would label it with full
+/// confidence; a close vote between two models is a coin toss. Either reads "unknown".
+/// (The stream's own label for eq. 2-3 stays the plain majority: tracking wants any hint.)
+struct LabelVoteParams {
+  int min_votes = 2;       ///< identified frames the winning label needs (1 = plain majority)
+  double min_ratio = 1.5;  ///< ... and this many times the runner-up's votes (1 = a tie loses)
+};
+
+/// The map label of `votes` under `params` ("unknown" votes are ignored).
+std::string vote_label(const std::map<std::string, int>& votes, const LabelVoteParams& params);
+
 /// One sound on the map at one time step.
 struct MappedSource {
   int id = 0;
-  std::string label;                  ///< majority vote (Table I-3)
+  std::string label;                  ///< vote_label of the votes (Table I-3)
   std::map<std::string, int> votes;
   SourceEstimate estimate;            ///< position + covariance, or direction + reason
   Eigen::Vector2d origin = Eigen::Vector2d::Zero();  ///< robot position of the newest sample
@@ -54,7 +67,7 @@ struct MappedSource {
 class SoundMap {
  public:
   SoundMap(const TrackingParams& tracking = {}, const TriangulationParams& triangulation = {},
-           const FusionParams& fusion = {});
+           const FusionParams& fusion = {}, const LabelVoteParams& labels = {});
 
   /// One time step: join observations to streams, then estimate every live stream.
   /// Returns the stream id of every observation (input order).
@@ -76,6 +89,7 @@ class SoundMap {
   StreamTracker tracker_;
   RansacTriangulator triangulator_;
   FusionParams fusion_;
+  LabelVoteParams labels_;
   std::map<int, MappedSource> state_;  ///< latest MappedSource of every live stream
   std::map<int, double> last_fused_t_;
   /// Disjoint-window estimates (position, covariance) of every live stream, for the fusion.

@@ -1,0 +1,126 @@
+"""Choose the map's label rule (Table I-3; TriangulationConfig.label_min_votes and
+label_vote_ratio) on rooms that play the library's TRAINING clips, never the demo's test clips.
+
+Each room is a random shoebox of soundmap.room_training (3-8 loudspeakers of distinct classes,
+reverberation, pink noise, the robot driving a loop) under a seed that model training does not
+use. The whole chain runs once per room (simulator, DSBF > MLF > FBS, the room PCMs models,
+streams, triangulation, true poses); then soundmap.pipeline.remap re-maps the recorded detections
+under every rule of the grid and soundmap.evaluate scores the labels of the map's estimates
+(``map_recognition``). The chosen rule has the most correct labels with the wrong rate, pooled
+and averaged over speakers, at most --max-wrong. The script says whether the shipped defaults
+are that rule.
+
+    PYTHONPATH=python python tools/calibrate_map_labels.py [--rooms 8] [--seconds 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import multiprocessing as mp
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from soundmap.config import Config
+
+VOTES = (1, 2, 3, 4)
+RATIOS = (1.0, 1.5, 2.0, 2.5, 3.0)
+
+
+def _run_room(job: tuple[int, int, float, dict[str, Path], Path]):
+    """(RunRecord, speakers) of one room."""
+    from soundmap.evaluate import load_truth
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.pipeline import GivenPoses, Pipeline
+    from soundmap.room_training import scene
+    from soundmap.runner import load_models
+    from soundmap.sim import Scenario, render
+
+    index, seed, seconds, files, work = job
+    scn = Scenario.from_dict(scene(index, seed, files, seconds), base_dir=".")
+    sim = render(scn, out_dir=work / f"room{index}", cache=False, show_progress=False)
+    cfg = Config()
+    pipe = Pipeline(ArrayGeometry.load(scn.array), load_models(None, cfg),
+                    GivenPoses(sim.poses), cfg)
+    rec = pipe.run(sim.audio)
+    pipe.finish()
+    speakers = load_truth(sim.out_dir / "truth.json")
+    shutil.rmtree(sim.out_dir, ignore_errors=True)
+    return rec, speakers
+
+
+def _score(runs, votes: int, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pooled and per-speaker-mean (correct, wrong, unknown) of the map labels."""
+    from soundmap.evaluate import evaluate
+    from soundmap.pipeline import remap
+
+    cfg = Config()
+    cfg.triangulation.label_min_votes, cfg.triangulation.label_vote_ratio = votes, ratio
+    per_speaker = []
+    for rec, speakers in runs:
+        m = evaluate(remap(rec, cfg), speakers)
+        per_speaker += [(s.map_correct * s.map_estimates, s.map_wrong * s.map_estimates,
+                         s.map_unknown * s.map_estimates) for s in m.speakers if s.map_estimates]
+    c = np.asarray(per_speaker)
+    return c.sum(0) / c.sum(), (c / c.sum(1, keepdims=True)).mean(0)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rooms", type=int, default=8, help="rooms to simulate (default 8)")
+    ap.add_argument("--seconds", type=float, default=60.0, help="seconds per room (default 60)")
+    ap.add_argument("--seed", type=int, default=4242,
+                    help="room seed (default 4242; model training uses others)")
+    ap.add_argument("--max-wrong", type=float, default=0.05,
+                    help="wrong-label bound of the chosen rule, 0-1 (default 0.05)")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+
+    from soundmap import library
+    from soundmap.pcms import read_class_folders
+    from soundmap.progress import progress_bar
+    from soundmap.room_training import class_files
+
+    work = Path(tempfile.mkdtemp(prefix="soundmap-map-labels-"))
+    try:
+        files = class_files(read_class_folders("library:train"), work)
+        jobs = [(i, args.seed, args.seconds, files, work) for i in range(args.rooms)]
+        runs = []
+        with progress_bar(total=args.rooms, desc="rooms (whole chain)", unit="room") as bar, \
+                mp.get_context("fork").Pool(args.workers) as pool:
+            for r in pool.imap(_run_room, jobs):
+                runs.append(r)
+                bar.update(1)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+    n_spk = sum(len(s) for _, s in runs)
+    print(f"\n{args.rooms} rooms of {args.seconds:.0f} s, {n_spk} loudspeakers of "
+          f"{len(library.classes())} classes (training clips), seed {args.seed}")
+    print("map labels correct / wrong / unknown %:")
+    print(" min_votes  ratio      pooled               speaker mean")
+    best = None
+    for votes, ratio in itertools.product(VOTES, RATIOS):
+        pooled, mean = _score(runs, votes, ratio)
+        ok = pooled[1] <= args.max_wrong and mean[1] <= args.max_wrong
+        print(f"{votes:>10}  {ratio:5.1f}   " + " ".join(f"{100 * v:5.1f}" for v in pooled)
+              + "   " + " ".join(f"{100 * v:5.1f}" for v in mean) + ("" if ok else "   (wrong)"))
+        if ok and (best is None or pooled[0] > best[0]):
+            best = (pooled[0], votes, ratio)
+    tri = Config().triangulation
+    shipped = (tri.label_min_votes, tri.label_vote_ratio)
+    if best is None:
+        print(f"\nno rule keeps wrong <= {100 * args.max_wrong:.0f} %")
+        return 1
+    print(f"\nchosen: label_min_votes = {best[1]}, label_vote_ratio = {best[2]} "
+          f"(most correct with wrong <= {100 * args.max_wrong:.0f} %); shipped defaults "
+          f"{shipped[0]}, {shipped[1]}: {'the same' if shipped == best[1:] else 'DIFFERENT'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
