@@ -168,6 +168,13 @@ class SoundMapper:
         fusion.merge_chi2 = self.triangulation.merge_chi2
         fusion.merge_radius = self.triangulation.merge_radius
         fusion.consensus_chi2 = self.triangulation.consensus_chi2
+        tri = self.triangulation
+        if int(tri.label_min_votes) != tri.label_min_votes or tri.label_min_votes < 1:
+            raise InputError("triangulation.label_min_votes must be a whole number >= 1 "
+                             f"(got {tri.label_min_votes})")
+        if not tri.label_vote_ratio >= 1.0:
+            raise InputError(f"triangulation.label_vote_ratio must be >= 1 (got "
+                             f"{tri.label_vote_ratio}); 1 lets the plain majority win")
         labels = _core.LabelVoteParams()
         labels.min_votes = self.triangulation.label_min_votes
         labels.min_ratio = self.triangulation.label_vote_ratio

@@ -35,6 +35,9 @@ def test_config_defaults_match_core():
     assert fusion.interval == TriangulationConfig().fusion_interval
     assert fusion.merge_chi2 == pytest.approx(TriangulationConfig().merge_chi2)
     assert fusion.consensus_chi2 == pytest.approx(TriangulationConfig().consensus_chi2)
+    labels = _core.LabelVoteParams()  # the C++ examples use the core defaults
+    assert labels.min_votes == TriangulationConfig().label_min_votes
+    assert labels.min_ratio == pytest.approx(TriangulationConfig().label_vote_ratio)
 
 
 def test_noiseless_rays_cross_at_the_source():
@@ -127,6 +130,10 @@ def test_input_errors():
         m.update(2.0, (0, 0, 0), [Observation(float("nan"))])
     with pytest.raises(InputError, match="mapping config"):
         SoundMapper(TrackingConfig(max_dt=0.01))
+    with pytest.raises(InputError, match="label_min_votes must be a whole number >= 1"):
+        SoundMapper(triangulation=TriangulationConfig(label_min_votes=0))
+    with pytest.raises(InputError, match="label_vote_ratio must be >= 1"):
+        SoundMapper(triangulation=TriangulationConfig(label_vote_ratio=0.5))
 
 
 def test_batch_run_equals_frame_by_frame():
