@@ -126,29 +126,34 @@ def triangulation_params(cfg: TriangulationConfig) -> _core.TriangulationParams:
 
 
 def _convert(s: _core.MappedSource) -> MappedSource:
+    # Every Eigen property read is a conversion to a new numpy array: read each one once
+    # (this runs for every live source every frame).
     e = s.estimate
-    pos = e.kind == "position"
-    fused = s.has_fused
+    kind = e.kind
+    pos = kind == "position"
+    p = e.position.tolist() if pos else None
+    o = s.origin.tolist()
+    f = s.fused_position.tolist() if s.has_fused else None
     return MappedSource(
         id=s.id,
         label=s.label,
         votes=dict(s.votes),
         kind="position" if pos else "direction",
-        x=float(e.position[0]) if pos else None,
-        y=float(e.position[1]) if pos else None,
+        x=p[0] if p else None,
+        y=p[1] if p else None,
         covariance=np.array(e.covariance) if pos else None,
-        bearing=float(e.bearing) if e.kind != "none" else None,
+        bearing=e.bearing if kind != "none" else None,
         first_seen=s.first_seen,
         last_seen=s.last_seen,
         reason=e.reason,
         observations=s.observations,
-        origin=(float(s.origin[0]), float(s.origin[1])),
+        origin=(o[0], o[1]),
         bearing_noise_deg=math.degrees(e.bearing_noise) if pos else None,
         cross_points=e.cross_points,
         inlier_cross_points=e.inlier_cross_points,
-        fused_x=float(s.fused_position[0]) if fused else None,
-        fused_y=float(s.fused_position[1]) if fused else None,
-        fused_covariance=np.array(s.fused_covariance) if fused else None,
+        fused_x=f[0] if f else None,
+        fused_y=f[1] if f else None,
+        fused_covariance=np.array(s.fused_covariance) if f else None,
     )
 
 
