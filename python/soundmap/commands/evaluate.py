@@ -10,12 +10,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
         help="score a run folder against truth.json (Table II metrics)",
-        description="Compute per-speaker mean position error and correct/wrong/unknown "
-        "recognition rates of a run folder (written by `soundmap run` or `soundmap demo`) "
-        "against a truth file, print a table like the paper's Table II and write "
-        "DIR/metrics.json: {mean_distance_error_mm, recognition: {correct, wrong, unknown}, "
-        "speakers: [{id, label, distance_error_mm, correct, wrong, unknown, mapped}...]} "
-        "(rates 0-1).",
+        description="Compute per-speaker mean position error and correct/wrong/unknown\n"
+        "recognition rates of a run folder (written by `soundmap run` or `soundmap demo`)\n"
+        "against a truth file, print a table like the paper's Table II and write\n"
+        "DIR/metrics.json: {mean_distance_error_mm, recognition: {correct, wrong, unknown},\n"
+        "map_recognition: {...}, speakers: [{id, label, distance_error_mm, correct, wrong,\n"
+        "unknown, mapped, map_correct, map_wrong, map_unknown, ...}...]} (rates 0-1).\n\n"
+        "Two recognition readings: `recognition` scores the PCMs label of every detection\n"
+        "(observations.csv, joined to the speaker within the bearing gate); `map_recognition`\n"
+        "scores the label the map gives every time step's estimate (estimates.csv: positions\n"
+        "by their stream's speaker, direction rays by bearing), which is what the paper counts\n"
+        "for Table II. Position errors: every position estimate of a speaker's streams.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="truth.json: {\"speakers\": [{\"id\": 1, \"label\": \"duck\", \"x\": 2.0, "
         "\"y\": -1.0, \"active\": [[0, 60]]}, ...]} (map frame, metres, seconds)",
