@@ -140,9 +140,8 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
         counts["detections"] += 1
         k = min(int(np.searchsorted(times, o.t)), len(times) - 1)
         x, y, th = poses[k]
-        active = np.array([s.is_active(o.t) for s in speakers])
         near = speakers_near_bearing((x, y), th + math.radians(o.azimuth_deg), spk_xy, gate,
-                                     active)
+                                     _active(speakers, o.t))
         if len(near) == 0:
             counts["spurious_detections"] += 1
             continue
@@ -150,8 +149,7 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
             counts["ambiguous"] += 1
             continue
         s = speakers[int(near[0])]
-        key = "unknown" if o.label == "unknown" else ("correct" if o.label == s.label else "wrong")
-        rec_counts[s.id][key] += 1
+        rec_counts[s.id][_outcome(o.label, s.label)] += 1
 
     # Stream-level position error.
     by_stream: dict[int, list[tuple[float, float]]] = {}
@@ -178,38 +176,43 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
         if e.kind == "position":
             k = stream_speaker.get(e.stream_id)
         else:
-            active = np.array([s.is_active(e.t) for s in speakers])
-            near = speakers_near_bearing((e.x, e.y), e.bearing, spk_xy, gate, active)
+            near = speakers_near_bearing((e.x, e.y), e.bearing, spk_xy, gate,
+                                         _active(speakers, e.t))
             k = int(near[0]) if len(near) == 1 else None
         if k is None:
             counts["map_estimates_unassigned"] += 1
             continue
-        s = speakers[k]
-        key = "unknown" if e.label == "unknown" else ("correct" if e.label == s.label else "wrong")
-        map_counts[s.id][key] += 1
+        map_counts[speakers[k].id][_outcome(e.label, speakers[k].label)] += 1
 
     out: list[SpeakerMetrics] = []
     tot = {"correct": 0, "wrong": 0, "unknown": 0}
     map_tot = dict.fromkeys(tot, 0)
     for s in speakers:
         c, mc = rec_counts[s.id], map_counts[s.id]
-        n, nm = sum(c.values()), sum(mc.values())
         for k in tot:
             tot[k] += c[k]
             map_tot[k] += mc[k]
+        r, mr = _rates(c), _rates(mc)
         err = errors[s.id]
         out.append(SpeakerMetrics(
             id=s.id, label=s.label,
             distance_error_mm=1000.0 * float(np.mean(err)) if err else None,
-            correct=c["correct"] / n if n else 0.0, wrong=c["wrong"] / n if n else 0.0,
-            unknown=c["unknown"] / n if n else 0.0, mapped=bool(err), detections=n,
-            position_estimates=len(err),
-            map_correct=mc["correct"] / nm if nm else 0.0,
-            map_wrong=mc["wrong"] / nm if nm else 0.0,
-            map_unknown=mc["unknown"] / nm if nm else 0.0, map_estimates=nm))
+            correct=r["correct"], wrong=r["wrong"], unknown=r["unknown"], mapped=bool(err),
+            detections=sum(c.values()), position_estimates=len(err),
+            map_correct=mr["correct"], map_wrong=mr["wrong"], map_unknown=mr["unknown"],
+            map_estimates=sum(mc.values())))
     mapped = [m.distance_error_mm for m in out if m.distance_error_mm is not None]
     return Metrics(float(np.mean(mapped)) if mapped else None, _rates(tot), out, counts,
                    _rates(map_tot))
+
+
+def _active(speakers: list[Speaker], t: float) -> np.ndarray:
+    return np.array([s.is_active(t) for s in speakers])
+
+
+def _outcome(label: str, truth: str) -> str:
+    """correct / wrong / unknown of one label against the speaker's."""
+    return "unknown" if label == "unknown" else ("correct" if label == truth else "wrong")
 
 
 def _rates(counts: dict[str, int]) -> dict[str, float]:

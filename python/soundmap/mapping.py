@@ -181,8 +181,7 @@ class SoundMapper:
             raise InputError(f"triangulation.label_vote_ratio must be >= 1 (got "
                              f"{tri.label_vote_ratio}); 1 lets the plain majority win")
         labels = _core.LabelVoteParams()
-        labels.min_votes = self.triangulation.label_min_votes
-        labels.min_ratio = self.triangulation.label_vote_ratio
+        labels.min_votes, labels.min_ratio = tri.label_min_votes, tri.label_vote_ratio
         try:
             self._map = _core.SoundMap(
                 tracking_params(self.tracking), triangulation_params(self.triangulation), fusion,

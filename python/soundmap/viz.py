@@ -109,10 +109,12 @@ def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound direction
         sid = np.array([o.stream_id for o in obs])
         on_map = {int(m["id"]): m["label"] for m in
                   rec.final_map.get("history", []) + rec.final_map.get("sources", [])}
-        label_of = {}
-        for s in sorted(set(sid.tolist()) - {-1}):
-            votes = Counter(o.label for o, k in zip(obs, sid, strict=True) if k == s)
-            label_of[s] = on_map.get(s) or _core.vote_label(dict(votes))
+        votes: dict[int, Counter] = {}
+        for o in obs:
+            if o.stream_id >= 0:
+                votes.setdefault(o.stream_id, Counter())[o.label] += 1
+        label_of = {s: on_map.get(s) or _core.vote_label(dict(v))
+                    for s, v in sorted(votes.items())}
         classes = sorted({v for v in label_of.values() if v != "unknown"})
         # tab10's distinct colours first, then tab20's light shades; greys mean unknown
         palette = [plt.get_cmap("tab10")(i) for i in range(10) if i != 7] + [

@@ -30,7 +30,7 @@ do not put pieces of one recording in several files.
 
 For a robot in a room, set pcms.room_scenes (e.g. 24) and pcms.room_validation_scenes
 (e.g. 8) with pcms.peak_reference = true, pcms.marginalize_missing = false and
-pcms.levels_db below 0 (e.g. [-30, -25, -20, -15, -12, -9, -6, -3]): the
+pcms.levels_db below 0 (default-room.pcms: [-15, -10, -5], bands over 300-5000 Hz): the
 fit files then also play in that many simulated rooms, the front-end separates them
 and its separated frames join the training (the held-out files' rooms calibrate the
 decision); about 8 s per room and core. The built-in default-room.pcms is made so."""
