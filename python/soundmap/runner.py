@@ -30,8 +30,11 @@ def load_models(path: Path | None, cfg: Config):
 
 def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
     """ODOM.csv: header t,dx,dy,dtheta (robot-frame increment since the previous row; the
-    first row's increment is ignored). SCANS.npz: arrays t (N,) and ranges (N, rays), metres,
-    NaN = no return; its t must equal the odometry times."""
+    first row's increment is ignored: the filter starts at that row's time, from the start pose
+    or the uniform prior, and its step there weighs the first scan with no motion).
+    SCANS.npz: arrays t (N,) and ranges (N, rays), metres, NaN = no return, ray i at
+    -fov/2 + i * fov / (rays - 1) in the robot frame (anticlockwise, both ends included); its t
+    must equal the odometry times. Times count in seconds from the first audio sample."""
     import csv
 
     import numpy as np
@@ -61,6 +64,7 @@ def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
     if ranges.ndim != 2 or len(st) != len(odo) or not np.allclose(st, odo[:, 0], atol=1e-6):
         raise InputError(f"{scans}: t must equal the odometry times and ranges be (N, rays); "
                          f"got {len(st)} scans for {len(odo)} odometry rows")
+    odo[0, 1:] = 0.0  # no motion before the first row: the filter starts there
     return [SensorStep(float(odo[k, 0]), tuple(odo[k, 1:]), ranges[k]) for k in range(len(odo))]
 
 

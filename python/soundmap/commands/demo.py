@@ -20,8 +20,16 @@ paper-exp5; `soundmap sim list` shows them all.
 
 Writes to DIR: sim/ (audio.wav, poses.csv, truth.json), map.json, estimates.csv,
 observations.csv, poses.csv, metrics.json, map.png (map, path, speakers, estimates with 2-sigma
-ellipses, direction rays) and tracks.png (directions over time).
+ellipses, direction rays) and tracks.png (directions over time), only when the whole demo
+succeeded. The default DIR, out/demo, is soundmap's own folder: a demo without --out replaces
+its earlier outputs there as with --force. An explicit --out DIR must be new or empty; --force
+replaces only soundmap's own files in it (the ones the demo writes and the ones listed in
+DIR/.soundmap-output.json) and keeps everything else.
 """
+
+DEFAULT_OUT = Path("out/demo")
+OUTPUTS = ("sim/audio.wav", "sim/poses.csv", "sim/truth.json", "map.json", "estimates.csv",
+           "observations.csv", "poses.csv", "metrics.json", "map.png", "tracks.png")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="paper-mapping",
                    help="built-in scenario name or a scenario TOML file (default paper-mapping)")
     p.add_argument("--duration", type=float, help="seconds of motion (default: the scenario's)")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help=f"output folder (default {DEFAULT_OUT}, soundmap's own: replaced as with "
+                   "--force); an explicit DIR must be new or empty unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="write into a non-empty DIR, replacing only soundmap's own output files "
+                   "there (every other file is kept)")
     p.add_argument("--config", type=Path, help="TOML/YAML/JSON overriding the paper defaults")
     p.add_argument("--models", type=Path,
                    help="PCMs models (default: the built-in library's room-condition models, "
@@ -42,20 +55,36 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from soundmap.commands.sim import scenario_inputs
+    from soundmap.outputs import OutputFolder
+    from soundmap.sim import Scenario
+
+    t_start = time.perf_counter()
+    scenario = Scenario.load(args.scenario)
+    out: Path = DEFAULT_OUT if args.out is None else args.out
+    folder = OutputFolder(out, force=args.force or args.out is None,
+                          inputs=[*scenario_inputs(scenario), args.config, args.models],
+                          will_write=OUTPUTS, command="soundmap demo")
+    with folder as tmp:
+        metrics = _demo(args, scenario, tmp)
+    print()
+    print(metrics.table())
+    print(f"\nwrote {out}/ (map.png, tracks.png, metrics.json, map.json, estimates.csv, sim/) "
+          f"in {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+def _demo(args: argparse.Namespace, scenario, out: Path):
+    """The demo proper, writing into ``out`` (the staging folder); returns the metrics."""
     from soundmap.config import Config
     from soundmap.io.arrays import ArrayGeometry
     from soundmap.io.audio import Audio
     from soundmap.pipeline import GivenPoses
     from soundmap.runner import load_models, run_pipeline, write_outputs
-    from soundmap.sim import Scenario, render
+    from soundmap.sim import render
 
-    t_start = time.perf_counter()
     cfg = Config.load(args.config) if args.config else Config()
-    scenario = Scenario.load(args.scenario)
     models = load_models(args.models, cfg)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-
     t0 = time.perf_counter()
     sim = render(scenario, out_dir=out / "sim", duration=args.duration)
     print(f"simulation: {sim.audio.shape[1] / sim.sample_rate:.1f} s of "
@@ -79,10 +108,5 @@ def run(args: argparse.Namespace) -> int:
     from soundmap.evaluate import load_truth
 
     speakers = load_truth(sim.out_dir / "truth.json")
-    metrics = write_outputs(rec, out, speakers=speakers, occupancy=occupancy,
-                            true_poses=sim.poses, title=f"soundmap demo: {scenario.name}")
-    print()
-    print(metrics.table())
-    print(f"\nwrote {out}/ (map.png, tracks.png, metrics.json, map.json, estimates.csv) "
-          f"in {time.perf_counter() - t_start:.0f} s")
-    return 0
+    return write_outputs(rec, out, speakers=speakers, occupancy=occupancy,
+                         true_poses=sim.poses, title=f"soundmap demo: {scenario.name}")

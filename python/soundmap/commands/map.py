@@ -32,17 +32,24 @@ Outputs (in --out DIR)
                    position + covariance (+ 95 % ellipse) or bearing, first/last seen, fused
                    position over disjoint windows
   assignments.csv  each input row's stream id (-1: dropped as a second detection of a sound)
+  written only when the whole mapping succeeded. DIR must be new or empty; --force replaces only
+  soundmap's own files in it (the ones map writes and the ones listed in
+  DIR/.soundmap-output.json) and keeps everything else; the inputs are never written over.
 """
+
+OUTPUTS = ("timeline.csv", "sources.json", "assignments.csv")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from soundmap.outputs import add_output_arguments
+
     p = sub.add_parser(
         "map", help="sound streams + RANSAC triangulation: the labelled sound map",
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("observations", metavar="OBS.csv", help="detections (see above)")
     p.add_argument("--poses", required=True, metavar="POSES.csv", help="robot poses t,x,y,theta")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_output_arguments(p)
     p.add_argument("--config", help="TOML/YAML/JSON overriding [tracking] / [triangulation]")
     p.add_argument("--every", type=int, default=1, help="write every N-th frame to timeline.csv")
     p.set_defaults(func=run)
@@ -77,21 +84,32 @@ def read_observations(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], np
 
 
 def run(args: argparse.Namespace) -> int:
+    from soundmap.outputs import OutputFolder
+
+    if args.every < 1:
+        raise InputError("--every must be >= 1")
+    folder = OutputFolder(args.out, force=args.force,
+                          inputs=[args.observations, args.poses, args.config],
+                          will_write=OUTPUTS, command="soundmap map")
+    with folder as tmp:
+        summary = _map(args, tmp)
+    print(f"{summary}; wrote {args.out}/timeline.csv, sources.json, assignments.csv")
+    return 0
+
+
+def _map(args: argparse.Namespace, out: Path) -> str:
+    """The mapping proper, writing into ``out``; returns what it found, for the summary line."""
     from soundmap.config import Config
     from soundmap.io.poses import read_poses
     from soundmap.mapping import CHI2_2_95, MappedSource, SoundMapper
     from soundmap.progress import progress
 
     cfg = Config.load(args.config) if args.config else Config()
-    if args.every < 1:
-        raise InputError("--every must be >= 1")
     t_obs, az, labels, power = read_observations(Path(args.observations))
     if len(t_obs) == 0:
         raise InputError(f"{args.observations}: no detections")
     times, frame = np.unique(t_obs, return_inverse=True)
     poses = read_poses(args.poses).interpolate(times)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
 
     mapper = SoundMapper(cfg.tracking, cfg.triangulation)
     starts = np.searchsorted(frame, np.arange(len(times) + 1))
@@ -141,7 +159,5 @@ def run(args: argparse.Namespace) -> int:
         {"t": snap.t, "chi2_95": CHI2_2_95, "live": [as_json(s) for s in snap.sources],
          "history": [as_json(s) for s in snap.history], "merges": mapper.merges}, indent=1))
     n_pos = sum(s.kind == "position" for s in snap.sources)
-    print(f"{len(t_obs)} detections in {len(times)} frames -> {len(snap.sources)} live sources "
-          f"({n_pos} with a position), {len(snap.history)} ended; wrote {out}/timeline.csv, "
-          f"sources.json, assignments.csv")
-    return 0
+    return (f"{len(t_obs)} detections in {len(times)} frames -> {len(snap.sources)} live sources "
+            f"({n_pos} with a position), {len(snap.history)} ended")

@@ -18,8 +18,7 @@ MAP_HELP = ("map: a ROS map_server YAML (image PGM/PNG, resolution m/px, origin 
 EPILOG = """\
 examples:
   soundmap robot demo --out out/robot
-  soundmap robot plan --start=-7,-3.5,0 --goal 5,0.5 --goal 0,3 --out out/plan
-  (write --start=X,Y,TH and --goal=X,Y with "=" when the first number is negative)
+  soundmap robot plan --start -7,-3.5,0 --goal 5,0.5 --goal 0,3 --out out/plan
   soundmap robot localize --poses out/plan/poses.csv --out out/loc [--global]
 
 files written:
@@ -28,6 +27,9 @@ files written:
   estimates.csv   t,x,y,theta,cov_xx,cov_yy,cov_tt,true_x,true_y,true_theta,particles
   *.png           map, planned path, true and estimated poses
   summary.json    the measured numbers (RMSE, lengths, speeds)
+  all of them only when the whole command succeeded. --out DIR must be new or empty; --force
+  replaces only soundmap's own files in it (the ones the command writes and the ones listed in
+  DIR/.soundmap-output.json) and keeps everything else; the inputs are never written over.
 Defaults are the paper's: robot radius 0.3 m, subgoals 5 m, 0.4 m/s mean, 1.1 m/s and 1.3 rad/s
 max, >= 1000 particles; override them with --config (sections [planning], [localization]).
 """
@@ -41,10 +43,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     rs = p.add_subparsers(dest="robot_command", metavar="ACTION")
 
+    from soundmap.commands.run import allow_negative_values
+    from soundmap.outputs import add_output_arguments
+
     def common(q: argparse.ArgumentParser) -> None:
         q.add_argument("--map", default="paper_room", help=MAP_HELP)
         q.add_argument("--config", help="TOML/YAML/JSON config overriding the paper's defaults")
-        q.add_argument("--out", required=True, type=Path, help="output folder (created)")
+        add_output_arguments(q)
+        allow_negative_values(q)
 
     q = rs.add_parser("plan", help="plan a trajectory through goals",
                       description="Plan from --start through every --goal in order; writes "
@@ -99,16 +105,24 @@ def _setup(args: argparse.Namespace):
     return cfg, load_map(args.map)
 
 
-def _plan(args, cfg, m, start, goals):
+def _output(args: argparse.Namespace, will_write: tuple[str, ...], *inputs):
+    """The command's output folder (soundmap.outputs): the map and config are inputs too."""
+    from soundmap.outputs import OutputFolder, map_inputs
+
+    return OutputFolder(args.out, force=args.force,
+                        inputs=[*map_inputs(args.map), args.config, *inputs],
+                        will_write=will_write, command=f"soundmap robot {args.robot_command}")
+
+
+def _plan(args, cfg, m, start, goals, out: Path):
     from soundmap.robot import plan_trajectory
     from soundmap.robot.plot import plot_drive
 
     tr = plan_trajectory(m, start, goals, cfg.planning)
-    args.out.mkdir(parents=True, exist_ok=True)
-    tr.write_csv(args.out / "trajectory.csv")
+    tr.write_csv(out / "trajectory.csv")
     from soundmap.io.poses import write_poses
 
-    write_poses(args.out / "poses.csv", tr.poses())
+    write_poses(out / "poses.csv", tr.poses())
     summary = {
         "length_m": tr.length, "grid_path_length_m": tr.grid_path_length,
         "length_ratio": tr.length / tr.grid_path_length if tr.grid_path_length else 1.0,
@@ -121,7 +135,7 @@ def _plan(args, cfg, m, start, goals):
     return tr, summary, plot_drive
 
 
-def _localize(args, cfg, m, poses, global_):
+def _localize(args, cfg, m, poses, global_, out: Path):
     from soundmap.robot import ParticleFilterLocalizer, pose_errors, simulate_sensors
 
     data = simulate_sensors(m, poses, cfg.localization, seed=args.seed)
@@ -133,7 +147,7 @@ def _localize(args, cfg, m, poses, global_):
     bad = np.flatnonzero((pos > 0.1) | (head > np.deg2rad(3)))
     converged_at = 0.0 if len(bad) == 0 else (
         float(travelled[bad[-1] + 1]) if bad[-1] + 1 < len(travelled) else float("nan"))
-    with (args.out / "estimates.csv").open("w", newline="") as f:
+    with (out / "estimates.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t", "x", "y", "theta", "cov_xx", "cov_yy", "cov_tt", "true_x", "true_y",
                     "true_theta", "particles"])
@@ -154,12 +168,13 @@ def _localize(args, cfg, m, poses, global_):
 
 
 def run_plan(args: argparse.Namespace) -> int:
-    cfg, m = _setup(args)
     start = _floats(args.start, 3, "--start")
     goals = [_floats(g, 2, "--goal") for g in args.goal]
-    tr, summary, plot_drive = _plan(args, cfg, m, start, goals)
-    plot_drive(args.out / "plan.png", m, trajectory=tr, title="planned trajectory")
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    with _output(args, ("trajectory.csv", "poses.csv", "plan.png", "summary.json")) as out:
+        cfg, m = _setup(args)
+        tr, summary, plot_drive = _plan(args, cfg, m, start, goals, out)
+        plot_drive(out / "plan.png", m, trajectory=tr, title="planned trajectory")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
     print(f"wrote {args.out}/trajectory.csv, poses.csv, plan.png")
     return 0
@@ -169,32 +184,35 @@ def run_localize(args: argparse.Namespace) -> int:
     from soundmap.io.poses import read_poses
     from soundmap.robot.plot import plot_drive
 
-    cfg, m = _setup(args)
-    poses = read_poses(args.poses)
-    args.out.mkdir(parents=True, exist_ok=True)
-    data, est, summary = _localize(args, cfg, m, poses, args.global_)
-    plot_drive(args.out / "localize.png", m, truth=data.truth, estimate=est,
-               title=f"localization: RMSE {100 * summary['position_rmse_m']:.1f} cm, "
-                     f"{summary['heading_rmse_deg']:.2f} deg")
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    with _output(args, ("estimates.csv", "localize.png", "summary.json"), args.poses) as out:
+        cfg, m = _setup(args)
+        poses = read_poses(args.poses)
+        data, est, summary = _localize(args, cfg, m, poses, args.global_, out)
+        plot_drive(out / "localize.png", m, truth=data.truth, estimate=est,
+                   title=f"localization: RMSE {100 * summary['position_rmse_m']:.1f} cm, "
+                         f"{summary['heading_rmse_deg']:.2f} deg")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
+    print(f"wrote {args.out}/estimates.csv, localize.png, summary.json")
     return 0
 
 
 def run_demo(args: argparse.Namespace) -> int:
     from soundmap.robot.plot import plot_drive
 
-    cfg, m = _setup(args)
     start = [-7.0, -3.5, 0.0]
     goals = [[-1.5, -2.5], [5.0, 0.5], [0.0, 3.0], [-7.0, 3.0]]
-    tr, plan_summary, _ = _plan(args, cfg, m, start, goals)
-    data, est, loc_summary = _localize(args, cfg, m, tr.poses(), args.global_)
-    png = plot_drive(args.out / "demo.png", m, trajectory=tr, truth=data.truth, estimate=est,
-                     title=f"paper room tour: {tr.length:.1f} m at {tr.mean_speed:.2f} m/s, "
-                           f"PF RMSE {100 * loc_summary['position_rmse_m']:.1f} cm / "
-                           f"{loc_summary['heading_rmse_deg']:.2f} deg")
-    summary = {"plan": plan_summary, "localization": loc_summary}
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    files = ("trajectory.csv", "poses.csv", "estimates.csv", "demo.png", "summary.json")
+    with _output(args, files) as out:
+        cfg, m = _setup(args)
+        tr, plan_summary, _ = _plan(args, cfg, m, start, goals, out)
+        data, est, loc_summary = _localize(args, cfg, m, tr.poses(), args.global_, out)
+        plot_drive(out / "demo.png", m, trajectory=tr, truth=data.truth, estimate=est,
+                   title=f"paper room tour: {tr.length:.1f} m at {tr.mean_speed:.2f} m/s, "
+                         f"PF RMSE {100 * loc_summary['position_rmse_m']:.1f} cm / "
+                         f"{loc_summary['heading_rmse_deg']:.2f} deg")
+        summary = {"plan": plan_summary, "localization": loc_summary}
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
-    print(f"wrote {png}")
+    print(f"wrote {args.out / 'demo.png'} ({', '.join(files)} in {args.out}/)")
     return 0

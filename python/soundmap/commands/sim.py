@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from pathlib import Path
 
 DESCRIPTION = """\
 Simulate a moving robot's microphone array in a reverberant room with loudspeakers.
@@ -20,20 +21,46 @@ SCENARIO is a built-in name (see `soundmap sim list`) or a TOML file:
 
 Output folder: audio.wav (M-channel float WAV, 16 kHz), poses.csv (t,x,y,theta of the array,
 map frame, 50 Hz) and truth.json (room, measured rt20_s, snr_db, speakers with id, label, x, y,
-z, sound, active intervals). Results are cached by content hash in $SOUNDMAP_SIM_CACHE
-(default ~/.cache/soundmap/sim; set it to "off" to disable), so reruns are instant.
+z, sound, active intervals); DIR must be new or empty, --force replaces only soundmap's own
+files in it (the ones render writes and the ones listed in DIR/.soundmap-output.json) and keeps
+the rest; the scenario's own files are never written over. Results are cached by content hash
+in $SOUNDMAP_SIM_CACHE (default ~/.cache/soundmap/sim; set it to "off" to disable), so reruns
+are instant.
 """
 
 
+RENDERED = ("audio.wav", "poses.csv", "truth.json")
+
+
+def scenario_inputs(scn) -> list[Path]:
+    """The files a scenario (a soundmap.sim.Scenario) reads: its TOML, its speakers' sound
+    files, a timed trajectory's CSV, an array or map file (names of shipped ones resolve into
+    the package)."""
+    from soundmap.outputs import map_inputs
+
+    files = [Path(scn.source)] if scn.source else []
+    files += [Path(sp.sound) for sp in scn.speakers if sp.sound is not None]
+    traj = scn.raw.get("trajectory") if isinstance(scn.raw, dict) else None
+    if isinstance(traj, dict) and isinstance(traj.get("csv"), str):
+        files.append(Path(scn.base_dir) / traj["csv"])
+    if Path(scn.array).is_file():
+        files.append(Path(scn.array))
+    files += map_inputs(scn.map) if scn.map else []
+    return files
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    from soundmap.outputs import RULE, add_output_arguments
+
     p = sub.add_parser("sim", help="simulate a moving robot in a room with loudspeakers",
                        description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     ss = p.add_subparsers(dest="sim_command", metavar="ACTION")
     r = ss.add_parser("render", help="render a scenario to a folder",
-                      description="Render SCENARIO to DIR (audio.wav, poses.csv, truth.json).")
+                      description="Render SCENARIO to DIR (audio.wav, poses.csv, truth.json). "
+                      f"{RULE}.")
     r.add_argument("scenario", metavar="SCENARIO", help="built-in name or TOML file")
-    r.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_output_arguments(r)
     r.add_argument("--duration", type=float, metavar="S",
                    help="seconds to render (default: the scenario's duration)")
     r.add_argument("--no-cache", action="store_true", help="render even if cached")
@@ -116,14 +143,17 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from soundmap.sim import render
+    from soundmap.outputs import OutputFolder
+    from soundmap.sim import Scenario, render
 
     t0 = time.perf_counter()
-    res = render(args.scenario, out_dir=args.out, duration=args.duration,
-                 cache=not args.no_cache)
+    scn = Scenario.load(args.scenario)
+    with OutputFolder(args.out, force=args.force, inputs=scenario_inputs(scn),
+                      will_write=RENDERED, command="soundmap sim render") as tmp:
+        res = render(scn, out_dir=tmp, duration=args.duration, cache=not args.no_cache)
     tr = res.truth
     rt = f"{tr['rt20_s'] * 1000:.1f} ms" if tr.get("rt20_s") is not None else "n/a (no decay)"
-    print(f"{res.out_dir}: {res.audio.shape[0]} channels x {res.audio.shape[1] / res.sample_rate:g}"
+    print(f"{args.out}: {res.audio.shape[0]} channels x {res.audio.shape[1] / res.sample_rate:g}"
           f" s, RT20 {rt}, {tr['key_poses']} key poses, "
           f"{len(tr['speakers'])} speakers [{time.perf_counter() - t0:.1f} s]")
     return 0
