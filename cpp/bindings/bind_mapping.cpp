@@ -4,10 +4,12 @@
 #include <pybind11/stl.h>
 
 #include <algorithm>
+#include <optional>
 #include <stdexcept>
 
 #include "bindings.hpp"
 #include "soundmap/sound_map.hpp"
+#include "soundmap/source_map.hpp"
 #include "soundmap/tracking.hpp"
 #include "soundmap/triangulation.hpp"
 
@@ -81,6 +83,49 @@ void bind_mapping(py::module_& m) {
         "The map label of a stream's label votes (Table I-3): 'unknown' unless the winner has "
         "min_votes identified frames and min_ratio x the runner-up's.");
 
+  py::class_<SourceMapParams>(m, "SourceMapParams")
+      .def(py::init<>())
+      .def_readwrite("bearing_sigma_deg", &SourceMapParams::bearing_sigma_deg)
+      .def_readwrite("chunk_duration", &SourceMapParams::chunk_duration)
+      .def_readwrite("min_chunk_bearings", &SourceMapParams::min_chunk_bearings)
+      .def_readwrite("first_chunk_bearings", &SourceMapParams::first_chunk_bearings)
+      .def_readwrite("chunk_keep", &SourceMapParams::chunk_keep)
+      .def_readwrite("max_chunks", &SourceMapParams::max_chunks)
+      .def_readwrite("gate", &SourceMapParams::gate)
+      .def_readwrite("label_weight", &SourceMapParams::label_weight)
+      .def_readwrite("continuity_bonus", &SourceMapParams::continuity_bonus)
+      .def_readwrite("split_gate", &SourceMapParams::split_gate)
+      .def_readwrite("huber", &SourceMapParams::huber)
+      .def_readwrite("independent_per_chunk", &SourceMapParams::independent_per_chunk)
+      .def_readwrite("merge_chi2", &SourceMapParams::merge_chi2)
+      .def_readwrite("position_floor", &SourceMapParams::position_floor)
+      .def_readwrite("max_position_std", &SourceMapParams::max_position_std)
+      .def_readwrite("max_relative_std", &SourceMapParams::max_relative_std)
+      .def_readwrite("min_spread_deg", &SourceMapParams::min_spread_deg)
+      .def_readwrite("max_range", &SourceMapParams::max_range)
+      .def_readwrite("min_observations", &SourceMapParams::min_observations)
+      .def_readwrite("temperature", &SourceMapParams::temperature)
+      .def_readwrite("unknown_margin", &SourceMapParams::unknown_margin)
+      .def_readwrite("excess_cap", &SourceMapParams::excess_cap)
+      .def_readwrite("vote_nats", &SourceMapParams::vote_nats)
+      .def_readwrite("min_probability", &SourceMapParams::min_probability);
+
+  py::class_<MapSourceEntry>(m, "MapSourceEntry")
+      .def_readonly("id", &MapSourceEntry::id)
+      .def_readonly("positioned", &MapSourceEntry::positioned)
+      .def_readonly("position", &MapSourceEntry::position)
+      .def_readonly("covariance", &MapSourceEntry::covariance)
+      .def_readonly("bearing", &MapSourceEntry::bearing)
+      .def_readonly("origin", &MapSourceEntry::from)
+      .def_readonly("label", &MapSourceEntry::label)
+      .def_readonly("probabilities", &MapSourceEntry::probabilities)
+      .def_readonly("first_seen", &MapSourceEntry::first_seen)
+      .def_readonly("last_seen", &MapSourceEntry::last_seen)
+      .def_readonly("observations", &MapSourceEntry::observations)
+      .def_readonly("residual", &MapSourceEntry::residual)
+      .def_readonly("streams", &MapSourceEntry::streams)
+      .def_readonly("spans", &MapSourceEntry::spans);
+
   py::class_<SourceEstimate>(m, "SourceEstimate")
       .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })
       .def_readonly("reason", &SourceEstimate::reason)
@@ -116,35 +161,50 @@ void bind_mapping(py::module_& m) {
       .def_readonly("has_fused", &MappedSource::has_fused)
       .def_readonly("fused_position", &MappedSource::fused_position)
       .def_readonly("fused_covariance", &MappedSource::fused_covariance)
-      .def_readonly("fused_count", &MappedSource::fused_count);
+      .def_readonly("fused_count", &MappedSource::fused_count)
+      .def_readonly("source_id", &MappedSource::source_id)
+      .def_readonly("map_label", &MappedSource::map_label);
 
   py::class_<SoundMap>(m, "SoundMap")
       .def(py::init<const TrackingParams&, const TriangulationParams&, const FusionParams&,
-                    const LabelVoteParams&>(),
+                    const LabelVoteParams&, const SourceMapParams&, std::vector<std::string>>(),
            py::arg("tracking") = TrackingParams{},
            py::arg("triangulation") = TriangulationParams{}, py::arg("fusion") = FusionParams{},
-           py::arg("labels") = LabelVoteParams{})
+           py::arg("labels") = LabelVoteParams{}, py::arg("source_map") = SourceMapParams{},
+           py::arg("models") = std::vector<std::string>{})
       .def(
           "update",
           [](SoundMap& self, double t, double x, double y, double theta,
              const Eigen::Ref<const Eigen::VectorXd>& azimuth,
              const std::vector<std::string>& labels,
-             const Eigen::Ref<const Eigen::VectorXd>& power) {
+             const Eigen::Ref<const Eigen::VectorXd>& power,
+             const std::optional<Eigen::MatrixXf>& distances) {
             if (labels.size() != static_cast<size_t>(azimuth.size()) ||
                 power.size() != azimuth.size()) {
               throw std::invalid_argument("azimuth, labels and power must have the same length");
             }
+            if (distances && distances->size() > 0 && distances->rows() != azimuth.size()) {
+              throw std::invalid_argument("distances must have one row per observation");
+            }
             std::vector<Observation> obs(labels.size());
             for (size_t k = 0; k < obs.size(); ++k) {
-              obs[k].azimuth = azimuth[static_cast<Eigen::Index>(k)];
+              const auto i = static_cast<Eigen::Index>(k);
+              obs[k].azimuth = azimuth[i];
               obs[k].label = labels[k];
-              obs[k].power = power[static_cast<Eigen::Index>(k)];
+              obs[k].power = power[i];
+              if (distances && distances->size() > 0) {
+                obs[k].distances.resize(static_cast<size_t>(distances->cols()));
+                for (Eigen::Index c = 0; c < distances->cols(); ++c) {
+                  obs[k].distances[static_cast<size_t>(c)] = (*distances)(i, c);
+                }
+              }
             }
             return self.update(t, Pose2D{x, y, theta}, obs);
           },
           py::arg("t"), py::arg("x"), py::arg("y"), py::arg("theta"), py::arg("azimuth"),
-          py::arg("labels"), py::arg("power"),
-          "One time step; azimuth in rad (robot frame). Returns each observation's stream id.")
+          py::arg("labels"), py::arg("power"), py::arg("distances") = std::nullopt,
+          "One time step; azimuth in rad (robot frame); distances (n x models, nats) optional. "
+          "Returns each observation's stream id.")
       .def(
           "run",
           [](SoundMap& self, const Eigen::Ref<const Eigen::VectorXd>& t,
@@ -168,7 +228,7 @@ void bind_mapping(py::module_& m) {
               const Eigen::Index first = k;
               obs.clear();
               for (; k < n && frame[k] == f; ++k) {
-                obs.push_back({azimuth[k], labels[static_cast<size_t>(k)], power[k]});
+                obs.push_back({azimuth[k], labels[static_cast<size_t>(k)], power[k], {}});
               }
               const std::vector<int> got =
                   self.update(t[f], Pose2D{poses(f, 0), poses(f, 1), poses(f, 2)}, obs);
@@ -193,6 +253,8 @@ void bind_mapping(py::module_& m) {
                 h.begin() + static_cast<std::ptrdiff_t>(std::min(start, h.size())), h.end());
           },
           py::arg("start"), "Ended sources from index `start` on (the history only grows)")
+      .def_property_readonly("map_sources",
+                             [](const SoundMap& self) { return self.source_map().sources(); })
       .def_property_readonly("time", &SoundMap::time)
       .def_property_readonly("merges", &SoundMap::merges)
       .def_property_readonly("live_streams",

@@ -441,6 +441,7 @@ struct EstimateRow {
   std::string label, kind;
   double x, y;
   std::optional<double> bearing;  ///< direction rows only
+  int source_id = -1;             ///< the source-map entry of the stream (-1: none yet)
 };
 
 struct ObservationRow {
@@ -451,6 +452,35 @@ struct ObservationRow {
 };
 
 using Json = nlohmann::ordered_json;  // keys in soundmap.pipeline._source_json's order
+
+/// One source-map entry (soundmap.pipeline.map_source_json's keys).
+Json map_source_json(const MapSourceEntry& s) {
+  Json j;
+  j["id"] = s.id;
+  j["label"] = s.label;
+  j["kind"] = s.positioned ? "position" : "direction";
+  if (s.positioned) {
+    j["x"] = s.position.x();
+    j["y"] = s.position.y();
+    const Eigen::Matrix2d& c = s.covariance;
+    j["covariance"] = Json::array({Json::array({c(0, 0), c(0, 1)}), Json::array({c(1, 0), c(1, 1)})});
+  } else {
+    j["bearing"] = s.bearing;
+    j["from"] = Json::array({s.from.x(), s.from.y()});
+  }
+  Json p = Json::object();
+  for (const auto& [label, prob] : s.probabilities) p[label] = prob;
+  j["probabilities"] = p;
+  j["first_seen"] = s.first_seen;
+  j["last_seen"] = s.last_seen;
+  j["observations"] = s.observations;
+  j["residual"] = s.residual;
+  j["streams"] = s.streams;
+  Json spans = Json::array();
+  for (const auto& [a, b] : s.spans) spans.push_back(Json::array({a, b}));
+  j["spans"] = spans;
+  return j;
+}
 
 Json source_json(const MappedSource& s) {
   Json j;
@@ -508,11 +538,11 @@ void write_outputs(const Outputs& o, const fs::path& out) {
   fs::remove_all(tmp);
   fs::create_directories(tmp);
   write_text(tmp / "map.json", o.final_map.dump(1) + "\n");
-  std::string csv = "t,stream_id,label,kind,x,y,bearing\n";
+  std::string csv = "t,stream_id,label,kind,x,y,bearing,source_id\n";
   for (const EstimateRow& e : o.estimates) {
     csv += format("%.4f,%d,%s,%s,%.4f,%.4f,", e.t, e.stream_id, e.label.c_str(), e.kind.c_str(), e.x, e.y);
     if (e.bearing) csv += format("%.5f", *e.bearing);
-    csv += "\n";
+    csv += format(",%d\n", e.source_id);
   }
   write_text(tmp / "estimates.csv", csv);
   csv = "t,azimuth_deg,power,fit_residual,label,distance,stream_id\n";
@@ -548,7 +578,11 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
                   const PcmsModelSet& models, Timing& timing, ChainStats& st) {
   const FrontEnd fe(g);
   const Eigen::Index frames = (samples.cols() - kFrame) / kHop + 1;
-  SoundMap map;  // TrackingParams / TriangulationParams / FusionParams defaults = config.py's
+  // Every params struct at its defaults = config.py's (the source-map section is made from the
+  // C++ struct itself); the model names index each detection's distances.
+  std::vector<std::string> names;
+  for (const PitchClusterMap& m : models.models()) names.push_back(m.label);
+  SoundMap map({}, {}, {}, {}, {}, names);
   Outputs out;
   Spectra x;
   std::vector<Observation> obs;
@@ -564,9 +598,11 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
 
     t0 = Clock::now();
     std::vector<Identification> ids;
+    Eigen::MatrixXf dist;
     if (!fr.detections.empty()) {
       const SpectrumRows mags = fr.separated.cwiseAbs();
       ids = models.identify_batch(mags);
+      dist = models.distances(mags);  // the source map's label evidence (every frame)
     }
     timing.pcms += ms_since(t0);
 
@@ -574,7 +610,12 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
     for (size_t k = 0; k < fr.detections.size(); ++k) {
       const Identification& id = ids[k];
       const std::string& label = id.model >= 0 ? models.models()[static_cast<size_t>(id.model)].label : kUnknown;
-      obs.push_back({fr.detections[k].azimuth_deg * (kPi / 180.0), label, fr.detections[k].power});
+      std::vector<float> d(static_cast<size_t>(dist.cols()));
+      for (Eigen::Index c = 0; c < dist.cols(); ++c) {
+        d[static_cast<size_t>(c)] = dist(static_cast<Eigen::Index>(k), c);
+      }
+      obs.push_back({fr.detections[k].azimuth_deg * (kPi / 180.0), label, fr.detections[k].power,
+                     std::move(d)});
     }
     t0 = Clock::now();
     const std::vector<int> stream = map.update(t, pose, obs);
@@ -592,27 +633,43 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
     st.detections += static_cast<int>(fr.detections.size());
     for (const MappedSource& s : map.sources()) {
       if (s.estimate.kind == EstimateKind::Position) {
-        out.estimates.push_back({t, s.id, s.label, "position", s.estimate.position.x(),
-                                 s.estimate.position.y(), std::nullopt});
+        out.estimates.push_back({t, s.id, s.source_id >= 0 ? s.map_label : s.label, "position",
+                                 s.estimate.position.x(), s.estimate.position.y(), std::nullopt,
+                                 s.source_id});
         ++st.position_rows;
       } else {
         // A direction is drawn from the robot position of the stream's newest observation.
-        out.estimates.push_back({t, s.id, s.label, "direction", s.origin.x(), s.origin.y(),
-                                 s.estimate.bearing});
+        out.estimates.push_back({t, s.id, s.source_id >= 0 ? s.map_label : s.label, "direction",
+                                 s.origin.x(), s.origin.y(), s.estimate.bearing, s.source_id});
       }
     }
   }
   st.frames = static_cast<int>(frames);
-  Json sources = Json::array(), history = Json::array();
-  for (const MappedSource& s : map.sources()) sources.push_back(source_json(s));
+  Json sources = Json::array(), history = Json::array(), streams = Json::array();
+  for (const MapSourceEntry& s : map.source_map().sources()) sources.push_back(map_source_json(s));
   for (const MappedSource& s : map.history()) history.push_back(source_json(s));
-  out.final_map["sources"] = sources;
-  out.final_map["history"] = history;
+  for (const MappedSource& s : map.sources()) streams.push_back(source_json(s));
+  out.final_map["sources"] = sources;   // the source map: one entry per sound
+  out.final_map["history"] = history;   // the raw ended streams
+  out.final_map["streams"] = streams;   // the streams live at the end
   return out;
 }
 
 void print_map(const Json& m) {
-  for (const char* part : {"sources", "history"}) {
+  for (const auto& s : m["sources"]) {
+    const std::string label = s["label"].get<std::string>();
+    const double p = s["probabilities"].value(label, 0.0);
+    if (s["kind"] == "position") {
+      std::printf("  source %3d %-16s %.2f  position (%6.2f, %6.2f) m  %d bearings, %zu streams\n",
+                  s["id"].get<int>(), label.c_str(), p, s["x"].get<double>(), s["y"].get<double>(),
+                  s["observations"].get<int>(), s["streams"].size());
+    } else {
+      std::printf("  source %3d %-16s %.2f  direction %7.1f deg from (%.2f, %.2f)  %d bearings\n",
+                  s["id"].get<int>(), label.c_str(), p, s["bearing"].get<double>() * 180 / kPi,
+                  s["from"][0].get<double>(), s["from"][1].get<double>(), s["observations"].get<int>());
+    }
+  }
+  for (const char* part : {"streams", "history"}) {
     for (const auto& s : m[part]) {
       const std::string label = s["label"].get<std::string>();
       if (s["kind"] == "position") {
@@ -691,7 +748,8 @@ int run(const Options& o) {
               "%d dropped as duplicates), %zu estimate rows (%d with a position)\n",
               st.frames, audio_s, g.size(), st.detections, st.identified, st.dropped,
               out.estimates.size(), st.position_rows);
-  std::printf("final map (%zu live, %zu ended):\n", out.final_map["sources"].size(), out.final_map["history"].size());
+  std::printf("final map (%zu sources; streams: %zu live, %zu ended):\n", out.final_map["sources"].size(),
+              out.final_map["streams"].size(), out.final_map["history"].size());
   print_map(out.final_map);
   const double chain = timing.stft + timing.frontend + timing.pcms + timing.mapping;
   std::printf("timing (wall, one thread):\n");
@@ -718,7 +776,7 @@ int run(const Options& o) {
     for (const auto& [label, p] : scene->truth) {
       double best = 1e300;
       std::string got;
-      for (const char* part : {"sources", "history"})
+      for (const char* part : {"sources", "streams", "history"})
         for (const auto& s : out.final_map[part])
           if (s["kind"] == "position") {
             const double d = std::hypot(s["x"].get<double>() - p.x(), s["y"].get<double>() - p.y());

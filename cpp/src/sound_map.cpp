@@ -25,8 +25,13 @@ std::string vote_label(const std::map<std::string, int>& votes, const LabelVoteP
 }
 
 SoundMap::SoundMap(const TrackingParams& tracking, const TriangulationParams& triangulation,
-                   const FusionParams& fusion, const LabelVoteParams& labels)
-    : tracker_(tracking), triangulator_(triangulation), fusion_(fusion), labels_(labels) {
+                   const FusionParams& fusion, const LabelVoteParams& labels,
+                   const SourceMapParams& source_map, std::vector<std::string> models)
+    : tracker_(tracking),
+      triangulator_(triangulation),
+      fusion_(fusion),
+      labels_(labels),
+      source_map_(source_map, std::move(models)) {
   if (labels.min_votes < 1) throw std::invalid_argument("label min_votes must be >= 1");
   if (!(labels.min_ratio >= 1.0)) throw std::invalid_argument("label min_ratio must be >= 1");
 }
@@ -160,6 +165,7 @@ std::vector<int> SoundMap::update(double t, const Pose2D& pose,
   t_ = t;
   std::vector<int> ids = tracker_.update(t, pose, obs);
   const int min_obs = tracker_.params().min_observations;
+  std::vector<int> ended = tracker_.just_ended();
   for (int id : tracker_.just_ended()) {
     auto it = state_.find(id);
     if (it != state_.end()) {
@@ -169,7 +175,25 @@ std::vector<int> SoundMap::update(double t, const Pose2D& pose,
     last_fused_t_.erase(id);
     fusion_samples_.erase(id);
   }
+  const size_t merges_before = merges_.size();
   merge_duplicates();
+  // The source map takes every accepted observation with the pose it was made from.
+  for (size_t k = merges_before; k < merges_.size(); ++k) {
+    source_map_.merge_streams(merges_[k].first, merges_[k].second);
+  }
+  map_inputs_.clear();
+  for (size_t m = 0; m < obs.size(); ++m) {
+    if (ids[m] < 0) continue;
+    SourceMapInput in;
+    in.stream = ids[m];
+    in.bearing.t = t;
+    in.bearing.from = Eigen::Vector2d(pose.x, pose.y);
+    in.bearing.bearing = wrap_angle(pose.theta + obs[m].azimuth);
+    in.label = obs[m].label;
+    in.distances = obs[m].distances;
+    map_inputs_.push_back(std::move(in));
+  }
+  source_map_.update(t, map_inputs_, ended);
   sources_.clear();
   // Table I loop over streams.
   for (const SoundStream& s : tracker_.live()) {
@@ -180,6 +204,8 @@ std::vector<int> SoundMap::update(double t, const Pose2D& pose,
       // Not observed this frame: keep its last estimate (same window data until it ends).
       out.last_seen = s.last_seen;
     }
+    out.source_id = source_map_.source_of_stream(s.id);
+    out.map_label = out.source_id >= 0 ? source_map_.label_of(out.source_id) : out.label;
     if (out.observations >= min_obs) sources_.push_back(out);
   }
   std::sort(sources_.begin(), sources_.end(),

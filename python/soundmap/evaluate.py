@@ -12,7 +12,14 @@ Association rules (stated so the numbers can be checked):
   mean distance exceeds ``stream_gate_m`` is spurious. Every position estimate of a speaker's
   streams counts toward its distance error (paper Fig. 13: all estimates during the run);
 - for the map labels, a position estimate belongs to its stream's speaker, a direction estimate
-  to the one active speaker within ``bearing_gate_deg`` of its ray (none or two: left out).
+  to the one active speaker within ``bearing_gate_deg`` of its ray (none or two: left out);
+- the source map (``map_sources``, map.json ``sources``) is scored by a one-to-one assignment
+  (Hungarian, least total normalized error) of map sources to the loudspeakers that played
+  during the run: a position source may match a speaker within ``source_gate_m`` (0.5 m), a
+  direction-only source one whose bearing from the source's vantage point (``from``) is within
+  ``bearing_gate_deg``. An unmatched source within those gates of some speaker is a duplicate,
+  any other unmatched source is false; unmatched speakers are missed. mean_error_mm averages the
+  matched position sources; labels counts the matched sources' labels.
 """
 
 from __future__ import annotations
@@ -64,6 +71,9 @@ class Metrics:
     speakers: list[SpeakerMetrics]
     counts: dict[str, int] = field(default_factory=dict)
     map_recognition: dict[str, float] = field(default_factory=dict)
+    # {matched, missed, false, duplicates, mean_error_mm, labels: {correct, wrong, unknown},
+    #  positioned, assignment: [{source, speaker, error_mm | bearing_error_deg, label}]}
+    map_sources: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -93,6 +103,16 @@ class Metrics:
         lines.append("(frame labels: PCMs on each detection; map labels: the voted label of each "
                      "time step's estimate)")
         lines.append("(paper, Table II: 282 mm; 70.7 % correct, 8.8 % wrong, 20.4 % unknown)")
+        ms = self.map_sources
+        if ms:
+            err = (f"{ms['mean_error_mm']:.0f} mm" if ms["mean_error_mm"] is not None
+                   else "no position")
+            lab = ms["labels"]
+            lines.append(
+                f"source map: {ms['matched']} of {ms['matched'] + ms['missed']} speakers matched "
+                f"({ms['positioned']} with a position, mean error {err}), {ms['false']} false, "
+                f"{ms['duplicates']} duplicates; labels {lab['correct']} correct, "
+                f"{lab['wrong']} wrong, {lab['unknown']} unknown")
         return "\n".join(lines)
 
 
@@ -125,7 +145,7 @@ def speakers_near_bearing(origin: tuple[float, float], bearing: float, speakers_
 
 
 def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float = 8.0,
-             stream_gate_m: float = 2.0) -> Metrics:
+             stream_gate_m: float = 2.0, source_gate_m: float = 0.5) -> Metrics:
     times, poses = frame_pose_array(rec)
     if len(times) == 0:
         raise InputError("the run has no frames")
@@ -202,8 +222,59 @@ def evaluate(rec: RunRecord, speakers: list[Speaker], *, bearing_gate_deg: float
             map_correct=mr["correct"], map_wrong=mr["wrong"], map_unknown=mr["unknown"],
             map_estimates=sum(mc.values())))
     mapped = [m.distance_error_mm for m in out if m.distance_error_mm is not None]
+    played = [s for s in speakers if any(s.is_active(t) for t in times)]
     return Metrics(float(np.mean(mapped)) if mapped else None, _rates(tot), out, counts,
-                   _rates(map_tot))
+                   _rates(map_tot),
+                   score_map_sources(rec.final_map.get("sources", []), played,
+                                     source_gate_m=source_gate_m,
+                                     bearing_gate_deg=bearing_gate_deg))
+
+
+def score_map_sources(sources: list[dict], speakers: list[Speaker], *,
+                      source_gate_m: float = 0.5, bearing_gate_deg: float = 8.0) -> dict:
+    """The source map against the loudspeakers (rule in the module docstring)."""
+    from scipy.optimize import linear_sum_assignment
+
+    gate = math.radians(bearing_gate_deg)
+    n, m = len(sources), len(speakers)
+    cost = np.full((n, m), np.inf)
+    detail = np.zeros((n, m))
+    for i, src in enumerate(sources):
+        for j, sp in enumerate(speakers):
+            if src.get("kind") == "position":
+                d = math.hypot(float(src["x"]) - sp.x, float(src["y"]) - sp.y)
+                if d <= source_gate_m:
+                    cost[i, j], detail[i, j] = d / source_gate_m, d
+            else:
+                fx, fy = (float(v) for v in src["from"])
+                a = abs(math.remainder(math.atan2(sp.y - fy, sp.x - fx) - float(src["bearing"]),
+                                       2 * math.pi))
+                if a <= gate:
+                    cost[i, j], detail[i, j] = a / gate, a
+    matched: list[tuple[int, int]] = []
+    if n and m:
+        finite = np.where(np.isfinite(cost), cost, 1e6)
+        rows, cols = linear_sum_assignment(finite)
+        matched = [(int(i), int(j)) for i, j in zip(rows, cols, strict=True)
+                   if np.isfinite(cost[i, j])]
+    used = {i for i, _ in matched}
+    dup = sum(1 for i in range(n) if i not in used and np.isfinite(cost[i]).any())
+    labels = {"correct": 0, "wrong": 0, "unknown": 0}
+    errors, assignment = [], []
+    for i, j in matched:
+        src, sp = sources[i], speakers[j]
+        labels[_outcome(str(src.get("label", "unknown")), sp.label)] += 1
+        row = {"source": int(src.get("id", i)), "speaker": sp.id, "label": src.get("label")}
+        if src.get("kind") == "position":
+            errors.append(1000.0 * detail[i, j])
+            row["error_mm"] = round(1000.0 * detail[i, j], 1)
+        else:
+            row["bearing_error_deg"] = round(math.degrees(detail[i, j]), 2)
+        assignment.append(row)
+    return {"matched": len(matched), "missed": m - len(matched),
+            "false": n - len(matched) - dup, "duplicates": dup,
+            "mean_error_mm": float(np.mean(errors)) if errors else None,
+            "labels": labels, "positioned": len(errors), "assignment": assignment}
 
 
 def _active(speakers: list[Speaker], t: float) -> np.ndarray:

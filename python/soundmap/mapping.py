@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from soundmap import _core
-from soundmap.config import TrackingConfig, TriangulationConfig
+from soundmap.config import SourceMapConfig, TrackingConfig, TriangulationConfig, core_params
 from soundmap.errors import InputError
 
 CHI2_2_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 degrees of freedom
@@ -37,6 +37,7 @@ class Observation:
     azimuth_deg: float
     label: str = "unknown"
     power: float = 1.0
+    distances: np.ndarray | None = None  # PCMs distance (nats) to every model, if known
 
 
 @dataclass
@@ -70,6 +71,8 @@ class MappedSource:
     fused_x: float | None = None  # fusion of the stream's estimates over disjoint windows
     fused_y: float | None = None
     fused_covariance: np.ndarray | None = None
+    source_id: int = -1  # the source-map entry of this stream (-1: none yet)
+    map_label: str = "unknown"  # that entry's label (all its evidence), else `label`
 
     def ellipse(self, probability: float = 0.95) -> tuple[float, float, float] | None:
         """(semi-major m, semi-minor m, angle rad) of the confidence ellipse holding the true
@@ -91,6 +94,48 @@ class MappedSource:
             return None
         d = np.array([x - self.x, y - self.y])
         return float(d @ np.linalg.solve(self.covariance, d))
+
+
+@dataclass
+class MapSource:
+    """One entry of the source map: one physical sound, fused over the whole run.
+
+    kind "position": x, y (m, map frame) and covariance (2, 2) m^2. kind "direction": bearing
+    (rad, map frame) seen from ``origin`` (the vantage point), no position yet. ``probabilities``
+    is the label posterior over the models and "unknown" (the open-set hypothesis); ``label``
+    its decision. ``streams`` are the stream ids that support it, ``spans`` the time spans.
+    """
+
+    id: int
+    label: str
+    kind: str
+    x: float | None
+    y: float | None
+    covariance: np.ndarray | None
+    bearing: float | None
+    origin: tuple[float, float]
+    probabilities: dict[str, float]
+    first_seen: float
+    last_seen: float
+    observations: int
+    streams: list[int]
+    spans: list[tuple[float, float]]
+    residual: float = 0.0  # median |bearing residual| / bearing sigma (0.67 = nominal noise)
+
+
+def _convert_map_source(e) -> MapSource:
+    pos = bool(e.positioned)
+    p = e.position.tolist()
+    o = e.origin.tolist()
+    return MapSource(
+        id=int(e.id), label=e.label, kind="position" if pos else "direction",
+        x=p[0] if pos else None, y=p[1] if pos else None,
+        covariance=np.array(e.covariance) if pos else None,
+        bearing=None if pos else float(e.bearing), origin=(o[0], o[1]),
+        probabilities={k: float(v) for k, v in e.probabilities},
+        first_seen=float(e.first_seen), last_seen=float(e.last_seen),
+        observations=int(e.observations), streams=[int(v) for v in e.streams],
+        spans=[(float(a), float(b)) for a, b in e.spans], residual=float(e.residual))
 
 
 @dataclass
@@ -154,19 +199,28 @@ def _convert(s: _core.MappedSource) -> MappedSource:
         fused_x=f[0] if f else None,
         fused_y=f[1] if f else None,
         fused_covariance=np.array(s.fused_covariance) if f else None,
+        source_id=s.source_id,
+        map_label=s.map_label,
     )
 
 
 class SoundMapper:
-    """Streams (eq. 2-3) + RANSAC triangulation (Table I) + reliability, every time step."""
+    """Streams (eq. 2-3) + RANSAC triangulation (Table I) + reliability, every time step, and
+    the source map above them (one entry per physical sound; ``map_sources()``).
+
+    ``models``: the PCMs model names in the order of each Observation's ``distances``."""
 
     def __init__(
         self,
         tracking: TrackingConfig | None = None,
         triangulation: TriangulationConfig | None = None,
+        source_map: SourceMapConfig | None = None,  # type: ignore[valid-type]
+        models: Sequence[str] = (),
     ) -> None:
         self.tracking = tracking or TrackingConfig()
         self.triangulation = triangulation or TriangulationConfig()
+        self.source_map = source_map or SourceMapConfig()
+        self.models = list(models)
         fusion = _core.FusionParams()
         fusion.enabled = self.triangulation.fuse
         fusion.interval = self.triangulation.fusion_interval
@@ -185,7 +239,7 @@ class SoundMapper:
         try:
             self._map = _core.SoundMap(
                 tracking_params(self.tracking), triangulation_params(self.triangulation), fusion,
-                labels,
+                labels, core_params(self.source_map, "SourceMapParams"), self.models,
             )
         except ValueError as e:
             raise InputError(f"mapping config: {e}") from e
@@ -212,9 +266,15 @@ class SoundMapper:
             raise InputError("mapping: an observation has a non-finite azimuth")
         power = np.array([o.power for o in observations], dtype=float)
         labels = [o.label for o in observations]
+        dist = None
+        if self.models and observations and all(o.distances is not None for o in observations):
+            dist = np.asarray([o.distances for o in observations], dtype=np.float32)
+            if dist.shape != (len(observations), len(self.models)):
+                raise InputError(f"mapping: distances must be ({len(observations)}, "
+                                 f"{len(self.models)}), one per model; got {dist.shape}")
         self._t = t
         ids = self._map.update(t, float(pose[0]), float(pose[1]), float(pose[2]), az, labels,
-                               power)
+                               power, dist)
         self._history.extend(_convert(s) for s in self._map.history_since(len(self._history)))
         return MapSnapshot(
             t=t,
@@ -259,6 +319,10 @@ class SoundMapper:
         return MapSnapshot(t=self._t if self._t is not None else 0.0,
                            sources=[_convert(s) for s in self._map.sources],
                            history=list(self._history))
+
+    def map_sources(self) -> list[MapSource]:
+        """The source map now: every sound heard so far (with enough bearings), by id."""
+        return [_convert_map_source(e) for e in self._map.map_sources]
 
     @property
     def merges(self) -> list[tuple[int, int]]:

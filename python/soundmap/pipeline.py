@@ -129,7 +129,8 @@ class Pipeline:
 
         fe = self.config.frontend
         self.frontend = Frontend(self.geometry, fe)
-        self.mapper = SoundMapper(self.config.tracking, self.config.triangulation)
+        self.mapper = SoundMapper(self.config.tracking, self.config.triangulation,
+                                  self.config.source_map, list(self.models.labels))
         self._n = fe.frame_length
         self._hop = fe.hop_length
         self._fs = fe.sample_rate
@@ -163,13 +164,16 @@ class Pipeline:
         pose = self.poses.pose_at(t)
         fr = self.frontend.process(frame)
         ids = self.models.identify_batch(fr.separated) if fr.detections else []
-        observations = [Observation(d.azimuth_deg, i.label, d.power)
-                        for d, i in zip(fr.detections, ids, strict=True)]
+        # Every model's distance: the source map's label evidence (all frames, not only those
+        # that passed the frame decision).
+        dist = self.models.distances(fr.separated) if fr.detections else np.zeros((0, 0))
+        observations = [Observation(d.azimuth_deg, i.label, d.power, dk)
+                        for d, i, dk in zip(fr.detections, ids, dist, strict=True)]
         snap = self.mapper.update(t, pose, observations)
         stream_ids = snap.assignments
         rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
-                               int(sid))
-                for d, i, sid in zip(fr.detections, ids, stream_ids, strict=True)]
+                               int(sid), tuple(float(v) for v in dk))
+                for d, i, sid, dk in zip(fr.detections, ids, stream_ids, dist, strict=True)]
         self._record(t, pose, rows, snap)
         self.last_snapshot = snap
         return FrameOutput(t, pose, rows, snap)
@@ -201,10 +205,8 @@ class Pipeline:
         return self.record
 
     def finish(self) -> dict:
-        """The final map (live sources and ended streams) as written to map.json."""
-        snap = self.last_snapshot
-        self.record.final_map = snapshot_to_json(snap) if snap is not None else {
-            "sources": [], "history": []}
+        """The final map (the source map, ended and live streams) as written to map.json."""
+        self.record.final_map = final_map_json(self.last_snapshot, self.mapper.map_sources())
         return self.record.final_map
 
 
@@ -212,24 +214,30 @@ def _estimate_rows(t: float, snap) -> list[EstimateRow]:
     """estimates.csv rows of one time step's map."""
     rows = []
     for s in snap.sources:
+        # The label of the sound this stream belongs to, from all the map's evidence up to t.
+        label = s.map_label if s.source_id >= 0 else s.label
         if s.kind == "position":
             x, y, _ = _map_position(s)
-            rows.append(EstimateRow(t, s.id, s.label, "position", x, y, math.nan))
+            rows.append(EstimateRow(t, s.id, label, "position", x, y, math.nan, s.source_id))
         else:
             ox, oy = s.origin  # robot position of the stream's newest observation
-            rows.append(EstimateRow(t, s.id, s.label, "direction", ox, oy, s.bearing))
+            rows.append(EstimateRow(t, s.id, label, "direction", ox, oy, s.bearing,
+                                    s.source_id))
     return rows
 
 
-def remap(rec: RunRecord, config: Config | None = None) -> RunRecord:
+def remap(rec: RunRecord, config: Config | None = None,
+          models: list[str] | None = None) -> RunRecord:
     """Streams, triangulation and the map again from a run's recorded detections and labels
     (observations, frame times and poses), under another mapping config: tracking and map
     parameters can be tried without the front-end and PCMs. With the run's own config the
-    result equals the run (tested)."""
+    result equals the run (tested). ``models``: the PCMs model names, for the per-model
+    distances the run's observations carry in memory (label evidence of the source map)."""
     from soundmap.mapping import Observation, SoundMapper
 
     cfg = config or Config()
-    mapper = SoundMapper(cfg.tracking, cfg.triangulation)
+    models = list(models or [])
+    mapper = SoundMapper(cfg.tracking, cfg.triangulation, cfg.source_map, models)
     out = RunRecord()
     by_t: dict[float, list[ObservationRow]] = {}
     for o in rec.observations:
@@ -237,15 +245,16 @@ def remap(rec: RunRecord, config: Config | None = None) -> RunRecord:
     snap = None
     for t, pose in zip(rec.frame_times, rec.frame_poses, strict=True):
         obs = by_t.get(t, [])
-        snap = mapper.update(t, pose, [Observation(o.azimuth_deg, o.label, o.power)
-                                       for o in obs])
+        snap = mapper.update(t, pose, [
+            Observation(o.azimuth_deg, o.label, o.power,
+                        np.asarray(o.distances) if models and o.distances else None)
+            for o in obs])
         out.frame_times.append(t)
         out.frame_poses.append(pose)
         out.observations.extend(dataclasses.replace(o, stream_id=int(sid))
                                 for o, sid in zip(obs, snap.assignments, strict=True))
         out.estimates.extend(_estimate_rows(t, snap))
-    out.final_map = snapshot_to_json(snap) if snap is not None else {"sources": [],
-                                                                      "history": []}
+    out.final_map = final_map_json(snap, mapper.map_sources())
     return out
 
 
@@ -258,9 +267,11 @@ def _map_position(s) -> tuple[float, float, np.ndarray | None]:
 
 
 def _source_json(s) -> dict:
+    """A stream's entry (history / streams of map.json)."""
     d = {"id": int(s.id), "label": s.label, "kind": s.kind,
          "votes": {k: int(v) for k, v in dict(s.votes).items()},
-         "first_seen": float(s.first_seen), "last_seen": float(s.last_seen)}
+         "first_seen": float(s.first_seen), "last_seen": float(s.last_seen),
+         "source_id": int(getattr(s, "source_id", -1))}
     if s.kind == "position":
         x, y, cov = _map_position(s)
         d.update(x=float(x), y=float(y),
@@ -270,6 +281,31 @@ def _source_json(s) -> dict:
     return d
 
 
+def map_source_json(s) -> dict:
+    """One source-map entry of map.json ``sources`` (soundmap.mapping.MapSource)."""
+    d = {"id": s.id, "label": s.label, "kind": s.kind}
+    if s.kind == "position":
+        d.update(x=float(s.x), y=float(s.y),
+                 covariance=np.asarray(s.covariance, float).tolist())
+    else:
+        d.update(bearing=float(s.bearing), **{"from": [float(s.origin[0]), float(s.origin[1])]})
+    d.update(probabilities={k: round(float(v), 6) for k, v in s.probabilities.items()},
+             first_seen=float(s.first_seen), last_seen=float(s.last_seen),
+             observations=int(s.observations), residual=round(float(s.residual), 4),
+             streams=list(s.streams),
+             spans=[[float(a), float(b)] for a, b in s.spans])
+    return d
+
+
 def snapshot_to_json(snap) -> dict:
+    """The streams of one time step: live (``sources``) and ended (``history``)."""
     return {"sources": [_source_json(s) for s in snap.sources],
             "history": [_source_json(s) for s in getattr(snap, "history", [])]}
+
+
+def final_map_json(snap, map_sources) -> dict:
+    """map.json: the source map (``sources``), the ended streams (``history``) and the streams
+    live at the end (``streams``)."""
+    streams = snapshot_to_json(snap) if snap is not None else {"sources": [], "history": []}
+    return {"sources": [map_source_json(s) for s in map_sources],
+            "history": streams["history"], "streams": streams["sources"]}

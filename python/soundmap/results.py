@@ -1,9 +1,19 @@
 """A run's output folder and its formats (the interfaces other tools rely on).
 
-DIR/map.json        final map: {"sources": [...live...], "history": [...ended streams...]}
-                    each source: id, label, kind ("position" | "direction"), x, y, covariance
-                    (2x2 list) or bearing (rad, map frame), votes, first_seen, last_seen
-DIR/estimates.csv   every time step's estimates: t,stream_id,label,kind,x,y,bearing
+DIR/map.json        the source map: {"sources": [...], "history": [...], "streams": [...]}
+                    sources: one entry per physical sound heard during the run (the source map,
+                    soundmap.mapping.MapSource): id, label, kind ("position" | "direction"),
+                    x, y, covariance (2x2 list) or bearing (rad, map frame) and from ([x, y],
+                    the vantage point of the bearing), probabilities {class: p} (with
+                    "unknown"), first_seen, last_seen, observations, streams (stream ids),
+                    spans ([[t0, t1], ...])
+                    history: the raw ended streams, streams: the streams live at the end; each
+                    stream: id, label, kind, x, y, covariance or bearing, votes, first_seen,
+                    last_seen, source_id
+DIR/estimates.csv   every time step's estimates (Table I, per stream):
+                    t,stream_id,label,kind,x,y,bearing,source_id  (label: the map label of the
+                    stream's source at t, from all its evidence so far; the stream's voted label
+                    while it has no source; source_id -1 then)
 DIR/observations.csv every frame's detections: t,azimuth_deg,power,fit_residual,label,distance,
                     stream_id  (azimuth in the robot frame, degrees counter-clockwise from x)
 DIR/poses.csv       the pose used at each frame: t,x,y,theta (map frame)
@@ -22,7 +32,7 @@ import numpy as np
 
 from soundmap.errors import InputError
 
-ESTIMATE_HEADER = ["t", "stream_id", "label", "kind", "x", "y", "bearing"]
+ESTIMATE_HEADER = ["t", "stream_id", "label", "kind", "x", "y", "bearing", "source_id"]
 OBSERVATION_HEADER = ["t", "azimuth_deg", "power", "fit_residual", "label", "distance",
                       "stream_id"]
 
@@ -36,6 +46,7 @@ class EstimateRow:
     x: float  # robot position for "direction" rows (the ray's origin)
     y: float
     bearing: float  # rad, map frame; NaN for "position" rows
+    source_id: int = -1  # the source-map entry of the stream at t (-1: none yet)
 
 
 @dataclass
@@ -47,6 +58,8 @@ class ObservationRow:
     label: str
     distance: float
     stream_id: int
+    # PCMs distance to every model (in memory only, for the source map's label evidence)
+    distances: tuple[float, ...] | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass
@@ -67,7 +80,8 @@ class RunRecord:
             w.writerow(ESTIMATE_HEADER)
             for e in self.estimates:
                 w.writerow([f"{e.t:.4f}", e.stream_id, e.label, e.kind, f"{e.x:.4f}",
-                            f"{e.y:.4f}", "" if math.isnan(e.bearing) else f"{e.bearing:.5f}"])
+                            f"{e.y:.4f}", "" if math.isnan(e.bearing) else f"{e.bearing:.5f}",
+                            e.source_id])
         with (out / "observations.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(OBSERVATION_HEADER)
@@ -92,7 +106,8 @@ def read_run(out: Path) -> RunRecord:
         for r in csv.DictReader(f):
             rec.estimates.append(EstimateRow(
                 float(r["t"]), int(r["stream_id"]), r["label"], r["kind"], float(r["x"]),
-                float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan))
+                float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan,
+                int(r["source_id"]) if r.get("source_id") else -1))
     with (out / "observations.csv").open(newline="") as f:
         for r in csv.DictReader(f):
             rec.observations.append(ObservationRow(

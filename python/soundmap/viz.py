@@ -26,8 +26,9 @@ def _ellipse(ax, mean, cov, color, nsigma=2.0):
 
 def plot_map(rec: RunRecord, out: Path, *, speakers=None, occupancy=None, true_poses=None,
              title: str = "soundmap") -> Path:
-    """Robot path, true speakers, estimated positions (with 2-sigma ellipses and labels) and
-    direction rays for sources without range."""
+    """Robot path, true speakers, the source map (one marker, 2-sigma ellipse and label per
+    sound; rays for sounds without range yet), the per-step estimates and stream fragments
+    faintly."""
     fig, ax = plt.subplots(figsize=(13, 7))
     if occupancy is not None:  # soundmap.robot.OccupancyMap: free white, occupied black
         cells = np.asarray(occupancy.cells)
@@ -49,29 +50,31 @@ def plot_map(rec: RunRecord, out: Path, *, speakers=None, occupancy=None, true_p
             ax.annotate(f"{s.id}:{s.label}", (s.x, s.y), textcoords="offset points",
                         xytext=(6, 6), color="magenta", fontsize=7)
         ax.plot([], [], "s", color="magenta", label="true speakers")
-    named: list[tuple[str, float, float]] = []  # one text per label and place
-    for src in rec.final_map.get("sources", []) + rec.final_map.get("history", []):
-        live = src in rec.final_map.get("sources", [])
-        color = "tab:blue" if live else "tab:cyan"
+    # Stream fragments (Table I, per stream), faintly: the evidence behind the source map.
+    for src in rec.final_map.get("history", []) + rec.final_map.get("streams", []):
+        if src.get("kind") == "position" and src.get("x") is not None:
+            ax.plot(src["x"], src["y"], ".", color="tab:cyan", ms=3, alpha=0.5)
+    # The source map: one marker, 2-sigma ellipse and label (with its probability) per sound.
+    for src in rec.final_map.get("sources", []):
+        p = src.get("probabilities", {}).get(src["label"])
+        text = f"#{src['id']} {src['label']}" + (f" {p:.2f}" if p is not None else "")
         if src["kind"] == "position":
-            ax.plot(src["x"], src["y"], "o", color=color, ms=5)
+            ax.plot(src["x"], src["y"], "o", color="tab:blue", ms=6, mec="k", mew=0.5)
             if src.get("covariance"):
-                _ellipse(ax, (src["x"], src["y"]), src["covariance"], color)
-            if not any(lab == src["label"] and math.hypot(x - src["x"], y - src["y"]) < 0.8
-                       for lab, x, y in named):
-                named.append((src["label"], src["x"], src["y"]))
-                ax.annotate(src["label"], (src["x"], src["y"]), textcoords="offset points",
-                            xytext=(5, -10), color=color, fontsize=7)
-    last_t = rec.frame_times[-1] if rec.frame_times else 0.0
-    for e in rec.estimates:
-        if e.kind == "direction" and abs(e.t - last_t) < 1e-6:
-            ax.annotate("", xy=(e.x + 3 * math.cos(e.bearing), e.y + 3 * math.sin(e.bearing)),
-                        xytext=(e.x, e.y), arrowprops={"arrowstyle": "->", "color": "tab:green"})
-            ax.annotate(e.label, (e.x + 3 * math.cos(e.bearing), e.y + 3 * math.sin(e.bearing)),
-                        color="tab:green", fontsize=7)
-    ax.plot([], [], "o", color="tab:blue", ms=5, label="sound now (2-sigma ellipse, map label)")
-    ax.plot([], [], "o", color="tab:cyan", ms=5, label="sound heard earlier (ended stream)")
-    ax.plot([], [], "-", color="tab:green", label="direction only (bearings near parallel)")
+                _ellipse(ax, (src["x"], src["y"]), src["covariance"], "tab:blue")
+            ax.annotate(text, (src["x"], src["y"]), textcoords="offset points",
+                        xytext=(5, -10), color="tab:blue", fontsize=7)
+        else:
+            fx, fy = src["from"]
+            b = src["bearing"]
+            tip = (fx + 3 * math.cos(b), fy + 3 * math.sin(b))
+            ax.annotate("", xy=tip, xytext=(fx, fy),
+                        arrowprops={"arrowstyle": "->", "color": "tab:green"})
+            ax.annotate(text, tip, color="tab:green", fontsize=7)
+    ax.plot([], [], "o", color="tab:blue", ms=6, mec="k", mew=0.5,
+            label="source map: one sound (2-sigma ellipse, label, probability)")
+    ax.plot([], [], "-", color="tab:green", label="source map: direction only (no range yet)")
+    ax.plot([], [], ".", color="tab:cyan", ms=3, label="stream fragments (Table I, per stream)")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -86,11 +89,8 @@ def plot_map(rec: RunRecord, out: Path, *, speakers=None, occupancy=None, true_p
 def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound directions",
                 speakers=None) -> Path:
     """Azimuth in the robot frame over time (Fig. 7, 10): each stream's detections coloured by
-    its label on the map (one colour per class, grey = unknown), long streams tagged with their
-    id at their start; with ``speakers``, their true directions as thin grey lines."""
-    from collections import Counter
-
-    from soundmap import _core
+    the map source it belongs to (legend: source id, label, streams), long streams tagged with
+    their id at their start; with ``speakers``, their true directions as thin grey lines."""
 
     fig, ax = plt.subplots(figsize=(13, 4.8))
     times, poses = frame_pose_array(rec)
@@ -107,40 +107,40 @@ def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound direction
         t = np.array([o.t for o in obs])
         az = np.array([(o.azimuth_deg + 180.0) % 360.0 - 180.0 for o in obs])
         sid = np.array([o.stream_id for o in obs])
-        on_map = {int(m["id"]): m["label"] for m in
-                  rec.final_map.get("history", []) + rec.final_map.get("sources", [])}
-        votes: dict[int, Counter] = {}
-        for o in obs:
-            if o.stream_id >= 0:
-                votes.setdefault(o.stream_id, Counter())[o.label] += 1
-        label_of = {s: on_map.get(s) or _core.vote_label(dict(v))
-                    for s, v in sorted(votes.items())}
-        classes = sorted({v for v in label_of.values() if v != "unknown"})
-        # tab10's distinct colours first, then tab20's light shades; greys mean unknown
+        # Each stream takes the colour of the map source it belongs to (fragments of one sound
+        # share a colour); streams of no source are grey.
+        streams_json = rec.final_map.get("history", []) + rec.final_map.get("streams", [])
+        source_of = {int(m["id"]): int(m.get("source_id", -1)) for m in streams_json}
+        for src in rec.final_map.get("sources", []):
+            for st in src.get("streams", []):
+                source_of.setdefault(int(st), int(src["id"]))
+        label_src = {int(src["id"]): src["label"] for src in rec.final_map.get("sources", [])}
         palette = [plt.get_cmap("tab10")(i) for i in range(10) if i != 7] + [
             plt.get_cmap("tab20")(2 * i + 1) for i in range(10) if i != 7]
-        color = {c: palette[i % len(palette)] for i, c in enumerate(classes)} | {
-            "unknown": "0.55"}
-        streams = Counter(label_of.values())
-        for c in [*classes, "unknown"]:
-            m = np.isin(sid, [s for s, v in label_of.items() if v == c])
+        srcs = sorted(label_src)
+        for k, src_id in enumerate(srcs):
+            members = [st for st, so in source_of.items() if so == src_id]
+            m = np.isin(sid, members)
             if m.any():
-                ax.scatter(t[m], az[m], s=4, color=color[c],
-                           label=f"{c} ({streams[c]} stream{'s' if streams[c] > 1 else ''})")
+                ax.scatter(t[m], az[m], s=4, color=palette[k % len(palette)],
+                           label=f"#{src_id} {label_src[src_id]} ({len(members)} streams)")
+        m = (sid >= 0) & ~np.isin(sid, [st for st, so in source_of.items() if so in label_src])
+        if m.any():
+            ax.scatter(t[m], az[m], s=3, color="0.55", label="streams of no map source")
         m = sid < 0
         if m.any():
             ax.scatter(t[m], az[m], s=3, color="0.8", label="unassigned")
-        for s in label_of:
+        for s in sorted(set(sid[sid >= 0].tolist())):
             k = np.flatnonzero(sid == s)
             if len(k) >= 30:
-                ax.annotate(f"#{s}", (t[k[0]], az[k[0]]), fontsize=5, color="0.3",
+                ax.annotate(f"s{s}", (t[k[0]], az[k[0]]), fontsize=5, color="0.3",
                             textcoords="offset points", xytext=(-2, 3))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("azimuth, robot frame [deg]\n(0 front, 90 left)")
     ax.set_ylim(-180, 180)
     ax.set_title(title)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, markerscale=3,
-              title="map label", title_fontsize=7)
+              title="map source", title_fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=130, bbox_inches="tight")
     plt.close(fig)

@@ -302,7 +302,9 @@ def test_cli_map(tmp_path):
     assert np.median([math.hypot(float(r["x"]) + 3, float(r["y"])) for r in pos]) < 0.3
     bad = tmp_path / "bad.csv"
     bad.write_text("t,az\n0,1\n")
-    assert main(["map", str(bad), "--poses", str(poses), "--out", str(out)]) == 1
+    # A fresh folder: the refusal must come from the bad CSV, not from a non-empty --out.
+    assert main(["map", str(bad), "--poses", str(poses), "--out", str(tmp_path / "o2")]) == 1
+    assert not (tmp_path / "o2").exists()
 
 
 def test_paper_mode_reports_cross_point_mean_with_bias_in_covariance():

@@ -1,5 +1,6 @@
 """The whole chain (issue 7): online == offline, `soundmap run` contracts and errors."""
 
+import csv
 import json
 
 import numpy as np
@@ -56,15 +57,17 @@ def test_online_equals_offline_with_particle_filter(exp5, models):
     assert offline.observations == online.observations
     assert any(e.kind == "position" for e in offline.estimates)
     # The recorded detections replayed through the mapper give the run back ...
-    assert remap(offline, cfg) == offline
+    labels = list(models.labels)
+    assert remap(offline, cfg, labels) == offline
     # ... and another map-label rule changes the labels only (streams and positions stay).
     plain = Config()
     plain.triangulation.label_min_votes, plain.triangulation.label_vote_ratio = 1, 1.0
-    other = remap(offline, plain)
+    other = remap(offline, plain, labels)
     assert other.observations == offline.observations
     assert [(e.t, e.stream_id, e.kind, e.x, e.y) for e in other.estimates] == [
         (e.t, e.stream_id, e.kind, e.x, e.y) for e in offline.estimates]
-    for src in other.final_map["sources"]:  # the plain majority of the known votes
+    # the streams' labels: the plain majority of the known votes
+    for src in other.final_map["streams"] + other.final_map["history"]:
         known = {k: v for k, v in src["votes"].items() if k != "unknown"}
         assert (src["label"] in known and known[src["label"]] == max(known.values())
                 ) if known else src["label"] == "unknown"
@@ -78,12 +81,26 @@ def test_run_writes_the_documented_files(exp5, tmp_path, capsys):
                "--truth", str(exp5.out_dir / "truth.json")])
     assert rc == 0
     header = (out / "estimates.csv").read_text().splitlines()[0]
-    assert header == "t,stream_id,label,kind,x,y,bearing"
+    assert header == "t,stream_id,label,kind,x,y,bearing,source_id"
     m = json.loads((out / "map.json").read_text())
-    assert {"sources", "history"} <= set(m)
-    for s in m["sources"] + m["history"]:
-        assert {"id", "label", "kind"} <= set(s)
+    assert {"sources", "history", "streams"} <= set(m)
+    for s in m["history"] + m["streams"]:  # the raw streams
+        assert {"id", "label", "kind", "votes", "source_id"} <= set(s)
         assert ("x" in s and "covariance" in s) if s["kind"] == "position" else "bearing" in s
+    # the source map: one entry per sound (exp5: the two talkers)
+    assert len(m["sources"]) == 2
+    for s in m["sources"]:
+        assert {"id", "label", "kind", "probabilities", "first_seen", "last_seen",
+                "observations", "streams"} <= set(s)
+        assert ("x" in s and "covariance" in s) if s["kind"] == "position" else (
+            "bearing" in s and len(s["from"]) == 2)
+        assert abs(sum(s["probabilities"].values()) - 1.0) < 1e-4
+        assert s["streams"] and all(isinstance(v, int) for v in s["streams"])
+    ids = {s["id"] for s in m["sources"]}
+    rows = list(csv.DictReader((out / "estimates.csv").open()))
+    assert {int(r["source_id"]) for r in rows} <= ids | {-1}
+    assert sum(int(r["source_id"]) >= 0 for r in rows) > 0.5 * len(rows)
+    assert "map_sources" in json.loads((out / "metrics.json").read_text())
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["recognition"]) == {"correct", "wrong", "unknown"}
     assert {"id", "label", "distance_error_mm", "correct", "wrong", "unknown", "mapped"} <= set(

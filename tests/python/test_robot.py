@@ -146,9 +146,12 @@ def test_cli_plan_writes_trajectory_and_picture(tmp_path) -> None:
     poses = read_poses(out / "poses.csv")
     assert poses.x[-1] == pytest.approx(5.0, abs=0.01)
     assert (out / "plan.png").stat().st_size > 10_000
-    assert main(["robot", "plan", "--start", "0,0", "--goal", "5,0.5", "--out", str(out)]) == 1
+    # Fresh folders: each refusal must come from the bad start or goal, not a non-empty --out.
+    bad = tmp_path / "bad"
+    assert main(["robot", "plan", "--start", "0,0", "--goal", "5,0.5", "--out", str(bad)]) == 1
     assert main(["robot", "plan", "--start", "0,0,0", "--goal", "3.5,2.0", "--out",
-                 str(out)]) == 1
+                 str(bad)]) == 1
+    assert not bad.exists()
 
 
 @pytest.mark.parametrize(("start", "goal", "seed"), [((-7.0, -3.5, 0.0), (5.0, 0.5), 8),

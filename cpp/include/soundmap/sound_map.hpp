@@ -1,5 +1,6 @@
 // The labelled sound map (paper IV-C, Table I): streams -> per-stream triangulation every step,
-// with the reliability of each position and an optional fusion of a stream's estimates.
+// with the reliability of each position and an optional fusion of a stream's estimates; the
+// source map (source_map.hpp) above the streams.
 #pragma once
 
 #include <Eigen/Core>
@@ -8,6 +9,7 @@
 #include <utility>
 #include <vector>
 
+#include "soundmap/source_map.hpp"
 #include "soundmap/tracking.hpp"
 #include "soundmap/triangulation.hpp"
 
@@ -60,6 +62,8 @@ struct MappedSource {
   Eigen::Vector2d fused_position = Eigen::Vector2d::Zero();
   Eigen::Matrix2d fused_covariance = Eigen::Matrix2d::Zero();
   int fused_count = 0;
+  int source_id = -1;      ///< the source-map entry this stream belongs to (-1: none yet)
+  std::string map_label;   ///< that source's label (all its evidence), else `label`
 };
 
 /// Table I at every time step for every live stream. Ended streams leave the live map and are
@@ -67,7 +71,8 @@ struct MappedSource {
 class SoundMap {
  public:
   SoundMap(const TrackingParams& tracking = {}, const TriangulationParams& triangulation = {},
-           const FusionParams& fusion = {}, const LabelVoteParams& labels = {});
+           const FusionParams& fusion = {}, const LabelVoteParams& labels = {},
+           const SourceMapParams& source_map = {}, std::vector<std::string> models = {});
 
   /// One time step: join observations to streams, then estimate every live stream.
   /// Returns the stream id of every observation (input order).
@@ -79,6 +84,8 @@ class SoundMap {
   const std::vector<MappedSource>& history() const { return history_; }
   const StreamTracker& tracker() const { return tracker_; }
   double time() const { return t_; }
+  /// One entry per physical sound over the whole run (above the streams).
+  const SourceMap& source_map() const { return source_map_; }
   /// (from, into) of every merge so far: stream `from` continues as `into`.
   const std::vector<std::pair<int, int>>& merges() const { return merges_; }
 
@@ -90,6 +97,8 @@ class SoundMap {
   RansacTriangulator triangulator_;
   FusionParams fusion_;
   LabelVoteParams labels_;
+  SourceMap source_map_;
+  std::vector<SourceMapInput> map_inputs_;
   std::map<int, MappedSource> state_;  ///< latest MappedSource of every live stream
   std::map<int, double> last_fused_t_;
   /// Disjoint-window estimates (position, covariance) of every live stream, for the fusion.

@@ -21,6 +21,7 @@ struct Observation {
   double azimuth = 0.0;  ///< rad, robot frame (x forward, counter-clockwise)
   std::string label;     ///< PCMs label; "" or "unknown" = not identified
   double power = 0.0;
+  std::vector<float> distances;  ///< PCMs distance (nats) to every model; may be empty
 };
 
 /// An observation once it belongs to a stream, with the robot pose it was made from.

@@ -1,0 +1,191 @@
+// The source map: one entry per physical sound, fused over the whole run (beyond the paper's
+// Table I, which estimates each stream from its last 2 s). Streams are the paper's evidence that
+// bearings belong together; the source map ties the streams of one static sound together across
+// time (pauses, stream breaks, separate passes) and estimates its position from all of them.
+//
+// Causal and incremental: update(t) uses nothing after t, so online == offline.
+#pragma once
+
+#include <Eigen/Core>
+#include <cstddef>
+#include <map>
+#include <string>
+#include <utility>
+#include <vector>
+
+namespace soundmap {
+
+struct SourceMapParams {
+  /// Bearing noise (deg, 1 sigma) of one detection: DSBF/MLF error plus the pose's heading error
+  /// in a reverberant room. Gates and the position covariance are in units of it.
+  double bearing_sigma_deg = 2.0;
+  /// A stream's bearings are tested against the map in chunks of this length (s): a stream that
+  /// switches to another sound (a crossing) gives chunks that fit the other sound.
+  double chunk_duration = 1.0;
+  int min_chunk_bearings = 5;    ///< a chunk with fewer bearings is only added by continuity
+  int first_chunk_bearings = 8;  ///< a stream with no source yet closes its first chunk early
+  int chunk_keep = 16;           ///< bearings kept per chunk (an even subsample)
+  int max_chunks = 200;          ///< per source; beyond, every other old chunk is dropped
+  /// A chunk fits a source when the median of its normalized bearing residuals is below this.
+  double gate = 3.0;
+  /// eq. (2)'s label term on the association cost (in gate units): a chunk whose label evidence
+  /// disagrees with the source's label pays this much.
+  double label_weight = 1.0;
+  /// A chunk whose stream's previous chunk joined a source is pulled to it by this much.
+  double continuity_bonus = 0.5;
+  /// Members of a position source whose median normalized residual grows past this split off.
+  double split_gate = 4.0;
+  double huber = 1.5;  ///< Huber loss knee (in sigmas) of the bearing-only least squares
+  /// Bearings of one chunk are not independent (reverberation and pose errors are slow): the
+  /// covariance counts this many independent bearings per chunk.
+  double independent_per_chunk = 2.0;
+  /// Two position sources merge when the squared Mahalanobis distance under their summed
+  /// covariances (+ position_floor^2 I) is below this (99 % for 2 dof) and labels don't conflict.
+  double merge_chi2 = 9.21;
+  double position_floor = 0.1;     ///< m, added to merge covariances (model error)
+  double max_position_std = 1.0;   ///< m; a larger 1-sigma major axis -> direction only
+  double max_relative_std = 0.25;  ///< ... or larger than this fraction of the range
+  double min_spread_deg = 5.0;     ///< bearings must span this angle at the source
+  double max_range = 15.0;         ///< m from the last vantage point
+  /// A source goes on the map (sources()) once it has this many bearings (about 1 s of a sound).
+  int min_observations = 20;
+  /// Label posterior (chosen by tools/calibrate_source_labels.py on rooms of training clips):
+  /// a frame's log-likelihood for model c is -distance_c / temperature; the
+  /// open-set hypothesis ("unknown", a sound unlike every model) has the frame's nearest
+  /// distance plus unknown_margin: a model wins only by being nearest consistently, and a sound
+  /// whose frames scatter over the models reads unknown.
+  double temperature = 16.0;
+  double unknown_margin = 3.0;  ///< nats
+  /// A frame's excess over its nearest model counts at most this much (nats): a few garbage
+  /// frames (a reflection, another sound leaking through FBS) cannot outvote the rest.
+  double excess_cap = 6.0;
+  /// A label-only observation (no distances) counts as this many nats for its label.
+  double vote_nats = 10.0;
+  double min_probability = 0.9;  ///< the map label needs this posterior, else "unknown"
+};
+
+/// One bearing of a sound: the robot position it was taken from and its map-frame direction.
+struct MapBearing {
+  double t = 0.0;
+  Eigen::Vector2d from = Eigen::Vector2d::Zero();
+  double bearing = 0.0;  ///< rad, map frame
+};
+
+/// One observation that joined a stream this frame, as the source map sees it.
+struct SourceMapInput {
+  int stream = -1;
+  MapBearing bearing;
+  std::string label;             ///< PCMs label of the frame ("unknown" when rejected)
+  std::vector<float> distances;  ///< PCMs distance (nats) to every model; may be empty
+};
+
+/// One entry of the source map.
+struct MapSourceEntry {
+  int id = 0;
+  bool positioned = false;  ///< kind "position" (else "direction")
+  Eigen::Vector2d position = Eigen::Vector2d::Zero();
+  Eigen::Matrix2d covariance = Eigen::Matrix2d::Zero();
+  double bearing = 0.0;                          ///< rad, map frame (direction kind)
+  Eigen::Vector2d from = Eigen::Vector2d::Zero();  ///< vantage point of `bearing`
+  std::string label = "unknown";
+  std::vector<std::pair<std::string, double>> probabilities;  ///< classes + "unknown"
+  double first_seen = 0.0, last_seen = 0.0;
+  int observations = 0;      ///< bearings that joined (all, not only those kept)
+  /// Median |bearing residual| / bearing sigma of the kept bearings at the estimate (a point
+  /// source with the nominal noise gives 0.67; a set of unrelated bearings far more).
+  double residual = 0.0;
+  std::vector<int> streams;  ///< stream ids, ascending
+  std::vector<std::pair<double, double>> spans;  ///< time spans of its member chunks, merged
+};
+
+/// The label evidence of a set of frames: summed log-likelihoods from PCMs distances (models...,
+/// unknown), plus the votes of frames that came with a label only.
+struct LabelEvidence {
+  Eigen::VectorXd log_likelihood;
+  std::map<std::string, int> votes;
+  int labelled = 0;  ///< frames with a known label and no distances
+  LabelEvidence& operator+=(const LabelEvidence& o);
+  LabelEvidence& operator-=(const LabelEvidence& o);
+};
+
+/// The incremental source map. Feed it every frame with the observations the tracker accepted.
+class SourceMap {
+ public:
+  /// `labels`: the PCMs model names, in the order of SourceMapInput::distances.
+  explicit SourceMap(const SourceMapParams& params = {}, std::vector<std::string> labels = {});
+  const SourceMapParams& params() const { return params_; }
+
+  /// One time step. `ended`: streams that ended (or were merged away) this step.
+  void update(double t, const std::vector<SourceMapInput>& inputs, const std::vector<int>& ended);
+  /// Stream `from` continues as `into` (the tracker merged them).
+  void merge_streams(int from, int into);
+
+  /// Every source with at least min_observations bearings, by id.
+  std::vector<MapSourceEntry> sources() const;
+  /// The source a stream's bearings currently go to (-1: none yet).
+  int source_of_stream(int stream) const;
+  /// The map label of a source (for the per-time-step estimates); "unknown" if none.
+  std::string label_of(int source) const;
+  /// Sources (all, confirmed or not) alive in memory.
+  std::size_t size() const { return sources_.size(); }
+
+ private:
+  struct Chunk {
+    int stream = -1;
+    std::vector<MapBearing> bearings;  ///< all while open; chunk_keep once closed
+    int count = 0;                     ///< bearings it had before subsampling
+    LabelEvidence evidence;
+    double t0 = 0.0, t1 = 0.0;
+  };
+  struct Source {
+    int id = 0;
+    std::vector<Chunk> chunks;
+    LabelEvidence evidence;
+    int observations = 0;
+    bool positioned = false;
+    Eigen::Vector2d position = Eigen::Vector2d::Zero();
+    Eigen::Matrix2d covariance = Eigen::Matrix2d::Zero();
+    double bearing = 0.0;
+    Eigen::Vector2d from = Eigen::Vector2d::Zero();
+    double residual = 0.0;
+    double first_seen = 0.0, last_seen = 0.0;
+    std::vector<int> streams;
+    std::vector<std::pair<double, double>> spans;
+  };
+
+  void close_chunk(Chunk&& chunk);
+  int associate(const Chunk& chunk, int exclude) const;
+  void add_chunk(Source& s, Chunk&& chunk);
+  void thin(Source& s) const;
+  void solve(Source& s) const;
+  void split(Source& s);
+  void merge_sources();
+  bool fits_position(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
+  bool fits_joint(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
+  std::string decided_label(const LabelEvidence& evidence) const;
+  /// Posterior over the models (+ any label seen only in votes) and "unknown" (last).
+  std::vector<std::pair<std::string, double>> posterior(const LabelEvidence& evidence) const;
+  void add_frame(LabelEvidence& evidence, const SourceMapInput& in) const;
+  Source* find(int id);
+  const Source* find(int id) const;
+
+  SourceMapParams params_;
+  std::vector<std::string> labels_;
+  std::map<std::string, int> label_index_;
+  std::vector<Source> sources_;
+  std::map<int, Chunk> open_;           ///< the open chunk of every live stream
+  std::map<int, int> stream_source_;    ///< stream -> source of its last closed chunk
+  std::map<int, int> stream_alias_;     ///< merged-away stream -> the one it continues as
+  std::vector<int> changed_;            ///< sources that took or lost chunks this step
+  int next_id_ = 0;
+  double t_ = 0.0;
+};
+
+/// Bearing-only position of a set of rays: robust (Huber) Gauss-Newton from `start`; the
+/// covariance counts `independent` bearings per `per_chunk` bearings. Returns false when the
+/// geometry does not fix a position (parallel rays, behind the rays, singular).
+bool fit_position(const std::vector<MapBearing>& b, double sigma, double huber,
+                  double max_range, Eigen::Vector2d& position, Eigen::Matrix2d& covariance,
+                  double correlation = 1.0);
+
+}  // namespace soundmap

@@ -1,0 +1,177 @@
+// The source map: one entry per physical sound over the whole run (source_map.hpp).
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "soundmap/source_map.hpp"
+#include "soundmap/triangulation.hpp"
+
+using namespace soundmap;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+MapBearing ray(double t, const Eigen::Vector2d& from, const Eigen::Vector2d& src, double noise) {
+  MapBearing b;
+  b.t = t;
+  b.from = from;
+  b.bearing = std::atan2(src.y() - from.y(), src.x() - from.x()) + noise;
+  return b;
+}
+
+// Feeds one stream's observations of `src` while the robot drives from a to b over [t0, t1].
+void drive(SourceMap& map, int stream, const Eigen::Vector2d& src, const Eigen::Vector2d& a,
+           const Eigen::Vector2d& b, double t0, double t1, std::mt19937& g,
+           const std::string& label = "duck", double noise_deg = 1.0) {
+  std::normal_distribution<double> nd(0.0, noise_deg * kDeg);
+  for (double t = t0; t <= t1 + 1e-9; t += 0.032) {
+    const double f = (t - t0) / std::max(t1 - t0, 1e-9);
+    SourceMapInput in;
+    in.stream = stream;
+    in.bearing = ray(t, a + f * (b - a), src, nd(g));
+    in.label = label;
+    map.update(t, {in}, {});
+  }
+  map.update(t1 + 0.032, {}, {stream});  // the stream ends
+}
+
+}  // namespace
+
+TEST(SourceMap, FitPositionIsExactOnNoiselessRays) {
+  std::vector<MapBearing> b;
+  const Eigen::Vector2d src(2.0, 3.0);
+  for (int k = 0; k < 40; ++k) b.push_back(ray(0.0, Eigen::Vector2d(-2.0 + 0.1 * k, 0.0), src, 0));
+  Eigen::Vector2d p = Eigen::Vector2d::Constant(std::nan(""));
+  Eigen::Matrix2d cov;
+  ASSERT_TRUE(fit_position(b, 1.0 * kDeg, 1.5, 15.0, p, cov));
+  EXPECT_LT((p - src).norm(), 1e-6);
+  // Parallel rays fix no position.
+  std::vector<MapBearing> par;
+  for (int k = 0; k < 10; ++k) {
+    MapBearing q;
+    q.from = Eigen::Vector2d(0.1 * k, 0.0);
+    q.bearing = 0.0;
+    par.push_back(q);
+  }
+  Eigen::Vector2d p2 = Eigen::Vector2d::Constant(std::nan(""));
+  EXPECT_FALSE(fit_position(par, 1.0 * kDeg, 1.5, 15.0, p2, cov));
+}
+
+TEST(SourceMap, StreamsOfOneSoundAreOneSourceAcrossAPause) {
+  SourceMap map({}, {"duck", "dog"});
+  std::mt19937 g(1);
+  const Eigen::Vector2d src(1.0, 3.0);
+  drive(map, 0, src, {-3.0, 0.0}, {-1.0, 0.0}, 0.0, 5.0, g);
+  drive(map, 7, src, {0.0, 0.0}, {2.0, 0.0}, 9.0, 14.0, g);  // after a 4-s pause, a new stream
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 1u);
+  EXPECT_TRUE(s[0].positioned);
+  EXPECT_LT((s[0].position - src).norm(), 0.15);
+  EXPECT_EQ(s[0].streams, (std::vector<int>{0, 7}));
+  EXPECT_EQ(s[0].spans.size(), 2u);
+  EXPECT_EQ(s[0].label, "duck");
+}
+
+TEST(SourceMap, TwoSoundsStayTwoAndADistantOneIsNew) {
+  SourceMap map({}, {"duck", "dog"});
+  std::mt19937 g(2);
+  drive(map, 0, {1.0, 3.0}, {-3.0, 0.0}, {1.0, 0.0}, 0.0, 10.0, g, "duck");
+  drive(map, 1, {1.0, -3.0}, {1.0, 0.0}, {-3.0, 0.0}, 11.0, 21.0, g, "dog");
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 2u);
+  EXPECT_EQ(s[0].label, "duck");
+  EXPECT_EQ(s[1].label, "dog");
+  EXPECT_LT((s[0].position - Eigen::Vector2d(1.0, 3.0)).norm(), 0.15);
+  EXPECT_LT((s[1].position - Eigen::Vector2d(1.0, -3.0)).norm(), 0.15);
+}
+
+TEST(SourceMap, TwoDirectionOnlyPassesBecomeAPosition) {
+  // Each pass drives straight at the sound: its bearings are parallel (direction only). The two
+  // passes are 2 m apart; together they fix the position.
+  SourceMap map({}, {"duck", "dog"});
+  std::mt19937 g(3);
+  const Eigen::Vector2d src(0.0, 4.0);
+  drive(map, 0, src, {-2.0, 0.0}, {-1.7, 0.6}, 0.0, 2.0, g);
+  auto s = map.sources();
+  ASSERT_EQ(s.size(), 1u);
+  EXPECT_FALSE(s[0].positioned);
+  drive(map, 5, src, {2.0, 0.0}, {1.7, 0.6}, 20.0, 22.0, g);
+  s = map.sources();
+  ASSERT_EQ(s.size(), 1u);
+  EXPECT_TRUE(s[0].positioned);
+  EXPECT_LT((s[0].position - src).norm(), 0.3);
+}
+
+TEST(SourceMap, DirectionOnlyPassesOfDifferentLabelsStayApart) {
+  // Rays from two vantage points always cross somewhere (Fig. 2's point P): without the same
+  // label, two direction-only sightings are not one sound.
+  SourceMap map({}, {"duck", "dog"});
+  std::mt19937 g(6);
+  drive(map, 0, {0.0, 4.0}, {-2.0, 0.0}, {-1.7, 0.6}, 0.0, 2.0, g, "duck");
+  drive(map, 5, {0.0, 4.0}, {2.0, 0.0}, {1.7, 0.6}, 20.0, 22.0, g, "dog");
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 2u);
+  EXPECT_FALSE(s[0].positioned);
+  EXPECT_FALSE(s[1].positioned);
+}
+
+TEST(SourceMap, MemoryPerSourceIsBounded) {
+  SourceMapParams p;
+  p.max_chunks = 8;
+  SourceMap map(p, {"duck"});
+  std::mt19937 g(4);
+  drive(map, 0, {1.0, 3.0}, {-3.0, 0.0}, {3.0, 0.0}, 0.0, 60.0, g);
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 1u);
+  EXPECT_GT(s[0].observations, 1800);  // every bearing counted ...
+  EXPECT_LT((s[0].position - Eigen::Vector2d(1.0, 3.0)).norm(), 0.15);  // ... few kept
+}
+
+TEST(SourceMap, LabelPosteriorUsesEveryFramesDistancesAndAnOpenSet) {
+  SourceMapParams p;
+  p.temperature = 10.0;
+  p.unknown_margin = 3.0;
+  p.excess_cap = 6.0;
+  SourceMap map(p, {"duck", "dog", "cat"});
+  std::mt19937 g(5);
+  std::normal_distribution<double> nd(0.0, 1.0 * kDeg);
+  const Eigen::Vector2d known(1.0, 3.0), odd(1.0, -3.0);
+  for (int k = 0; k < 300; ++k) {
+    const double t = 0.032 * k;
+    const Eigen::Vector2d from(-3.0 + 0.4 * t, 0.0);
+    SourceMapInput a, b;
+    a.stream = 0;
+    a.bearing = ray(t, from, known, nd(g));
+    a.label = "unknown";  // no frame passes the per-frame threshold ...
+    a.distances = {50.0f, 52.0f, 58.0f};  // ... but duck is consistently 2 nats nearer
+    b.stream = 1;
+    b.bearing = ray(t, from, odd, nd(g));
+    b.label = "unknown";
+    // The nearest model changes every frame: on average each is 4 nats (capped) from nearest.
+    b.distances = {58.0f, 58.0f, 58.0f};
+    b.distances[static_cast<size_t>(k % 3)] = 50.0f;
+    map.update(t, {a, b}, {});
+  }
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 2u);
+  EXPECT_EQ(s[0].label, "duck");
+  EXPECT_EQ(s[1].label, "unknown");  // nearest scatters between the models: unlike both
+  double total = 0.0;
+  for (const auto& [label, prob] : s[0].probabilities) total += prob;
+  EXPECT_NEAR(total, 1.0, 1e-9);
+  EXPECT_EQ(s[0].probabilities.back().first, "unknown");
+}
+
+TEST(SourceMap, RefusesBadParameters) {
+  SourceMapParams p;
+  p.bearing_sigma_deg = 0.0;
+  EXPECT_THROW(SourceMap{p}, std::invalid_argument);
+  p = {};
+  p.temperature = -1.0;
+  EXPECT_THROW(SourceMap{p}, std::invalid_argument);
+  p = {};
+  p.min_probability = 2.0;
+  EXPECT_THROW(SourceMap{p}, std::invalid_argument);
+}
