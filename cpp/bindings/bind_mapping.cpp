@@ -126,6 +126,38 @@ void bind_mapping(py::module_& m) {
       .def_readonly("streams", &MapSourceEntry::streams)
       .def_readonly("spans", &MapSourceEntry::spans);
 
+  py::class_<SourceMap>(m, "SourceMap")
+      .def(py::init<const SourceMapParams&, std::vector<std::string>>(),
+           py::arg("params") = SourceMapParams{}, py::arg("models") = std::vector<std::string>{})
+      .def(
+          "update",
+          [](SourceMap& self, double t, const Eigen::Ref<const Eigen::VectorXi>& stream,
+             const Eigen::Ref<const Eigen::VectorXd>& x, const Eigen::Ref<const Eigen::VectorXd>& y,
+             const Eigen::Ref<const Eigen::VectorXd>& bearing,
+             const std::vector<std::string>& labels, const std::vector<int>& ended) {
+            const Eigen::Index n = stream.size();
+            if (x.size() != n || y.size() != n || bearing.size() != n ||
+                labels.size() != static_cast<size_t>(n)) {
+              throw std::invalid_argument("stream, x, y, bearing and labels need one length");
+            }
+            std::vector<SourceMapInput> in(static_cast<size_t>(n));
+            for (Eigen::Index k = 0; k < n; ++k) {
+              auto& q = in[static_cast<size_t>(k)];
+              q.stream = stream[k];
+              q.bearing.t = t;
+              q.bearing.from = Eigen::Vector2d(x[k], y[k]);
+              q.bearing.bearing = bearing[k];
+              q.label = labels[static_cast<size_t>(k)];
+            }
+            self.update(t, in, ended);
+          },
+          py::arg("t"), py::arg("stream"), py::arg("x"), py::arg("y"), py::arg("bearing"),
+          py::arg("labels"), py::arg("ended"),
+          "One time step of accepted observations: stream ids, robot positions (m) and map-frame "
+          "bearings (rad), labels; `ended`: streams that ended this step.")
+      .def_property_readonly("sources", &SourceMap::sources)
+      .def("__len__", &SourceMap::size);
+
   py::class_<SourceEstimate>(m, "SourceEstimate")
       .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })
       .def_readonly("reason", &SourceEstimate::reason)

@@ -480,11 +480,12 @@ void SourceMap::merge_sources() {
         const Eigen::Matrix2d c =
             a.covariance + b.covariance + floor2 * Eigen::Matrix2d::Identity();
         same = d.dot(c.ldlt().solve(d)) < params_.merge_chi2;
-        if (!same) {
-          // ... or the smaller one's bearings fit the larger one's position: its own estimate
+        const Source& big = a.observations >= b.observations ? a : b;
+        const Source& small = a.observations >= b.observations ? b : a;
+        if (!same && small.chunks.size() <= 4) {
+          // ... or a young source's bearings fit the larger one's position: its own estimate
           // was pulled off by the wrong bearings it took (outliers, another sound's frames).
-          const Source& big = a.observations >= b.observations ? a : b;
-          const Source& small = a.observations >= b.observations ? b : a;
+          // (Only young ones: testing every pair's bearings costs O(sources x bearings).)
           std::vector<MapBearing> bs;
           for (const Chunk& ch : small.chunks) {
             bs.insert(bs.end(), ch.bearings.begin(), ch.bearings.end());

@@ -56,8 +56,13 @@ def plot_map(rec: RunRecord, out: Path, *, speakers=None, occupancy=None, true_p
             ax.plot(src["x"], src["y"], ".", color="tab:cyan", ms=3, alpha=0.5)
     # The source map: one marker, 2-sigma ellipse and label (with its probability) per sound.
     for src in rec.final_map.get("sources", []):
-        p = src.get("probabilities", {}).get(src["label"])
+        probs = src.get("probabilities", {})
+        p = probs.get(src["label"])
         text = f"#{src['id']} {src['label']}" + (f" {p:.2f}" if p is not None else "")
+        if src["label"] == "unknown" and probs:  # what it is most like, and how sure
+            best = max((k for k in probs if k != "unknown"), key=probs.get, default=None)
+            if best is not None:
+                text = f"#{src['id']} unknown ({best}? {probs[best]:.2f})"
         if src["kind"] == "position":
             ax.plot(src["x"], src["y"], "o", color="tab:blue", ms=6, mec="k", mew=0.5)
             if src.get("covariance"):
@@ -110,10 +115,11 @@ def plot_tracks(rec: RunRecord, out: Path, title: str = "tracked sound direction
         # Each stream takes the colour of the map source it belongs to (fragments of one sound
         # share a colour); streams of no source are grey.
         streams_json = rec.final_map.get("history", []) + rec.final_map.get("streams", [])
+        # The source map's own member lists first; a stream's last source_id otherwise.
         source_of = {int(m["id"]): int(m.get("source_id", -1)) for m in streams_json}
         for src in rec.final_map.get("sources", []):
             for st in src.get("streams", []):
-                source_of.setdefault(int(st), int(src["id"]))
+                source_of[int(st)] = int(src["id"])
         label_src = {int(src["id"]): src["label"] for src in rec.final_map.get("sources", [])}
         palette = [plt.get_cmap("tab10")(i) for i in range(10) if i != 7] + [
             plt.get_cmap("tab20")(2 * i + 1) for i in range(10) if i != 7]

@@ -116,3 +116,28 @@ def test_scoring_counts_duplicates_false_and_missed():
     assert r["labels"] == {"correct": 1, "wrong": 1, "unknown": 0}
     assert r["mean_error_mm"] == pytest.approx(100.0)
     assert r["positioned"] == 1
+
+
+def test_intermittent_family_scenes_are_what_they_say():
+    from soundmap.robot import OccupancyMap
+    from soundmap.sim import Scenario
+    from soundmap.sim.families import _LOOP, family_scene, loop_length
+
+    free = OccupancyMap.load("paper_room").inflated(0.3)
+    pts = np.asarray([*_LOOP, _LOOP[0]], float)
+    assert all(free.is_free(*(a + (b - a) * f)) for a, b in zip(pts[:-1], pts[1:], strict=True)
+               for f in np.linspace(0.0, 1.0, 40))
+    for seed in (0, 1, 2):
+        d = family_scene(f"intermittent-{seed}")
+        assert d == family_scene(f"intermittent-{seed}")  # seeded
+        assert 6 <= len(d["speakers"]) <= 8
+        assert len({s["label"] for s in d["speakers"]}) == len(d["speakers"])
+        assert d["duration"] == pytest.approx(2 * loop_length() / 0.4, abs=0.1)  # two laps
+        for s in d["speakers"]:
+            on = np.asarray(s["active"], float)
+            duty = float(np.sum(on[:, 1] - on[:, 0])) / d["duration"]
+            assert 0.2 <= duty <= 0.8, (seed, s["label"], duty)
+            pauses = on[1:, 0] - on[:-1, 1]
+            assert len(pauses) >= 3 and pauses.max() <= 5.0 + 1e-6 and pauses.min() > 0
+        scn = Scenario.load(f"intermittent-{seed}")
+        assert scn.name == f"intermittent-{seed}" and len(scn.speakers) == len(d["speakers"])

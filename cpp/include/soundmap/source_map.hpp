@@ -47,7 +47,8 @@ struct SourceMapParams {
   double max_relative_std = 0.25;  ///< ... or larger than this fraction of the range
   double min_spread_deg = 5.0;     ///< bearings must span this angle at the source
   double max_range = 15.0;         ///< m from the last vantage point
-  /// A source goes on the map (sources()) once it has this many bearings (about 1 s of a sound).
+  /// A source goes on the map (sources()) once it has this many bearings (0.6 s of a sound
+  /// detected in every frame; the middle of the flat 15-30 range on the calibration rooms).
   int min_observations = 20;
   /// Label posterior (chosen by tools/calibrate_source_labels.py on rooms of training clips):
   /// a frame's log-likelihood for model c is -distance_c / temperature; the

@@ -36,9 +36,14 @@ Inputs (every time t, in all files, counts in seconds from the first audio sampl
   --models MODELS                  PCMs models (default: the built-in room-condition models)
 
 Outputs in DIR (written only when the whole run succeeded)
-  map.json          final map: sources with id, label, kind, x, y, covariance, or bearing
-  estimates.csv     t,stream_id,label,kind,x,y,bearing   (every time step; kind position or
-                    direction; bearing in rad, map frame, for direction rows)
+  map.json          the source map: "sources", one entry per sound heard during the run:
+                    id, label, kind, x, y, covariance (position) or bearing and from (the
+                    vantage point; direction only), probabilities {class: p, "unknown": p},
+                    first_seen, last_seen, observations, streams, spans; "history" and
+                    "streams": the raw ended and live sound streams (eq. 2-3, Table I)
+  estimates.csv     t,stream_id,label,kind,x,y,bearing,source_id   (every time step, per
+                    stream (Table I); kind position or direction; bearing in rad, map frame,
+                    for direction rows; label and source_id of the stream's map source so far)
   observations.csv  t,azimuth_deg,power,fit_residual,label,distance,stream_id
   poses.csv         the pose used at each frame
   map.png, tracks.png (+ metrics.json with --truth)

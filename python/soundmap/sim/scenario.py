@@ -221,6 +221,10 @@ class Scenario:
     def load(cls, path_or_name: str | Path) -> Scenario:
         """A scenario file, or a built-in by name (``soundmap sim list``)."""
         p = Path(path_or_name)
+        from soundmap.sim.families import family_scene, is_family_name
+
+        if not p.is_file() and is_family_name(str(path_or_name)):
+            return cls.from_dict(family_scene(str(path_or_name)), default_name=str(path_or_name))
         if not p.is_file():
             cand = scenarios_dir() / f"{path_or_name}.toml"
             if cand.is_file():
@@ -228,7 +232,8 @@ class Scenario:
             else:
                 raise InputError(
                     f"scenario {path_or_name!s}: no such file and no built-in of that name; "
-                    f"built-ins: {', '.join(builtin_names())}")
+                    f"built-ins: {', '.join(builtin_names())}, or a family member such as "
+                    "intermittent-0")
         try:
             data = tomllib.loads(p.read_text())
         except tomllib.TOMLDecodeError as e:
