@@ -272,7 +272,13 @@ class Config:
         p = Path(path)
         if not p.is_file():
             raise InputError(f"config file {p} does not exist")
-        text = p.read_text()
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise InputError(f"{p}: not UTF-8 text (byte {e.start}): save the config as "
+                             "UTF-8") from e
+        except OSError as e:
+            raise InputError(f"{p}: cannot read the config file ({e.strerror})") from e
         try:
             if p.suffix == ".toml":
                 data = tomllib.loads(text)
@@ -284,10 +290,13 @@ class Config:
                 data = json.loads(text)
             else:
                 raise InputError(f"{p}: config files are .toml, .yaml/.yml or .json")
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError, ValueError) as e:
-            if isinstance(e, InputError):
-                raise
-            raise InputError(f"{p}: cannot parse: {e}") from e
+        except InputError:
+            raise
+        except Exception as e:  # TOML, JSON and YAML syntax errors (yaml.YAMLError is not a
+            # ValueError): one message naming the file, whatever the parser
+            raise InputError(f"{p}: cannot parse {p.suffix[1:].upper()}: "
+                             f"{str(e).strip().splitlines()[0] if str(e).strip() else e!r}"
+                             ) from e
         if not isinstance(data, dict):
             raise InputError(f"{p}: expected a mapping of sections at the top level")
         try:

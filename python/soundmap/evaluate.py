@@ -292,6 +292,14 @@ def _rates(counts: dict[str, int]) -> dict[str, float]:
 
 
 def write_metrics(metrics: Metrics, out_dir: Path) -> Path:
+    """DIR/metrics.json, written to a temporary sibling and renamed into place."""
+    import os
+
     p = Path(out_dir) / "metrics.json"
-    p.write_text(json.dumps(metrics.to_json(), indent=1) + "\n")
+    tmp = p.with_name(f".metrics.json.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(metrics.to_json(), indent=1) + "\n")
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
     return p

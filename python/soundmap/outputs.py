@@ -121,6 +121,27 @@ def read_manifest(folder: Path) -> dict[str, str | None]:
     return out
 
 
+def add_to_manifest(folder: str | Path, rel: str) -> None:
+    """Record a file that a later soundmap command wrote into an existing output folder (such as
+    ``soundmap evaluate``'s metrics.json), so a later ``--force`` knows it is soundmap's. A folder
+    without a readable manifest is left as it is."""
+    p = Path(folder) / MANIFEST
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(data, dict) or not isinstance(data.get("files"), list):
+        return
+    if rel not in data["files"]:
+        data["files"].append(rel)
+    if not isinstance(data.get("sha256"), dict):
+        data["sha256"] = {}
+    data["sha256"][rel] = _sha256(Path(folder) / rel)
+    tmp = p.with_name(p.name + f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, p)
+
+
 def _listing(folder: Path) -> list[str]:
     """The folder's entries, hidden ones (such as the manifest) last."""
     return sorted(os.listdir(folder), key=lambda name: (name.startswith("."), name))

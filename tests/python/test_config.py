@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import pytest
@@ -39,4 +40,35 @@ def test_unknown_and_mistyped_keys_named(tmp_path):
         Config.load(p)
     p.write_text("[nosuch]\n")
     with pytest.raises(InputError, match="nosuch"):
+        Config.load(p)
+
+
+def test_unreadable_configs_are_named_not_tracebacks(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_bytes(b"[tracking]\nepsilon = 5 # \xff\xfe\n")
+    with pytest.raises(InputError, match="not UTF-8"):
+        Config.load(p)
+    y = tmp_path / "c.yaml"
+    y.write_text("tracking:\n  epsilon: [5\n")
+    with pytest.raises(InputError, match=r"c\.yaml: cannot parse YAML"):
+        Config.load(y)
+    j = tmp_path / "c.json"
+    j.write_text("{\"tracking\": ")
+    with pytest.raises(InputError, match=r"c\.json: cannot parse JSON"):
+        Config.load(j)
+
+
+def test_source_map_section_is_the_cpp_struct(tmp_path):
+    from soundmap import _core
+
+    core = _core.SourceMapParams()
+    c = Config()
+    for f in dataclasses.fields(c.source_map):
+        assert getattr(c.source_map, f.name) == getattr(core, f.name)
+    p = tmp_path / "c.toml"
+    p.write_text("[source_map]\ngate = 2.5\nmin_observations = 10\n")
+    c = Config.load(p)
+    assert c.source_map.gate == 2.5 and c.source_map.min_observations == 10
+    p.write_text("[source_map]\ngates = 2.5\n")
+    with pytest.raises(InputError, match="source_map.gates"):
         Config.load(p)

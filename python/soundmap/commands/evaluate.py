@@ -52,6 +52,10 @@ def run(args: argparse.Namespace) -> int:
     rec = read_run(args.dir)
     m = evaluate(rec, load_truth(args.truth), bearing_gate_deg=args.bearing_gate,
                  source_gate_m=args.source_gate)
+    from soundmap.outputs import add_to_manifest
+
+    path = write_metrics(m, args.dir)  # before printing: a closed pipe loses nothing
+    add_to_manifest(args.dir, path.name)  # a later --force run may replace it
     print(m.table())
-    print(f"wrote {write_metrics(m, args.dir)}")
+    print(f"wrote {path}")
     return 0
