@@ -482,7 +482,15 @@ void SourceMap::merge_sources() {
         same = d.dot(c.ldlt().solve(d)) < params_.merge_chi2;
         const Source& big = a.observations >= b.observations ? a : b;
         const Source& small = a.observations >= b.observations ? b : a;
-        if (!same && small.chunks.size() <= 4) {
+        // Heard at different times (no common span) close to the other: the same static sound
+        // heard again, one estimate biased by what it was mixed with (another sound in nearly
+        // the same direction on an earlier pass).
+        bool apart_in_time = true;
+        for (const auto& [a0, a1] : a.spans) {
+          for (const auto& [b0, b1] : b.spans) apart_in_time &= a1 < b0 || b1 < a0;
+        }
+        const bool near_again = apart_in_time && d.norm() < 1.0;
+        if (!same && (small.chunks.size() <= 4 || near_again)) {
           // ... or a young source's bearings fit the larger one's position: its own estimate
           // was pulled off by the wrong bearings it took (outliers, another sound's frames).
           // (Only young ones: testing every pair's bearings costs O(sources x bearings).)

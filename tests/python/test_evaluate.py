@@ -74,3 +74,24 @@ def test_truth_errors(tmp_path):
     p.write_text(json.dumps({"speakers": []}))
     with pytest.raises(InputError, match="no speakers"):
         load_truth(p)
+
+
+def test_evaluate_into_a_closed_pipe_keeps_its_metrics(tmp_path):
+    """`soundmap evaluate DIR | head -1`: metrics.json is written before the table, the command
+    ends quietly (no BrokenPipeError traceback)."""
+    import subprocess
+    import sys
+
+    rec = _record()
+    rec.write(tmp_path)
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps({"speakers": [
+        {"id": 1, "label": "duck", "x": 0.0, "y": 3.0, "active": [[0, 100]]},
+        {"id": 2, "label": "bell", "x": 5.0, "y": -3.0}]}))
+    p = subprocess.run(f"{sys.executable} -m soundmap evaluate {tmp_path} --truth {truth} "
+                       "| head -c 10", shell=True, capture_output=True, text=True, timeout=120,
+                       check=False)
+    assert "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr, p.stderr
+    assert len(p.stdout) == 10
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["map_sources"]["matched"] == 0 and m["map_sources"]["missed"] == 2
