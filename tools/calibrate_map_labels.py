@@ -17,39 +17,18 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import multiprocessing as mp
-import shutil
-import tempfile
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from soundmap.config import Config
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from calibration_rooms import run_rooms  # noqa: E402
+from soundmap.config import Config  # noqa: E402
 
 VOTES = (1, 2, 3, 4)
 RATIOS = (1.0, 1.5, 2.0, 2.5, 3.0)
-
-
-def _run_room(job: tuple[int, int, float, dict[str, Path], Path]):
-    """(RunRecord, speakers) of one room."""
-    from soundmap.evaluate import load_truth
-    from soundmap.io.arrays import ArrayGeometry
-    from soundmap.pipeline import GivenPoses, Pipeline
-    from soundmap.room_training import scene
-    from soundmap.runner import load_models
-    from soundmap.sim import Scenario, render
-
-    index, seed, seconds, files, work = job
-    scn = Scenario.from_dict(scene(index, seed, files, seconds), base_dir=".")
-    sim = render(scn, out_dir=work / f"room{index}", cache=False, show_progress=False)
-    cfg = Config()
-    pipe = Pipeline(ArrayGeometry.load(scn.array), load_models(None, cfg),
-                    GivenPoses(sim.poses), cfg)
-    rec = pipe.run(sim.audio)
-    pipe.finish()
-    speakers = load_truth(sim.out_dir / "truth.json")
-    shutil.rmtree(sim.out_dir, ignore_errors=True)
-    return rec, speakers
 
 
 def _score(runs, votes: int, ratio: float) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +39,7 @@ def _score(runs, votes: int, ratio: float) -> tuple[np.ndarray, np.ndarray]:
     cfg = Config()
     cfg.triangulation.label_min_votes, cfg.triangulation.label_vote_ratio = votes, ratio
     per_speaker = []
-    for rec, speakers in runs:
+    for rec, speakers, _ in runs:
         m = evaluate(remap(rec, cfg), speakers)
         per_speaker += [(s.map_correct * s.map_estimates, s.map_wrong * s.map_estimates,
                          s.map_unknown * s.map_estimates) for s in m.speakers if s.map_estimates]
@@ -81,24 +60,9 @@ def main() -> int:
     args = ap.parse_args()
 
     from soundmap import library
-    from soundmap.pcms import read_class_folders
-    from soundmap.progress import progress_bar
-    from soundmap.room_training import class_files
 
-    work = Path(tempfile.mkdtemp(prefix="soundmap-map-labels-"))
-    try:
-        files = class_files(read_class_folders("library:train"), work)
-        jobs = [(i, args.seed, args.seconds, files, work) for i in range(args.rooms)]
-        runs = []
-        with progress_bar(total=args.rooms, desc="rooms (whole chain)", unit="room") as bar, \
-                mp.get_context("fork").Pool(args.workers) as pool:
-            for r in pool.imap(_run_room, jobs):
-                runs.append(r)
-                bar.update(1)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-
-    n_spk = sum(len(s) for _, s in runs)
+    runs = run_rooms(args.rooms, args.seed, args.seconds, args.workers)
+    n_spk = sum(len(s) for _, s, _ in runs)
     print(f"\n{args.rooms} rooms of {args.seconds:.0f} s, {n_spk} loudspeakers of "
           f"{len(library.classes())} classes (training clips), seed {args.seed}")
     print("map labels correct / wrong / unknown %:")

@@ -25,40 +25,21 @@ import dataclasses
 import itertools
 import multiprocessing as mp
 import pickle
-import shutil
-import tempfile
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from soundmap.config import Config
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from calibration_rooms import run_rooms  # noqa: E402
+from soundmap.config import Config  # noqa: E402
 
 TEMPERATURES = (16.0, 32.0, 64.0)
 MARGINS = (2.0, 3.0, 4.0)  # unknown_margin, nats above each frame's nearest model
 CAPS = (4.0, 6.0, 8.0)  # excess_cap, nats
 PROBABILITIES = (0.6, 0.9)
 _RUNS: list = []  # the rooms, shared with the pool's workers by fork
-
-
-def _run_room(job: tuple[int, int, float, dict[str, Path], Path]):
-    """(RunRecord with per-model distances, speakers, model labels) of one room."""
-    from soundmap.evaluate import load_truth
-    from soundmap.io.arrays import ArrayGeometry
-    from soundmap.pipeline import GivenPoses, Pipeline
-    from soundmap.room_training import scene
-    from soundmap.runner import load_models
-    from soundmap.sim import Scenario, render
-
-    index, seed, seconds, files, work = job
-    scn = Scenario.from_dict(scene(index, seed, files, seconds), base_dir=".")
-    sim = render(scn, out_dir=work / f"room{index}", cache=False, show_progress=False)
-    cfg = Config()
-    models = load_models(None, cfg)
-    pipe = Pipeline(ArrayGeometry.load(scn.array), models, GivenPoses(sim.poses), cfg)
-    rec = pipe.run(sim.audio)
-    speakers = load_truth(sim.out_dir / "truth.json")
-    shutil.rmtree(sim.out_dir, ignore_errors=True)
-    return rec, speakers, list(models.labels)
 
 
 def _strike(rec, labels: list[str], gone: str):
@@ -125,25 +106,11 @@ def main() -> int:
     args = ap.parse_args()
 
     from soundmap import library
-    from soundmap.pcms import read_class_folders
-    from soundmap.progress import progress_bar
-    from soundmap.room_training import class_files
 
     if args.cache and args.cache.is_file():
         raw = pickle.loads(args.cache.read_bytes())
     else:
-        work = Path(tempfile.mkdtemp(prefix="soundmap-source-labels-"))
-        try:
-            files = class_files(read_class_folders("library:train"), work)
-            jobs = [(i, args.seed, args.seconds, files, work) for i in range(args.rooms)]
-            raw = []
-            with progress_bar(total=args.rooms, desc="rooms (whole chain)", unit="room") as bar, \
-                    mp.get_context("fork").Pool(args.workers) as pool:
-                for r in pool.imap(_run_room, jobs):
-                    raw.append(r)
-                    bar.update(1)
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
+        raw = run_rooms(args.rooms, args.seed, args.seconds, args.workers)
         if args.cache:
             args.cache.write_bytes(pickle.dumps(raw))
     runs = []

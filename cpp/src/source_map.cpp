@@ -425,17 +425,22 @@ void SourceMap::split(Source& s) {
     auto it = stream_source_.find(c.stream);
     if (it != stream_source_.end() && it->second == sid) stream_source_.erase(it);
     const int to = associate(c, sid);
-    Source* dst = to >= 0 ? find(to) : nullptr;
-    if (dst == nullptr) {
-      sources_.push_back(Source{});
-      sources_.back().id = next_id_++;
-      dst = &sources_.back();
-    }
-    const int did = dst->id;
-    const int stream = c.stream;
-    add_chunk(*dst, std::move(c));
-    stream_source_[stream] = did;
+    place(std::move(c), to);
   }
+}
+
+int SourceMap::place(Chunk&& chunk, int to) {
+  Source* dst = to >= 0 ? find(to) : nullptr;
+  if (dst == nullptr) {
+    sources_.push_back(Source{});
+    sources_.back().id = next_id_++;
+    dst = &sources_.back();
+  }
+  const int id = dst->id;
+  const int stream = chunk.stream;
+  add_chunk(*dst, std::move(chunk));
+  stream_source_[stream] = id;
+  return id;
 }
 
 void SourceMap::close_chunk(Chunk&& chunk) {
@@ -448,16 +453,7 @@ void SourceMap::close_chunk(Chunk&& chunk) {
   } else {
     to = associate(chunk, -1);
   }
-  Source* dst = to >= 0 ? find(to) : nullptr;
-  if (dst == nullptr) {
-    sources_.push_back(Source{});
-    sources_.back().id = next_id_++;
-    dst = &sources_.back();
-  }
-  const int id = dst->id;
-  const int stream = chunk.stream;
-  add_chunk(*dst, std::move(chunk));
-  stream_source_[stream] = id;
+  const int id = place(std::move(chunk), to);
   if (Source* s = find(id)) split(*s);
 }
 

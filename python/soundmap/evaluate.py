@@ -100,8 +100,8 @@ class Metrics:
         lines.append(f"{'average':>7}  {'':<18} {err:>8}     "
                      f"{rates(r['correct'], r['wrong'], r['unknown'])}   "
                      f"{rates(m['correct'], m['wrong'], m['unknown'])}")
-        lines.append("(frame labels: PCMs on each detection; map labels: the voted label of each "
-                     "time step's estimate)")
+        lines.append("(frame labels: PCMs on each detection; map labels: each time step's "
+                     "estimate, labelled by its sound's source-map entry)")
         lines.append("(paper, Table II: 282 mm; 70.7 % correct, 8.8 % wrong, 20.4 % unknown)")
         ms = self.map_sources
         if ms:

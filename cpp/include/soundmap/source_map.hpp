@@ -157,6 +157,8 @@ class SourceMap {
   void close_chunk(Chunk&& chunk);
   int associate(const Chunk& chunk, int exclude) const;
   void add_chunk(Source& s, Chunk&& chunk);
+  /// Adds the chunk to source `to` (a new source if -1); the chunk's stream continues there.
+  int place(Chunk&& chunk, int to);
   void thin(Source& s) const;
   void solve(Source& s) const;
   void split(Source& s);
