@@ -5,6 +5,7 @@
 #include <iterator>
 #include <limits>
 #include <stdexcept>
+#include <string>
 
 #include "soundmap/triangulation.hpp"  // wrap_angle
 
@@ -120,6 +121,19 @@ StreamTracker::StreamTracker(const TrackingParams& params) : params_(params) {
   }
   if (!(params_.time_limit > 0.0) || !(params_.window > 0.0)) {
     throw std::invalid_argument("tracking: time_limit and window must be > 0");
+  }
+  // Values that silently disable eq. (2)-(3): nothing could ever join a stream.
+  if (!(params_.d_threshold > 0.0)) {
+    throw std::invalid_argument("tracking.d_threshold must be > 0 deg/s (got " +
+                                std::to_string(params_.d_threshold) + ")");
+  }
+  if (!(params_.epsilon >= 0.0)) {
+    throw std::invalid_argument("tracking.epsilon must be >= 0 deg/s (got " +
+                                std::to_string(params_.epsilon) + ")");
+  }
+  if (!(params_.prediction_window > 0.0) || params_.min_observations < 1) {
+    throw std::invalid_argument(
+        "tracking.prediction_window must be > 0 and tracking.min_observations >= 1");
   }
 }
 

@@ -8,6 +8,7 @@
 #include <optional>
 #include <random>
 #include <stdexcept>
+#include <string>
 #include <vector>
 
 namespace soundmap {
@@ -74,6 +75,17 @@ RansacTriangulator::RansacTriangulator(const TriangulationParams& params) : para
     throw std::invalid_argument("trim must be in (0, 1]");
   }
   if (params_.ransac_starts < 1) throw std::invalid_argument("ransac_starts must be >= 1");
+  // Values that silently disable Table I (no window, no range, no position ever).
+  if (!(params_.window > 0.0)) {
+    throw std::invalid_argument("triangulation.window must be > 0 s (got " +
+                                std::to_string(params_.window) + ")");
+  }
+  if (!(params_.max_range > 0.0) || !(params_.max_position_std > 0.0) ||
+      !(params_.max_relative_std > 0.0) || params_.min_cross_points < 1) {
+    throw std::invalid_argument(
+        "triangulation.max_range, max_position_std and max_relative_std must be > 0 and "
+        "min_cross_points >= 1");
+  }
 }
 
 Eigen::Matrix2Xd RansacTriangulator::cross_points(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from soundmap import _core
-from soundmap.config import TrackingConfig, TriangulationConfig
+from soundmap.config import SourceMapConfig, TrackingConfig, TriangulationConfig
 from soundmap.errors import InputError
 from soundmap.mapping import CHI2_2_95, Observation, SoundMapper, triangulate
 from soundmap.mapping_scenes import (
@@ -134,6 +134,13 @@ def test_input_errors():
         SoundMapper(triangulation=TriangulationConfig(label_min_votes=0))
     with pytest.raises(InputError, match="label_vote_ratio must be >= 1"):
         SoundMapper(triangulation=TriangulationConfig(label_vote_ratio=0.5))
+    # values that would silently disable the method are refused, naming the key
+    with pytest.raises(InputError, match=r"tracking\.d_threshold must be > 0"):
+        SoundMapper(TrackingConfig(d_threshold=-1.0))
+    with pytest.raises(InputError, match=r"triangulation\.window must be > 0"):
+        SoundMapper(triangulation=TriangulationConfig(window=0.0))
+    with pytest.raises(InputError, match="gate must be > 0"):
+        SoundMapper(source_map=SourceMapConfig(gate=0.0))
 
 
 def test_batch_run_equals_frame_by_frame():
