@@ -366,44 +366,60 @@ class PcmsModelSet:
         if missing:
             raise InputError(
                 f"{p} is not a soundmap PCMs model file (missing {', '.join(missing)})")
-        if str(data["format"]) != FORMAT:
-            raise InputError(f"{p} has format {str(data['format'])!r}, expected {FORMAT!r}")
-        if int(data["version"]) != VERSION:
-            raise InputError(f"{p} is PCMs model format version {int(data['version'])}; this "
-                             f"soundmap reads version {VERSION} - retrain with "
-                             "`soundmap pcms train`")
         try:
-            s = json.loads(str(data["settings"]))
-        except json.JSONDecodeError as e:
-            raise InputError(f"{p}: settings are not valid JSON ({e})") from e
-        for key, want in (("sample_rate", SAMPLE_RATE), ("frame_length", FRAME),
-                          ("hop_length", HOP), ("window", "hann-periodic")):
-            if s.get(key) != want:
-                raise InputError(f"{p} was trained for {key} = {s.get(key)!r}; soundmap analyses "
-                                 f"with {key} = {want!r} - retrain the models")
-        labels = [str(x) for x in data["labels"]]
-        books = np.asarray(data["codebooks"], dtype=np.float32)
-        m = len(labels)
-        if books.ndim != 3 or books.shape[0] != m or any(
-                np.asarray(data[k]).shape != (m,) for k in ("thresholds", "spread_mean",
-                                                          "spread_std")):
-            raise InputError(f"{p}: inconsistent shapes (labels {m}, codebooks {books.shape})")
-        if not np.all(np.isfinite(books)) or books.min() < 0 or books.max() > 1:
-            raise InputError(f"{p}: codewords must be bit probabilities in [0, 1]")
-        if books.shape[2] != s.get("dims"):
-            raise InputError(f"{p}: codewords have {books.shape[2]} bits, settings say "
-                             f"{s.get('dims')}")
-        fields = {f.name for f in dataclasses.fields(PcmsConfig)}
-        kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in s.items()
-                  if k in fields}
-        try:
-            cfg = PcmsConfig(**kwargs)
-        except TypeError as e:
-            raise InputError(f"{p}: bad settings ({e})") from e
-        return cls(labels, books, np.asarray(data["thresholds"], np.float32),
-                   np.asarray(data["spread_mean"], np.float32),
-                   np.asarray(data["spread_std"], np.float32), cfg, s.get("calibration"))
+            if str(data["format"]) != FORMAT:
+                raise InputError(f"{p} has format {str(data['format'])!r}, expected {FORMAT!r}")
+            if int(data["version"]) != VERSION:
+                raise InputError(f"{p} is PCMs model format version {int(data['version'])}; this "
+                                 f"soundmap reads version {VERSION} - retrain with "
+                                 "`soundmap pcms train`")
+            try:
+                s = json.loads(str(data["settings"]))
+            except json.JSONDecodeError as e:
+                raise InputError(f"{p}: settings are not valid JSON ({e})") from e
+            if not isinstance(s, dict):
+                raise InputError(f"{p}: settings must be a JSON object")
+            for key, want in (("sample_rate", SAMPLE_RATE), ("frame_length", FRAME),
+                              ("hop_length", HOP), ("window", "hann-periodic")):
+                if s.get(key) != want:
+                    raise InputError(f"{p} was trained for {key} = {s.get(key)!r}; soundmap "
+                                     f"analyses with {key} = {want!r} - retrain the models")
+            labels = [str(x) for x in data["labels"]]
+            books = np.asarray(data["codebooks"], dtype=np.float32)
+            m = len(labels)
+            if books.ndim != 3 or books.shape[0] != m or any(
+                    np.asarray(data[k]).shape != (m,) for k in ("thresholds", "spread_mean",
+                                                              "spread_std")):
+                raise InputError(f"{p}: inconsistent shapes (labels {m}, codebooks {books.shape})")
+            if not np.all(np.isfinite(books)) or books.min() < 0 or books.max() > 1:
+                raise InputError(f"{p}: codewords must be bit probabilities in [0, 1]")
+            for k in ("thresholds", "spread_mean", "spread_std"):
+                v = np.asarray(data[k], np.float64)
+                if not np.all(np.isfinite(v)) or v.min(initial=0.0) < 0:
+                    raise InputError(f"{p}: model {k} must be finite and >= 0 (got "
+                                     f"{v.tolist()}); retrain with `soundmap pcms train`")
 
+            if books.shape[2] != s.get("dims"):
+                raise InputError(f"{p}: codewords have {books.shape[2]} bits, settings say "
+                                 f"{s.get('dims')}")
+            fields = {f.name for f in dataclasses.fields(PcmsConfig)}
+            kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in s.items()
+                      if k in fields}
+            try:
+                cfg = PcmsConfig(**kwargs)
+            except TypeError as e:
+                raise InputError(f"{p}: bad settings ({e})") from e
+            return cls(labels, books, np.asarray(data["thresholds"], np.float32),
+                       np.asarray(data["spread_mean"], np.float32),
+                       np.asarray(data["spread_std"], np.float32), cfg, s.get("calibration"))
+
+        except InputError:
+            raise
+        except (ValueError, TypeError, AttributeError, KeyError) as e:
+            # odd field types (a string where a number belongs, settings that are not a
+            # mapping, ...): the file is not one soundmap wrote
+            raise InputError(f"{p} is not a valid soundmap PCMs model file ({type(e).__name__}: "
+                             f"{e}); retrain with `soundmap pcms train`") from e
 
 # ---------------------------------------------------------------------- decision calibration
 

@@ -163,9 +163,18 @@ def test_corrupt_and_mismatched_model_files(models, tmp_path) -> None:
     good = tmp_path / "good.pcms"
     models.save(good)
     z = dict(np.load(good, allow_pickle=False))
+    nan_th = z["thresholds"].copy()
+    nan_th[0] = np.nan
     for key, value, msg in (("version", np.array(99), "version 99"),
                             ("format", np.array("other"), "format"),
-                            ("codebooks", z["codebooks"][:, :, :10], "bits")):
+                            ("codebooks", z["codebooks"][:, :, :10], "bits"),
+                            # odd field types and values: the project's error, never a traceback
+                            ("version", np.array("two"), "not a valid soundmap PCMs model"),
+                            ("settings", np.array("[1, 2]"), "settings must be a JSON object"),
+                            ("codebooks", np.array(["a", "b"]), "not a valid soundmap PCMs"),
+                            ("thresholds", nan_th, "thresholds must be finite and >= 0"),
+                            ("spread_std", -np.abs(z["spread_std"]) - 1,
+                             "spread_std must be finite and >= 0")):
         zz = dict(z)
         zz[key] = value
         f = tmp_path / f"{key}.pcms"
