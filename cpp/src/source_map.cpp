@@ -61,6 +61,23 @@ bool intersect_rays(const std::vector<MapBearing>& b, Eigen::Vector2d& p) {
   return p.allFinite();
 }
 
+// Chunk spans closer than this (s) are one span: a sound with short pauses is heard once.
+constexpr double kSpanGap = 1.5;
+
+// Sorts the spans and joins those within kSpanGap of each other.
+void merge_spans(std::vector<std::pair<double, double>>& spans) {
+  std::sort(spans.begin(), spans.end());
+  std::vector<std::pair<double, double>> out;
+  for (const auto& sp : spans) {
+    if (!out.empty() && sp.first <= out.back().second + kSpanGap) {
+      out.back().second = std::max(out.back().second, sp.second);
+    } else {
+      out.push_back(sp);
+    }
+  }
+  spans = std::move(out);
+}
+
 double circular_mean(const std::vector<MapBearing>& b) {
   double s = 0.0, c = 0.0;
   for (const MapBearing& q : b) {
@@ -152,8 +169,8 @@ LabelEvidence& LabelEvidence::operator-=(const LabelEvidence& o) {
 void SourceMap::add_frame(LabelEvidence& e, const SourceMapInput& in) const {
   const Eigen::Index n = static_cast<Eigen::Index>(labels_.size());
   if (static_cast<Eigen::Index>(in.distances.size()) == n && n > 0) {
-    // Calibrated log-likelihoods: -distance / T for each model, a fixed open-set distance for
-    // "a sound unlike every model".
+    // Calibrated log-likelihoods: -(distance - nearest distance, capped) / T for each model;
+    // the open-set hypothesis ("a sound unlike every model") pays unknown_margin.
     if (e.log_likelihood.size() != n + 1) e.log_likelihood = Eigen::VectorXd::Zero(n + 1);
     const double temp = params_.temperature;
     double nearest = std::numeric_limits<double>::infinity();
@@ -212,6 +229,28 @@ std::string SourceMap::decided_label(const LabelEvidence& e) const {
   return best->second < params_.min_probability ? std::string("unknown") : best->first;
 }
 
+std::vector<MapBearing> SourceMap::all_bearings(const Source& s) {
+  std::vector<MapBearing> all;
+  for (const Chunk& c : s.chunks) all.insert(all.end(), c.bearings.begin(), c.bearings.end());
+  return all;
+}
+
+int SourceMap::resolve(int stream) const {
+  for (auto it = stream_alias_.find(stream); it != stream_alias_.end();
+       it = stream_alias_.find(stream)) {
+    stream = it->second;
+  }
+  return stream;
+}
+
+void SourceMap::close_open(int stream) {
+  auto it = open_.find(stream);
+  if (it == open_.end()) return;
+  Chunk c = std::move(it->second);
+  open_.erase(it);
+  if (!c.bearings.empty()) close_chunk(std::move(c));
+}
+
 SourceMap::Source* SourceMap::find(int id) {
   for (Source& s : sources_) {
     if (s.id == id) return &s;
@@ -233,13 +272,13 @@ bool SourceMap::fits_position(const Source& s, const std::vector<MapBearing>& b,
   return stat <= params_.gate;
 }
 
-// A direction-only source and new bearings: 1 = they fit one direction from one place (the
-// joint rays stay parallel), 2 = together they fix a position that fits both, 0 = no fit.
+// A direction-only source and new bearings fit when together they fix a position that fits
+// both, or, when the joint rays stay parallel, when the new ones point the same way from about
+// the same place.
 bool SourceMap::fits_joint(const Source& s, const std::vector<MapBearing>& b,
                            double& stat) const {
   const double sigma = params_.bearing_sigma_deg * kDeg;
-  std::vector<MapBearing> all;
-  for (const Chunk& c : s.chunks) all.insert(all.end(), c.bearings.begin(), c.bearings.end());
+  std::vector<MapBearing> all = all_bearings(s);
   const size_t own = all.size();
   all.insert(all.end(), b.begin(), b.end());
   Eigen::Vector2d p = Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
@@ -295,18 +334,13 @@ int SourceMap::associate(const Chunk& chunk, int exclude) const {
 
 void SourceMap::solve(Source& s) const {
   const double sigma = params_.bearing_sigma_deg * kDeg;
-  std::vector<MapBearing> all;
-  size_t per = 0;
-  for (const Chunk& c : s.chunks) {
-    all.insert(all.end(), c.bearings.begin(), c.bearings.end());
-    per += c.bearings.size();
-  }
+  const std::vector<MapBearing> all = all_bearings(s);
   const Chunk& last = s.chunks.back();
   s.bearing = circular_mean(last.bearings);
   Eigen::Vector2d from = Eigen::Vector2d::Zero();
   for (const MapBearing& q : last.bearings) from += q.from;
   s.from = from / static_cast<double>(last.bearings.size());
-  const double per_chunk = static_cast<double>(per) / static_cast<double>(s.chunks.size());
+  const double per_chunk = static_cast<double>(all.size()) / static_cast<double>(s.chunks.size());
   const double correlation = std::max(1.0, per_chunk / params_.independent_per_chunk);
   Eigen::Vector2d p = s.positioned
                           ? s.position
@@ -385,13 +419,8 @@ void SourceMap::add_chunk(Source& s, Chunk&& chunk) {
     s.streams.insert(std::upper_bound(s.streams.begin(), s.streams.end(), chunk.stream),
                      chunk.stream);
   }
-  // Time spans: merge with the last one when it continues it (a 1.5-s gap is one span).
-  if (!s.spans.empty() && chunk.t0 <= s.spans.back().second + 1.5) {
-    s.spans.back().second = std::max(s.spans.back().second, chunk.t1);
-  } else {
-    s.spans.emplace_back(chunk.t0, chunk.t1);
-    std::sort(s.spans.begin(), s.spans.end());
-  }
+  s.spans.emplace_back(chunk.t0, chunk.t1);
+  merge_spans(s.spans);
   s.chunks.push_back(std::move(chunk));
   thin(s);
   changed_.push_back(s.id);
@@ -490,27 +519,19 @@ void SourceMap::merge_sources() {
           // ... or a young source's bearings fit the larger one's position: its own estimate
           // was pulled off by the wrong bearings it took (outliers, another sound's frames).
           // (Only young ones: testing every pair's bearings costs O(sources x bearings).)
-          std::vector<MapBearing> bs;
-          for (const Chunk& ch : small.chunks) {
-            bs.insert(bs.end(), ch.bearings.begin(), ch.bearings.end());
-          }
           double stat = 0.0;
-          same = fits_position(big, bs, stat);
+          same = fits_position(big, all_bearings(small), stat);
         }
       } else if (a.positioned != b.positioned) {
         const Source& p = a.positioned ? a : b;
         const Source& q = a.positioned ? b : a;
-        std::vector<MapBearing> bq;
-        for (const Chunk& c : q.chunks) bq.insert(bq.end(), c.bearings.begin(), c.bearings.end());
         double stat = 0.0;
-        same = fits_position(p, bq, stat);
+        same = fits_position(p, all_bearings(q), stat);
       } else {
-        std::vector<MapBearing> bb;
-        for (const Chunk& c : b.chunks) bb.insert(bb.end(), c.bearings.begin(), c.bearings.end());
         double stat = 0.0;
         const bool agree = !is_unknown(la) && la == lb;
         const bool same_place = (a.from - b.from).norm() < 0.3;
-        same = (same_place || agree) && fits_joint(a, bb, stat);
+        same = (same_place || agree) && fits_joint(a, all_bearings(b), stat);
       }
       if (!same) continue;
       // Merge into the older source.
@@ -536,17 +557,8 @@ void SourceMap::merge_sources() {
       std::set_union(into.streams.begin(), into.streams.end(), gone.streams.begin(),
                      gone.streams.end(), std::back_inserter(streams));
       into.streams = std::move(streams);
-      for (const auto& sp : gone.spans) into.spans.push_back(sp);
-      std::sort(into.spans.begin(), into.spans.end());
-      std::vector<std::pair<double, double>> spans;
-      for (const auto& sp : into.spans) {
-        if (!spans.empty() && sp.first <= spans.back().second + 1.5) {
-          spans.back().second = std::max(spans.back().second, sp.second);
-        } else {
-          spans.push_back(sp);
-        }
-      }
-      into.spans = std::move(spans);
+      into.spans.insert(into.spans.end(), gone.spans.begin(), gone.spans.end());
+      merge_spans(into.spans);
       into.first_seen = std::min(into.first_seen, gone.first_seen);
       into.last_seen = std::max(into.last_seen, gone.last_seen);
       if (!was_positioned && gone.positioned) {
@@ -568,11 +580,7 @@ void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,
   t_ = t;
   for (const SourceMapInput& in : inputs) {
     if (in.stream < 0) continue;
-    int stream = in.stream;
-    for (auto it = stream_alias_.find(stream); it != stream_alias_.end();
-         it = stream_alias_.find(stream)) {
-      stream = it->second;
-    }
+    const int stream = resolve(in.stream);
     auto [it, fresh] = open_.try_emplace(stream);
     Chunk& c = it->second;
     if (fresh || c.bearings.empty()) {
@@ -585,13 +593,7 @@ void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,
     ++c.count;
     c.t1 = in.bearing.t;
   }
-  for (int id : ended) {
-    auto it = open_.find(id);
-    if (it == open_.end()) continue;
-    Chunk c = std::move(it->second);
-    open_.erase(it);
-    if (!c.bearings.empty()) close_chunk(std::move(c));
-  }
+  for (int id : ended) close_open(id);
   std::vector<int> ready;
   for (const auto& [id, c] : open_) {
     const int n = static_cast<int>(c.bearings.size());
@@ -601,11 +603,7 @@ void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,
       ready.push_back(id);
     }
   }
-  for (int id : ready) {
-    Chunk c = std::move(open_[id]);
-    open_.erase(id);
-    close_chunk(std::move(c));
-  }
+  for (int id : ready) close_open(id);
   if (!changed_.empty()) merge_sources();
   changed_.clear();
   // Forget sources that never reached the map and have been silent for a long time.
@@ -620,12 +618,7 @@ void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,
 void SourceMap::merge_streams(int from, int into) {
   if (from == into) return;
   stream_alias_[from] = into;
-  auto it = open_.find(from);
-  if (it != open_.end()) {
-    Chunk c = std::move(it->second);
-    open_.erase(it);
-    if (!c.bearings.empty()) close_chunk(std::move(c));
-  }
+  close_open(from);
   if (stream_source_.count(into) == 0) {
     auto f = stream_source_.find(from);
     if (f != stream_source_.end()) stream_source_[into] = f->second;
@@ -633,10 +626,7 @@ void SourceMap::merge_streams(int from, int into) {
 }
 
 int SourceMap::source_of_stream(int stream) const {
-  for (auto it = stream_alias_.find(stream); it != stream_alias_.end();
-       it = stream_alias_.find(stream)) {
-    stream = it->second;
-  }
+  stream = resolve(stream);
   auto it = stream_source_.find(stream);
   if (it != stream_source_.end()) {
     const Source* s = find(it->second);

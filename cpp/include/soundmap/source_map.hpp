@@ -169,6 +169,9 @@ class SourceMap {
   /// Posterior over the models (+ any label seen only in votes) and "unknown" (last).
   std::vector<std::pair<std::string, double>> posterior(const LabelEvidence& evidence) const;
   void add_frame(LabelEvidence& evidence, const SourceMapInput& in) const;
+  static std::vector<MapBearing> all_bearings(const Source& s);  ///< every kept bearing
+  int resolve(int stream) const;  ///< the stream a merged-away stream continues as
+  void close_open(int stream);    ///< closes the stream's open chunk, if it has one
   Source* find(int id);
   const Source* find(int id) const;
 
