@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from calibration_rooms import run_rooms  # noqa: E402
+from calibration_rooms import add_room_arguments, run_rooms  # noqa: E402
 from soundmap.config import Config  # noqa: E402
 
 VOTES = (1, 2, 3, 4)
@@ -50,13 +50,9 @@ def _score(runs, votes: int, ratio: float) -> tuple[np.ndarray, np.ndarray]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rooms", type=int, default=8, help="rooms to simulate (default 8)")
-    ap.add_argument("--seconds", type=float, default=60.0, help="seconds per room (default 60)")
-    ap.add_argument("--seed", type=int, default=4242,
-                    help="room seed (default 4242; model training uses others)")
+    add_room_arguments(ap)
     ap.add_argument("--max-wrong", type=float, default=0.05,
                     help="wrong-label bound of the chosen rule, 0-1 (default 0.05)")
-    ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
 
     from soundmap import library

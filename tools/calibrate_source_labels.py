@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from calibration_rooms import run_rooms  # noqa: E402
+from calibration_rooms import add_room_arguments, run_rooms  # noqa: E402
 from soundmap.config import Config  # noqa: E402
 
 TEMPERATURES = (16.0, 32.0, 64.0)
@@ -49,7 +49,7 @@ def _strike(rec, labels: list[str], gone: str):
     out = dataclasses.replace(rec, observations=[
         dataclasses.replace(o, label="unknown" if o.label == gone else o.label,
                             distances=None if o.distances is None else
-                            tuple(v for i, v in enumerate(o.distances) if i != k))
+                            np.delete(np.asarray(o.distances), k))
         for o in rec.observations])
     return out, [c for c in labels if c != gone]
 
@@ -92,16 +92,12 @@ def _score(runs, cfg: Config) -> dict[str, np.ndarray]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rooms", type=int, default=8, help="rooms to simulate (default 8)")
-    ap.add_argument("--seconds", type=float, default=60.0, help="seconds per room (default 60)")
-    ap.add_argument("--seed", type=int, default=4242,
-                    help="room seed (default 4242; model training uses others)")
+    add_room_arguments(ap)
     ap.add_argument("--max-wrong", type=float, default=0.05,
                     help="wrong-label bound of the chosen setting, 0-1 (default 0.05)")
     ap.add_argument("--max-open-wrong", type=float, default=0.25,
                     help="open-set wrong bound, 0-1 (default 0.25: PCMs often finds a consistent "
                     "nearest other class, e.g. another bird, for a class it has no model of)")
-    ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cache", type=Path, help="pickle of the rooms' runs (made if missing)")
     args = ap.parse_args()
 

@@ -5,12 +5,22 @@ room PCMs models, streams, triangulation, source map) on the true poses."""
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing as mp
 import shutil
 import tempfile
 from pathlib import Path
 
 from soundmap.config import Config
+
+
+def add_room_arguments(ap: argparse.ArgumentParser) -> None:
+    """--rooms, --seconds, --seed, --workers: which calibration rooms run_rooms makes."""
+    ap.add_argument("--rooms", type=int, default=8, help="rooms to simulate (default 8)")
+    ap.add_argument("--seconds", type=float, default=60.0, help="seconds per room (default 60)")
+    ap.add_argument("--seed", type=int, default=4242,
+                    help="room seed (default 4242; model training uses others)")
+    ap.add_argument("--workers", type=int, default=2)
 
 
 def run_room(job: tuple[int, int, float, dict[str, Path], Path]):

@@ -172,7 +172,7 @@ class Pipeline:
         snap = self.mapper.update(t, pose, observations)
         stream_ids = snap.assignments
         rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
-                               int(sid), tuple(float(v) for v in dk))
+                               int(sid), dk)
                 for d, i, sid, dk in zip(fr.detections, ids, stream_ids, dist, strict=True)]
         self._record(t, pose, rows, snap)
         self.last_snapshot = snap
@@ -247,7 +247,7 @@ def remap(rec: RunRecord, config: Config | None = None,
         obs = by_t.get(t, [])
         snap = mapper.update(t, pose, [
             Observation(o.azimuth_deg, o.label, o.power,
-                        np.asarray(o.distances) if models and o.distances else None)
+                        o.distances if models and o.distances is not None else None)
             for o in obs])
         out.frame_times.append(t)
         out.frame_poses.append(pose)

@@ -58,8 +58,9 @@ class ObservationRow:
     label: str
     distance: float
     stream_id: int
-    # PCMs distance to every model (in memory only, for the source map's label evidence)
-    distances: tuple[float, ...] | None = field(default=None, compare=False, repr=False)
+    # PCMs distance to every model (in memory only, for the source map's label evidence): a row
+    # of the frame's (detections, models) array, not a copy
+    distances: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass
