@@ -22,6 +22,8 @@ apt_packages=(
   libmrpt-slam-dev libmrpt-maps-dev libmrpt-obs-dev libmrpt-poses-dev libmrpt-bayes-dev
   libgtest-dev
   libsndfile1 libsndfile1-dev nlohmann-json3-dev
+  # Live microphones (soundmap live, through the sounddevice extra).
+  libportaudio2
   # Sound library (soundmap data prepare): real recordings, about 115 MB of downloads.
   gcompris-qt-data asterisk-core-sounds-en-wav asterisk-core-sounds-it-wav
   sound-theme-freedesktop oxygen-sounds scratch minetest-data
@@ -51,9 +53,10 @@ install_python() {
   # Build requirements go in first so the package builds without isolation: a fixed build
   # directory then keeps CMake's cache and rebuilds only what changed.
   "$venv/bin/python" -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12" ninja cmake
-  local extras="" defines=()
+  # The optional extras (ROS bags, live input) are installed too: every command works after set-up.
+  local extras="[ros,live]" defines=()
   if [ "$with_tests" = "1" ]; then
-    extras="[test]"
+    extras="[test,ros,live]"
     defines=(-Ccmake.define.SOUNDMAP_BUILD_TESTS=ON)
   fi
   say "building and installing soundmap$extras ($jobs jobs)"
