@@ -206,15 +206,18 @@ def check_inside(scn: Scenario, traj: tj.Trajectory, geo: ArrayGeometry, duratio
 
 def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int, n_out: int,
                     n_mics: int, desc: str = "sim", show: bool | None = None,
-                    step: int = 4000) -> np.ndarray:
+                    step: int = 4000, start: int = 0) -> np.ndarray:
     """y[m] = sum_k w_k * (sum_s signals[s] * h_k[s, m]), hat weights w_k at key samples key_n.
 
     rir_at(k) -> (S, M, length) float32 RIRs of key k (called once per distinct key, in order;
     it may return the previous array object to mean 'same pose'). Blocks run from key to key
-    (split to at most nfft - length + 1 samples), so each block sees only its two keys."""
+    (split to at most nfft - length + 1 samples), so each block sees only its two keys.
+    ``start``: compute only output samples [start, n_out) (returned as (M, n_out - start)); the
+    reverberation of everything the loudspeakers played before ``start`` is included, since
+    each block reads its length - 1 samples of signal history (the causal renderer's segments)."""
     nfft = sfft.next_fast_len(max(2048, step + length - 1), real=True)
     block = nfft - length + 1
-    out = np.zeros((n_mics, n_out), dtype=np.float32)
+    out = np.zeros((n_mics, n_out - start), dtype=np.float32)
     key_n = np.asarray(key_n, dtype=np.int64)
     prev_n = np.concatenate([[-(2**62)], key_n[:-1]])
     next_n = np.concatenate([key_n[1:], [2**62]])
@@ -224,7 +227,7 @@ def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int,
     last_gid = -1
     pad = np.zeros((signals.shape[0], length - 1), dtype=np.float32)
     xs = np.concatenate([pad, signals], axis=1)
-    edges = [0] + [int(v) for v in key_n if 0 < v < n_out] + [n_out]
+    edges = [start] + [int(v) for v in key_n if start < v < n_out] + [n_out]
     starts: list[tuple[int, int]] = []
     for e0, e1 in zip(edges[:-1], edges[1:], strict=True):
         starts += [(a, min(e1, a + block)) for a in range(e0, e1, block)]
@@ -260,7 +263,7 @@ def convolve_moving(signals: np.ndarray, key_n: np.ndarray, rir_at, length: int,
             for i in range(1, len(spec_x)):
                 spec_y += spec_x[i][None, :] * spec_h[i]
             y = sfft.irfft(spec_y, n=nfft, axis=-1, workers=2)[:, length - 1:length - 1 + b - a]
-            out[:, a:b] += (y * w[None, :]).astype(np.float32)
+            out[:, a - start:b - start] += (y * w[None, :]).astype(np.float32)
     return out
 
 

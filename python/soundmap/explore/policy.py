@@ -1,0 +1,346 @@
+"""Choosing the next goal (issue #18): candidates in free space, scored by the expected
+information gain on the source map per unit of travel time, planned with the robot's A*/OMPL
+planner and curvature-polynomial trajectories.
+
+Per decision:
+1. candidates: uniform draws in the free space of the map inflated by the robot radius plus
+   the planner's path clearance, plus viewpoints that see each map source across its largest
+   uncertainty (2.5 m from it, both sides); draws in an obstacle are logged and skipped;
+2. travel: one Dijkstra search on the same inflated 8-connected grid gives every candidate's
+   shortest path and length (travel time = length / the planner's mean speed + the in-place
+   turn + a fixed 2 s per goal); unreachable candidates are logged and skipped;
+3. score: (weighted log-det gain + weighted expected conversions + coverage) / travel time,
+   with bearings taken along the path (``soundmap.explore.gain``); coverage values the free
+   area the path brings within hearing range (4 m) for the first time, at the prior density of
+   one unheard source per 20 m^2, each worth the log-det gain of positioning it from the
+   hearing disc to the target;
+4. plan: the best candidates in order through ``soundmap.robot.plan_trajectory`` until one
+   plans; a planner refusal is logged with its reason and the next candidate is tried.
+
+Everything here reads only the occupancy map, the robot's estimated pose and the source map.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from soundmap.errors import InputError
+from soundmap.explore.gain import (
+    TARGET_SIGMA,
+    BearingModel,
+    Target,
+    direction_hypotheses,
+    expected_gain,
+)
+from soundmap.robot.maps import FREE, OccupancyMap
+from soundmap.robot.planning import Trajectory, plan_trajectory
+
+HEAR_RADIUS = 4.0  # m: a path brings the free space this close within hearing range
+SOURCE_DENSITY = 1.0 / 20.0  # prior unheard sources per m^2 (the paper room: 11 in 180 m^2)
+GOAL_OVERHEAD_S = 2.0  # s per goal (start-up, planning): keeps tiny hops from winning
+VIEW_SPACING = 0.8  # m between the sampled bearing positions along a path (2 s of driving)
+UNIFORM_CANDIDATES = 24
+MAX_PLAN_TRIES = 6
+VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
+INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL): a sure LABEL counts 10 times
+
+
+@dataclass
+class Candidate:
+    xy: tuple[float, float]
+    kind: str  # "uniform" | "view:<source id>"
+    status: str = "scored"  # scored | in_obstacle | unreachable | planner: <reason> | chosen
+    path_m: float | None = None
+    time_s: float | None = None
+    gain: float | None = None
+    conversions: float | None = None
+    coverage: float | None = None
+    score: float | None = None
+
+    def to_json(self) -> dict:
+        d: dict = {"x": round(self.xy[0], 3), "y": round(self.xy[1], 3), "kind": self.kind,
+                   "status": self.status}
+        for k in ("path_m", "time_s", "gain", "conversions", "coverage", "score"):
+            v = getattr(self, k)
+            if v is not None:
+                d[k] = round(float(v), 5)
+        return d
+
+
+@dataclass
+class Decision:
+    t: float
+    reason: str
+    pose: tuple[float, float, float]
+    candidates: list[Candidate] = field(default_factory=list)
+    goal: tuple[float, float] | None = None
+    plan: Trajectory | None = None
+    note: str = ""
+    wall_ms: float = 0.0
+    sources: list[dict] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"t": round(self.t, 3), "reason": self.reason,
+                "pose": [round(v, 4) for v in self.pose],
+                "goal": None if self.goal is None else [round(v, 3) for v in self.goal],
+                "plan_length_m": None if self.plan is None else round(self.plan.length, 3),
+                "plan_duration_s": None if self.plan is None else round(self.plan.duration, 3),
+                "note": self.note, "decision_ms": round(self.wall_ms, 2),
+                "sources": self.sources,
+                "candidates": [c.to_json() for c in self.candidates]}
+
+
+class GridPaths:
+    """Shortest paths on the inflated 8-connected grid (one Dijkstra per decision)."""
+
+    def __init__(self, occ: OccupancyMap, inflate: float) -> None:
+        from scipy.sparse import coo_matrix
+
+        self.grid = occ.inflated(inflate)
+        free = self.grid.cells == FREE
+        self.free = free
+        h, w = free.shape
+        idx = np.full(free.shape, -1, np.int64)
+        iy, ix = np.nonzero(free)
+        idx[iy, ix] = np.arange(len(iy))
+        self.idx, self.iy, self.ix = idx, iy, ix
+        res = self.grid.resolution
+        rows, cols, wts = [], [], []
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            y2, x2 = iy + dy, ix + dx
+            ok = (y2 >= 0) & (y2 < h) & (x2 >= 0) & (x2 < w)
+            ok[ok] &= free[y2[ok], x2[ok]]
+            a, b = idx[iy[ok], ix[ok]], idx[y2[ok], x2[ok]]
+            rows += [a, b]
+            cols += [b, a]
+            wts += [np.full(len(a), res * math.hypot(dx, dy))] * 2
+        n = len(iy)
+        self.graph = coo_matrix((np.concatenate(wts), (np.concatenate(rows),
+                                                       np.concatenate(cols))),
+                                shape=(n, n)).tocsr()
+
+    def xy(self, nodes: np.ndarray) -> np.ndarray:
+        g = self.grid
+        return np.stack([g.origin[0] + (self.ix[nodes] + 0.5) * g.resolution,
+                         g.origin[1] + (self.iy[nodes] + 0.5) * g.resolution], axis=1)
+
+    def node(self, x: float, y: float) -> int:
+        """The grid node of (x, y), or -1 when it is not free."""
+        ix, iy = self.grid.cell_of(x, y)
+        if 0 <= ix < self.grid.width and 0 <= iy < self.grid.height:
+            return int(self.idx[iy, ix])
+        return -1
+
+    def nearest_node(self, x: float, y: float) -> int:
+        n = self.node(x, y)
+        if n >= 0:
+            return n
+        p = self.xy(np.arange(len(self.ix)))
+        return int(np.argmin(np.hypot(p[:, 0] - x, p[:, 1] - y)))
+
+    def search(self, start: int) -> tuple[np.ndarray, np.ndarray]:
+        from scipy.sparse.csgraph import dijkstra
+
+        dist, pred = dijkstra(self.graph, indices=start, return_predecessors=True)
+        return dist, pred
+
+    def path(self, pred: np.ndarray, start: int, goal: int) -> np.ndarray:
+        nodes = [goal]
+        while nodes[-1] != start and nodes[-1] >= 0:
+            nodes.append(int(pred[nodes[-1]]))
+        return self.xy(np.array(nodes[::-1]))
+
+
+def resample_path(path: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``spacing`` m along a polyline (the start excluded) and their arc length."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 1e-9:
+        return path[-1:].copy(), np.array([0.0])
+    q = np.arange(spacing, s[-1] + 1e-9, spacing)
+    if len(q) == 0 or q[-1] < s[-1] - 1e-6:
+        q = np.append(q, s[-1])
+    return np.stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])], axis=1), q
+
+
+class Explorer:
+    """The exploring policy (module docstring). ``decide`` is called with what the robot
+    knows at time t: its estimated pose, the source map, where it has been."""
+
+    def __init__(self, occ: OccupancyMap, planning, source_map, *, interest: str | None = None,
+                 seed: int = 0) -> None:
+        self.occ = occ
+        self.planning = planning
+        self.model = BearingModel.from_config(source_map)
+        self.interest = interest
+        self.seed = seed
+        self.paths = GridPaths(occ, planning.robot_radius + planning.path_clearance)
+        self.count = 0
+        # coverage grid: 1-m cells of the free space
+        g = self.paths
+        pts = g.xy(np.arange(len(g.ix)))
+        cells = np.unique(np.floor(pts).astype(np.int64), axis=0)
+        self.cover_xy = cells + 0.5
+        self.covered = np.zeros(len(cells), bool)
+        r = HEAR_RADIUS
+        self.new_source_value = 2.0 * math.log((r / 2.0) / TARGET_SIGMA)  # nats
+
+    def visit(self, xy: np.ndarray) -> None:
+        """Mark the free space within hearing range of the driven poses (N, 2)."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        if len(xy):
+            d2 = np.min(((self.cover_xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1), axis=1)
+            self.covered |= d2 <= HEAR_RADIUS**2
+
+    # ---- the source map as targets ------------------------------------------------------
+    def targets(self, sources, t: float) -> list[Target]:
+        out = []
+        for s in sources:
+            span = sum(b - a for a, b in s.spans)
+            age = max(t - s.first_seen, 1e-9)
+            heard = 1.0 if age < 2.0 else float(np.clip(span / age, 0.1, 1.0))
+            w = 1.0
+            if self.interest:
+                w += INTEREST_WEIGHT * float(s.probabilities.get(self.interest, 0.0))
+            if s.kind == "position":
+                cov = np.asarray(s.covariance, float)
+                info = np.linalg.inv(cov + 1e-8 * np.eye(2))
+                out.append(Target(s.id, True, np.array([[s.x, s.y]]), info[None], heard, w,
+                                  np.array([s.x, s.y]), s.label))
+            else:
+                o = np.array(s.origin, float)
+                length = self._ray_length(o, float(s.bearing))
+                pts, info = direction_hypotheses(o, float(s.bearing), length, s.observations,
+                                                 self.model)
+                out.append(Target(s.id, False, pts, info, heard, w, o, s.label))
+        return out
+
+    def _ray_length(self, o: np.ndarray, bearing: float) -> float:
+        """Length of the ray inside the map's known area (walls and furniture do not stop a
+        sound: a loudspeaker may stand on a table), capped at the source map's max range."""
+        step = self.occ.resolution
+        r = np.arange(step, self.model.max_range, step)
+        x, y = o[0] + r * math.cos(bearing), o[1] + r * math.sin(bearing)
+        ix = np.floor((x - self.occ.origin[0]) / step).astype(int)
+        iy = np.floor((y - self.occ.origin[1]) / step).astype(int)
+        ok = (ix >= 0) & (ix < self.occ.width) & (iy >= 0) & (iy < self.occ.height)
+        known = np.zeros(len(r), bool)
+        known[ok] = self.occ.cells[iy[ok], ix[ok]] >= 0
+        bad = np.flatnonzero(~known)
+        return float(r[bad[0]]) if len(bad) else float(r[-1])
+
+    # ---- candidates ---------------------------------------------------------------------
+    def candidates(self, targets: list[Target], rng: np.random.Generator) -> list[Candidate]:
+        g = self.paths
+        k = rng.choice(len(g.ix), size=min(UNIFORM_CANDIDATES, len(g.ix)), replace=False)
+        out = [Candidate((float(p[0]), float(p[1])), "uniform") for p in g.xy(k)]
+        for tg in targets:
+            if tg.positioned:
+                cov = np.linalg.inv(tg.info[0])
+                w, v = np.linalg.eigh(cov)
+                across = v[:, 0]  # seeing along the minor axis shrinks the major one
+                centre = tg.xy[0]
+            else:
+                centre = tg.xy[len(tg.xy) // 2]
+                u = centre - tg.origin
+                across = np.array([-u[1], u[0]]) / max(np.linalg.norm(u), 1e-9)
+            for sgn in (1.0, -1.0):
+                p = centre + sgn * VIEW_DISTANCE * across
+                out.append(Candidate((float(p[0]), float(p[1])), f"view:{tg.id}"))
+        return out
+
+    # ---- the decision -------------------------------------------------------------------
+    def decide(self, t: float, pose: tuple[float, float, float], sources, reason: str
+               ) -> Decision:
+        t_wall = time.perf_counter()
+        rng = np.random.default_rng([self.seed, 4401, self.count])
+        self.count += 1
+        dec = Decision(t, reason, tuple(float(v) for v in pose))  # type: ignore[arg-type]
+        targets = self.targets(sources, t)
+        dec.sources = [{"id": tg.id, "positioned": tg.positioned, "label": tg.label,
+                        "weight": round(tg.weight, 3), "heard": round(tg.heard, 3)}
+                       for tg in targets]
+        cands = self.candidates(targets, rng)
+        dec.candidates = cands
+        g = self.paths
+        start = g.nearest_node(pose[0], pose[1])
+        dist, pred = g.search(start)
+        views, dts, scored = [], [], []
+        max_v = 1
+        for c in cands:
+            n = g.node(*c.xy)
+            if n < 0:
+                c.status = "in_obstacle"
+                continue
+            if not np.isfinite(dist[n]):
+                c.status = "unreachable"
+                continue
+            path = g.path(pred, start, n)
+            pts, s = resample_path(np.vstack([[pose[0], pose[1]], path]), VIEW_SPACING)
+            c.path_m = float(s[-1])
+            first = pts[0] - np.array(pose[:2])
+            turn = abs(math.remainder(math.atan2(first[1], first[0]) - pose[2], 2 * math.pi))
+            spin = turn / self.planning.max_angular_speed if \
+                turn > math.radians(self.planning.spin_threshold_deg) else 0.0
+            c.time_s = c.path_m / self.planning.mean_speed + spin + GOAL_OVERHEAD_S
+            views.append(pts)
+            dts.append(np.full(len(pts), VIEW_SPACING / self.planning.mean_speed))
+            scored.append(c)
+            max_v = max(max_v, len(pts))
+        if scored:
+            vv = np.zeros((len(scored), max_v, 2))
+            dd = np.zeros((len(scored), max_v))
+            for i, (p, d) in enumerate(zip(views, dts, strict=True)):
+                vv[i, :len(p)] = p
+                vv[i, len(p):] = p[-1]
+                dd[i, :len(d)] = d
+            gain, conv, _ = expected_gain(targets, vv, dd, self.model)
+            cover = self._coverage(vv, dd)
+            for i, c in enumerate(scored):
+                c.gain, c.conversions, c.coverage = float(gain[i]), float(conv[i]), \
+                    float(cover[i])
+                c.score = (c.gain + c.conversions + c.coverage) / c.time_s
+        order = sorted(scored, key=lambda c: -(c.score or 0.0))
+        chosen, tries = self.plan_first(pose, order)
+        if chosen is not None:
+            dec.goal, dec.plan = chosen
+        else:
+            dec.note = (f"no candidate planned ({len(scored)} reachable, {tries} tried): "
+                        "the robot waits and decides again")
+        dec.wall_ms = 1000.0 * (time.perf_counter() - t_wall)
+        return dec
+
+    def plan_first(self, pose: tuple[float, float, float], order: list[Candidate]
+                   ) -> tuple[tuple[tuple[float, float], Trajectory] | None, int]:
+        """Plan to the candidates in order (at most MAX_PLAN_TRIES) until the planner accepts
+        one: ((goal, trajectory) or None, tries). A refused candidate keeps the planner's
+        reason in its status ("planner: ..."), so an unreachable goal or a goal inside an
+        obstacle costs one try, never a stall."""
+        tries = 0
+        for c in order:
+            if tries >= MAX_PLAN_TRIES:
+                break
+            tries += 1
+            try:
+                plan = plan_trajectory(self.occ, pose, [c.xy], self.planning)
+            except InputError as e:
+                c.status = f"planner: {e}"
+                continue
+            c.status = "chosen"
+            return (c.xy, plan), tries
+        return None, tries
+
+    def _coverage(self, views: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        todo = ~self.covered
+        if not todo.any():
+            return np.zeros(len(views))
+        cells = self.cover_xy[todo]
+        # every other view (1.6 m apart) is enough at a 4-m hearing radius
+        v, live = views[:, ::2], dt[:, ::2] > 0
+        d2 = ((v[:, :, None, :] - cells[None, None, :, :]) ** 2).sum(-1)  # (C, V, K)
+        near = np.any((d2 <= HEAR_RADIUS**2) & live[:, :, None], axis=1)
+        return near.sum(axis=1) * SOURCE_DENSITY * self.new_source_value

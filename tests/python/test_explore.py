@@ -1,0 +1,160 @@
+"""Exploration (issue #18): the closed loop is causal, a bad goal never stalls the robot, the
+segmented renderer is the batch renderer cut into pieces, the information model behaves."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+
+from soundmap.config import Config, PlanningConfig
+from soundmap.explore.gain import BearingModel, Target, direction_hypotheses, expected_gain
+from soundmap.explore.loop import ExploreSettings, run_exploration
+from soundmap.explore.policy import Candidate, Explorer
+from soundmap.robot import OccupancyMap
+from soundmap.sim import Scenario
+
+# paper_room: a furniture block spans x -4.6..-3.4, y 1.05..1.85 (the dog stands on it)
+SCENE = {
+    "name": "explore-test", "seed": 3, "duration": 10.0, "map": "paper_room",
+    "room": {"size": [18.0, 10.0, 3.0], "origin": [-9.0, -5.0, 0.0], "rt20": 0.15},
+    "noise": {"snr_db": 15.0},
+    "speakers": [{"id": 1, "position": [-6.5, -2.5, 1.0], "label": "female_voice"},
+                 {"id": 2, "position": [-4.0, 1.45, 1.0], "label": "dog"}],
+    "trajectory": {"kind": "polyline", "waypoints": [[-7.0, 0.0], [-2.0, 0.0]], "speed": 0.4},
+}
+CUT = 5.0  # s: the scene's future changes after this
+
+
+def _scene(cut: bool = False) -> Scenario:
+    d = copy.deepcopy(SCENE)
+    # the female voice plays from 0 s (same 10-ms fade-in in both), in the changed scene it
+    # stops after CUT (its 10-ms fade-out ends at CUT + 0.01 s)
+    d["speakers"][0]["active"] = [[0.0, CUT + 0.01 if cut else 100.0]]
+    return Scenario.from_dict(d)
+
+
+@pytest.fixture(scope="module")
+def models():
+    from soundmap.runner import load_models
+
+    return load_models(None, Config())
+
+
+@pytest.fixture(scope="module")
+def runs(models):
+    settings = ExploreSettings(budget_s=9.0, seed=1, keep_audio=True)
+    return (run_exploration(_scene(), settings, models=models),
+            run_exploration(_scene(cut=True), settings, models=models))
+
+
+def test_decisions_before_t_ignore_the_scenes_future(runs):
+    a, b = runs
+    fs = 16000
+    n = int(CUT * fs)
+    # the audio up to the change is the same sample for sample, after it differs
+    assert np.array_equal(a.audio[:, :n], b.audio[:, :n])
+    assert not np.allclose(a.audio[:, n + fs:], b.audio[:, n + fs:])
+    before_a = [json.dumps(d.to_json() | {"decision_ms": 0}) for d in a.decisions if d.t <= CUT]
+    before_b = [json.dumps(d.to_json() | {"decision_ms": 0}) for d in b.decisions if d.t <= CUT]
+    assert len(before_a) >= 2  # the start and at least one decision on what was heard
+    assert any(d.sources for d in a.decisions if d.t <= CUT)
+    assert before_a == before_b
+    # the path driven until then is the same too
+    pa, pb = a.true_poses, b.true_poses
+    k = pa.t <= CUT
+    assert np.allclose(np.c_[pa.x[k], pa.y[k]], np.c_[pb.x[k], pb.y[k]], atol=1e-9)
+
+
+def test_a_sound_inside_an_obstacle_never_stalls_the_robot(runs):
+    a, _ = runs
+    # the dog stands on furniture: viewpoints were drawn around it, some inside obstacles,
+    # and each skipped candidate carries its reason
+    statuses = [c.status for d in a.decisions for c in d.candidates]
+    assert "in_obstacle" in statuses
+    assert all(s in ("scored", "chosen", "in_obstacle", "unreachable") or
+               s.startswith("planner: ") for s in statuses)
+    # every decision planned a goal (or says why not), and the robot kept driving
+    assert all(d.plan is not None or d.note for d in a.decisions)
+    assert a.path_length_m > 1.5
+    moving = np.hypot(np.diff(a.true_poses.x), np.diff(a.true_poses.y)) > 1e-4
+    assert moving[len(moving) // 2:].any()  # still driving in the second half
+
+
+def test_the_planner_skips_unreachable_goals_with_a_reason():
+    # a room with a walled-in pocket (free but unreachable) and a solid block
+    cells = np.zeros((60, 100), np.int8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 100
+    cells[10:30, 60:90] = 100
+    cells[14:26, 64:86] = 0  # the pocket inside the walls
+    cells[40:52, 20:35] = 100  # a block
+    occ = OccupancyMap(cells, 0.1, (0.0, 0.0))
+    ex = Explorer(occ, PlanningConfig(), Config().source_map)
+    pocket, block, ok = (7.5, 2.0), (2.7, 4.6), (2.0, 2.0)
+    order = [Candidate(pocket, "uniform"), Candidate(block, "uniform"), Candidate(ok, "uniform")]
+    chosen, tries = ex.plan_first((1.0, 1.0, 0.0), order)
+    assert chosen is not None and chosen[0] == ok and tries == 3
+    assert order[0].status.startswith("planner: ") and order[1].status.startswith("planner: ")
+    assert order[2].status == "chosen"
+    # the decision itself never offers them: the grid search marks them first
+    d = ex.decide(0.0, (1.0, 1.0, 0.0), [], "start")
+    assert d.plan is not None
+    for c in d.candidates:
+        if c.status != "chosen":
+            assert c.status in ("scored", "in_obstacle", "unreachable")
+    d.candidates += order
+    js = d.to_json()
+    assert any(c["status"].startswith("planner: ") for c in js["candidates"])
+
+
+def test_bearing_gain_prefers_the_view_across_the_uncertainty():
+    model = BearingModel.from_config(Config().source_map)
+    # a source known well along x, badly along y: bearings from the side (along x) pin y
+    cov = np.diag([0.01, 1.0])
+    tg = Target(1, True, np.array([[0.0, 0.0]]), np.linalg.inv(cov)[None], 1.0, 1.0,
+                np.zeros(2))
+    side = np.array([[[3.0, y] for y in np.linspace(-1, 1, 5)]])
+    front = np.array([[[x, 3.0] for x in np.linspace(-1, 1, 5)]])
+    views = np.concatenate([side, front])
+    dt = np.full((2, 5), 2.0)
+    gain, _, _ = expected_gain([tg], views, dt, model)
+    assert gain[0] > gain[1] > 0
+    # a direction-only source converts when the path sees it from across its ray
+    pts, info = direction_hypotheses(np.array([0.0, 0.0]), 0.0, 8.0, 60, model)
+    ray = Target(2, False, pts, info, 1.0, 1.0, np.zeros(2))
+    across = np.array([[[4.0, y] for y in np.linspace(-4, -1, 6)]])
+    along = np.array([[[x, 0.05] for x in np.linspace(-3, -0.5, 6)]])
+    gain, conv, _ = expected_gain([ray], np.concatenate([across, along]), np.full((2, 6), 2.0),
+                                  model)
+    assert conv[0] > 0.5 > conv[1] and gain[0] > gain[1]
+
+
+def test_segmented_rendering_matches_the_batch_renderer():
+    from soundmap.sim import render
+    from soundmap.sim.causal import CausalRenderer
+    from soundmap.sim.render import build_trajectory
+
+    d = {"name": "causal-check", "seed": 2, "duration": 3.0,
+         "room": {"size": [8.0, 6.0, 3.0], "origin": [-4.0, -3.0, 0.0], "rt20": 0.15},
+         "noise": {"snr_db": math.inf, "sensor_snr_db": math.inf},
+         "speakers": [{"id": 1, "position": [2.0, 1.5, 1.0], "label": "male_voice"}],
+         "trajectory": {"kind": "polyline", "waypoints": [[-2.0, -1.0], [1.0, -1.0]],
+                        "speed": 0.4}}
+    scn = Scenario.from_dict(d)
+    batch = render(scn, cache=False)
+    traj = build_trajectory(scn)
+    cr = CausalRenderer(scn, 3.0)
+    parts = []
+    # segment ends on the batch renderer's own key times (every 0.25 s at 0.4 m/s), as the
+    # loop's 1-s segments are: the same keys, so the same audio up to float rounding
+    for t0, t1 in ((0.0, 0.75), (0.75, 2.0), (2.0, 3.0)):
+        tt = np.linspace(t0, t1, int((t1 - t0) * 50) + 1)
+        parts.append(cr.advance(tt, traj.at(tt)))
+    seg = np.concatenate(parts, axis=1)
+    ref = batch.audio / np.float32(batch.truth["output_gain"])
+    assert seg.shape == ref.shape
+    err = float(np.sqrt(np.mean((seg - ref) ** 2) / np.mean(ref**2)))
+    assert err < 1e-3, err  # measured 4e-5: float32 rounding of the block sums
