@@ -34,6 +34,33 @@ Inputs (every time t, in all files, counts in seconds from the first audio sampl
                                    map_server format. --start -1,2,0 and --start=-1,2,0 both
                                    work.
   --models MODELS                  PCMs models (default: the built-in room-condition models)
+  or --bag BAG                     a ROS 1 .bag or ROS 2 bag folder (.db3 or .mcap) instead of
+                                   --audio and the poses; see "ROS bags" below
+
+ROS bags (--bag; read with the pure-Python rosbags library, no ROS install needed)
+  audio     audio_common_msgs/AudioDataStamped (or AudioData) + AudioInfo (channels,
+            sample_rate, sample_format S16LE / S32LE / F32LE, coding_format wave), or
+            audio_utils/AudioFrame (format signed_16 / signed_32 / float / double).
+            Interleaved samples: channel i = mic i. MP3 or other coded audio is refused.
+            A chunk's header stamp is its first sample's time (--audio-stamp last: its last).
+            A stamp more than half a chunk late is a gap: filled with silence, reported and
+            listed in bag.json; a chunk repeated at the same stamp is dropped and reported;
+            --strict refuses both.
+  time      every output t counts from the first audio sample's header stamp (never the
+            recorder's arrival times).
+  poses     --poses-from tf: /tf map -> ... -> base_link (the default when the bag has that
+            chain); --poses-from filter: /odom (nav_msgs/Odometry of base_link) + /scan
+            (sensor_msgs/LaserScan, its frame mounted on /tf_static) + /map (OccupancyGrid)
+            through the MRPT particle filter, starting from --start (base_link in the map),
+            else from the /tf pose at the first scan, else a uniform prior. --poses POSES.csv
+            overrides both.
+  mounting  the array file's mic positions are in the audio's header.frame_id (or
+            --array-frame FRAME); /tf_static base_link -> that frame mounts it. Without that
+            link the run stops, naming the frames, unless --array-frame base_link says the file
+            is in the robot frame. poses.csv holds the array frame's poses.
+  topics    found by message type; --audio-topic, --odom-topic, --scan-topic, --map-topic
+            choose when there are several. Everything is checked before processing.
+  `soundmap bag info BAG` shows what a run would use.
 
 Outputs in DIR (written only when the whole run succeeded)
   map.json          the source map: "sources", one entry per sound heard during the run:
@@ -47,12 +74,17 @@ Outputs in DIR (written only when the whole run succeeded)
   observations.csv  t,azimuth_deg,power,fit_residual,label,distance,stream_id
   poses.csv         the pose used at each frame
   map.png, tracks.png (+ metrics.json with --truth)
+  bag.json          with --bag: what was read (topics, format, frames, pose source, mounting)
+                    and the audio check (chunks, gaps filled with silence, duplicates dropped)
+  --bag-out OUT.mcap  also the map as visualization_msgs/MarkerArray over time (ROS 2 MCAP,
+                    for RViz / Foxglove / Lichtblick): see `soundmap bag --help`
   DIR must be new or empty; --force replaces only soundmap's own files in it (the ones this
   run writes and the ones listed in DIR/.soundmap-output.json) and keeps everything else. The
   inputs are never written over: a run that would replace one is refused before it starts.
 """
 
 OUTPUTS = ("map.json", "estimates.csv", "observations.csv", "poses.csv", "map.png", "tracks.png")
+BAG_OUTPUTS = ("bag.json",)
 
 
 def allow_negative_values(parser: argparse.ArgumentParser) -> None:
@@ -71,7 +103,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="map the sound sources of your own recording",
                        description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--audio", nargs="+", required=True, type=Path)
+    p.add_argument("--audio", nargs="+", type=Path)
     p.add_argument("--array", required=True)
     p.add_argument("--poses", type=Path)
     p.add_argument("--odometry", type=Path)
@@ -86,6 +118,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resample", action="store_true",
                    help="resample audio that is not at 16 kHz instead of refusing it")
     p.add_argument("--truth", type=Path, help="also score the run against this truth.json")
+    b = p.add_argument_group("ROS bags (see above)")
+    b.add_argument("--bag", type=Path, metavar="BAG",
+                   help="ROS 1 .bag or ROS 2 bag folder: audio, poses and mounting from it")
+    b.add_argument("--poses-from", choices=("tf", "filter"),
+                   help="tf: /tf map -> base_link; filter: /odom + /scan + /map through the "
+                   "particle filter (default: tf when the bag has that chain, else filter)")
+    b.add_argument("--audio-topic", help="audio topic (default: the one audio topic)")
+    b.add_argument("--odom-topic", help="nav_msgs/Odometry topic (default: the one, or /odom)")
+    b.add_argument("--scan-topic", help="sensor_msgs/LaserScan topic (default: the one, or /scan)")
+    b.add_argument("--map-topic", help="nav_msgs/OccupancyGrid topic (default: the one, or /map)")
+    b.add_argument("--array-frame", metavar="FRAME",
+                   help="the frame of the array file's mic positions (default: the audio's "
+                   "header.frame_id); base_link = the file is in the robot frame")
+    b.add_argument("--base-frame", default="base_link", help="robot frame (default base_link)")
+    b.add_argument("--map-frame", default="map", help="map frame (default map)")
+    b.add_argument("--audio-stamp", choices=("first", "last"), default="first",
+                   help="whose time a chunk's header stamp is: its first sample (default) or "
+                   "its last")
+    b.add_argument("--strict", action="store_true",
+                   help="refuse audio with gaps or duplicated chunks instead of filling gaps "
+                   "with silence and dropping duplicates")
+    b.add_argument("--bag-out", type=Path, metavar="OUT.mcap",
+                   help="also write the map as visualization_msgs/MarkerArray over time "
+                   "(ROS 2 MCAP file; must not exist)")
     allow_negative_values(p)
     p.set_defaults(func=run)
 
@@ -105,6 +161,12 @@ def _start_pose(text: str | None) -> tuple[float, float, float] | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.bag is not None or args.bag_out is not None:
+        return run_bag(args)
+    return run_files(args)
+
+
+def run_files(args: argparse.Namespace) -> int:
     from soundmap.config import Config
     from soundmap.data import array_path
     from soundmap.errors import InputError
@@ -114,6 +176,14 @@ def run(args: argparse.Namespace) -> int:
     from soundmap.runner import load_models, localized_poses, run_pipeline, write_outputs
 
     # The arguments first, then the output folder: both before any processing.
+    if not args.audio:
+        raise InputError("give the recording: --audio REC.wav [...], or --bag BAG")
+    for flag in ("poses_from", "audio_topic", "odom_topic", "scan_topic", "map_topic",
+                 "array_frame"):
+        if getattr(args, flag):
+            raise InputError(f"--{flag.replace('_', '-')} needs --bag")
+    if args.strict:
+        raise InputError("--strict needs --bag")
     if args.poses:
         if args.odometry or args.scans:
             raise InputError("give either --poses or --odometry/--scans/--map, not both")
@@ -153,4 +223,61 @@ def run(args: argparse.Namespace) -> int:
         rec = run_pipeline(geo, models, provider, audio, cfg)
         write_outputs(rec, tmp, truth=args.truth)
     print(f"wrote {args.out}/ ({', '.join(folder.written)})")
+    return 0
+
+
+def run_bag(args: argparse.Namespace) -> int:
+    """``run --bag``: the same chain on a ROS bag's audio and poses (soundmap.bag_run)."""
+    import json
+    from contextlib import ExitStack
+
+    from soundmap.bag_run import open_bag_run
+    from soundmap.config import Config
+    from soundmap.data import array_path
+    from soundmap.errors import InputError
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.io.rosbag import BagOptions, staged_bag
+    from soundmap.outputs import OutputFolder
+    from soundmap.runner import load_models, run_pipeline, write_outputs
+
+    if args.bag is None:
+        raise InputError("--bag-out needs --bag (the map of a bag's recording)")
+    if args.audio or args.odometry or args.scans or args.map:
+        raise InputError("--bag brings the audio and the robot's sensors: give no --audio, "
+                         "--odometry, --scans or --map with it (--poses POSES.csv may replace "
+                         "the bag's poses)")
+    if args.poses and args.poses_from:
+        raise InputError("give either --poses or --poses-from, not both")
+    start = _start_pose(args.start)
+    opts = BagOptions(audio_topic=args.audio_topic, odom_topic=args.odom_topic,
+                      scan_topic=args.scan_topic, map_topic=args.map_topic,
+                      array_frame=args.array_frame, base_frame=args.base_frame,
+                      map_frame=args.map_frame, poses_from=args.poses_from,
+                      audio_stamp=args.audio_stamp, strict=args.strict)
+    bag_files = [args.bag] if args.bag.is_file() else sorted(args.bag.glob("*"))
+    inputs = [*bag_files, array_path(str(args.array)), args.poses, args.models, args.config,
+              args.truth]
+    will_write = [*OUTPUTS, *BAG_OUTPUTS, *(["metrics.json"] if args.truth else [])]
+    with ExitStack() as stack:
+        out_bag = stack.enter_context(staged_bag(args.bag_out)) if args.bag_out else None
+        folder = OutputFolder(args.out, force=args.force, inputs=inputs, will_write=will_write,
+                              command="soundmap run")
+        with folder as tmp:
+            cfg = Config.load(args.config) if args.config else Config()
+            geo = ArrayGeometry.load(args.array)
+            models = load_models(args.models, cfg)  # first, as the file route (same filter run)
+            br = open_bag_run(args.bag, geo, cfg, opts, resample=args.resample, start=start,
+                              poses_file=args.poses)
+            for line in br.plan.lines() + br.input.report.lines():
+                print(f"bag: {line}")
+            rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg)
+            write_outputs(rec, tmp, truth=args.truth, occupancy=br.occupancy)
+            (tmp / "bag.json").write_text(json.dumps(br.input.json(), indent=1) + "\n")
+            if out_bag is not None:
+                from soundmap.io.markers import write_marker_bag
+
+                n = write_marker_bag(out_bag, rec, t0_ns=br.input.t0_ns)
+        print(f"wrote {args.out}/ ({', '.join(folder.written)})")
+    if args.bag_out is not None:
+        print(f"wrote {args.bag_out} ({n} MarkerArray messages on /soundmap/markers)")
     return 0

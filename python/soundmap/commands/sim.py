@@ -30,6 +30,25 @@ are instant.
 
 
 RENDERED = ("audio.wav", "poses.csv", "truth.json")
+#: With --bag, the sensor log in the bag is also written to DIR in run's file formats.
+SENSOR_LOG = ("odometry.csv", "scans.npz", "map.yaml", "map.pgm")
+
+BAG_HELP = """\
+also write the scene as a ROS bag: OUT ending in .bag is a ROS 1 bag, anything else a ROS 2 bag
+folder (--bag-storage mcap, the default, or sqlite3 = .db3). Topics: /audio
+(audio_common_msgs/AudioDataStamped, --bag-chunk samples per message, interleaved
+--bag-format PCM; or audio_utils/AudioFrame with --bag-audio-type frame) with a latched
+/audio_info (AudioInfo), /odom (nav_msgs/Odometry of base_link in odom, 10 Hz, the simulated
+noisy odometry), /scan (sensor_msgs/LaserScan, 181 rays over 180 deg, frame laser), /tf (map ->
+odom -> base_link at the pose rate; the chain is the true pose), /tf_static (base_link ->
+mic_array = --mount, and base_link -> laser at the same place: the simulated laser scans from
+the array's pose), /map (nav_msgs/OccupancyGrid, latched). Header stamps start at 1.7e9 s (the
+first audio sample); chunk stamps are their first sample's time. The array file's mic
+positions are in the mic_array frame. DIR then also gets odometry.csv, scans.npz and map.yaml
+(+ map.pgm): the simulated sensor log in the bag, in the formats of `soundmap run
+--odometry/--scans/--map` (ranges rounded to float32 as LaserScan holds them; the filter's
+start pose is the first row of poses.csv).
+OUT must not exist."""
 
 
 def scenario_inputs(scn) -> list[Path]:
@@ -64,6 +83,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--duration", type=float, metavar="S",
                    help="seconds to render (default: the scenario's duration)")
     r.add_argument("--no-cache", action="store_true", help="render even if cached")
+    r.add_argument("--bag", type=Path, metavar="OUT", help=BAG_HELP)
+    r.add_argument("--bag-storage", choices=("mcap", "sqlite3"), default="mcap",
+                   help="ROS 2 bag storage (default mcap)")
+    r.add_argument("--bag-format", choices=("F32LE", "S16LE", "S32LE"), default="F32LE",
+                   help="audio sample format in the bag (default F32LE: the simulator's samples "
+                   "exactly; S16LE/S32LE are rounded to integers)")
+    r.add_argument("--bag-audio-type", choices=("stamped", "frame"), default="stamped",
+                   help="stamped: audio_common_msgs/AudioDataStamped + AudioInfo (default); "
+                   "frame: audio_utils/AudioFrame (ODAS)")
+    r.add_argument("--bag-chunk", type=int, default=512, metavar="N",
+                   help="samples per audio message (default 512 = 32 ms)")
+    r.add_argument("--mount", default="0.1,0.05,30", metavar="X,Y,YAW_DEG",
+                   help="the array's mounting on the robot, base_link -> mic_array: metres "
+                   "forward, metres left, degrees anticlockwise (default 0.1,0.05,30)")
     r.set_defaults(func=run_render)
     i = ss.add_parser("info", help="describe a scenario and its calibrated reverberation",
                       description="Print the room, speakers, path and the RT20 measured on the "
@@ -142,18 +175,84 @@ def run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mount(text: str):
+    from soundmap.errors import InputError
+    from soundmap.io.rosbag import Transform
+
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError as e:
+        raise InputError(f"--mount must be X,Y,YAW_DEG, got {text!r}") from e
+    return Transform.planar(x, y, math.radians(yaw))
+
+
 def run_render(args: argparse.Namespace) -> int:
     from soundmap.outputs import OutputFolder
     from soundmap.sim import Scenario, render
 
     t0 = time.perf_counter()
     scn = Scenario.load(args.scenario)
-    with OutputFolder(args.out, force=args.force, inputs=scenario_inputs(scn),
-                      will_write=RENDERED, command="soundmap sim render") as tmp:
-        res = render(scn, out_dir=tmp, duration=args.duration, cache=not args.no_cache)
+    from contextlib import ExitStack
+
+    if args.bag is not None:
+        mount = _mount(args.mount)
+        if args.bag_chunk < 1:
+            from soundmap.errors import InputError
+
+            raise InputError(f"--bag-chunk must be at least 1 sample, got {args.bag_chunk}")
+    will = RENDERED + (SENSOR_LOG if args.bag is not None else ())
+    with ExitStack() as stack:
+        # the bag is moved into place last, only when DIR was written
+        bag_path = None
+        if args.bag is not None:
+            from soundmap.io.rosbag import staged_bag
+
+            bag_path = stack.enter_context(staged_bag(args.bag))
+        with OutputFolder(args.out, force=args.force, inputs=scenario_inputs(scn),
+                          will_write=will, command="soundmap sim render") as tmp:
+            res = render(scn, out_dir=tmp, duration=args.duration, cache=not args.no_cache)
+            if bag_path is not None:
+                counts = _write_bag(args, scn, res, tmp, bag_path, mount)
     tr = res.truth
     rt = f"{tr['rt20_s'] * 1000:.1f} ms" if tr.get("rt20_s") is not None else "n/a (no decay)"
     print(f"{args.out}: {res.audio.shape[0]} channels x {res.audio.shape[1] / res.sample_rate:g}"
           f" s, RT20 {rt}, {tr['key_poses']} key poses, "
           f"{len(tr['speakers'])} speakers [{time.perf_counter() - t0:.1f} s]")
+    if args.bag is not None:
+        kind = "ROS 1 bag" if args.bag.suffix == ".bag" else f"ROS 2 bag ({args.bag_storage})"
+        print(f"{args.bag}: {kind}, " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     return 0
+
+
+def _write_bag(args: argparse.Namespace, scn, res, tmp: Path, bag_path: Path, mount):
+    """The sensor log (odometry.csv, scans.npz, map.yaml) into DIR and the bag to bag_path."""
+    import numpy as np
+
+    from soundmap.config import Config
+    from soundmap.io import read_audio, read_poses
+    from soundmap.io.rosbag import SceneBag, write_scene_bag
+    from soundmap.robot import OccupancyMap, simulate_sensors
+
+    cfg = Config()
+    poses = read_poses(tmp / "poses.csv")  # exactly what the file route reads
+    audio = read_audio(tmp / "audio.wav", sample_rate=None)
+    occ = OccupancyMap.load(scn.map or "paper_room")
+    data = simulate_sensors(occ, poses, cfg.localization, seed=scn.seed)
+    data.t = np.round(data.t * 1e9) / 1e9  # nanosecond stamps, the same in files and bag
+    ranges = np.asarray(data.scans, np.float32).astype(np.float64)  # LaserScan holds float32
+    data.scans = ranges
+    with (tmp / "odometry.csv").open("w") as f:
+        f.write("t,dx,dy,dtheta\n")
+        for t, (dx, dy, dth) in zip(data.t, data.odometry, strict=True):
+            f.write(f"{float(t)!r},{float(dx)!r},{float(dy)!r},{float(dth)!r}\n")
+    np.savez(tmp / "scans.npz", t=data.t, ranges=ranges)
+    occ.save(tmp / "map.yaml")
+    scene = SceneBag(mount=mount, audio_format=args.bag_format, audio_type=args.bag_audio_type,
+                     chunk=args.bag_chunk)
+    if args.bag_audio_type == "frame":
+        scene.audio_format = {"F32LE": "float", "S16LE": "signed_16",
+                              "S32LE": "signed_32"}[args.bag_format]
+    counts = write_scene_bag(bag_path, audio=audio.samples, sample_rate=audio.sample_rate,
+                             poses=poses, sensors=data, occupancy=occ, scene=scene,
+                             storage=args.bag_storage)
+    return counts

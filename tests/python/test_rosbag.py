@@ -1,0 +1,279 @@
+"""ROS bags in and out (issue #17): fixture bags written here with rosbags (no ROS install), each
+with its documented behaviour and message; a short simulated scene through ROS 1 and ROS 2 bags
+gives the map of the file route."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from soundmap import InputError
+from soundmap.cli import main
+from soundmap.io.rosbag import (
+    AUDIO_FRAME,
+    AUDIO_INFO,
+    AUDIO_STAMPED,
+    TF,
+    Bag,
+    BagOptions,
+    BagWriter,
+    Transform,
+    encode_pcm,
+    load_bag_input,
+    plan_bag,
+)
+
+FS = 16000
+M = 32
+T0 = 1_700_000_000 * 1_000_000_000
+MOUNT = Transform.planar(0.1, 0.05, math.radians(30))
+
+
+def _signal(seconds: float) -> np.ndarray:
+    """(M, N) test audio: channel i is a sine of its own frequency plus a DC offset i / 1000, so
+    a wrong de-interleaving shows."""
+    n = int(seconds * FS)
+    t = np.arange(n) / FS
+    ch = np.arange(M)[:, None]
+    return (0.3 * np.sin(2 * np.pi * (200 + 50 * ch) * t) + ch / 1000).astype(np.float32)
+
+
+def make_bag(path: Path, *, seconds: float = 2.0, fmt: str = "S16LE", audio: str = "stamped",
+             coding: str = "wave", info_channels: int = M, gap_at: float | None = None,
+             gap_s: float = 0.5, duplicate_at: float | None = None, mount: bool = True,
+             record_lag_ns: int = 40_000_000, chunk: int = 512) -> np.ndarray:
+    """A small bag: audio chunks (stamps = first sample; recorded record_lag_ns later), a
+    latched AudioInfo, /tf map -> odom -> base_link at 50 Hz (the robot drives along x at 0.4
+    m/s), /tf_static base_link -> mic_array (MOUNT). Returns the samples written."""
+    x = _signal(seconds)
+    w = BagWriter(path)
+    w.add("/tf_static", TF, latched=True)
+    if mount:
+        w.write("/tf_static", T0, w.msg(TF, transforms=[
+            w.transform(T0, "base_link", "mic_array", MOUNT, "/tf_static")]))
+    if audio == "stamped":
+        w.add("/audio_info", AUDIO_INFO, latched=True)
+        w.write("/audio_info", T0, w.msg(AUDIO_INFO, channels=info_channels, sample_rate=FS,
+                                         sample_format=fmt, bitrate=0, coding_format=coding))
+        w.add("/audio", AUDIO_STAMPED)
+    else:
+        w.add("/audio", AUDIO_FRAME)
+    prev = None
+    for a in range(0, x.shape[1], chunk):
+        t = a / FS
+        if gap_at is not None and gap_at <= t < gap_at + gap_s:
+            continue  # dropped by the recorder
+        stamp = T0 + a * 1_000_000_000 // FS
+        data = np.frombuffer(encode_pcm(x[:, a:a + chunk], fmt), np.uint8)
+        hdr = w.header(stamp, "mic_array", "/audio")
+        if audio == "stamped":
+            msg = w.msg(AUDIO_STAMPED, header=hdr, audio=w.msg(
+                "audio_common_msgs/msg/AudioData", data=data))
+        else:
+            msg = w.msg(AUDIO_FRAME, header=hdr, format=fmt, channel_count=M,
+                        sampling_frequency=FS, frame_sample_count=min(chunk, x.shape[1] - a),
+                        data=data)
+        w.write("/audio", stamp + record_lag_ns, msg)
+        if duplicate_at is not None and prev is None and t >= duplicate_at:
+            w.write("/audio", stamp + record_lag_ns + 1000, msg)  # the same chunk again
+            prev = msg
+    w.add("/tf", TF)
+    for k in range(int(seconds * 50) + 1):
+        st = T0 + k * 20_000_000
+        w.write("/tf", st + record_lag_ns, w.msg(TF, transforms=[
+            w.transform(st, "map", "odom", Transform.planar(1.0, 2.0, 0.5), "/tf"),
+            w.transform(st, "odom", "base_link", Transform.planar(0.4 * k / 50, 0.0, 0.0),
+                        "/tf")]))
+    w.close()
+    return x
+
+
+def _plan(path: Path, **opts):
+    with Bag(path) as bag:
+        o = BagOptions(**opts)
+        plan = plan_bag(bag, o, channels=M, sample_rate=FS)
+        return plan, load_bag_input(bag, plan, o, frame_length=1024)
+
+
+@pytest.mark.parametrize("ros", [".bag", ""])
+def test_s16le_and_f32le_are_deinterleaved_to_the_array_order(tmp_path, ros):
+    x = make_bag(tmp_path / f"s16{ros}", fmt="S16LE")
+    plan, bi = _plan(tmp_path / f"s16{ros}")
+    assert plan.audio.sample_format == "S16LE" and plan.audio.channels == M
+    assert bi.samples.shape == x.shape
+    assert np.max(np.abs(bi.samples - x)) <= 0.5 / 32768 + 1e-7  # 16-bit rounding only
+    make_bag(tmp_path / f"f32{ros}", fmt="F32LE")
+    _, bf = _plan(tmp_path / f"f32{ros}")
+    assert np.array_equal(bf.samples, x)  # float samples exactly
+    # times from the header stamps, not the recorder's (40 ms later) arrival times
+    assert bf.t0_ns == T0
+    assert not bf.report.gaps and not bf.report.duplicates and bf.report.max_jitter_s < 1e-6
+
+
+def test_s32le_and_audio_frame(tmp_path):
+    x = make_bag(tmp_path / "s32.bag", fmt="S32LE")
+    _, b = _plan(tmp_path / "s32.bag")
+    assert np.max(np.abs(b.samples - x)) < 1e-7
+    for fmt, tol in (("signed_16", 0.5 / 32768 + 1e-7), ("float", 0.0)):
+        make_bag(tmp_path / f"{fmt}.bag", fmt=fmt, audio="frame")
+        plan, b = _plan(tmp_path / f"{fmt}.bag")
+        assert plan.audio.msgtype == AUDIO_FRAME and plan.audio.info_topic is None
+        assert np.max(np.abs(b.samples - x)) <= tol
+
+
+def test_gap_is_filled_with_silence_and_reported_strict_refuses(tmp_path, capsys):
+    x = make_bag(tmp_path / "gap.bag", fmt="F32LE", gap_at=1.0, gap_s=0.5)
+    _, b = _plan(tmp_path / "gap.bag")
+    assert b.report.gaps == [(1.024, 0.48)]  # whole chunks: 15 chunks of 32 ms were missing
+    assert b.samples.shape == x.shape  # same length: the gap is silence
+    a, z = int(1.024 * FS), int(1.504 * FS)
+    assert not b.samples[:, a:z].any()
+    assert np.array_equal(b.samples[:, z:], x[:, z:]) and np.array_equal(b.samples[:, :a],
+                                                                          x[:, :a])
+    assert "gap: 0.480 s missing at t = 1.024 s (filled with silence)" in b.report.lines()
+    with pytest.raises(InputError, match=r"--strict refuses the recording: gap: 0.480 s "
+                       r"missing at t = 1.024 s"):
+        _plan(tmp_path / "gap.bag", strict=True)
+    # the whole run: silence in, the gap listed in bag.json, times from the first sample
+    out = tmp_path / "run"
+    assert main(["run", "--bag", str(tmp_path / "gap.bag"), "--array", "soundmap32",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "bag: gap: 0.480 s missing at t = 1.024 s" in printed
+    report = json.loads((out / "bag.json").read_text())
+    assert report["audio"]["gaps"] == [{"t": 1.024, "seconds": 0.48}]
+    assert report["poses_from"] == "tf" and report["array_frame"] == "mic_array"
+    rows = list(csv.DictReader((out / "poses.csv").open()))
+    assert float(rows[0]["t"]) == pytest.approx(0.032)
+    # pose of the array frame = map->odom * odom->base_link * base_link->mic_array at t = 0.032
+    base = (1.0 + math.cos(0.5) * 0.4 * 0.032, 2.0 + math.sin(0.5) * 0.4 * 0.032, 0.5)
+    c, s = math.cos(0.5), math.sin(0.5)
+    want = (base[0] + c * 0.1 - s * 0.05, base[1] + s * 0.1 + c * 0.05, 0.5 + math.radians(30))
+    assert [float(rows[0][k]) for k in ("x", "y", "theta")] == pytest.approx(want, abs=1e-5)
+    assert main(["run", "--bag", str(tmp_path / "gap.bag"), "--array", "soundmap32", "--out",
+                 str(tmp_path / "strict"), "--strict"]) == 1
+    assert "--strict refuses the recording" in capsys.readouterr().err
+    assert not (tmp_path / "strict").exists()
+
+
+def test_duplicated_chunk_is_dropped_and_reported(tmp_path):
+    x = make_bag(tmp_path / "dup.bag", fmt="F32LE", duplicate_at=0.5)
+    _, b = _plan(tmp_path / "dup.bag")
+    assert b.report.duplicates == [0.512]
+    assert "duplicate chunk at t = 0.512 s (dropped)" in b.report.lines()
+    assert np.array_equal(b.samples, x)
+    with pytest.raises(InputError, match="--strict refuses the recording: duplicate chunk"):
+        _plan(tmp_path / "dup.bag", strict=True)
+
+
+def test_mp3_audio_is_refused_saying_how_to_record_pcm(tmp_path):
+    make_bag(tmp_path / "mp3.bag", coding="mp3")
+    with pytest.raises(InputError) as e:
+        _plan(tmp_path / "mp3.bag")
+    msg = str(e.value)
+    assert "'mp3'-coded audio" in msg and "/audio_info coding_format = 'mp3'" in msg
+    assert "record raw PCM instead" in msg and "format:=wave sample_format:=S16LE" in msg
+
+
+def test_missing_tf_link_names_the_frames(tmp_path):
+    make_bag(tmp_path / "notf.bag", mount=False)
+    with pytest.raises(InputError) as e:
+        _plan(tmp_path / "notf.bag")
+    msg = str(e.value)
+    assert "no /tf link from base_link to mic_array" in msg
+    assert "/tf_static (base_link -> mic_array)" in msg and "--array-frame base_link" in msg
+    plan, b = _plan(tmp_path / "notf.bag", array_frame="base_link")
+    assert plan.mount is None and b.poses is not None
+    # the poses are then base_link's: map -> odom -> base_link at t = 0
+    assert (b.poses.x[0], b.poses.y[0], b.poses.theta[0]) == pytest.approx((1.0, 2.0, 0.5))
+
+
+def test_audio_info_channels_disagreeing_with_the_array(tmp_path):
+    make_bag(tmp_path / "ch.bag", info_channels=16)
+    with pytest.raises(InputError, match=r"/audio_info channels = 16 but the array has 32 "
+                       r"mics; channel i must be mic i"):
+        _plan(tmp_path / "ch.bag")
+
+
+def test_bag_info_lists_what_run_uses_on_each_fixture(tmp_path, capsys):
+    make_bag(tmp_path / "ok.bag")
+    make_bag(tmp_path / "frame.bag", audio="frame", fmt="float")
+    make_bag(tmp_path / "gap.bag", gap_at=1.0)
+    make_bag(tmp_path / "dup.bag", duplicate_at=0.5)
+    make_bag(tmp_path / "mp3.bag", coding="mp3")
+    make_bag(tmp_path / "notf.bag", mount=False)
+    make_bag(tmp_path / "ch.bag", info_channels=16)
+    make_bag(tmp_path / "ros2", fmt="F32LE")
+    expect = {
+        "ok.bag": ["S16LE", "base_link -> mic_array: (0.100, 0.050, 0.000) m, yaw 30.00",
+                   "poses: /tf map -> odom -> base_link", "run --bag would use:"],
+        "frame.bag": ["audio_utils/msg/AudioFrame", "float"],
+        "gap.bag": ["gap: 0.480 s missing at t = 1.024 s", "--strict refuses this recording"],
+        "dup.bag": ["duplicate chunk at t = 0.512 s (dropped)"],
+        "mp3.bag": ["run --bag would stop:", "'mp3'-coded audio"],
+        "notf.bag": ["run --bag would stop: no /tf link from base_link to mic_array"],
+        "ch.bag": ["would stop:", "channels = 16 but the array has 32 mics"],
+        "ros2": ["ROS 2 bag", "/tf_static", "latched", "F32LE"],
+    }
+    for name, needles in expect.items():
+        rc = main(["bag", "info", str(tmp_path / name), "--array", "soundmap32"])
+        out = capsys.readouterr().out
+        assert rc == (1 if "would stop:" in " ".join(needles) else 0), name
+        assert "/audio" in out and "tf dynamic map -> odom: 101 stamps, 50.0 Hz" in out, name
+        for n in needles:
+            assert n in out, (name, n)
+
+
+def _soundmap(*args) -> None:
+    r = subprocess.run([sys.executable, "-m", "soundmap", *map(str, args)], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_short_scene_through_ros1_and_ros2_bags_gives_the_file_route_map(tmp_path):
+    """Acceptance 1 on 2 s of the demo scene (tools/bag_roundtrip.py runs the full 60 s): /tf
+    poses and the particle filter on /odom + /scan + /map, array mounted at (0.1, 0.05, 30 deg).
+    Each run is its own process (the MRPT filter's random generator is process-wide)."""
+    sim = tmp_path / "sim"
+    _soundmap("sim", "render", "paper-mapping", "--duration", 2, "--out", sim,
+              "--bag", tmp_path / "scene.bag")
+    _soundmap("sim", "render", "paper-mapping", "--duration", 2, "--out", sim, "--force",
+              "--bag", tmp_path / "scene2", "--bag-storage", "mcap")
+    # the bag's odometry, back in the laser frame, is the simulator's to rounding
+    from soundmap.runner import read_sensor_log
+
+    with Bag(tmp_path / "scene.bag") as bag:
+        opts = BagOptions(poses_from="filter")
+        plan = plan_bag(bag, opts, channels=M, sample_rate=FS)
+        bi = load_bag_input(bag, plan, opts, frame_length=1024)
+    steps = read_sensor_log(sim / "odometry.csv", sim / "scans.npz")
+    assert plan.laser_frame == "laser" and bi.laser_to_array == (0.0, 0.0, 0.0)
+    inc = np.array([s[1] for s in bi.steps])
+    assert np.max(np.abs(inc - np.array([s.odometry for s in steps]))) < 1e-12
+    assert all(np.array_equal(a[2], b.ranges, equal_nan=True)
+               for a, b in zip(bi.steps, steps, strict=True))
+    row = list(csv.reader((sim / "poses.csv").open()))[1]
+    start = ",".join(repr(float(v)) for v in row[1:4])
+    file_tf, file_pf = tmp_path / "file_tf", tmp_path / "file_pf"
+    _soundmap("run", "--audio", sim / "audio.wav", "--array", "soundmap32", "--poses",
+              sim / "poses.csv", "--out", file_tf)
+    _soundmap("run", "--audio", sim / "audio.wav", "--array", "soundmap32", "--odometry",
+              sim / "odometry.csv", "--scans", sim / "scans.npz", "--map", sim / "map.yaml",
+              f"--start={start}", "--out", file_pf)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+    from bag_roundtrip import json_difference
+
+    for bag_path, args, ref in ((tmp_path / "scene.bag", [], file_tf),
+                                (tmp_path / "scene2", ["--poses-from", "filter"], file_pf)):
+        out = tmp_path / f"{bag_path.name}_{ref.name}"
+        _soundmap("run", "--bag", bag_path, "--array", "soundmap32", *args, "--out", out)
+        a, b = (json.loads((d / "map.json").read_text()) for d in (ref, out))
+        worst, differ = json_difference(a, b)
+        assert not differ and worst <= 1e-9, (bag_path, worst)
+        assert (ref / "observations.csv").read_bytes() == (out / "observations.csv").read_bytes()
+        assert a["history"] or a["streams"]  # the scene maps something
