@@ -312,13 +312,13 @@ int SourceMap::associate(const Chunk& chunk, int exclude) const {
       if (!fits_position(s, chunk.bearings, stat)) continue;
     } else {
       if (!fits_joint(s, chunk.bearings, stat)) continue;
-      // Rays from another vantage point always meet somewhere (Fig. 2's point P): across
-      // streams that is only evidence with the same label.
-      const bool same_place =
-          (chunk.bearings.back().from - s.from).norm() < 0.3 ||
-          std::abs(wrap_angle(circular_mean(chunk.bearings) - s.bearing)) <
-              params_.gate * params_.bearing_sigma_deg * kDeg;
-      if (s.id != prev && !same_place && !(known && label == chunk_label)) continue;
+      // Rays in other directions always meet somewhere (Fig. 2's point P), even rays from the
+      // same vantage point (two sounds heard from one place cross there): across streams that
+      // is only evidence with the same label. Rays that point the source's way make no new
+      // crossing; fits_joint has checked that they agree with its ray.
+      const bool same_way = std::abs(wrap_angle(circular_mean(chunk.bearings) - s.bearing)) <
+                            params_.gate * params_.bearing_sigma_deg * kDeg;
+      if (s.id != prev && !same_way && !(known && label == chunk_label)) continue;
     }
     // eq. (2) in spirit: the fit, a label term, and the stream's continuity.
     const double agree = known ? (label == chunk_label ? 1.0 : 0.0) : 0.5;
@@ -529,9 +529,12 @@ void SourceMap::merge_sources() {
         same = fits_position(p, all_bearings(q), stat);
       } else {
         double stat = 0.0;
+        // As in associate(): two rays meet somewhere unless they point the same way, so a
+        // crossing of two direction-only sources needs the same label.
         const bool agree = !is_unknown(la) && la == lb;
-        const bool same_place = (a.from - b.from).norm() < 0.3;
-        same = (same_place || agree) && fits_joint(a, all_bearings(b), stat);
+        const bool same_way =
+            std::abs(wrap_angle(a.bearing - b.bearing)) < params_.gate * params_.bearing_sigma_deg * kDeg;
+        same = (same_way || agree) && fits_joint(a, all_bearings(b), stat);
       }
       if (!same) continue;
       // Merge into the older source.

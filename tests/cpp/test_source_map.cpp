@@ -117,6 +117,25 @@ TEST(SourceMap, DirectionOnlyPassesOfDifferentLabelsStayApart) {
   EXPECT_FALSE(s[1].positioned);
 }
 
+TEST(SourceMap, TwoSoundsHeardFromOnePlaceDoNotMakeAGhostPosition) {
+  // The robot drives straight at one sound (direction only), then, standing where it arrived,
+  // hears another sound far to its side. The two rays cross at the robot (a ghost): with no
+  // label to say they are one sound (the second is unlabelled), they stay two sources.
+  SourceMap map({}, {"duck", "dog"});
+  std::mt19937 g(8);
+  const Eigen::Vector2d far(7.0, -1.35), side(2.0, -2.45);
+  drive(map, 0, far, {-1.8, -1.2}, {2.8, -0.95}, 0.0, 11.0, g, "duck");
+  drive(map, 1, side, {2.8, -0.95}, {2.8, -0.95}, 11.1, 12.0, g, "unknown");
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 2u);
+  for (const MapSourceEntry& e : s) {
+    // Neither is placed at the crossing (near the robot, 2-4 m from both sounds).
+    if (e.positioned) {
+      EXPECT_LT(std::min((e.position - far).norm(), (e.position - side).norm()), 0.5);
+    }
+  }
+}
+
 TEST(SourceMap, MemoryPerSourceIsBounded) {
   SourceMapParams p;
   p.max_chunks = 8;
