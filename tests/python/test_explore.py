@@ -55,9 +55,12 @@ def test_decisions_before_t_ignore_the_scenes_future(runs):
     a, b = runs
     fs = 16000
     n = int(CUT * fs)
-    # the audio up to the change is the same sample for sample, after it differs
-    assert np.array_equal(a.audio[:, :n], b.audio[:, :n])
-    assert not np.allclose(a.audio[:, n + fs:], b.audio[:, n + fs:])
+    # The audio up to the change is the same, after it differs. Not bit for bit: OMPL's path
+    # simplifier draws from a process-wide random generator, so the second run's plans (same
+    # goals) differ by ~1e-9 m, and its audio by float rounding (measured <= 1.1e-5).
+    assert np.allclose(a.audio[:, :n], b.audio[:, :n], rtol=0, atol=1e-4)
+    late = np.abs(a.audio[:, n + fs:] - b.audio[:, n + fs:]).max()
+    assert late > 1e-2
     before_a = [json.dumps(d.to_json() | {"decision_ms": 0}) for d in a.decisions if d.t <= CUT]
     before_b = [json.dumps(d.to_json() | {"decision_ms": 0}) for d in b.decisions if d.t <= CUT]
     assert len(before_a) >= 2  # the start and at least one decision on what was heard
@@ -66,7 +69,7 @@ def test_decisions_before_t_ignore_the_scenes_future(runs):
     # the path driven until then is the same too
     pa, pb = a.true_poses, b.true_poses
     k = pa.t <= CUT
-    assert np.allclose(np.c_[pa.x[k], pa.y[k]], np.c_[pb.x[k], pb.y[k]], atol=1e-9)
+    assert np.allclose(np.c_[pa.x[k], pa.y[k]], np.c_[pb.x[k], pb.y[k]], atol=1e-6)
 
 
 def test_a_sound_inside_an_obstacle_never_stalls_the_robot(runs):

@@ -42,7 +42,7 @@ from soundmap.robot.planning import Trajectory, plan_trajectory
 HEAR_RADIUS = 4.0  # m: a path brings the free space this close within hearing range
 SOURCE_DENSITY = 1.0 / 20.0  # prior unheard sources per m^2 (the paper room: 11 in 180 m^2)
 GOAL_OVERHEAD_S = 2.0  # s per goal (start-up, planning): keeps tiny hops from winning
-VIEW_SPACING = 0.8  # m between the sampled bearing positions along a path (2 s of driving)
+PATH_STEP_NODES = 6  # grid nodes between bearing positions along a path (0.6-0.85 m)
 UNIFORM_CANDIDATES = 24
 MAX_PLAN_TRIES = 6
 VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
@@ -148,23 +148,27 @@ class GridPaths:
         dist, pred = dijkstra(self.graph, indices=start, return_predecessors=True)
         return dist, pred
 
-    def path(self, pred: np.ndarray, start: int, goal: int) -> np.ndarray:
-        nodes = [goal]
-        while nodes[-1] != start and nodes[-1] >= 0:
-            nodes.append(int(pred[nodes[-1]]))
-        return self.xy(np.array(nodes[::-1]))
-
-
-def resample_path(path: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points every ``spacing`` m along a polyline (the start excluded) and their arc length."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 1e-9:
-        return path[-1:].copy(), np.array([0.0])
-    q = np.arange(spacing, s[-1] + 1e-9, spacing)
-    if len(q) == 0 or q[-1] < s[-1] - 1e-6:
-        q = np.append(q, s[-1])
-    return np.stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])], axis=1), q
+    def views(self, pred: np.ndarray, dist: np.ndarray, start: int, goals: np.ndarray,
+              step: int, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bearing positions along every goal's shortest path, all goals at once: every
+        ``step``-th node walking back from the goal (pointer jumping on the predecessor array).
+        Returns views (C, K, 2), the seconds each stands for (C, K; 0 past the path's start)
+        and the first node at least 0.4 m along each path (C, 2; for the initial turn)."""
+        cur = goals.astype(np.int64).copy()
+        rec = [cur.copy()]
+        while np.any(cur != start):
+            for _ in range(step):
+                at = cur == start
+                cur = np.where(at, start, pred[np.where(at, 0, cur)])
+            rec.append(cur.copy())
+        r = np.stack(rec, axis=1)  # (C, K + 1), goal first, start last
+        d = dist[r]
+        dt = (d[:, :-1] - d[:, 1:]) / speed  # the stretch each view point stands for
+        xy = self.xy(r[:, :-1].ravel()).reshape(len(goals), -1, 2)
+        near = np.where(d[:, :-1] >= 0.4, d[:, :-1], np.inf)
+        k = np.argmin(near, axis=1)  # the recorded node nearest the start past 0.4 m
+        first = xy[np.arange(len(goals)), k]
+        return xy, dt, first
 
 
 class Explorer:
@@ -269,35 +273,26 @@ class Explorer:
         g = self.paths
         start = g.nearest_node(pose[0], pose[1])
         dist, pred = g.search(start)
-        views, dts, scored = [], [], []
-        max_v = 1
+        scored, nodes = [], []
         for c in cands:
             n = g.node(*c.xy)
             if n < 0:
                 c.status = "in_obstacle"
-                continue
-            if not np.isfinite(dist[n]):
+            elif not np.isfinite(dist[n]):
                 c.status = "unreachable"
-                continue
-            path = g.path(pred, start, n)
-            pts, s = resample_path(np.vstack([[pose[0], pose[1]], path]), VIEW_SPACING)
-            c.path_m = float(s[-1])
-            first = pts[0] - np.array(pose[:2])
-            turn = abs(math.remainder(math.atan2(first[1], first[0]) - pose[2], 2 * math.pi))
-            spin = turn / self.planning.max_angular_speed if \
-                turn > math.radians(self.planning.spin_threshold_deg) else 0.0
-            c.time_s = c.path_m / self.planning.mean_speed + spin + GOAL_OVERHEAD_S
-            views.append(pts)
-            dts.append(np.full(len(pts), VIEW_SPACING / self.planning.mean_speed))
-            scored.append(c)
-            max_v = max(max_v, len(pts))
+            else:
+                scored.append(c)
+                nodes.append(n)
         if scored:
-            vv = np.zeros((len(scored), max_v, 2))
-            dd = np.zeros((len(scored), max_v))
-            for i, (p, d) in enumerate(zip(views, dts, strict=True)):
-                vv[i, :len(p)] = p
-                vv[i, len(p):] = p[-1]
-                dd[i, :len(d)] = d
+            vv, dd, first = g.views(pred, dist, start, np.array(nodes), PATH_STEP_NODES,
+                                    self.planning.mean_speed)
+            for i, c in enumerate(scored):
+                c.path_m = float(dist[nodes[i]])
+                head = first[i] - np.array(pose[:2])
+                turn = abs(math.remainder(math.atan2(head[1], head[0]) - pose[2], 2 * math.pi))
+                spin = turn / self.planning.max_angular_speed if \
+                    turn > math.radians(self.planning.spin_threshold_deg) else 0.0
+                c.time_s = c.path_m / self.planning.mean_speed + spin + GOAL_OVERHEAD_S
             gain, conv, _ = expected_gain(targets, vv, dd, self.model)
             cover = self._coverage(vv, dd)
             for i, c in enumerate(scored):

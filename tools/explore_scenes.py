@@ -1,0 +1,155 @@
+"""Issue #18 acceptance 1 and 2: the exploring robot against the paper's fixed tour.
+
+Scenes: paper-mapping and randroom-1..5 (random rooms, 6-10 loudspeakers, furniture; seeds
+fixed). Per scene three runs of the same closed loop (``soundmap.explore.run_exploration``, MRPT
+poses, causal rendering), each for --budget-s seconds:
+  tour      the scenario's fixed path (the demo's tour);
+  explore   the information-gain policy;
+  interest  the same with --interest set to the label of the scene's loudspeaker 1 (a fixed
+            rule, not chosen on the outcome).
+
+Printed per scene: loudspeakers; heard / positioned (within 200 mm, 2-sigma <= 0.3 m) by tour and
+explorer; path length until every loudspeaker the explorer heard was positioned, for each
+policy (- = never within the budget); their ratio; the loudspeakers the explorer positioned and
+the tour never did; the interest loudspeaker's first positioned time without / with the interest
+term. Acceptance 1: median ratio <= 0.6 over the scenes, or sources positioned the tour never
+positions; acceptance 2: interest sooner in >= 5 of 6.
+
+Each run's summary is kept in --out (default out/explore_scenes/) and reused on the next call
+(delete a file to re-run it). About 2-3 min wall per run on this machine: run it with nice.
+
+    nice .venv/bin/python tools/explore_scenes.py [--budget-s 120] [--scenes paper-mapping ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+from pathlib import Path
+
+SCENES = ["paper-mapping"] + [f"randroom-{s}" for s in range(1, 6)]
+
+
+def run_one(scene: str, policy: str, interest: str | None, budget: float, out: Path,
+            models) -> dict:
+    from soundmap.explore.loop import ExploreSettings, run_exploration
+    from soundmap.sim import Scenario
+
+    tag = "interest" if interest else policy
+    f = out / f"{scene}.{tag}.json"
+    if f.is_file():
+        return json.loads(f.read_text())
+    t0 = time.perf_counter()
+    res = run_exploration(Scenario.load(scene),
+                          ExploreSettings(policy=policy, budget_s=budget, interest=interest),
+                          models=models)
+    ms = sorted(d.wall_ms for d in res.decisions)
+    summary = {"scene": scene, "run": tag, "exploration": res.exploration_metrics(),
+               "wall_s": round(time.perf_counter() - t0, 1),
+               "wall_parts_s": {k: round(v, 2) for k, v in res.wall.items()},
+               "decision_ms": ms}
+    f.write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"  {scene} {tag}: {summary['exploration']['positioned']} of "
+          f"{summary['exploration']['sources']} positioned, "
+          f"{summary['exploration']['path_length_m']:.1f} m, wall {summary['wall_s']:.0f} s",
+          flush=True)
+    return summary
+
+
+def first(run: dict) -> dict[int, dict]:
+    return {s["id"]: s for s in run["exploration"]["speakers"]}
+
+
+def length_to_position(run: dict, ids: set[int]) -> float | None:
+    """Path length (m) when the last of ``ids`` was first positioned by this run, or None."""
+    sp = first(run)
+    vals = [sp[i]["positioned_at_m"] for i in ids]
+    if not ids or any(v is None for v in vals):
+        return None
+    return max(vals)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--budget-s", type=float, default=120.0)
+    ap.add_argument("--scenes", nargs="*", default=SCENES)
+    ap.add_argument("--out", type=Path, default=Path("out/explore_scenes"))
+    ap.add_argument("--no-interest", action="store_true", help="skip the interest runs")
+    args = ap.parse_args()
+    from soundmap.config import Config
+    from soundmap.runner import load_models
+    from soundmap.sim import Scenario
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    models = load_models(None, Config())
+    rows = []
+    for scene in args.scenes:
+        scn = Scenario.load(scene)
+        label = scn.speakers[0].label
+        tour = run_one(scene, "tour", None, args.budget_s, args.out, models)
+        expl = run_one(scene, "explore", None, args.budget_s, args.out, models)
+        intr = (None if args.no_interest else
+                run_one(scene, "explore", label, args.budget_s, args.out, models))
+        rows.append((scene, scn, label, tour, expl, intr))
+
+    def fmt(v, unit=""):
+        return "-" if v is None else f"{v:.1f}{unit}"
+
+    print(f"\nbudget {args.budget_s:.0f} s per run; positioned = within 200 mm with 2-sigma "
+          "<= 0.3 m; L = path length until every loudspeaker the explorer heard was positioned")
+    head = (f"{'scene':<14} {'spk':>3} {'tour h/p':>8} {'expl h/p':>8} {'L tour m':>8} "
+            f"{'L expl m':>8} {'ratio':>6} {'only expl':>9}  {'interest (spk 1)':<18} "
+            f"{'t without':>9} {'t with':>7} {'sooner':>6}")
+    print(head)
+    print("-" * len(head))
+    ratios, wins, sooner_n, n_int = [], 0, 0, 0
+    for scene, scn, label, tour, expl, intr in rows:
+        ft, fe = first(tour), first(expl)
+        heard_e = {i for i, s in fe.items() if s["heard_at_s"] is not None}
+        lt, le = length_to_position(tour, heard_e), length_to_position(expl, heard_e)
+        only = [i for i in fe if fe[i]["positioned_at_s"] is not None
+                and ft[i]["positioned_at_s"] is None]
+        if le is not None and lt is not None:
+            ratio = le / lt
+        elif le is not None:
+            ratio = 0.0  # the tour never positions them all
+        else:
+            ratio = math.inf
+        ratios.append(ratio)
+        wins += bool(only)
+        sid = scn.speakers[0].id
+        tw = fe[sid]["positioned_at_s"]
+        ti = first(intr)[sid]["positioned_at_s"] if intr else None
+        soon = None
+        if intr is not None:
+            n_int += 1
+            soon = (ti is not None) and (tw is None or ti < tw)
+            sooner_n += bool(soon)
+        h = lambda r: (f"{sum(s['heard_at_s'] is not None for s in r['exploration']['speakers'])}"  # noqa: E731
+                       f"/{r['exploration']['positioned']}")
+        print(f"{scene:<14} {len(scn.speakers):>3} {h(tour):>8} {h(expl):>8} {fmt(lt):>8} "
+              f"{fmt(le):>8} {('inf' if math.isinf(ratio) else f'{ratio:.2f}'):>6} "
+              f"{len(only):>9}  {label:<18} {fmt(tw, ' s'):>9} {fmt(ti, ' s'):>7} "
+              f"{'-' if soon is None else ('yes' if soon else 'no'):>6}")
+    med = statistics.median(ratios) if ratios else math.nan
+    print(f"\nacceptance 1: median ratio {med:.2f} (target <= 0.60); scenes where the explorer "
+          f"positions loudspeakers the tour never does: {wins} of {len(rows)}")
+    if n_int:
+        print(f"acceptance 2: interest loudspeaker positioned sooner in {sooner_n} of {n_int} "
+              "scenes (target >= 5 of 6)")
+    walls = [r["wall_s"] for *_, t, e, i in rows for r in (t, e, i) if r is not None]
+    ms = [m for *_, t, e, i in rows for r in (e, i) if r is not None for m in r["decision_ms"]]
+    if ms:
+        ms.sort()
+        print(f"decisions: {len(ms)}, median {ms[len(ms) // 2]:.0f} ms, 90th percentile "
+              f"{ms[int(0.9 * (len(ms) - 1))]:.0f} ms, max {ms[-1]:.0f} ms; run wall "
+              f"{min(walls):.0f}-{max(walls):.0f} s for {args.budget_s:.0f} s budgets")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
