@@ -61,7 +61,9 @@ def test_dsbf_coarse_scan_matches_direct(geo, rng):
     s = d.spectrum(x)
     ref = d.direct_band_power(x)
     assert np.max(np.abs(s.band_power - ref)) / ref.max() < 1e-4
-    assert [d.scan_directions(b) for b in range(d.bands)] < [360] * d.bands
+    # Every band scans coarsely (a list `<` would compare only band 0: lexicographic).
+    n_dirs = [d.scan_directions(b) for b in range(d.bands)]
+    assert all(n < 360 for n in n_dirs), n_dirs
 
 
 def test_one_source(fe, geo):
@@ -71,8 +73,11 @@ def test_one_source(fe, geo):
     med, p95 = np.median(err), np.percentile(err, 95)
     print(f"\n[1] one source, {len(err)} frames: median error {med:.2f} deg, p95 {p95:.2f} deg, "
           f"max {err.max():.2f} deg")
-    assert med <= 1.0
-    assert p95 <= 3.0
+    # Measured 0.10 / 0.24 deg (max 0.30). MLF's sub-grid fit is what gets there: peak picking on
+    # the 1-degree grid has a uniform 0..0.5 deg rounding error (median 0.25, p95 0.475), so these
+    # bounds catch "MLF returns the grid peak" as well as a front-end with no detections (180).
+    assert med <= 0.2
+    assert p95 <= 0.4
 
 
 def test_two_sources_equal_power(fe, geo):
@@ -106,6 +111,9 @@ def test_two_sources_20deg_apart_report(fe, geo):
     print(f"\n[2] two sources 20 deg apart, {len(res)} frames: within 5 deg {rates}, "
           f"merged-peak frames {merged / len(res):.3f}")
     assert merged / len(res) <= 0.10  # MLF exists to reject these
+    # ... and a front-end that rejects by detecting nothing fails here: measured found rates
+    # 0.52 / 0.77 (at least one of the two in most frames).
+    assert rates.min() >= 0.35 and rates.max() >= 0.6, rates
 
 
 def test_three_sources(fe, geo):
@@ -135,6 +143,8 @@ def test_reverberant_spurious(fe, geo):
     print(f"\n[4] reverberant (RT 0.15-0.35 s, 10 x 18 x 3 m): {total} detections, spurious "
           f"{rate:.3f}; sources found within 5 deg {np.mean(found):.3f}")
     assert rate <= 0.10
+    # measured 0.898: a front-end returning no detections has no spurious ones either
+    assert np.mean(found) >= 0.80
 
 
 def test_fbs_sir_gain(fe, geo):

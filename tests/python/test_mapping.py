@@ -23,6 +23,44 @@ from soundmap.mapping_scenes import (
 )
 
 
+def tracked_cleanly(scene, ids, max_dropped: float = 0.02) -> bool:
+    """score_tracking's `clean` (no swap, no split) is blind to two failures: a tracker that drops
+    every observation (nothing left to swap) and one that puts every source in one stream (each
+    source's sequence is then all one id). This verdict also requires that the tracker kept the
+    unambiguous observations (at most max_dropped dropped; measured <= 0.0019 over exp5 seeds
+    0-99) and that every source has its own main stream."""
+    s = score_tracking(scene, ids)
+    n_src = len(scene.sources)
+    own = len(s.main_stream) == n_src and len(set(s.main_stream.values())) == n_src
+    return s.clean and own and s.dropped <= max_dropped * max(s.unambiguous, 1)
+
+
+def test_tracking_scorer_controls():
+    """Known inputs with known verdicts: the scorer (with tracked_cleanly) must call a perfect
+    tracking clean and a swapped, split, merged or dropped one not clean."""
+    scene = make_scene(*EXP5, seed=3)
+    truth = scene.truth.copy()
+    late = scene.t[scene.frame] > scene.t[len(scene.t) // 2]
+    perfect = np.where(truth >= 0, truth + 10, -1)
+    assert score_tracking(scene, perfect).clean and tracked_cleanly(scene, perfect)
+    assert tracked_cleanly(scene, run_scene(scene))  # the real tracker, for reference
+    swapped = np.where(late & (truth >= 0), 21 - perfect, perfect)  # 10 <-> 11 halfway
+    s = score_tracking(scene, swapped)
+    assert s.swaps > 0 and not tracked_cleanly(scene, swapped)
+    split = np.where(late & (truth == 0), 12, perfect)  # source 0 continues in a new stream
+    s = score_tracking(scene, split)
+    assert s.splits > 0 and not tracked_cleanly(scene, split)
+    merged = np.where(truth >= 0, 10, -1)  # everything in one stream
+    assert not tracked_cleanly(scene, merged)
+    dropped = np.full_like(perfect, -1)  # every observation dropped
+    assert score_tracking(scene, dropped).dropped > 0 and not tracked_cleanly(scene, dropped)
+    some = np.where(np.arange(len(truth)) % 10 == 0, -1, perfect)  # 10 % dropped
+    assert not tracked_cleanly(scene, some)
+    stray = perfect.copy()  # one stray mis-association is not a swap
+    stray[np.flatnonzero(truth == 0)[10]] = 11  # early: the two are far apart
+    assert tracked_cleanly(scene, stray) and score_tracking(scene, stray).wrong == 1
+
+
 def test_config_defaults_match_core():
     core_t, core_r = _core.TrackingParams(), _core.TriangulationParams()
     for f in dataclasses.fields(TrackingConfig):
@@ -188,8 +226,9 @@ def test_acceptance_1_no_swaps_through_the_crossing(name, scene_def):
         d = np.degrees(np.angle(np.exp(1j * (scene.true_azimuth[:, 0] -
                                              scene.true_azimuth[:, 1]))))
         crossed += bool(np.any(d > 0) and np.any(d < 0))
-        score = score_tracking(scene, run_scene(scene))
-        clean += score.clean
+        ids = run_scene(scene)
+        score = score_tracking(scene, ids)
+        clean += tracked_cleanly(scene, ids)
         swaps += score.swaps
         splits += score.splits
         wrong += score.wrong
@@ -335,7 +374,7 @@ def test_occluded_stream_waits_behind_an_observed_one():
     for seed in range(20):
         scene = make_scene(*EXP4, seed=seed, resolution_deg=8.0)
         on, off = SoundMapper(), SoundMapper(TrackingConfig(occlusion_time_limit=0.0))
-        clean_on += score_tracking(scene, run_scene(scene, on)).clean
+        clean_on += tracked_cleanly(scene, run_scene(scene, on))
         run_scene(scene, off)
         ended_on += len(on.history)
         ended_off += len(off.history)

@@ -145,21 +145,48 @@ def test_acceptance2_rt20_calibrated_paper_room():
     model = reverb_model(scn)
     print(f"acceptance 2: paper-mapping RT20 {model.rt20_s * 1000:.1f} ms (range "
           f"{model.rt20_range[0] * 1000:.1f}-{model.rt20_range[1] * 1000:.1f}), target 150 ms")
-    assert abs(model.rt20_s - 0.15) <= 0.15 * 0.15
+    # model.rt20_s within 15 % is the very condition reverb_model enforces before returning, so
+    # it is not asserted here; the RIRs below are measured by two estimators, one of them
+    # pyroomacoustics' measure_rt60 (independent of soundmap's schroeder_rt20).
     r = scn.room
     src = np.array([s.position - r.origin for s in scn.speakers])
     acou = ac.ShoeboxAcoustics(r.size, src, model, FS, scn.seed)
     ang = np.arange(32) * 2 * np.pi / 32
     local = np.stack([0.2 * np.cos(ang), 0.2 * np.sin(ang), np.zeros(32)], axis=1)
     tails = acou.tails(local)
-    vals = []
+    vals, pra_vals = [], []
     for pose in ([-4.0, 1.0, 0.3], [3.0, -1.0, 2.0]):
         mics = mic_positions(ArrayGeometry("t", local), np.array([pose]), 0.8)[0] - r.origin
         h = acou.ism_rirs(mics) + tails
         vals += [schroeder_rt20(h[s, m], FS) for s in range(len(src)) for m in (0, 16)]
-    mean = float(np.nanmean(vals))
-    print(f"array RIRs: RT20 {mean * 1000:.1f} ms over {len(vals)} RIRs")
-    assert abs(mean - 0.15) <= 0.15 * 0.15
+        pra_vals += [pra.experimental.measure_rt60(h[s, m], FS, decay_db=20)
+                     for s in range(len(src)) for m in (0, 16)]
+    mean, pra_mean = float(np.nanmean(vals)), float(np.mean(pra_vals))
+    print(f"array RIRs: RT20 {mean * 1000:.1f} ms (pyroomacoustics measure_rt60: "
+          f"{pra_mean * 1000:.1f} ms, {min(pra_vals) * 1000:.0f}-{max(pra_vals) * 1000:.0f}) over "
+          f"{len(vals)} RIRs")
+    # Measured 150.4 / 151.1 ms (130-166 ms per RIR). Without the calibrated tail (image sources
+    # only) the same RIRs measure 63 ms: a simulator that drops the reverberation fails.
+    # (the issue's bound is 15 %; this deterministic scene measures within 1 %)
+    assert abs(mean - 0.15) <= 0.05 * 0.15
+    assert abs(pra_mean - 0.15) <= 0.05 * 0.15
+
+
+@pytest.mark.parametrize("t60", [0.08, 0.15, 0.3, 0.6])
+def test_rt20_estimator_on_synthetic_decays_of_known_t60(t60):
+    """schroeder_rt20 on exponentially decaying noise of known T60 (energy -60 dB at t60): the
+    estimator every RT20 claim of the simulator rests on, checked against the construction and
+    against pyroomacoustics' measure_rt60. Median of 9 realizations; measured within 2 %."""
+    rng = np.random.default_rng(int(t60 * 1000))
+    t = np.arange(int(2 * t60 * FS)) / FS
+    ours, theirs = [], []
+    for _ in range(9):
+        h = rng.standard_normal(len(t)) * 10 ** (-3 * t / t60)
+        ours.append(schroeder_rt20(h, FS))
+        theirs.append(pra.experimental.measure_rt60(h, FS, decay_db=20))
+    assert np.median(ours) == pytest.approx(t60, rel=0.04)
+    assert np.median(theirs) == pytest.approx(t60, rel=0.04)
+    assert np.allclose(ours, theirs, rtol=0.01)
 
 
 def gcc_phat(a: np.ndarray, b: np.ndarray, max_lag: int) -> float:
@@ -331,7 +358,21 @@ speed = 1.0
     res = render(p, out_dir=out)
     truth = json.loads((out / "truth.json").read_text())
     assert truth["scenario"] == "small" and truth["snr_db"] == 10.0
-    assert abs(truth["rt20_s"] - 0.25) <= 0.15 * 0.25
+    # truth.json reports the model's RT20; measured independently on this room's RIRs with
+    # pyroomacoustics' measure_rt60 (measured: see the print).
+    scn = Scenario.load(p)
+    model = reverb_model(scn)
+    assert truth["rt20_s"] == pytest.approx(model.rt20_s, rel=1e-6)
+    r = scn.room
+    acou = ac.ShoeboxAcoustics(r.size, np.array([s.position - r.origin for s in scn.speakers]),
+                               model, FS, scn.seed)
+    geo = ArrayGeometry.load("circular8")
+    mics = mic_positions(geo, np.array([[0.0, -0.5, 0.0]]), scn.array_height)[0] - r.origin
+    h = acou.ism_rirs(mics) + acou.tails(geo.mics)
+    rt = [pra.experimental.measure_rt60(h[s, m], FS, decay_db=20) for s in range(2)
+          for m in range(0, 8, 2)]
+    print(f"small room RIRs: RT20 (pyroomacoustics) {np.mean(rt) * 1000:.1f} ms, target 250")
+    assert abs(np.mean(rt) - 0.25) <= 0.05 * 0.25  # measured 250.6 ms
     assert [s["id"] for s in truth["speakers"]] == [3, 5]
     assert truth["speakers"][1]["active"] == [[0.5, 1.5]]
     assert truth["speakers"][0]["z"] == 1.0
@@ -366,21 +407,27 @@ def test_polyline_constant_speed_and_smooth_heading():
     assert tr.theta[0] == pytest.approx(0.0) and tr.theta[-1] == pytest.approx(np.pi / 2)
 
 
-def test_library_label_without_library_is_a_clear_error(tmp_path):
+def test_library_label_without_library_is_a_clear_error(tmp_path, monkeypatch):
+    """Both outcomes pinned: no library -> the error names the field; the prepared library ->
+    the label resolves to its class's test clips (the suite runs with the library prepared,
+    as tools/setup.sh leaves it)."""
+    from soundmap import library
+
     body = BAD.replace('sound = "tone.wav"', 'label = "duck"')
     write_sounds(tmp_path)
     scn = Scenario.load(scene(tmp_path, body))
-    try:
-        from soundmap import library  # noqa: F401
-    except ImportError:
-        with pytest.raises(InputError, match="speakers\\[0\\].label"):
-            render(scn, cache=False)
-        return
-    # with a library present, the label must resolve to test clips or name the fix
-    try:
-        render(scn, cache=False)
-    except InputError as e:
-        assert "speakers[0].label" in str(e)
+    library.prepare(verbose=False)  # fast when already prepared
+    res = render(scn, cache=False)
+    files = res.truth["speakers"][0]["files"]
+    assert res.truth["speakers"][0]["label"] == "duck" and files
+    assert all(Path(f).parent.parent.name == "duck" and Path(f).parent.name == "test"
+               for f in files), files
+    assert np.abs(res.audio).max() > 0.01  # the clip is really played
+    empty = tmp_path / "no-library"
+    empty.mkdir()
+    monkeypatch.setenv("SOUNDMAP_LIBRARY_DIR", str(empty))
+    with pytest.raises(InputError, match=r"speakers\[0\]\.label"):
+        render(Scenario.load(scene(tmp_path, body)), cache=False)
 
 
 def test_cli_list_info_render(tmp_path, capsys):
@@ -395,7 +442,10 @@ def test_cli_list_info_render(tmp_path, capsys):
     line = next(ln for ln in out.splitlines() if ln.startswith("RT20 measured"))
     print(f"acceptance 2 (soundmap sim info paper-mapping): {line}")
     rt = float(line.split(":")[1].split("ms")[0])
-    assert abs(rt - 150.0) <= 22.5
+    # The command reports the model's measured RT20 (not the target): its accuracy is checked
+    # independently (pyroomacoustics' measure_rt60) in test_acceptance2_rt20_calibrated_paper_room.
+    assert rt == pytest.approx(reverb_model(Scenario.load("paper-mapping")).rt20_s * 1000,
+                               abs=0.1)
     write_sounds(tmp_path)
     p = scene(tmp_path, BAD.replace("duration = 1.0", "duration = 0.5"))
     assert main(["sim", "render", str(p), "--out", str(tmp_path / "o")]) == 0
@@ -413,14 +463,14 @@ def test_planned_trajectory_needs_the_planner_or_uses_it(tmp_path):
                        'kind = "planned"\nstart = [-2.0, -1.0, 0.0]\ngoals = [[2.0, -1.0]]')
     scn = Scenario.load(scene(tmp_path, body))
     assert scn.trajectory["kind"] == "planned"
-    try:
-        from soundmap.robot import plan_trajectory  # noqa: F401
-    except ImportError:
-        with pytest.raises(InputError, match="planned"):
-            render(scn, cache=False)
-        return
     res = render(scn, cache=False)  # the robot stage plans on the paper room map
     assert res.poses.t[-1] == pytest.approx(scn.duration)
+    assert (res.poses.x[0], res.poses.y[0]) == pytest.approx((-2.0, -1.0), abs=0.02)
+    from soundmap.sim.render import build_trajectory
+
+    end = build_trajectory(scn).at(np.array([30.0]))[0]  # the plan (1 s of it is rendered)
+    assert end[:2] == pytest.approx([2.0, -1.0], abs=0.05)  # reaches the goal
+    assert res.poses.x[-1] > -2.0 + 0.1  # and the render drives along it
 
 
 @pytest.mark.parametrize("name", ["paper-triangulation", "paper-exp4", "paper-exp5",
@@ -440,10 +490,8 @@ def test_builtin_paths_are_drivable(name):
     assert np.all(9 - np.abs(p[:, 0]) >= 0.5) and np.all(5 - np.abs(p[:, 1]) >= 0.5)
     for sp in s.speakers:
         assert np.hypot(p[:, 0] - sp.position[0], p[:, 1] - sp.position[1]).min() >= 0.5
-    try:
-        from soundmap.robot.maps import OccupancyMap
-    except ImportError:
-        return  # robot stage not in this build: the map check runs where it is
+    from soundmap.robot.maps import OccupancyMap
+
     grid = OccupancyMap.paper_room()
     ring = 0.3 * np.exp(1j * np.linspace(0, 2 * np.pi, 16, endpoint=False))  # robot radius
     blocked = [(round(x, 2), round(y, 2)) for x, y in p[::10, :2]
