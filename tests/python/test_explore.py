@@ -161,3 +161,27 @@ def test_segmented_rendering_matches_the_batch_renderer():
     assert seg.shape == ref.shape
     err = float(np.sqrt(np.mean((seg - ref) ** 2) / np.mean(ref**2)))
     assert err < 1e-3, err  # measured 4e-5: float32 rounding of the block sums
+
+
+def test_randroom_family_scenes_are_drivable_rooms_with_furniture():
+    from soundmap.sim.families import family_scene, is_family_name
+    from soundmap.sim.render import build_trajectory
+
+    assert is_family_name("randroom-4") and not is_family_name("randroom-x")
+    for seed in (1, 2):
+        d = family_scene(f"randroom-{seed}")
+        assert d == family_scene(f"randroom-{seed}")  # seeded: the same scene every time
+        scn = Scenario.load(f"randroom-{seed}")
+        assert 6 <= len(scn.speakers) <= 10
+        assert len({s.label for s in scn.speakers}) == len(scn.speakers)
+        occ = OccupancyMap.load(scn.map)
+        lo, hi = scn.room.origin[:2], scn.room.origin[:2] + scn.room.size[:2]
+        inside = [(x, y) for x in np.arange(lo[0] + 0.05, hi[0], 0.1)
+                  for y in np.arange(lo[1] + 0.05, hi[1], 0.1)]
+        blocked = sum(not occ.is_free(x, y) for x, y in inside)
+        assert blocked > 0.01 * len(inside)  # furniture
+        # the fixed tour keeps the planner's clearance from walls and furniture
+        cfg = PlanningConfig()
+        free = occ.inflated(cfg.robot_radius + cfg.path_clearance)
+        tour = build_trajectory(scn)
+        assert all(free.is_free(x, y) for x, y in zip(tour.x[::10], tour.y[::10], strict=True))
