@@ -115,11 +115,19 @@ def test_acceptance_1_single_frames_held_out(models, data) -> None:
     print("\n" + pcms.format_table(ev))
     o = ev.overall()
     assert o.frames > 5000
-    assert o.wrong <= 0.05  # the issue's target
-    assert o.correct >= 0.50  # issue target 0.85: not reached (measured 0.529)
-    cal = models.calibration
-    assert cal is not None and cal["validation_wrong"] <= 0.04 and cal["open_set_bound_met"]
+    assert o.wrong <= 0.05  # the issue's target (measured 0.035 on the held-out files)
+    # Issue target 0.85: not reached (measured 0.529). A regression floor, and what it catches:
+    # "always model 0" or a random pick is right for ~1/16 of the frames.
+    assert o.correct >= 0.50
     assert abs(o.correct + o.wrong + o.unknown - 1) < 1e-9
+    # The calibrated rejection is what keeps the wrong rate down (the calibration's own
+    # validation_wrong is its target, so it is not re-asserted): without it (every frame takes
+    # its nearest model) the same frames measure 0.801 correct / 0.199 wrong.
+    top1 = pcms.evaluate(models.with_decision(unknown_scale=1e6, min_margin=0.0), data[1])
+    t = top1.overall()
+    print(f"no rejection: correct {t.correct:.3f}, wrong {t.wrong:.3f}")
+    assert t.correct >= 0.75 and t.unknown == 0.0
+    assert o.wrong <= 0.3 * t.wrong and o.correct >= 0.5 * t.correct
 
 
 def test_acceptance_2_open_set_unknown(data) -> None:
@@ -143,6 +151,53 @@ def test_acceptance_4_clip_majority(models, data) -> None:
     acc, n = pcms.evaluate(models, data[1]).clip_accuracy()
     print(f"\nclip-level majority: {acc:.3f} of {n} clips")
     assert n >= 60 and acc >= 0.85  # issue target 0.95: not reached (measured 0.877)
+
+
+def test_distances_and_decisions_recomputed_in_numpy_from_the_saved_file(models, data,
+                                                                         tmp_path) -> None:
+    """Oracle: the Bernoulli negative log-likelihood of the frame's bits under each codeword
+    (probabilities clipped to [floor, 1 - floor]), minimum over a model's codewords, computed in
+    numpy from the saved .pcms arrays; the decision is nearest model if its distance is within
+    threshold * unknown_scale and the runner-up is min_margin farther, else unknown."""
+    from soundmap import _core
+
+    p = tmp_path / "m.pcms"
+    models.save(p)
+    z = np.load(p, allow_pickle=False)
+    st = json.loads(str(z["settings"]))
+    books, th = z["codebooks"].astype(np.float64), z["thresholds"].astype(np.float64)
+    labels = [str(v) for v in z["labels"]]
+    spec = np.concatenate([pcms.frame_spectra(data[1][c][0])[:30] for c in labels])
+    mags = np.abs(spec).astype(np.float32)
+    bits = np.asarray(_core.SpectrumBinarizer(pcms._binarizer_params(models.config))
+                      .binarize(mags), dtype=np.float64)
+    assert bits.shape[1] == books.shape[2] == st["dims"]
+    floor = st["probability_floor"]
+    q = np.clip(books, floor, 1 - floor)  # (M, K, D)
+    nll = -(bits @ np.log(q).reshape(-1, q.shape[2]).T
+            + (1 - bits) @ np.log(1 - q).reshape(-1, q.shape[2]).T)  # (F, M*K)
+    dist = nll.reshape(len(bits), *q.shape[:2]).min(axis=2)  # (F, M)
+    got = models.distances(spec)
+    ok = np.isfinite(got).all(axis=1)  # silent frames are not identified
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(got[ok], dist[ok], rtol=2e-4, atol=2e-2)
+    near = dist.argmin(axis=1)
+    two = np.sort(dist, axis=1)
+    accept = (two[:, 0] <= th[near] * st["unknown_scale"]) & (two[:, 1] - two[:, 0] >=
+                                                             st["min_margin"])
+    want = np.where(accept, near, -1)
+    model, nearest, _, _ = models.identify_arrays(spec)
+    # frames within float rounding of a decision boundary may differ; none did when measured
+    edge = (np.abs(two[:, 0] - th[near] * st["unknown_scale"]) < 0.05) | (
+        np.abs(two[:, 1] - two[:, 0] - st["min_margin"]) < 0.05)
+    sel = ok & ~edge
+    assert np.array_equal(np.asarray(nearest)[sel], near[sel])
+    assert np.array_equal(np.asarray(model)[sel], want[sel])
+    assert len(set(want[sel].tolist()) - {-1}) >= 8  # the decisions span many models
+    # the labels of a model loaded back from the file follow the same numbers
+    again = pcms.PcmsModelSet.load(p)
+    pred = [r.label for r in again.identify_batch(spec[sel])]
+    assert pred == [labels[k] if k >= 0 else pcms.UNKNOWN for k in want[sel]]
 
 
 # ------------------------------------------------------------------ acceptance 6: errors

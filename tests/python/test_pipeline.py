@@ -106,7 +106,9 @@ def test_run_writes_the_documented_files(exp5, tmp_path, capsys):
     assert {"id", "label", "distance_error_mm", "correct", "wrong", "unknown", "mapped"} <= set(
         metrics["speakers"][0])
     assert (out / "map.png").stat().st_size > 10_000
-    # evaluate on the same folder gives the same numbers
+    # evaluate on the same folder gives the same numbers (metrics.json removed first, so the
+    # comparison fails if evaluate did not write it again)
+    (out / "metrics.json").unlink()
     assert main(["evaluate", str(out), "--truth", str(exp5.out_dir / "truth.json")]) == 0
     assert json.loads((out / "metrics.json").read_text()) == metrics
 

@@ -112,20 +112,35 @@ def test_collect_labels_separated_detections_of_each_loudspeaker(room_frames) ->
         assert lo - 200 < np.median(centroid) < hi + 200, (label, np.median(centroid))
 
 
+def _rates(m: pcms.PcmsModelSet, frames: dict[str, np.ndarray]) -> tuple[float, float]:
+    got = m.identify_batch(np.concatenate(list(frames.values())))
+    truth = [k for k, v in frames.items() for _ in range(len(v))]
+    right = np.mean([g.label == t for g, t in zip(got, truth, strict=True)])
+    wrong = np.mean([g.label not in (t, pcms.UNKNOWN) for g, t in zip(got, truth, strict=True)])
+    return float(right), float(wrong)
+
+
 def test_train_with_room_frames_and_calibration_on_them(room_frames) -> None:
+    """Fit on the first half of each loudspeaker's room frames, calibrate on the second half
+    (2 frames apart: neighbouring frames overlap by half), score on another room (seed 1) that
+    neither saw: no frame scored is a training or calibration frame or overlaps one."""
     rng = np.random.default_rng(1)
     clips = {k: [_band_noise(lo, hi, 2.0, rng)] for k, (lo, hi) in BANDS.items()}
     cfg = PcmsConfig(peak_reference=True, marginalize_missing=False, f_min=200.0, f_max=6000.0,
                      bands=40, levels_db=LEVELS)
-    half = {k: v[::2] for k, v in room_frames.items()}
-    rest = {k: v[1::2] for k, v in room_frames.items()}
-    m = pcms.PcmsModelSet.train(clips, cfg, frames=half, validation_frames=rest)
-    assert m.calibration and m.calibration["validation_frames"] == sum(map(len, rest.values()))
-    got = m.identify_batch(np.concatenate(list(rest.values())))
-    truth = [k for k, v in rest.items() for _ in range(len(v))]
-    right = np.mean([g.label == t for g, t in zip(got, truth, strict=True)])
-    wrong = np.mean([g.label not in (t, pcms.UNKNOWN) for g, t in zip(got, truth, strict=True)])
-    assert right > 0.5 and wrong <= 0.1, (right, wrong)
+    fit = {k: v[: len(v) // 2] for k, v in room_frames.items()}
+    cal = {k: v[len(v) // 2 + 2:] for k, v in room_frames.items()}
+    m = pcms.PcmsModelSet.train(clips, cfg, frames=fit, validation_frames=cal)
+    assert m.calibration and m.calibration["validation_frames"] == sum(map(len, cal.values()))
+    rng0 = np.random.default_rng(0)  # the same loudspeaker signals, played in another room
+    sig = {k: [_band_noise(lo, hi, 3.0, rng0)] for k, (lo, hi) in BANDS.items()}
+    other = room_training.collect(sig, scenes=1, seed=1, workers=1, seconds=5.0)
+    assert sum(map(len, other.values())) > 100
+    right, wrong = _rates(m, other)
+    # measured 0.901 right / 0.010 wrong (202 frames); the clean-only models get 0.0 right here,
+    # so a training that ignored the room frames fails
+    assert right > 0.75 and wrong <= 0.05, (right, wrong)
+    assert _rates(pcms.PcmsModelSet.train(clips, cfg), other)[0] < right - 0.4
     with pytest.raises(pcms.InputError, match="no training clips"):
         pcms.PcmsModelSet.train(clips, dataclasses.replace(cfg, calibrate_max_wrong=0),
-                                frames={"other": rest["low"]})
+                                frames={"other": cal["low"]})
