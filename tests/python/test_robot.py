@@ -122,10 +122,91 @@ def test_tracking_on_a_planned_drive(room: OccupancyMap) -> None:
     loc = ParticleFilterLocalizer(room, LocalizationConfig())
     est = loc.run(data, start=data.truth[0])
     pos, head = pose_errors(est[1:], data.truth[1:])
-    assert np.sqrt((pos**2).mean()) <= 0.03
-    assert np.degrees(np.sqrt((head**2).mean())) <= 1.0
+    # measured 0.17 cm / 0.013 deg (issue target 3 cm); odometry alone drifts by decimetres, so
+    # a filter that ignored the scans fails
+    assert np.sqrt((pos**2).mean()) <= 0.006
+    assert np.degrees(np.sqrt((head**2).mean())) <= 0.1
     assert min(e.particles for e in est[1:]) >= 1000
     assert all(np.all(np.linalg.eigvalsh(e.cov) >= -1e-12) for e in est[1:])
+
+
+def test_tracking_when_the_world_differs_from_the_map(room: OccupancyMap) -> None:
+    """Scans from a world with furniture the filter's map does not have (six 0.5 m boxes near the
+    walls and the table moved 1 m east): the filter still tracks."""
+    tr = plan_trajectory(room, (-7.0, -3.5, 0.0), [(5.0, 0.5)])
+    cells = room.cells.copy()
+    for x, y in [(-2.0, -4.5), (2.0, 4.5), (8.5, -1.0), (-8.5, 1.0), (0.0, -4.8), (4.0, -4.6)]:
+        ix, iy = room.cell_of(x, y)
+        cells[iy - 2:iy + 3, ix - 2:ix + 3] = OCCUPIED
+    table = (room.cells == OCCUPIED) & _box_mask(room, (-5.5, -2.5), (0.5, 2.5))
+    cells[table] = FREE
+    cells[np.roll(table, 10, axis=1)] = OCCUPIED
+    world = OccupancyMap(cells, room.resolution, room.origin)
+    assert (world.cells != room.cells).sum() > 150
+    infl = world.inflated(0.3)
+    assert all(infl.is_free(x, y) for x, y in zip(tr.x, tr.y, strict=True))
+    data = simulate_sensors(world, tr.poses(), seed=3)
+    est = ParticleFilterLocalizer(room, LocalizationConfig()).run(data, start=data.truth[0])
+    pos, head = pose_errors(est[1:], data.truth[1:])
+    rmse, hdeg = np.sqrt((pos**2).mean()), np.degrees(np.sqrt((head**2).mean()))
+    print(f"\nworld != map: RMSE {rmse * 100:.2f} cm, heading {hdeg:.3f} deg")
+    assert rmse <= 0.01 and hdeg <= 0.2  # measured 0.24 cm, 0.015 deg
+
+
+def _box_mask(m: OccupancyMap, xs, ys) -> np.ndarray:
+    x = m.origin[0] + (np.arange(m.width) + 0.5) * m.resolution
+    y = m.origin[1] + (np.arange(m.height) + 0.5) * m.resolution
+    return ((x[None, :] >= xs[0]) & (x[None, :] <= xs[1]) & (y[:, None] >= ys[0])
+            & (y[:, None] <= ys[1]))
+
+
+def _dijkstra_length(m: OccupancyMap, start, goal) -> float:
+    """Oracle: scipy Dijkstra over the 8-connected free cells of m (edges r and r*sqrt(2), a
+    diagonal only when both side cells are free), start cell to goal cell."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    free = m.cells == FREE
+    h, w = free.shape
+    idx = np.arange(h * w).reshape(h, w)
+    r = m.resolution
+    diag = free[:-1, :-1] & free[1:, 1:] & free[:-1, 1:] & free[1:, :-1]
+    edges = [(idx[:, :-1], idx[:, 1:], free[:, :-1] & free[:, 1:], r),
+             (idx[:-1, :], idx[1:, :], free[:-1, :] & free[1:, :], r),
+             (idx[:-1, :-1], idx[1:, 1:], diag, r * np.sqrt(2)),
+             (idx[:-1, 1:], idx[1:, :-1], diag, r * np.sqrt(2))]
+    a = np.concatenate([e[0][e[2]] for e in edges])
+    b = np.concatenate([e[1][e[2]] for e in edges])
+    wt = np.concatenate([np.full(e[2].sum(), e[3]) for e in edges])
+    g = coo_matrix((wt, (a, b)), shape=(h * w, h * w)).tocsr()
+    (sx, sy), (gx, gy) = m.cell_of(*start[:2]), m.cell_of(*goal)
+    return float(dijkstra(g, directed=False, indices=idx[sy, sx])[idx[gy, gx]])
+
+
+@pytest.mark.parametrize(("start", "goal"), [((-2.5, 4.5, 0.0), (0.5, 4.5)),
+                                             ((-7.0, -3.5, 0.0), (5.0, 0.5)),
+                                             ("wall", None)])
+def test_astar_length_equals_dijkstra_on_the_inflated_grid(room: OccupancyMap, start,
+                                                          goal) -> None:
+    """The planner's A* grid path against scipy's Dijkstra on the same robot-radius-inflated
+    grid; a planner that ignored obstacles would find the (shorter) obstacle-free length."""
+    m = room
+    if start == "wall":  # a wall with one gap: the detour is long
+        cells = np.zeros((40, 60), dtype=np.int8)
+        cells[:32, 30] = OCCUPIED
+        m, start, goal = OccupancyMap(cells, 0.1, (0.0, 0.0)), (1.0, 0.5, 0.0), (5.0, 0.5)
+    cfg = PlanningConfig()
+    tr = plan_trajectory(m, start, [goal], cfg)
+    want = _dijkstra_length(m.inflated(cfg.robot_radius), start, goal)
+    bare = _dijkstra_length(OccupancyMap(np.zeros_like(m.cells), m.resolution, m.origin),
+                            start, goal)
+    assert tr.grid_path_length == pytest.approx(want, rel=1e-9)
+    assert np.sum(np.linalg.norm(np.diff(tr.grid_path, axis=0), axis=1)) == pytest.approx(
+        want, abs=2 * m.resolution)  # the cell path itself (exact start/goal at its ends)
+    if goal != (5.0, 0.5) or m is not room:
+        assert want > bare + 0.5  # the obstacles really lengthen this path
+    infl = m.inflated(cfg.robot_radius)
+    assert all(infl.is_free(x, y) for x, y in zip(tr.x, tr.y, strict=True))
 
 
 def test_localizer_input_errors(room: OccupancyMap) -> None:
