@@ -14,7 +14,7 @@ import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,11 +179,7 @@ class Pipeline:
         return FrameOutput(t, pose, rows, snap)
 
     def _record(self, t, pose, rows, snap) -> None:
-        rec = self.record
-        rec.frame_times.append(t)
-        rec.frame_poses.append(pose)
-        rec.observations.extend(rows)
-        rec.estimates.extend(_estimate_rows(t, snap))
+        self.record.add(t, pose, rows, _estimate_rows(t, snap))
 
     def frame_count(self, n_samples: int) -> int:
         """Full frames in a recording of n_samples (frame i covers [hop i, hop i + n))."""
@@ -193,14 +189,24 @@ class Pipeline:
             on_frame: Callable[[int, int], None] | None = None) -> RunRecord:
         """Offline: push a whole (M, N) recording hop by hop; returns the run record."""
         samples = np.asarray(samples, np.float32)
-        n_hops = samples.shape[1] // self._hop
-        total = self.frame_count(samples.shape[1])
+        return self.run_blocks([samples], self.frame_count(samples.shape[1]), on_frame)
+
+    def run_blocks(self, blocks: Iterable[np.ndarray], total: int = 0,
+                   on_frame: Callable[[int, int], None] | None = None) -> RunRecord:
+        """Offline, in bounded memory: push consecutive (M, n) blocks of any length hop by hop
+        (a trailing part hop is dropped, as run does); total is for on_frame's progress."""
+        carry = np.zeros((self.geometry.size, 0), np.float32)
         done = 0
-        for k in range(n_hops):
-            if self.push(samples[:, k * self._hop:(k + 1) * self._hop]) is not None:
-                done += 1
-                if on_frame:
-                    on_frame(done, total)
+        for block in blocks:
+            data = np.concatenate([carry, np.asarray(block, np.float32)], axis=1) \
+                if carry.shape[1] else np.asarray(block, np.float32)
+            n_hops = data.shape[1] // self._hop
+            for k in range(n_hops):
+                if self.push(data[:, k * self._hop:(k + 1) * self._hop]) is not None:
+                    done += 1
+                    if on_frame:
+                        on_frame(done, total)
+            carry = data[:, n_hops * self._hop:]
         self.finish()
         return self.record
 

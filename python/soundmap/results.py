@@ -63,59 +63,128 @@ class ObservationRow:
     distances: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
+def _estimate_cells(e: EstimateRow) -> list:
+    return [f"{e.t:.4f}", e.stream_id, e.label, e.kind, f"{e.x:.4f}", f"{e.y:.4f}",
+            "" if math.isnan(e.bearing) else f"{e.bearing:.5f}", e.source_id]
+
+
+def _observation_cells(o: ObservationRow) -> list:
+    return [f"{o.t:.4f}", f"{o.azimuth_deg:.3f}", f"{o.power:.6g}", f"{o.fit_residual:.4f}",
+            o.label, f"{o.distance:.4f}", o.stream_id]
+
+
+def _pose_cells(t: float, p: tuple[float, float, float]) -> list:
+    return [f"{t:.4f}", f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.6f}"]
+
+
+class RecordWriter:
+    """estimates.csv, observations.csv and poses.csv of DIR written as the frames come, so a
+    run's memory does not grow with the recording's length (the files are byte-identical to
+    RunRecord.write's)."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._files = [(self.out / n).open("w", newline="")
+                       for n in ("estimates.csv", "observations.csv", "poses.csv")]
+        self._est, self._obs, self._poses = (csv.writer(f) for f in self._files)
+        self._est.writerow(ESTIMATE_HEADER)
+        self._obs.writerow(OBSERVATION_HEADER)
+        self._poses.writerow(["t", "x", "y", "theta"])
+        self.frames = 0
+
+    def add(self, t: float, pose: tuple[float, float, float], observations: list[ObservationRow],
+            estimates: list[EstimateRow]) -> None:
+        self._est.writerows(_estimate_cells(e) for e in estimates)
+        self._obs.writerows(_observation_cells(o) for o in observations)
+        self._poses.writerow(_pose_cells(t, pose))
+        self.frames += 1
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+
+
 @dataclass
 class RunRecord:
-    """Everything a run produced, in memory; `write` puts it in DIR."""
+    """Everything a run produced, in memory; `write` puts it in DIR. With a ``writer`` the
+    per-frame rows go straight to its folder instead and are not kept (long recordings)."""
 
     estimates: list[EstimateRow] = field(default_factory=list)
     observations: list[ObservationRow] = field(default_factory=list)
     frame_times: list[float] = field(default_factory=list)
     frame_poses: list[tuple[float, float, float]] = field(default_factory=list)
     final_map: dict = field(default_factory=dict)
+    writer: RecordWriter | None = field(default=None, compare=False, repr=False)
+
+    def add(self, t: float, pose: tuple[float, float, float], observations: list[ObservationRow],
+            estimates: list[EstimateRow]) -> None:
+        """One frame's rows: kept, or written by the writer."""
+        if self.writer is not None:
+            self.writer.add(t, pose, observations, estimates)
+            return
+        self.frame_times.append(t)
+        self.frame_poses.append(pose)
+        self.observations.extend(observations)
+        self.estimates.extend(estimates)
 
     def write(self, out: Path) -> None:
+        out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "map.json").write_text(json.dumps(self.final_map, indent=1) + "\n")
+        if self.writer is not None:
+            if self.writer.out.resolve() != out.resolve():
+                raise ValueError(f"this record's rows were written to {self.writer.out}")
+            self.writer.close()
+            return
         with (out / "estimates.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(ESTIMATE_HEADER)
-            for e in self.estimates:
-                w.writerow([f"{e.t:.4f}", e.stream_id, e.label, e.kind, f"{e.x:.4f}",
-                            f"{e.y:.4f}", "" if math.isnan(e.bearing) else f"{e.bearing:.5f}",
-                            e.source_id])
+            w.writerows(_estimate_cells(e) for e in self.estimates)
         with (out / "observations.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(OBSERVATION_HEADER)
-            for o in self.observations:
-                w.writerow([f"{o.t:.4f}", f"{o.azimuth_deg:.3f}", f"{o.power:.6g}",
-                            f"{o.fit_residual:.4f}", o.label, f"{o.distance:.4f}", o.stream_id])
+            w.writerows(_observation_cells(o) for o in self.observations)
         with (out / "poses.csv").open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["t", "x", "y", "theta"])
-            for t, p in zip(self.frame_times, self.frame_poses, strict=True):
-                w.writerow([f"{t:.4f}", f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.6f}"])
+            w.writerows(_pose_cells(t, p)
+                        for t, p in zip(self.frame_times, self.frame_poses, strict=True))
 
 
-def read_run(out: Path) -> RunRecord:
-    """Read a run folder back (for `soundmap evaluate` and plots)."""
+def read_run(out: Path, max_frames: int | None = None) -> RunRecord:
+    """Read a run folder back (for `soundmap evaluate` and plots). max_frames: keep the rows of
+    at most this many evenly spaced frames (pictures of long runs in bounded memory)."""
     out = Path(out)
     for name in ("map.json", "estimates.csv", "observations.csv", "poses.csv"):
         if not (out / name).is_file():
             raise InputError(f"{out} is not a soundmap run folder: {name} is missing")
     rec = RunRecord(final_map=json.loads((out / "map.json").read_text()))
+    keep = None
+    if max_frames is not None:
+        with (out / "poses.csv").open(newline="") as f:
+            times = [r[0] for r in csv.reader(f)][1:]
+        stride = max(1, -(-len(times) // max(max_frames, 1)))
+        keep = {float(t) for t in times[::stride]} if stride > 1 else None
     with (out / "estimates.csv").open(newline="") as f:
         for r in csv.DictReader(f):
+            if keep is not None and float(r["t"]) not in keep:
+                continue
             rec.estimates.append(EstimateRow(
                 float(r["t"]), int(r["stream_id"]), r["label"], r["kind"], float(r["x"]),
                 float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan,
                 int(r["source_id"]) if r.get("source_id") else -1))
     with (out / "observations.csv").open(newline="") as f:
         for r in csv.DictReader(f):
+            if keep is not None and float(r["t"]) not in keep:
+                continue
             rec.observations.append(ObservationRow(
                 float(r["t"]), float(r["azimuth_deg"]), float(r["power"]),
                 float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"])))
     with (out / "poses.csv").open(newline="") as f:
         for r in csv.DictReader(f):
+            if keep is not None and float(r["t"]) not in keep:
+                continue
             rec.frame_times.append(float(r["t"]))
             rec.frame_poses.append((float(r["x"]), float(r["y"]), float(r["theta"])))
     return rec

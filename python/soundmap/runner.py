@@ -7,10 +7,10 @@ from pathlib import Path
 
 from soundmap.config import Config
 from soundmap.errors import InputError
-from soundmap.io.audio import Audio
+from soundmap.io.audio import Audio, AudioLevels, AudioStream
 from soundmap.pipeline import LocalizedPoses, Pipeline, PoseProvider, SensorStep
 from soundmap.progress import progress_bar
-from soundmap.results import RunRecord
+from soundmap.results import RunRecord, read_run
 
 
 def load_models(path: Path | None, cfg: Config):
@@ -100,22 +100,47 @@ def localize_simulated(scenario, true_poses, cfg: Config):
     return provider, occ
 
 
-def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio, cfg: Config) -> RunRecord:
-    """Offline run with a progress bar; prints the real-time factor."""
+def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | AudioStream, cfg: Config,
+                 out: Path | None = None) -> RunRecord:
+    """Offline run with a progress bar; prints the real-time factor. An AudioStream is read in
+    blocks; with ``out`` the per-frame rows go straight to out's CSV files (RecordWriter), so
+    memory does not grow with the recording's length. Audio level problems (clipping, scale)
+    are warned about; an all-zero recording is refused."""
+    from soundmap.errors import warn
+    from soundmap.results import RecordWriter
+
     pipe = Pipeline(geometry, models, poses, cfg)
-    bar = progress_bar(desc="audition chain", total=pipe.frame_count(audio.samples.shape[1]),
-                       unit="frame")
+    if out is not None:
+        pipe.record.writer = RecordWriter(out)
+    n = audio.frames if isinstance(audio, AudioStream) else audio.samples.shape[1]
+    bar = progress_bar(desc="audition chain", total=pipe.frame_count(n), unit="frame")
     t0 = time.perf_counter()
     try:
-        rec = pipe.run(audio.samples, on_frame=lambda _done, _total: bar.update(1))
+        if isinstance(audio, AudioStream):
+            levels = audio.levels
+            rec = pipe.run_blocks(audio.blocks(), pipe.frame_count(n),
+                                  on_frame=lambda _done, _total: bar.update(1))
+        else:
+            levels = AudioLevels()
+            levels.add(audio.samples)
+            rec = pipe.run(audio.samples, on_frame=lambda _done, _total: bar.update(1))
     finally:
         bar.close()
+        if pipe.record.writer is not None and out is None:
+            pipe.record.writer.close()
+    for problem in levels.check("the recording"):
+        warn(problem)
     wall = time.perf_counter() - t0
     what = "audition chain + particle filter" if isinstance(poses, LocalizedPoses) else \
         "audition chain"
-    print(f"{what}: {len(rec.frame_times)} frames, {audio.duration:.1f} s of audio in "
+    print(f"{what}: {pipe.frame_count(n)} frames, {audio.duration:.1f} s of audio in "
           f"{wall:.1f} s ({audio.duration / max(wall, 1e-9):.1f}x real time)")
     return rec
+
+
+# Pictures of long runs draw the rows of at most this many evenly spaced frames (about 10 min
+# of audio): memory stays bounded and a plot of more points shows nothing more.
+PLOT_FRAMES = 20000
 
 
 def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speakers=None,
@@ -124,6 +149,7 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
     from soundmap.viz import plot_map, plot_tracks
 
     rec.write(out)
+    streamed = rec.writer is not None
     metrics = None
     if truth is not None and speakers is None:
         from soundmap.evaluate import load_truth
@@ -131,11 +157,12 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
         speakers = load_truth(truth)
     if speakers is not None:
         from soundmap.evaluate import evaluate, write_metrics
-        from soundmap.results import read_run
 
         # Score what was written, so `soundmap evaluate DIR` later gives the same numbers.
         metrics = evaluate(read_run(out), speakers)
         write_metrics(metrics, out)
+    if streamed:  # the rows are in the files only: read back what the pictures draw
+        rec = read_run(out, max_frames=PLOT_FRAMES)
     plot_map(rec, out / "map.png", speakers=speakers, occupancy=occupancy,
              true_poses=true_poses, title=title)
     plot_tracks(rec, out / "tracks.png", speakers=speakers)

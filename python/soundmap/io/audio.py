@@ -3,7 +3,7 @@ so a 32-channel FLAC recording comes as several files whose channels are stacked
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +23,10 @@ class Audio:
     @property
     def channels(self) -> int:
         return int(self.samples.shape[0])
+
+    @property
+    def frames(self) -> int:
+        return int(self.samples.shape[1])
 
     @property
     def duration(self) -> float:
@@ -89,6 +93,133 @@ def read_audio(
         samples = resample_to(samples, rate, sample_rate)
         rate = sample_rate
     return Audio(samples, rate)
+
+
+CLIP_LEVEL = 0.999  # |sample| at or above this is taken as clipped (full scale is 1)
+CLIP_WARN_FRACTION = 0.01  # clipped in more than 1 % of samples: warned
+QUIET_PEAK = 1e-4  # a peak below -80 dBFS: the PCMs silence floor (-40 dBFS) hears nothing
+
+
+@dataclass
+class AudioLevels:
+    """Running level statistics of a recording, for the plausibility checks (issue #12):
+    all-zero input, clipping, a scale far from full scale."""
+
+    samples: int = 0
+    peak: float = 0.0
+    clipped: int = 0
+
+    def add(self, block: np.ndarray) -> None:
+        a = np.abs(block)
+        self.samples += a.size
+        if a.size:
+            self.peak = max(self.peak, float(a.max()))
+            self.clipped += int(np.count_nonzero(a >= CLIP_LEVEL))
+
+    def check(self, what: str) -> list[str]:
+        """Warnings about what; raises InputError for a recording that is all zeros."""
+        if self.samples and self.peak == 0.0:
+            raise InputError(f"{what} is all zeros: a muted or unplugged input? Nothing can be "
+                             "heard in it")
+        out = []
+        if self.samples and self.clipped > CLIP_WARN_FRACTION * self.samples:
+            out.append(f"{what}: {100 * self.clipped / self.samples:.1f} % of the samples are "
+                       "at full scale (clipped): lower the input gain; bearings and labels of "
+                       "the loud parts suffer")
+        if self.peak > 1.5:
+            out.append(f"{what}: samples reach {self.peak:.4g}, far beyond full scale (1.0): "
+                       "float audio must be scaled to [-1, 1] (integer units?)")
+        elif 0.0 < self.peak < QUIET_PEAK:
+            out.append(f"{what}: the loudest sample is {20 * np.log10(self.peak):.0f} dBFS: "
+                       "below PCMs' silence floor nothing is identified; is it scaled?")
+        return out
+
+
+class AudioStream:
+    """A recording read in blocks, with read_audio's checks, so memory does not depend on its
+    length: one file or several (channels stacked in order), at the pipeline's sample rate.
+    ``levels`` holds the statistics of what blocks() has read so far."""
+
+    def __init__(self, paths: Sequence[Path], channels: int | None, sample_rate: int):
+        self.paths = [Path(p) for p in paths]
+        self.sample_rate = sample_rate
+        counts = []
+        self.frames = -1
+        for p in self.paths:
+            info = _file_info(p)
+            if info.samplerate != sample_rate:
+                raise InputError(f"{p} is at {info.samplerate} Hz; soundmap runs at "
+                                 f"{sample_rate} Hz (--resample converts it)")
+            if self.frames >= 0 and info.frames != self.frames:
+                raise InputError(f"{p} has {info.frames} frames but the first file has "
+                                 f"{self.frames}")
+            self.frames = int(info.frames)
+            counts.append(int(info.channels))
+        self.channels = sum(counts)
+        if channels is not None and self.channels != channels:
+            raise InputError(
+                f"audio has {self.channels} channels but the array has {channels} mics; "
+                "channel i must be mic i of the array file")
+        self.levels = AudioLevels()
+
+    @property
+    def duration(self) -> float:
+        return self.frames / self.sample_rate
+
+    def blocks(self, size: int = 16384) -> Iterator[np.ndarray]:
+        """(channels, <= size) float32 blocks in order; NaN/Inf raise InputError with the
+        channel and time of the first one."""
+        files = [sf.SoundFile(str(p)) for p in self.paths]
+        try:
+            start = 0
+            while True:
+                parts = [f.read(size, dtype="float32", always_2d=True) for f in files]
+                n = min(len(x) for x in parts)
+                if n == 0:
+                    return
+                block = np.ascontiguousarray(np.concatenate([x[:n] for x in parts], axis=1).T)
+                bad = ~np.isfinite(block)
+                if bad.any():
+                    ch, fr = np.argwhere(bad)[0]
+                    raise InputError(
+                        f"audio contains NaN or Inf (first at channel {ch}, sample "
+                        f"{start + fr}, t = {(start + fr) / self.sample_rate:.3f} s)")
+                self.levels.add(block)
+                start += n
+                yield block
+        except (RuntimeError, sf.LibsndfileError) as e:
+            raise InputError(f"cannot read audio {self.paths[0]}: {e}") from e
+        finally:
+            for f in files:
+                f.close()
+
+
+def _file_info(p: Path):
+    if not p.is_file():
+        raise InputError(f"audio file {p} does not exist")
+    if p.stat().st_size == 0:
+        raise InputError(f"audio file {p} is empty (0 bytes)")
+    _check_wav_complete(p)
+    try:
+        info = sf.info(str(p))
+    except (RuntimeError, sf.LibsndfileError) as e:
+        raise InputError(f"cannot read audio {p}: {e} (WAV or FLAC expected)") from e
+    if info.frames == 0:
+        raise InputError(f"audio file {p} holds no samples")
+    return info
+
+
+def open_audio(paths: str | Path | Sequence[str | Path], *, channels: int | None = None,
+               sample_rate: int = 16000, resample: bool = False) -> Audio | AudioStream:
+    """The recording for a run: an AudioStream read in blocks, or, when it must be resampled
+    (resample=True and another rate), read whole by read_audio (resampling needs it all)."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    if not paths:
+        raise InputError("no audio file given")
+    if resample and any(_file_info(Path(p)).samplerate != sample_rate for p in paths):
+        return read_audio(paths, channels=channels, sample_rate=sample_rate, resample=True)
+    return AudioStream([Path(p) for p in paths], channels, sample_rate)
 
 
 def _check_wav_complete(p: Path) -> None:
