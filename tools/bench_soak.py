@@ -1,0 +1,200 @@
+"""Long recordings in bounded memory (issue #12): a MINUTES-long 32-channel recording through
+`soundmap run`'s streaming route, against the in-memory route measured in the same run.
+
+The recording is the paper-mapping scene (60 s, simulated) played MINUTES times in a row, with
+its true poses repeated in step (the robot drives the tour again every minute), written as one
+16-bit RF64 WAV. Each route runs in a child process that reports its own peak RSS (VmHWM):
+- stream: `soundmap run`'s path (AudioStream blocks, rows written as they are made);
+- memory: the whole recording in memory and every row kept (the route before this change),
+  on the first PEER_MINUTES only (60 min of float32 audio alone would be 7.4 GB).
+Printed: peak RSS of both, the wall time per audio minute of the first and last 10 minutes of
+the streamed run and their ratio, and the RSS growth of hop-by-hop Pipeline.push.
+
+    .venv/bin/python tools/bench_soak.py [--minutes 60] [--peer-minutes 10] [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def make_recording(work: Path, minutes: int) -> tuple[Path, Path]:
+    """long.wav and long_poses.csv in work: the 60-s demo scene repeated `minutes` times."""
+    import soundfile as sf
+
+    from soundmap.sim import Scenario, render
+
+    wav, poses = work / "long.wav", work / "long_poses.csv"
+    if wav.is_file() and poses.is_file() and sf.info(str(wav)).duration >= minutes * 60 - 1:
+        return wav, poses
+    sim = render(Scenario.load("paper-mapping"), out_dir=work / "scene", duration=60.0,
+                 show_progress=False)
+    one = sim.audio.shape[1]
+    part = wav.with_suffix(".part")
+    with sf.SoundFile(str(part), "w", 16000, sim.audio.shape[0], subtype="PCM_16",
+                      format="RF64") as f:
+        for _ in range(minutes):
+            f.write(sim.audio.T)
+    part.replace(wav)  # only a complete recording is reused
+    p = sim.poses
+    period = one / sim.sample_rate
+    with poses.open("w") as f:
+        f.write("t,x,y,theta\n")
+        for k in range(minutes):
+            for t, x, y, th in zip(p.t, p.x, p.y, p.theta, strict=True):
+                # the last pose of a minute and the first of the next are 1/rate apart
+                tt = t + k * period if k == 0 or t > p.t[0] else t + k * period + 1e-3
+                f.write(f"{tt:.4f},{x:.5f},{y:.5f},{th:.6f}\n")
+    return wav, poses
+
+
+def child(mode: str, wav: Path, poses_csv: Path, out: Path, minutes: float) -> None:
+    """One route; prints a JSON line with per-minute wall times."""
+    from soundmap.config import Config
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.io.audio import AudioStream, read_audio
+    from soundmap.io.poses import read_poses
+    from soundmap.pipeline import GivenPoses, Pipeline
+    from soundmap.runner import load_models, write_outputs
+
+    cfg = Config()
+    geo = ArrayGeometry.load("soundmap32")
+    models = load_models(None, cfg)
+    poses = GivenPoses(read_poses(poses_csv))
+    pipe = Pipeline(geo, models, poses, cfg)
+    per_minute = 16000 * 60 // cfg.frontend.hop_length
+    marks: list[tuple[float, float]] = []
+    t0, c0 = time.perf_counter(), time.process_time()
+
+    def tick(done: int, _total: int) -> None:
+        if done % per_minute == 0:
+            marks.append((time.perf_counter() - t0, time.process_time() - c0))
+
+    if mode == "stream":
+        from soundmap.results import RecordWriter
+
+        out.mkdir(parents=True, exist_ok=True)
+        pipe.record.writer = RecordWriter(out)
+        stream = AudioStream([wav], geo.size, 16000)
+        rec = pipe.run_blocks(stream.blocks(), 0, tick)
+    else:
+        audio = read_audio(wav, channels=geo.size)
+        samples = audio.samples[:, :int(minutes * 60 * 16000)]
+        rec = pipe.run(samples, tick)
+    write_outputs(rec, out)
+    walls = np.diff([0.0, *[m[0] for m in marks]]).tolist()
+    cpus = np.diff([0.0, *[m[1] for m in marks]]).tolist()
+    # VmHWM: this process's own peak (getrusage's ru_maxrss keeps the parent's across exec)
+    with open("/proc/self/status") as f:
+        peak_mb = next(int(x.split()[1]) for x in f if x.startswith("VmHWM:")) / 1024
+    print(json.dumps({"minute_walls": walls, "minute_cpus": cpus,
+                      "sources": len(rec.final_map["sources"]), "peak_rss_mb": peak_mb}))
+
+
+def run_child(mode: str, wav: Path, poses: Path, out: Path, minutes: float) -> dict:
+    r = subprocess.run([sys.executable, __file__, "--child", mode, str(wav), str(poses),
+                        str(out), str(minutes)], capture_output=True, text=True, check=False)
+    if r.returncode != 0:
+        raise SystemExit(f"{mode} route failed:\n{r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def push_growth(wav: Path, poses_csv: Path, minutes: int) -> tuple[float, float]:
+    """RSS (MB) after the first and the last minute of hop-by-hop push over the recording."""
+    from soundmap.config import Config
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.io.audio import AudioStream
+    from soundmap.io.poses import read_poses
+    from soundmap.pipeline import GivenPoses, Pipeline
+    from soundmap.results import RecordWriter
+    from soundmap.runner import load_models
+
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+    cfg = Config()
+    geo = ArrayGeometry.load("soundmap32")
+    pipe = Pipeline(geo, load_models(None, cfg), GivenPoses(read_poses(poses_csv)), cfg)
+    tmp = Path(tempfile.mkdtemp(prefix="soundmap-soak-push-"))
+    pipe.record.writer = RecordWriter(tmp)
+    hop = cfg.frontend.hop_length
+    per_minute = 16000 * 60 // hop
+    first = last = 0.0
+    hops = 0
+    try:
+        for block in AudioStream([wav], geo.size, 16000).blocks():
+            for k in range(block.shape[1] // hop):
+                pipe.push(block[:, k * hop:(k + 1) * hop])
+                hops += 1
+                if hops == per_minute:
+                    first = rss_mb()
+            if hops >= minutes * per_minute:
+                break
+        last = rss_mb()
+    finally:
+        pipe.record.writer.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+    return first, last
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        _, _, mode, wav, poses, out, minutes = sys.argv
+        child(mode, Path(wav), Path(poses), Path(out), float(minutes))
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=int, default=60)
+    ap.add_argument("--peer-minutes", type=int, default=10)
+    ap.add_argument("--work", type=Path, help="keep the recording here (default: a temp dir)")
+    ap.add_argument("--skip-push", action="store_true", help="skip the push growth check")
+    args = ap.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="soundmap-soak-"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        print(f"making a {args.minutes}-min 32-channel recording in {work} ...", flush=True)
+        wav, poses = make_recording(work, args.minutes)
+        print(f"  {wav.stat().st_size / 2**30:.2f} GiB", flush=True)
+        peer = run_child("memory", wav, poses, work / "out-memory", args.peer_minutes)
+        soak = run_child("stream", wav, poses, work / "out-stream", args.minutes)
+        w = soak["minute_walls"]
+        k = max(1, min(10, len(w) // 2))
+        first, last = float(np.mean(w[:k])), float(np.mean(w[-k:]))
+        print(f"\n{'route':28s} {'audio':>8s} {'peak RSS':>10s}")
+        print(f"{'in memory (before)':28s} {args.peer_minutes:6d} m {peak(peer):>10s}")
+        print(f"{'streamed (soundmap run)':28s} {args.minutes:6d} m {peak(soak):>10s}   "
+              f"target <= 300 MB")
+        print(f"streamed wall per audio minute: first {k} min {first:.2f} s, last {k} min "
+              f"{last:.2f} s, ratio {last / first:.2f} (target <= 1.25)")
+        c = soak["minute_cpus"]
+        c1, c2 = float(np.mean(c[:k])), float(np.mean(c[-k:]))
+        print(f"streamed CPU per audio minute: first {k} min {c1:.2f} s, last {k} min "
+              f"{c2:.2f} s, ratio {c2 / c1:.2f} (CPU time does not depend on what else the "
+              "machine runs)")
+        if not args.skip_push:
+            a, b = push_growth(wav, poses, args.minutes)
+            print(f"hop-by-hop push over {args.minutes} min: RSS {a:.0f} MB after the first "
+                  f"minute, {b:.0f} MB at the end, growth {b - a:.1f} MB (target <= 20 MB)")
+    finally:
+        if args.work is None:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+def peak(r: dict) -> str:
+    return f"{r['peak_rss_mb']:.0f} MB"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
