@@ -11,7 +11,7 @@ import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from soundmap.errors import InputError
 
@@ -261,10 +261,17 @@ class Config:
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
 
+    # The dotted keys a file or mapping set explicitly (from_dict / load), e.g. "pcms.bands":
+    # settings that must reach their stage or be refused, never silently fall back.
+    given_keys: ClassVar[frozenset[str]] = frozenset()
+
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
         """Build from nested mappings; unknown sections or keys raise InputError."""
-        return _build(cls, data, "")
+        given: set[str] = set()
+        cfg = _build(cls, data, "", given)
+        cfg.given_keys = frozenset(given)
+        return cfg
 
     @classmethod
     def load(cls, path: str | Path) -> Config:
@@ -308,7 +315,7 @@ class Config:
         return dataclasses.asdict(self)
 
 
-def _build(cls: type, data: Any, prefix: str) -> Any:
+def _build(cls: type, data: Any, prefix: str, given: set[str]) -> Any:
     if not isinstance(data, dict):
         raise InputError(f"'{prefix.rstrip('.') or 'config'}' must be a table/mapping")
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -321,9 +328,10 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         f = fields[name]
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         if dataclasses.is_dataclass(default):
-            kwargs[name] = _build(type(default), value, f"{prefix}{name}.")
+            kwargs[name] = _build(type(default), value, f"{prefix}{name}.", given)
         else:
             kwargs[name] = _coerce(value, default, prefix + name)
+            given.add(prefix + name)
     return cls(**kwargs)
 
 

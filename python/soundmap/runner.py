@@ -12,8 +12,31 @@ from soundmap.pipeline import LocalizedPoses, Pipeline, PoseProvider, SensorStep
 from soundmap.progress import progress_bar
 from soundmap.results import RunRecord, read_run
 
+# [pcms] keys a run applies to the loaded models' decision; every other [pcms] key says how
+# models are trained (soundmap pcms train --config) and must agree with the models' own.
+DECISION_KEYS = ("unknown_scale", "min_margin")
+
 
 def load_models(path: Path | None, cfg: Config):
+    """The PCMs models of a run, with the decision keys of cfg's [pcms] section applied (only
+    those the config file set). A [pcms] training key that the config file set to another value
+    than the models were trained with is refused: it would otherwise be silently ignored."""
+    models = _load_model_file(path)
+    given = sorted(k.split(".", 1)[1] for k in cfg.given_keys if k.startswith("pcms."))
+    clash = [k for k in given if k not in DECISION_KEYS
+             and getattr(cfg.pcms, k) != getattr(models.config, k)]
+    if clash:
+        which = "; ".join(f"pcms.{k} = {getattr(cfg.pcms, k)!r} but the models have "
+                          f"{getattr(models.config, k)!r}" for k in clash)
+        raise InputError(f"{which}: these keys say how PCMs models are trained, so they take "
+                         "effect in `soundmap pcms train --config FILE`; give the models trained "
+                         "so with --models, or drop the keys (a run applies only pcms."
+                         f"{' and pcms.'.join(DECISION_KEYS)})")
+    decision = {k: getattr(cfg.pcms, k) for k in given if k in DECISION_KEYS}
+    return models.with_decision(**decision) if decision else models
+
+
+def _load_model_file(path: Path | None):
     from soundmap.pcms import PcmsModelSet
 
     if path is None:
