@@ -103,3 +103,51 @@ def _audio_only(bag: Bag, plan: BagPlan, opts: BagOptions) -> BagInput:
                          + "; ".join(rep.lines()[1:]))
     return BagInput(plan, samples, plan.audio.sample_rate, t0, rep)
 
+
+
+def run_with_snapshots(geometry: ArrayGeometry, models, poses: PoseProvider, audio: Audio,
+                       cfg: Config, every_s: float = 1.0):
+    """The offline run of ``soundmap.runner.run_pipeline`` (same hops, same map), keeping the
+    source map every ``every_s`` seconds and at the end (soundmap.io.markers.MapSnapshot)."""
+    import time
+
+    import numpy as np
+
+    from soundmap.io.markers import MapSnapshot
+    from soundmap.pipeline import Pipeline, map_source_json
+    from soundmap.progress import progress_bar
+
+    pipe = Pipeline(geometry, models, poses, cfg)
+    hop = cfg.frontend.hop_length
+    n_hops = audio.samples.shape[1] // hop
+    bar = progress_bar(desc="audition chain", total=pipe.frame_count(audio.samples.shape[1]),
+                       unit="frame")
+    snaps: list[MapSnapshot] = []
+    next_t = every_s
+    t0 = time.perf_counter()
+    samples = np.asarray(audio.samples, np.float32)
+
+    def snapshot(t: float) -> MapSnapshot:
+        return MapSnapshot(t, [map_source_json(s) for s in pipe.mapper.map_sources()],
+                           np.array(pipe.record.frame_poses, float).reshape(-1, 3))
+
+    try:
+        for k in range(n_hops):
+            fo = pipe.push(samples[:, k * hop:(k + 1) * hop])
+            if fo is None:
+                continue
+            bar.update(1)
+            if fo.t >= next_t:
+                snaps.append(snapshot(fo.t))
+                next_t += every_s
+    finally:
+        bar.close()
+    pipe.finish()
+    rec = pipe.record
+    if rec.frame_times:
+        snaps.append(snapshot(rec.frame_times[-1]))
+    wall = time.perf_counter() - t0
+    print(f"audition chain: {len(rec.frame_times)} frames, {audio.duration:.1f} s of audio in "
+          f"{wall:.1f} s ({audio.duration / max(wall, 1e-9):.1f}x real time), "
+          f"{len(snaps)} map snapshots")
+    return rec, snaps

@@ -260,8 +260,9 @@ def test_short_scene_through_ros1_and_ros2_bags_gives_the_file_route_map(tmp_pat
     row = list(csv.reader((sim / "poses.csv").open()))[1]
     start = ",".join(repr(float(v)) for v in row[1:4])
     file_tf, file_pf = tmp_path / "file_tf", tmp_path / "file_pf"
-    _soundmap("run", "--audio", sim / "audio.wav", "--array", "soundmap32", "--poses",
-              sim / "poses.csv", "--out", file_tf)
+    # /tf poses: no random generator involved, so these two run in this process
+    assert main(["run", "--audio", str(sim / "audio.wav"), "--array", "soundmap32", "--poses",
+                 str(sim / "poses.csv"), "--out", str(file_tf)]) == 0
     _soundmap("run", "--audio", sim / "audio.wav", "--array", "soundmap32", "--odometry",
               sim / "odometry.csv", "--scans", sim / "scans.npz", "--map", sim / "map.yaml",
               f"--start={start}", "--out", file_pf)
@@ -271,9 +272,93 @@ def test_short_scene_through_ros1_and_ros2_bags_gives_the_file_route_map(tmp_pat
     for bag_path, args, ref in ((tmp_path / "scene.bag", [], file_tf),
                                 (tmp_path / "scene2", ["--poses-from", "filter"], file_pf)):
         out = tmp_path / f"{bag_path.name}_{ref.name}"
-        _soundmap("run", "--bag", bag_path, "--array", "soundmap32", *args, "--out", out)
+        if args:
+            _soundmap("run", "--bag", bag_path, "--array", "soundmap32", *args, "--out", out)
+        else:  # with the map over time as MarkerArray (the map must not change)
+            assert main(["run", "--bag", str(bag_path), "--array", "soundmap32", "--out",
+                         str(out), "--bag-out", str(tmp_path / "markers.mcap")]) == 0
         a, b = (json.loads((d / "map.json").read_text()) for d in (ref, out))
         worst, differ = json_difference(a, b)
         assert not differ and worst <= 1e-9, (bag_path, worst)
         assert (ref / "observations.csv").read_bytes() == (out / "observations.csv").read_bytes()
         assert a["history"] or a["streams"]  # the scene maps something
+    _check_markers(tmp_path / "markers.mcap", tmp_path / "scene.bag_file_tf")
+
+
+def _check_markers(mcap: Path, run: Path) -> None:
+    """--bag-out: one MarkerArray per second and one at the end; the last one shows map.json's
+    sources: 2-sigma ellipses (CYLINDER, diameters 4 sigma), labels, rays, the path."""
+    final = json.loads((run / "map.json").read_text())["sources"]
+    poses = list(csv.DictReader((run / "poses.csv").open()))
+    with Bag(mcap) as bag:
+        assert bag.ros == 2 and bag.topics["/soundmap/markers"].msgtype.endswith("MarkerArray")
+        msgs = bag.messages("/soundmap/markers")
+    assert len(msgs) == 2  # t = 1 s and the end (2 s of audio: frames to 1.984 s)
+    last = msgs[-1][1].markers
+    assert last[0].action == 3  # DELETEALL: each array replaces the previous
+    by = {(m.ns, m.id): m for m in last}
+    assert len(by[("path", 0)].points) == len(poses)
+    assert by[("path", 0)].points[-1].x == pytest.approx(float(poses[-1]["x"]), abs=1e-5)
+    assert final
+    for s in final:
+        if s["kind"] == "position":
+            e = by[("ellipse", s["id"])]
+            assert e.type == 3 and (e.pose.position.x, e.pose.position.y) == (s["x"], s["y"])
+            vals = np.linalg.eigvalsh(np.asarray(s["covariance"]))
+            assert (e.scale.x, e.scale.y) == pytest.approx(4 * np.sqrt(vals[::-1]))
+        else:
+            r = by[("ray", s["id"])]
+            assert r.type == 4 and (r.points[0].x, r.points[0].y) == tuple(s["from"])
+            b = math.atan2(r.points[1].y - r.points[0].y, r.points[1].x - r.points[0].x)
+            assert b == pytest.approx(math.remainder(s["bearing"], 2 * math.pi))
+        assert by[("label", s["id"])].text.startswith(s["label"])
+
+
+def test_live_replay_goes_through_the_capture_path_and_gives_the_run_map(tmp_path, capsys):
+    """soundmap live --replay: the file's blocks go through the ring buffer at (here 8x)
+    real-time pace; the map equals `run` on the same file (no device needed)."""
+    from soundmap.live import RingBuffer
+    from soundmap.sim import Scenario, render
+
+    sim = render(Scenario.load("paper-exp5"), out_dir=tmp_path / "sim", duration=3.0)
+    wav, poses = sim.out_dir / "audio.wav", sim.out_dir / "poses.csv"
+    assert main(["run", "--audio", str(wav), "--array", "soundmap32", "--poses", str(poses),
+                 "--out", str(tmp_path / "run")]) == 0
+    out = tmp_path / "live"
+    assert main(["live", "--array", "soundmap32", "--replay", str(wav), "--poses", str(poses),
+                 "--speed", "8", "--block", "300", "--refresh", "1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert (out / "map.json").read_bytes() == (tmp_path / "run" / "map.json").read_bytes()
+    stats = json.loads((out / "live.json").read_text())
+    assert stats["hops"] == 3 * FS // 512 and stats["overruns"] == 0
+    assert stats["latency_median_ms"] > 0 and stats["latency_p99_ms"] >= stats[
+        "latency_median_ms"]
+    assert "capture -> map latency per hop: median" in printed and "p99" in printed
+    assert "label" in printed and "last heard" in printed  # the live table
+    assert not (tmp_path / "live.live.png").exists()  # the preview is replaced by map.png
+    # a full ring drops the block and counts it: nothing is lost silently
+    ring = RingBuffer(2, 1000)
+    assert ring.write(np.ones((2, 600), np.float32), 1.0)
+    assert not ring.write(np.ones((2, 600), np.float32), 2.0)
+    assert (ring.overruns, ring.dropped_samples) == (1, 600)
+    got = ring.read(512)
+    assert got is not None and got[1] == 1.0 and ring.backlog == 88
+
+
+def test_live_without_portaudio_says_what_to_install(tmp_path, capsys, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_sounddevice(name, *a, **k):
+        if name == "sounddevice":
+            raise OSError("PortAudio library not found")
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_sounddevice)
+    assert main(["live", "--array", "soundmap32", "--device", "0", "--out",
+                 str(tmp_path / "dev")]) == 1
+    err = capsys.readouterr().err
+    assert "sudo apt-get install libportaudio2" in err and "pip install sounddevice" in err
+    assert "--replay REC.wav` works without them" in err
+    assert not (tmp_path / "dev").exists()

@@ -76,8 +76,11 @@ Outputs in DIR (written only when the whole run succeeded)
   map.png, tracks.png (+ metrics.json with --truth)
   bag.json          with --bag: what was read (topics, format, frames, pose source, mounting)
                     and the audio check (chunks, gaps filled with silence, duplicates dropped)
-  --bag-out OUT.mcap  also the map as visualization_msgs/MarkerArray over time (ROS 2 MCAP,
-                    for RViz / Foxglove / Lichtblick): see `soundmap bag --help`
+  --bag-out OUT.mcap  also the map as visualization_msgs/MarkerArray over time, one message
+                    per second of audio and one at the end on /soundmap/markers (frame map,
+                    the bag's clock), as a ROS 2 MCAP file for RViz / Foxglove / Lichtblick:
+                    2-sigma covariance ellipses (CYLINDER), source SPHEREs, "label p%" TEXT,
+                    direction-only sources as 8-m rays (LINE_STRIP), the array's path and pose
   DIR must be new or empty; --force replaces only soundmap's own files in it (the ones this
   run writes and the ones listed in DIR/.soundmap-output.json) and keeps everything else. The
   inputs are never written over: a run that would replace one is refused before it starts.
@@ -270,13 +273,16 @@ def run_bag(args: argparse.Namespace) -> int:
                               poses_file=args.poses)
             for line in br.plan.lines() + br.input.report.lines():
                 print(f"bag: {line}")
-            rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg)
-            write_outputs(rec, tmp, truth=args.truth, occupancy=br.occupancy)
-            (tmp / "bag.json").write_text(json.dumps(br.input.json(), indent=1) + "\n")
-            if out_bag is not None:
+            if out_bag is None:
+                rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg)
+            else:
+                from soundmap.bag_run import run_with_snapshots
                 from soundmap.io.markers import write_marker_bag
 
-                n = write_marker_bag(out_bag, rec, t0_ns=br.input.t0_ns)
+                rec, snaps = run_with_snapshots(br.geometry, models, br.poses, br.audio, cfg)
+                n = write_marker_bag(out_bag, snaps, t0_ns=br.input.t0_ns)
+            write_outputs(rec, tmp, truth=args.truth, occupancy=br.occupancy)
+            (tmp / "bag.json").write_text(json.dumps(br.input.json(), indent=1) + "\n")
         print(f"wrote {args.out}/ ({', '.join(folder.written)})")
     if args.bag_out is not None:
         print(f"wrote {args.bag_out} ({n} MarkerArray messages on /soundmap/markers)")

@@ -563,7 +563,11 @@ class Bag:
             raise InputError(f"bag {self.path} does not exist")
         if self.path.is_dir() and not (self.path / "metadata.yaml").is_file():
             raise InputError(f"bag {self.path}: a ROS 2 bag folder needs its metadata.yaml "
-                             "(give the folder `ros2 bag record` wrote), or give a ROS 1 .bag")
+                             "(give the folder `ros2 bag record` wrote), or give a ROS 1 .bag "
+                             "or a single .mcap / .db3 file")
+        if self.path.is_file() and self.path.suffix not in (".bag", ".mcap", ".db3"):
+            raise InputError(f"bag {self.path}: expected a ROS 1 .bag, a ROS 2 bag folder or a "
+                             "ROS 2 .mcap / .db3 file")
         try:
             self._reader = AnyReader([self.path], default_typestore=typestore(2))
             self._reader.open()

@@ -1,0 +1,261 @@
+"""Live input (issue #17): microphone blocks from PortAudio (``sounddevice``) or a file replayed at
+real-time pace go through one callback into a ring buffer; the main thread takes hops from it
+and pushes them through ``Pipeline.push`` — the same hops, so the same map, as ``run``.
+
+* :class:`RingBuffer`: fixed capacity; a block that does not fit is dropped *and counted*
+  (``overruns``, ``dropped_samples``), never silently. Each block carries its capture time.
+* :class:`Replay`: a thread calling the capture callback with the file's blocks at their due
+  times (``speed`` x real time), exactly as PortAudio would.
+* :func:`run_live`: the consumer loop; per hop it measures capture -> map latency (from the
+  capture of the hop's last sample to the map update that includes it).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from soundmap.errors import InputError
+
+PORTAUDIO_HELP = ("live input needs PortAudio and the sounddevice package: install them with "
+                  "`sudo apt-get install libportaudio2` and `.venv/bin/pip install sounddevice` "
+                  "(or `pip install 'soundmap[live]'`; tools/setup.sh does both); "
+                  "`soundmap live --replay REC.wav` works without them")
+
+
+class RingBuffer:
+    """(channels, capacity) float32 ring of captured samples with their capture times."""
+
+    def __init__(self, channels: int, capacity: int):
+        self.channels = channels
+        self.capacity = capacity
+        self._buf = np.zeros((channels, capacity), np.float32)
+        self._write = 0  # samples written in total (accepted)
+        self._read = 0
+        self._stamps: deque[tuple[int, float]] = deque()  # (end sample index, capture time)
+        self._cond = threading.Condition()
+        self.overruns = 0
+        self.dropped_samples = 0
+        self.closed = False
+        self.max_fill = 0
+
+    def write(self, block: np.ndarray, captured: float) -> bool:
+        """Called by the capture callback: (channels, n) samples captured at ``captured``
+        (perf_counter seconds, the time of the block's last sample). False = dropped."""
+        n = block.shape[1]
+        with self._cond:
+            if self._write - self._read + n > self.capacity:
+                self.overruns += 1
+                self.dropped_samples += n
+                return False
+            a = self._write % self.capacity
+            first = min(n, self.capacity - a)
+            self._buf[:, a:a + first] = block[:, :first]
+            if first < n:
+                self._buf[:, :n - first] = block[:, first:]
+            self._write += n
+            self._stamps.append((self._write, captured))
+            self.max_fill = max(self.max_fill, self._write - self._read)
+            self._cond.notify()
+        return True
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+    def read(self, n: int, timeout: float = 0.2) -> tuple[np.ndarray, float] | None:
+        """Wait (at most ``timeout`` s) for n samples; (samples, capture time of the last
+        one), or None if they are not there (yet, or ever: closed)."""
+        with self._cond:
+            end = time.perf_counter() + timeout
+            while self._write - self._read < n and not self.closed:
+                left = end - time.perf_counter()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            if self._write - self._read < n:
+                return None
+            a = self._read % self.capacity
+            first = min(n, self.capacity - a)
+            out = np.empty((self.channels, n), np.float32)
+            out[:, :first] = self._buf[:, a:a + first]
+            if first < n:
+                out[:, first:] = self._buf[:, :n - first]
+            self._read += n
+            while self._stamps and self._stamps[0][0] < self._read:
+                self._stamps.popleft()
+            captured = self._stamps[0][1] if self._stamps else time.perf_counter()
+            return out, captured
+
+    @property
+    def backlog(self) -> int:
+        with self._cond:
+            return self._write - self._read
+
+
+class Replay:
+    """Feeds (channels, N) samples to ``callback(block, captured)`` in blocks of ``block``
+    samples at their due times: block k is delivered at start + (k + 1) * block / (fs *
+    speed), when its last sample would have been captured."""
+
+    def __init__(self, samples: np.ndarray, fs: int, callback: Callable[[np.ndarray, float], None],
+                 *, block: int = 512, speed: float = 1.0):
+        if speed <= 0:
+            raise InputError(f"--speed must be positive, got {speed}")
+        self.samples, self.fs, self.callback = samples, fs, callback
+        self.block, self.speed = block, speed
+        self.late_s = 0.0  # how far behind its due time the worst delivery was
+        self._thread = threading.Thread(target=self._run, name="soundmap-replay", daemon=True)
+        self.done = threading.Event()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        start = time.perf_counter()
+        n = self.samples.shape[1]
+        try:
+            for k, a in enumerate(range(0, n, self.block)):
+                due = start + (k + 1) * self.block / (self.fs * self.speed)
+                wait = due - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+                now = time.perf_counter()
+                self.late_s = max(self.late_s, now - due)
+                self.callback(self.samples[:, a:a + self.block], now)
+        finally:
+            self.done.set()
+
+    def join(self) -> None:
+        self._thread.join()
+
+
+def open_device(device, channels: int, fs: int, block: int,
+                callback: Callable[[np.ndarray, float], None], status_counter: list[int]):
+    """A started sounddevice.InputStream calling ``callback`` per block (InputError with what
+    to install when PortAudio or sounddevice is missing)."""
+    try:
+        import sounddevice as sd
+    except (ImportError, OSError) as e:
+        raise InputError(f"{PORTAUDIO_HELP} ({e})") from e
+
+    def cb(indata, frames, _time, status) -> None:
+        if status and status.input_overflow:
+            status_counter[0] += 1  # PortAudio's own overflows: counted as overruns too
+        callback(np.ascontiguousarray(indata.T, np.float32), time.perf_counter())
+
+    try:
+        dev = int(device) if device is not None and str(device).isdigit() else device
+        stream = sd.InputStream(device=dev, channels=channels, samplerate=fs, blocksize=block,
+                                dtype="float32", callback=cb)
+        stream.start()
+    except Exception as e:  # PortAudioError, ValueError: bad device or channel count
+        raise InputError(f"audio device {device!r}: cannot capture {channels} channels at {fs} "
+                         f"Hz ({e}); list devices with `python -m sounddevice`") from e
+    return stream
+
+
+@dataclass
+class LiveStats:
+    """What a live run measured."""
+
+    hops: int = 0
+    latencies_s: list[float] = field(default_factory=list)
+    overruns: int = 0
+    dropped_samples: int = 0
+    device_overflows: int = 0
+    max_backlog_hops: float = 0.0
+    wall_s: float = 0.0
+    audio_s: float = 0.0
+    speed: float = 1.0
+    hop_s: float = 0.032
+    replay_late_s: float = 0.0
+
+    def median_ms(self) -> float:
+        return float(np.median(self.latencies_s) * 1000) if self.latencies_s else float("nan")
+
+    def p99_ms(self) -> float:
+        return float(np.percentile(self.latencies_s, 99) * 1000) if self.latencies_s else \
+            float("nan")
+
+    @property
+    def kept_up(self) -> bool:
+        """No block dropped, and the backlog never grew past one second of audio."""
+        return (self.overruns == 0 and self.device_overflows == 0
+                and self.max_backlog_hops * self.hop_s <= 1.0)
+
+    def lines(self) -> list[str]:
+        hop_ms = self.hop_s * 1000
+        return [
+            f"{self.hops} hops ({self.audio_s:.1f} s of audio) in {self.wall_s:.1f} s at "
+            f"--speed {self.speed:g}",
+            f"capture -> map latency per hop: median {self.median_ms():.1f} ms "
+            f"({self.median_ms() / hop_ms:.2f} hops), p99 {self.p99_ms():.1f} ms "
+            f"({self.p99_ms() / hop_ms:.2f} hops), max "
+            f"{max(self.latencies_s, default=float('nan')) * 1000:.1f} ms",
+            f"overruns: {self.overruns} blocks dropped ({self.dropped_samples} samples), "
+            f"device overflows: {self.device_overflows}, largest backlog "
+            f"{self.max_backlog_hops:.1f} hops",
+            f"kept up: {'yes' if self.kept_up else 'NO'}",
+        ]
+
+    def json(self) -> dict:
+        return {"hops": self.hops, "audio_s": self.audio_s, "wall_s": self.wall_s,
+                "speed": self.speed, "latency_median_ms": self.median_ms(),
+                "latency_p99_ms": self.p99_ms(),
+                "latency_max_ms": max(self.latencies_s, default=float("nan")) * 1000,
+                "overruns": self.overruns, "dropped_samples": self.dropped_samples,
+                "device_overflows": self.device_overflows,
+                "max_backlog_hops": self.max_backlog_hops, "kept_up": self.kept_up}
+
+
+def source_table(sources: list[dict], t: float) -> str:
+    """The live terminal table of the map's sources (map.json ``sources`` entries)."""
+    lines = [f"t = {t:7.2f} s   {len(sources)} sources",
+             f"{'id':>4s}  {'label':16s} {'kind':9s} {'x / bearing':>18s}  {'last heard':>10s}"]
+    for s in sources:
+        if s["kind"] == "position":
+            where = f"({s['x']:6.2f}, {s['y']:6.2f}) m"
+        else:
+            where = f"{np.degrees(s['bearing']):7.1f} deg"
+        lines.append(f"{s['id']:4d}  {s['label']:16s} {s['kind']:9s} {where:>18s}  "
+                     f"{t - s['last_seen']:8.1f} s ago")
+    return "\n".join(lines)
+
+
+def run_live(pipe, ring: RingBuffer, *, fs: int, hop: int, speed: float = 1.0,
+             producer_done: Callable[[], bool], on_refresh: Callable[[float], None] | None = None,
+             refresh_s: float = 2.0, max_seconds: float | None = None) -> LiveStats:
+    """Take hops from the ring and push them through the pipeline until the producer is done
+    and the ring is drained (or ``max_seconds`` of audio). ``on_refresh(t)`` every
+    ``refresh_s`` seconds of audio (terminal table, map.png)."""
+    stats = LiveStats(speed=speed, hop_s=hop / fs)
+    t0 = time.perf_counter()
+    next_refresh = refresh_s
+    while True:
+        if max_seconds is not None and stats.hops * hop >= max_seconds * fs:
+            break
+        got = ring.read(hop)
+        if got is None:
+            if producer_done():
+                break
+            continue
+        samples, captured = got
+        fo = pipe.push(samples)
+        if fo is not None:  # the map now includes this hop
+            stats.latencies_s.append(time.perf_counter() - captured)
+        stats.hops += 1
+        stats.max_backlog_hops = max(stats.max_backlog_hops, ring.backlog / hop)
+        if fo is not None and on_refresh is not None and fo.t >= next_refresh:
+            on_refresh(fo.t)
+            next_refresh += refresh_s
+    stats.wall_s = time.perf_counter() - t0
+    stats.audio_s = stats.hops * hop / fs
+    stats.overruns, stats.dropped_samples = ring.overruns, ring.dropped_samples
+    return stats
