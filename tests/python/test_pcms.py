@@ -140,7 +140,9 @@ def test_acceptance_2_open_set_unknown(data) -> None:
         assert ev.overall().correct == 0.0  # no model exists for these classes
         print("\nopen set:", {c: round(r.unknown, 3) for c, r in ev.per_class().items()},
               f"-> unknown {rates[-1]:.3f}")
-    # Issue target 0.80: NOT met (measured 0.755, 0.535, 0.512). The calibrated decision trades
+    # Issue target 0.80: NOT met (measured 0.755, 0.535, 0.512): regression floors, which a
+    # decision that never rejects (unknown 0.0 for every held-out class) fails. The calibrated
+    # decision trades
     # open-set rejection for closed-set correct frames (README 'PCMs'); a left-out door or
     # pouring_water is mostly taken for another transient class, a left-out female voice for
     # the male voice.
@@ -150,7 +152,21 @@ def test_acceptance_2_open_set_unknown(data) -> None:
 def test_acceptance_4_clip_majority(models, data) -> None:
     acc, n = pcms.evaluate(models, data[1]).clip_accuracy()
     print(f"\nclip-level majority: {acc:.3f} of {n} clips")
-    assert n >= 60 and acc >= 0.85  # issue target 0.95: not reached (measured 0.877)
+    # issue target 0.95: not reached (measured 0.877); a regression floor that random or
+    # constant labels (~1/16 of the clips) fail
+    assert n >= 60 and acc >= 0.85
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3 target >= 85 % correct per held-out frame not "
+                   "met: measured 52.9 % (3.5 % wrong); strict, so reaching it flips this test")
+def test_issue_target_frame_correct(models, data) -> None:
+    assert pcms.evaluate(models, data[1]).overall().correct >= 0.85
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3 target >= 95 % clip majority not met: measured "
+                   "87.7 % of 65 clips")
+def test_issue_target_clip_majority(models, data) -> None:
+    assert pcms.evaluate(models, data[1]).clip_accuracy()[0] >= 0.95
 
 
 def test_distances_and_decisions_recomputed_in_numpy_from_the_saved_file(models, data,
