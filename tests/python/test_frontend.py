@@ -169,6 +169,7 @@ def test_fbs_sir_gain(fe, geo):
                 assert d, "FBS test needs both sources detected"
                 k = d[0]
                 mask = np.abs(r.separated[k]) > 0
+                assert mask[45:193].mean() >= 0.1, "FBS gave this source (almost) no bins"
                 for j, x in enumerate(imgs):
                     y = np.abs(dsbf.enhance(x, [r.detections[k].azimuth_deg])[0] * mask) ** 2
                     for name, band in bands.items():
@@ -183,7 +184,10 @@ def test_fbs_sir_gain(fe, geo):
         g = np.array(g)
         print(f"\n[5] FBS SIR gain over the best single mic, {name}: mean {g.mean():.1f} dB, "
               f"min {g.min():.1f} dB ({len(g)} sources in 8 two-source scenes)")
-    assert min(gains["700-3000 Hz"]) >= 10.0
+    # np.min, not min(): the builtin skips a NaN that is not first, and a source that FBS gave
+    # no bins has 0/0 = NaN SIR ("FBS gives every bin to one source" passed that way).
+    g = np.array(gains["700-3000 Hz"])
+    assert np.all(np.isfinite(g)) and g.min() >= 10.0, g
 
 
 def test_separated_scale_and_overlap_add(fe, geo):
