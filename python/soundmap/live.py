@@ -3,7 +3,8 @@ real-time pace go through one callback into a ring buffer; the main thread takes
 and pushes them through ``Pipeline.push`` — the same hops, so the same map, as ``run``.
 
 * :class:`RingBuffer`: fixed capacity; a block that does not fit is dropped *and counted*
-  (``overruns``, ``dropped_samples``), never silently. Each block carries its capture time.
+  (``overruns``, ``dropped_samples``), never silently, and replaced by as much silence so
+  later audio keeps its times. Each block carries its capture time.
 * :class:`Replay`: a thread calling the capture callback with the file's blocks at their due
   times (``speed`` x real time), exactly as PortAudio would.
 * :func:`run_live`: the consumer loop; per hop it measures capture -> map latency (from the
@@ -29,40 +30,55 @@ PORTAUDIO_HELP = ("live input needs PortAudio and the sounddevice package: insta
 
 
 class RingBuffer:
-    """(channels, capacity) float32 ring of captured samples with their capture times."""
+    """(channels, capacity) float32 ring of captured samples with their capture times.
+
+    A block that does not fit is not stored: it is counted (``overruns``, ``dropped_samples``)
+    and stands in the queue as that many samples of silence, so the audio after it keeps its
+    times (the map sees a marked gap, as ``run --bag`` fills recorder gaps)."""
 
     def __init__(self, channels: int, capacity: int):
         self.channels = channels
         self.capacity = capacity
         self._buf = np.zeros((channels, capacity), np.float32)
-        self._write = 0  # samples written in total (accepted)
-        self._read = 0
-        self._stamps: deque[tuple[int, float]] = deque()  # (end sample index, capture time)
+        self._head = 0  # ring index of the oldest stored sample
+        self._stored = 0  # samples in the ring
+        # the queue, oldest first: [kind "data" | "gap", samples left, capture time]
+        self._segments: deque[list] = deque()
+        self._pending = 0  # samples queued (stored + silence)
         self._cond = threading.Condition()
         self.overruns = 0
         self.dropped_samples = 0
+        self.gaps: list[tuple[int, int]] = []  # (sample index, samples) of silence put in
+        self._queued_total = 0
         self.closed = False
-        self.max_fill = 0
 
     def write(self, block: np.ndarray, captured: float) -> bool:
         """Called by the capture callback: (channels, n) samples captured at ``captured``
         (perf_counter seconds, the time of the block's last sample). False = dropped."""
         n = block.shape[1]
         with self._cond:
-            if self._write - self._read + n > self.capacity:
+            fits = self._stored + n <= self.capacity
+            if not fits:
                 self.overruns += 1
                 self.dropped_samples += n
-                return False
-            a = self._write % self.capacity
-            first = min(n, self.capacity - a)
-            self._buf[:, a:a + first] = block[:, :first]
-            if first < n:
-                self._buf[:, :n - first] = block[:, first:]
-            self._write += n
-            self._stamps.append((self._write, captured))
-            self.max_fill = max(self.max_fill, self._write - self._read)
+                self.gaps.append((self._queued_total, n))
+                if self._segments and self._segments[-1][0] == "gap":
+                    self._segments[-1][1] += n
+                    self._segments[-1][2] = captured
+                else:
+                    self._segments.append(["gap", n, captured])
+            else:
+                a = (self._head + self._stored) % self.capacity
+                first = min(n, self.capacity - a)
+                self._buf[:, a:a + first] = block[:, :first]
+                if first < n:
+                    self._buf[:, :n - first] = block[:, first:]
+                self._stored += n
+                self._segments.append(["data", n, captured])
+            self._pending += n
+            self._queued_total += n
             self._cond.notify()
-        return True
+        return fits
 
     def close(self) -> None:
         with self._cond:
@@ -74,29 +90,40 @@ class RingBuffer:
         one), or None if they are not there (yet, or ever: closed)."""
         with self._cond:
             end = time.perf_counter() + timeout
-            while self._write - self._read < n and not self.closed:
+            while self._pending < n and not self.closed:
                 left = end - time.perf_counter()
                 if left <= 0:
                     return None
                 self._cond.wait(left)
-            if self._write - self._read < n:
+            if self._pending < n:
                 return None
-            a = self._read % self.capacity
-            first = min(n, self.capacity - a)
-            out = np.empty((self.channels, n), np.float32)
-            out[:, :first] = self._buf[:, a:a + first]
-            if first < n:
-                out[:, first:] = self._buf[:, :n - first]
-            self._read += n
-            while self._stamps and self._stamps[0][0] < self._read:
-                self._stamps.popleft()
-            captured = self._stamps[0][1] if self._stamps else time.perf_counter()
+            out = np.zeros((self.channels, n), np.float32)
+            got = 0
+            captured = 0.0
+            while got < n:
+                seg = self._segments[0]
+                take = min(seg[1], n - got)
+                if seg[0] == "data":
+                    a = self._head
+                    first = min(take, self.capacity - a)
+                    out[:, got:got + first] = self._buf[:, a:a + first]
+                    if first < take:
+                        out[:, got + first:got + take] = self._buf[:, :take - first]
+                    self._head = (self._head + take) % self.capacity
+                    self._stored -= take
+                got += take
+                seg[1] -= take
+                captured = seg[2]
+                if seg[1] == 0:
+                    self._segments.popleft()
+            self._pending -= n
             return out, captured
 
     @property
     def backlog(self) -> int:
+        """Samples queued (stored and silence) and not read yet."""
         with self._cond:
-            return self._write - self._read
+            return self._pending
 
 
 class Replay:
@@ -113,6 +140,11 @@ class Replay:
         self.late_s = 0.0  # how far behind its due time the worst delivery was
         self._thread = threading.Thread(target=self._run, name="soundmap-replay", daemon=True)
         self.done = threading.Event()
+        self._stop = threading.Event()
+
+    def stop(self) -> None:
+        """End the replay early (the consumer stopped, e.g. --duration)."""
+        self._stop.set()
 
     def start(self) -> None:
         self._thread.start()
@@ -124,8 +156,10 @@ class Replay:
             for k, a in enumerate(range(0, n, self.block)):
                 due = start + (k + 1) * self.block / (self.fs * self.speed)
                 wait = due - time.perf_counter()
-                if wait > 0:
-                    time.sleep(wait)
+                if wait > 0 and self._stop.wait(wait):
+                    break
+                if self._stop.is_set():
+                    break
                 now = time.perf_counter()
                 self.late_s = max(self.late_s, now - due)
                 self.callback(self.samples[:, a:a + self.block], now)
@@ -176,6 +210,8 @@ class LiveStats:
     speed: float = 1.0
     hop_s: float = 0.032
     replay_late_s: float = 0.0
+    fs: int = 16000
+    gaps: list[tuple[int, int]] = field(default_factory=list)  # (sample, samples) of silence
 
     def median_ms(self) -> float:
         return float(np.median(self.latencies_s) * 1000) if self.latencies_s else float("nan")
@@ -199,7 +235,8 @@ class LiveStats:
             f"({self.median_ms() / hop_ms:.2f} hops), p99 {self.p99_ms():.1f} ms "
             f"({self.p99_ms() / hop_ms:.2f} hops), max "
             f"{max(self.latencies_s, default=float('nan')) * 1000:.1f} ms",
-            f"overruns: {self.overruns} blocks dropped ({self.dropped_samples} samples), "
+            f"overruns: {self.overruns} blocks dropped ({self.dropped_samples} samples, "
+            f"{self.dropped_samples / self.fs:.2f} s, mapped as silence), "
             f"device overflows: {self.device_overflows}, largest backlog "
             f"{self.max_backlog_hops:.1f} hops",
             f"kept up: {'yes' if self.kept_up else 'NO'}",
@@ -211,6 +248,7 @@ class LiveStats:
                 "latency_p99_ms": self.p99_ms(),
                 "latency_max_ms": max(self.latencies_s, default=float("nan")) * 1000,
                 "overruns": self.overruns, "dropped_samples": self.dropped_samples,
+                "gaps": [{"t": a / self.fs, "seconds": n / self.fs} for a, n in self.gaps],
                 "device_overflows": self.device_overflows,
                 "max_backlog_hops": self.max_backlog_hops, "kept_up": self.kept_up}
 
@@ -235,7 +273,7 @@ def run_live(pipe, ring: RingBuffer, *, fs: int, hop: int, speed: float = 1.0,
     """Take hops from the ring and push them through the pipeline until the producer is done
     and the ring is drained (or ``max_seconds`` of audio). ``on_refresh(t)`` every
     ``refresh_s`` seconds of audio (terminal table, map.png)."""
-    stats = LiveStats(speed=speed, hop_s=hop / fs)
+    stats = LiveStats(speed=speed, hop_s=hop / fs, fs=fs)
     t0 = time.perf_counter()
     next_refresh = refresh_s
     while True:
@@ -258,4 +296,5 @@ def run_live(pipe, ring: RingBuffer, *, fs: int, hop: int, speed: float = 1.0,
     stats.wall_s = time.perf_counter() - t0
     stats.audio_s = stats.hops * hop / fs
     stats.overruns, stats.dropped_samples = ring.overruns, ring.dropped_samples
+    stats.gaps = list(ring.gaps)
     return stats

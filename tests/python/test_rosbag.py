@@ -15,6 +15,7 @@ import pytest
 from soundmap import InputError
 from soundmap.cli import main
 from soundmap.io.rosbag import (
+    AUDIO_DATA,
     AUDIO_FRAME,
     AUDIO_INFO,
     AUDIO_STAMPED,
@@ -56,11 +57,11 @@ def make_bag(path: Path, *, seconds: float = 2.0, fmt: str = "S16LE", audio: str
     if mount:
         w.write("/tf_static", T0, w.msg(TF, transforms=[
             w.transform(T0, "base_link", "mic_array", MOUNT, "/tf_static")]))
-    if audio == "stamped":
+    if audio in ("stamped", "data"):
         w.add("/audio_info", AUDIO_INFO, latched=True)
         w.write("/audio_info", T0, w.msg(AUDIO_INFO, channels=info_channels, sample_rate=FS,
                                          sample_format=fmt, bitrate=0, coding_format=coding))
-        w.add("/audio", AUDIO_STAMPED)
+        w.add("/audio", AUDIO_STAMPED if audio == "stamped" else AUDIO_DATA)
     else:
         w.add("/audio", AUDIO_FRAME)
     prev = None
@@ -72,8 +73,9 @@ def make_bag(path: Path, *, seconds: float = 2.0, fmt: str = "S16LE", audio: str
         data = np.frombuffer(encode_pcm(x[:, a:a + chunk], fmt), np.uint8)
         hdr = w.header(stamp, "mic_array", "/audio")
         if audio == "stamped":
-            msg = w.msg(AUDIO_STAMPED, header=hdr, audio=w.msg(
-                "audio_common_msgs/msg/AudioData", data=data))
+            msg = w.msg(AUDIO_STAMPED, header=hdr, audio=w.msg(AUDIO_DATA, data=data))
+        elif audio == "data":
+            msg = w.msg(AUDIO_DATA, data=data)
         else:
             msg = w.msg(AUDIO_FRAME, header=hdr, format=fmt, channel_count=M,
                         sampling_frequency=FS, frame_sample_count=min(chunk, x.shape[1] - a),
@@ -124,6 +126,15 @@ def test_s32le_and_audio_frame(tmp_path):
         plan, b = _plan(tmp_path / f"{fmt}.bag")
         assert plan.audio.msgtype == AUDIO_FRAME and plan.audio.info_topic is None
         assert np.max(np.abs(b.samples - x)) <= tol
+    # AudioData has no header: the first record time is the only clock (reported)
+    make_bag(tmp_path / "data.bag", fmt="F32LE", audio="data")
+    with pytest.raises(InputError, match="empty header.frame_id; name the array's frame with "
+                       "--array-frame"):
+        _plan(tmp_path / "data.bag")
+    with Bag(tmp_path / "data.bag") as bag:
+        samples, t0, rep = bag.read_audio(bag.audio_format("/audio"))
+    assert np.array_equal(samples, x) and t0 == T0 + 40_000_000  # the lagging record time
+    assert not rep.stamped and any("record times" in line for line in rep.lines())
 
 
 def test_gap_is_filled_with_silence_and_reported_strict_refuses(tmp_path, capsys):
@@ -336,13 +347,18 @@ def test_live_replay_goes_through_the_capture_path_and_gives_the_run_map(tmp_pat
     assert "capture -> map latency per hop: median" in printed and "p99" in printed
     assert "label" in printed and "last heard" in printed  # the live table
     assert not (tmp_path / "live.live.png").exists()  # the preview is replaced by map.png
-    # a full ring drops the block and counts it: nothing is lost silently
+    # a full ring drops the block and counts it: nothing is lost silently, and the dropped
+    # samples come out as silence so later audio keeps its times
     ring = RingBuffer(2, 1000)
     assert ring.write(np.ones((2, 600), np.float32), 1.0)
-    assert not ring.write(np.ones((2, 600), np.float32), 2.0)
-    assert (ring.overruns, ring.dropped_samples) == (1, 600)
+    assert not ring.write(np.full((2, 600), 2.0, np.float32), 2.0)
+    assert (ring.overruns, ring.dropped_samples, ring.gaps) == (1, 600, [(600, 600)])
+    assert ring.write(np.full((2, 300), 3.0, np.float32), 3.0)
     got = ring.read(512)
-    assert got is not None and got[1] == 1.0 and ring.backlog == 88
+    assert got is not None and got[1] == 1.0 and ring.backlog == 988
+    got = ring.read(988)
+    assert got is not None and got[1] == 3.0
+    assert np.array_equal(got[0][0], np.r_[np.ones(88), np.zeros(600), np.full(300, 3.0)])
 
 
 def test_live_without_portaudio_says_what_to_install(tmp_path, capsys, monkeypatch):

@@ -201,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
                 stream.close()
             ring.close()
         if replay is not None:
+            replay.stop()
             replay.join()
             stats.replay_late_s = replay.late_s
         with drawing:  # the last preview is written
