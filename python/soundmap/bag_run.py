@@ -77,7 +77,14 @@ def open_bag_run(path: Path, geo: ArrayGeometry, cfg: Config, opts: BagOptions, 
     if poses_file is not None:
         from soundmap.io.poses import read_poses
 
-        provider = GivenPoses(read_poses(poses_file))
+        given = read_poses(poses_file)
+        first = fe.frame_length / 2 / fe.sample_rate
+        last = (samples.shape[1] - fe.frame_length / 2) / fe.sample_rate
+        if given.t[0] > first or given.t[-1] < last:
+            raise InputError(f"{poses_file} covers t = {given.t[0]:.3f}..{given.t[-1]:.3f} s but "
+                             f"the bag's audio frames need t = {first:.3f}..{last:.3f} s (t "
+                             "counts from the first audio sample's header stamp)")
+        provider = GivenPoses(given)
     elif plan.poses_from == "tf":
         provider = GivenPoses(binput.poses)  # type: ignore[arg-type]
     else:
