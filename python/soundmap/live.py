@@ -212,6 +212,7 @@ class LiveStats:
     replay_late_s: float = 0.0
     fs: int = 16000
     gaps: list[tuple[int, int]] = field(default_factory=list)  # (sample, samples) of silence
+    interrupted: bool = False
 
     def median_ms(self) -> float:
         return float(np.median(self.latencies_s) * 1000) if self.latencies_s else float("nan")
@@ -269,12 +270,29 @@ def source_table(sources: list[dict], t: float) -> str:
 
 def run_live(pipe, ring: RingBuffer, *, fs: int, hop: int, speed: float = 1.0,
              producer_done: Callable[[], bool], on_refresh: Callable[[float], None] | None = None,
-             refresh_s: float = 2.0, max_seconds: float | None = None) -> LiveStats:
+             refresh_s: float = 2.0, max_seconds: float | None = None,
+             stop_on_interrupt: bool = False) -> LiveStats:
     """Take hops from the ring and push them through the pipeline until the producer is done
-    and the ring is drained (or ``max_seconds`` of audio). ``on_refresh(t)`` every
-    ``refresh_s`` seconds of audio (terminal table, map.png)."""
+    and the ring is drained (or ``max_seconds`` of audio; or Ctrl-C with
+    ``stop_on_interrupt``). ``on_refresh(t)`` every ``refresh_s`` seconds of audio (terminal
+    table, map.png)."""
     stats = LiveStats(speed=speed, hop_s=hop / fs, fs=fs)
     t0 = time.perf_counter()
+    try:
+        _consume(pipe, ring, stats, hop, fs, producer_done, on_refresh, refresh_s, max_seconds)
+    except KeyboardInterrupt:
+        if not stop_on_interrupt:
+            raise
+        stats.interrupted = True
+    stats.wall_s = time.perf_counter() - t0
+    stats.audio_s = stats.hops * hop / fs
+    stats.overruns, stats.dropped_samples = ring.overruns, ring.dropped_samples
+    stats.gaps = list(ring.gaps)
+    return stats
+
+
+def _consume(pipe, ring, stats, hop, fs, producer_done, on_refresh, refresh_s,
+             max_seconds) -> None:
     next_refresh = refresh_s
     while True:
         if max_seconds is not None and stats.hops * hop >= max_seconds * fs:
@@ -293,8 +311,3 @@ def run_live(pipe, ring: RingBuffer, *, fs: int, hop: int, speed: float = 1.0,
         if fo is not None and on_refresh is not None and fo.t >= next_refresh:
             on_refresh(fo.t)
             next_refresh += refresh_s
-    stats.wall_s = time.perf_counter() - t0
-    stats.audio_s = stats.hops * hop / fs
-    stats.overruns, stats.dropped_samples = ring.overruns, ring.dropped_samples
-    stats.gaps = list(ring.gaps)
-    return stats

@@ -23,7 +23,8 @@ Poses (t counts from the first captured sample)
   neither                  the array stands still at --pose X,Y,TH (default 0,0,0): sounds are
                            mapped as directions until the robot moves
 Captured blocks go to a ring buffer of --buffer seconds (default 4); a block that does not fit
-is dropped and counted as an overrun (never silently). Every --refresh seconds (default 2) the
+is dropped, counted as an overrun (never silently) and mapped as that much silence, so later
+audio keeps its times. Every --refresh seconds (default 2) the
 terminal shows the map's sources (label, position or bearing, last heard) and PREVIEW (default
 DIR.live.png) is redrawn. At the end it prints the per-hop capture -> map latency (median, p99,
 in ms and hops), the overruns and whether it kept up, and writes DIR: map.json,
@@ -82,19 +83,9 @@ class _FixedPose:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    import os
-    import time
-
-    from soundmap.commands.run import _start_pose
-    from soundmap.config import Config
     from soundmap.data import array_path
     from soundmap.errors import InputError
-    from soundmap.io.arrays import ArrayGeometry
-    from soundmap.live import Replay, RingBuffer, open_device, run_live, source_table
     from soundmap.outputs import OutputFolder
-    from soundmap.pipeline import GivenPoses, Pipeline, map_source_json
-    from soundmap.runner import load_models, write_outputs
 
     if args.poses and args.bag_poses:
         raise InputError("give either --poses or --bag-poses, not both")
@@ -107,6 +98,26 @@ def run(args: argparse.Namespace) -> int:
               args.config]
     folder = OutputFolder(args.out, force=args.force, inputs=inputs, will_write=OUTPUTS,
                           command="soundmap live")
+    try:
+        _live(args, folder, preview)
+    finally:
+        if preview.exists():
+            preview.unlink()  # written by this run (refused above if it was there before)
+    print(f"wrote {args.out}/ ({', '.join(folder.written)})")
+    return 0
+
+
+def _live(args: argparse.Namespace, folder, preview: Path) -> None:
+    import json
+    import os
+
+    from soundmap.commands.run import _start_pose
+    from soundmap.config import Config
+    from soundmap.io.arrays import ArrayGeometry
+    from soundmap.live import Replay, RingBuffer, open_device, run_live, source_table
+    from soundmap.pipeline import GivenPoses, Pipeline, map_source_json
+    from soundmap.runner import load_models, write_outputs
+
     with folder as tmp:
         cfg = Config.load(args.config) if args.config else Config()
         fe = cfg.frontend
@@ -181,25 +192,20 @@ def run(args: argparse.Namespace) -> int:
             stream = open_device(args.device, geo.size, fe.sample_rate, args.block, ring.write,
                                  device_overflows)
             done = lambda: False  # noqa: E731  (a device runs until Ctrl-C or --duration)
-        t0 = time.perf_counter()
         try:
             stats = run_live(pipe, ring, fs=fe.sample_rate, hop=fe.hop_length, speed=args.speed,
                              producer_done=lambda: done() and ring.backlog < fe.hop_length,
                              on_refresh=refresh, refresh_s=args.refresh,
-                             max_seconds=args.duration)
-        except KeyboardInterrupt:
-            if stream is None:
-                raise
-            print("stopped")
-            from soundmap.live import LiveStats
-
-            stats = LiveStats(hop_s=fe.hop_length / fe.sample_rate)
-            stats.wall_s = time.perf_counter() - t0
+                             max_seconds=args.duration, stop_on_interrupt=stream is not None)
         finally:
             if stream is not None:
                 stream.stop()
                 stream.close()
             ring.close()
+            if replay is not None:
+                replay.stop()
+        if stats.interrupted:
+            print("stopped (Ctrl-C): writing what was mapped")
         if replay is not None:
             replay.stop()
             replay.join()
@@ -214,7 +220,3 @@ def run(args: argparse.Namespace) -> int:
         print(source_table(rec.final_map["sources"], stats.audio_s))
         for line in stats.lines():
             print(line)
-    if preview.exists():
-        preview.unlink()  # written by this run; the final map.png is in DIR
-    print(f"wrote {args.out}/ ({', '.join(folder.written)})")
-    return 0
