@@ -57,7 +57,8 @@ def main() -> int:
 
     from soundmap import library
 
-    runs = run_rooms(args.rooms, args.seed, args.seconds, args.workers)
+    runs = run_rooms(args.rooms, args.seed, args.seconds, args.workers, args.protocol,
+                        args.cache.with_suffix('.pcms') if getattr(args, 'cache', None) else None)
     n_spk = sum(len(s) for _, s, _ in runs)
     print(f"\n{args.rooms} rooms of {args.seconds:.0f} s, {n_spk} loudspeakers of "
           f"{len(library.classes())} classes (training clips), seed {args.seed}")

@@ -106,7 +106,8 @@ def main() -> int:
     if args.cache and args.cache.is_file():
         raw = pickle.loads(args.cache.read_bytes())
     else:
-        raw = run_rooms(args.rooms, args.seed, args.seconds, args.workers)
+        raw = run_rooms(args.rooms, args.seed, args.seconds, args.workers, args.protocol,
+                        args.cache.with_suffix('.pcms') if getattr(args, 'cache', None) else None)
         if args.cache:
             args.cache.write_bytes(pickle.dumps(raw))
     runs = []

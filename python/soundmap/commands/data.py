@@ -40,6 +40,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 ROOM_LEVELS_DB = (-15.0, -10.0, -5.0)
 
 
+def room_models_config():
+    """The room-condition recipe of `data prepare` (see _model_sets), for tools that train
+    models the same way on other clips (tools/calibration_rooms.py)."""
+    return _model_sets()[1][1]
+
+
 def _model_sets():
     """(path, config) of the models `data prepare` trains: the defaults (clean training) and the
     room-condition set for separated, reverberant input (soundmap.room_training: 24 simulated
