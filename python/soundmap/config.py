@@ -100,6 +100,31 @@ class PcmsConfig:
 
 
 @dataclass
+class HealthConfig:
+    """Channel health (soundmap.health): dead, noisy, delayed and clipped microphones.
+
+    Gates are far outside what a healthy array shows (mics of the 0.5-m array differ by < 3 dB
+    at a source 1 m away; a hop has ~0.2 % of its samples at its own peak): dead/noisy/delayed
+    channels are excluded from the front-end and restored after a healthy window."""
+
+    enabled: bool = True
+    window: float = 2.0  # s over which levels, clipping and cross-spectra are averaged
+    dead_db: float = 30.0  # dB below the median mic: dead or unplugged
+    noisy_db: float = 10.0  # dB above the median mic: noisy
+    clip_fraction: float = 0.01  # share of samples at the hop's own peak: clipped (warned)
+    # |extra delay| (samples) against the beam: delayed (excluded). Chosen on intermittent-150
+    # (not the demo): healthy mics read <= 0.44 there (near sounds bend the far-field model),
+    # 1-sample delays 0.67-1.0. In the demo room 1-sample delays read only 0.39-0.49 (missed);
+    # 2-sample ones 1.9-2.2.
+    delay_samples: float = 0.6
+    every: int = 8  # frames between level and clipping checks (0.26 s)
+    delay_every: int = 16  # frames between cross-spectrum updates and delay checks (cost)
+    delay_window: float = 10.0  # s over which the delay's cross-spectra are averaged
+    delay_f_min: float = 500.0  # Hz, band of the delay estimate
+    delay_f_max: float = 6000.0
+
+
+@dataclass
 class TrackingConfig:
     """Sound streams, eq. (2)-(3) of the paper (IV-C-1).
 
@@ -255,6 +280,7 @@ class Config:
 
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     pcms: PcmsConfig = field(default_factory=PcmsConfig)
+    health: HealthConfig = field(default_factory=HealthConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
     source_map: SourceMapConfig = field(default_factory=SourceMapConfig)  # type: ignore[valid-type]

@@ -129,6 +129,15 @@ class Pipeline:
 
         fe = self.config.frontend
         self.frontend = Frontend(self.geometry, fe)
+        # Channel health (soundmap.health): bad mics are left out of a rebuilt front-end.
+        self.health = None
+        if self.config.health.enabled:
+            from soundmap.health import ChannelHealth
+
+            self.health = ChannelHealth(self.geometry, fe.sample_rate, fe.hop_length,
+                                        self.config.health)
+        self._keep: np.ndarray | None = None  # the mics the front-end uses (None: all)
+        self.on_health: Callable[[object], None] | None = None  # called with each event
         self.mapper = SoundMapper(self.config.tracking, self.config.triangulation,
                                   self.config.source_map, list(self.models.labels))
         self._n = fe.frame_length
@@ -162,7 +171,9 @@ class Pipeline:
         from soundmap.mapping import Observation
 
         pose = self.poses.pose_at(t)
-        fr = self.frontend.process(frame)
+        fr = self.frontend.process(frame if self._keep is None else frame[self._keep])
+        if self.health is not None:
+            self._check_health(frame, t, fr)
         ids = self.models.identify_batch(fr.separated) if fr.detections else []
         # Every model's distance: the source map's label evidence (all frames, not only those
         # that passed the frame decision).
@@ -177,6 +188,33 @@ class Pipeline:
         self._record(t, pose, rows, snap)
         self.last_snapshot = snap
         return FrameOutput(t, pose, rows, snap)
+
+    def _check_health(self, frame: np.ndarray, t: float, fr) -> None:
+        """Feed the channel-health monitor; when the set of bad mics changes, the front-end is
+        rebuilt for the others (DSBF steering, MLF's main-lobe model) from the next frame on."""
+        from soundmap.frontend import Frontend
+
+        strongest = max(fr.detections, key=lambda d: d.power).azimuth_deg \
+            if fr.detections else None
+        events = self.health.update(frame, t, strongest)
+        if not events:
+            return
+        self.record.health.extend(e.json() for e in events)
+        for e in events:
+            if self.on_health is not None:
+                self.on_health(e)
+        out = set(self.health.excluded)
+        keep = np.array([i for i in range(self.geometry.size) if i not in out], int)
+        before = np.arange(self.geometry.size) if self._keep is None else self._keep
+        if np.array_equal(keep, before):
+            return  # a clipping warning, or a change that leaves the same mics in use
+        if len(keep) < 3:
+            raise InputError(f"t = {t:.1f} s: only {len(keep)} healthy mics left (channels "
+                             f"{sorted(out)} are bad): check the array's wiring")
+        sub = ArrayGeometry(f"{self.geometry.name} without {sorted(out)}",
+                            self.geometry.mics[keep]) if out else self.geometry
+        self.frontend = Frontend(sub, self.config.frontend)
+        self._keep = keep if out else None
 
     def _record(self, t, pose, rows, snap) -> None:
         self.record.add(t, pose, rows, _estimate_rows(t, snap))

@@ -115,6 +115,8 @@ class RunRecord:
     frame_times: list[float] = field(default_factory=list)
     frame_poses: list[tuple[float, float, float]] = field(default_factory=list)
     final_map: dict = field(default_factory=dict)
+    # Channel-health events (soundmap.health.HealthEvent.json()), written as health.json.
+    health: list[dict] = field(default_factory=list, compare=False)
     writer: RecordWriter | None = field(default=None, compare=False, repr=False)
 
     def add(self, t: float, pose: tuple[float, float, float], observations: list[ObservationRow],

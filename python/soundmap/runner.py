@@ -133,6 +133,7 @@ def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | AudioStre
     from soundmap.results import RecordWriter
 
     pipe = Pipeline(geometry, models, poses, cfg)
+    pipe.on_health = lambda e: warn(e.message())
     if out is not None:
         pipe.record.writer = RecordWriter(out)
     n = audio.frames if isinstance(audio, AudioStream) else audio.samples.shape[1]
@@ -172,6 +173,8 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
     from soundmap.viz import plot_map, plot_tracks
 
     rec.write(out)
+    if rec.health:
+        write_health(rec.health, out / "health.json")
     streamed = rec.writer is not None
     metrics = None
     if truth is not None and speakers is None:
@@ -190,3 +193,18 @@ def write_outputs(rec: RunRecord, out: Path, *, truth: Path | None = None, speak
              true_poses=true_poses, title=title)
     plot_tracks(rec, out / "tracks.png", speakers=speakers)
     return metrics
+
+
+def write_health(events: list[dict], path: Path) -> None:
+    """health.json: the channel-health events of a run (soundmap.health) and, per channel that
+    had any, its state at the end."""
+    import json
+
+    last: dict[int, str] = {}
+    for e in events:
+        last[e["channel"]] = "ok" if e["event"] == "restored" else e["event"]
+    path.write_text(json.dumps({
+        "events": events,
+        "at_end": {str(c): st for c, st in sorted(last.items())},
+        "excluded_at_end": sorted(c for c, st in last.items()
+                                  if st in ("dead", "noisy", "delayed"))}, indent=1) + "\n")

@@ -29,7 +29,8 @@ DIR/.soundmap-output.json) and keeps everything else.
 
 DEFAULT_OUT = Path("out/demo")
 OUTPUTS = ("sim/audio.wav", "sim/poses.csv", "sim/truth.json", "map.json", "estimates.csv",
-           "observations.csv", "poses.csv", "metrics.json", "map.png", "tracks.png")
+           "observations.csv", "poses.csv", "metrics.json", "map.png", "tracks.png",
+           "health.json")  # health.json: only when a channel went bad (soundmap.health)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

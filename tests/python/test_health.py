@@ -1,0 +1,101 @@
+"""Channel health (issue #12): dead, noisy, delayed and clipped mics are named, bad ones are
+left out of a rebuilt front-end and come back when they recover."""
+
+import math
+
+import numpy as np
+import pytest
+
+from soundmap import Config
+from soundmap.health import ChannelHealth
+from soundmap.io import ArrayGeometry
+
+FS, HOP, N = 16000, 512, 1024
+
+
+def plane_wave(geo: ArrayGeometry, seconds: float, az_deg: float, delays=None, seed=1):
+    """White noise arriving from az_deg (far field), channel i delayed by delays[i] samples
+    more (fractional, exact by FFT)."""
+    n = int(seconds * FS)
+    s = np.random.default_rng(seed).normal(0, 0.1, n)
+    spec, f = np.fft.rfft(s), np.fft.rfftfreq(n, 1 / FS)
+    u = np.array([math.cos(math.radians(az_deg)), math.sin(math.radians(az_deg)), 0.0])
+    tau = -(geo.mics @ u) / 343.0 + (np.zeros(geo.size) if delays is None else delays) / FS
+    return np.fft.irfft(spec[None] * np.exp(-2j * np.pi * f[None] * tau[:, None]), n
+                        ).astype(np.float32)
+
+
+def feed(h: ChannelHealth, x: np.ndarray, az: float | None, t0: float = 0.0):
+    events = []
+    for k in range((x.shape[1] - N) // HOP + 1):
+        events += h.update(x[:, k * HOP:k * HOP + N], t0 + (k * HOP + N / 2) / FS, az)
+    return events
+
+
+@pytest.fixture(scope="module")
+def geo():
+    return ArrayGeometry.load("soundmap32")
+
+
+def test_delays_are_measured_against_the_beam(geo):
+    d = np.zeros(geo.size)
+    d[[3, 11]], d[20] = 2.0, -1.0
+    h = ChannelHealth(geo, FS, HOP, Config().health)
+    events = feed(h, plane_wave(geo, 14.0, 40.0, d), 40.0)
+    est = h.delays()
+    assert est is not None
+    np.testing.assert_allclose(est[[3, 11, 20]], [2.0, 2.0, -1.0], atol=0.05)
+    assert np.max(np.abs(np.delete(est, [3, 11, 20]))) < 0.05
+    assert {(e.channel, e.event) for e in events} == {(3, "delayed"), (11, "delayed"),
+                                                       (20, "delayed")}
+    assert sorted(h.excluded) == [3, 11, 20]
+
+
+def test_dead_and_noisy_mics_are_excluded_and_restored(geo):
+    cfg = Config().health
+    h = ChannelHealth(geo, FS, HOP, cfg)
+    x = plane_wave(geo, 4.0, 0.0)
+    x[5] = 0.0
+    x[9] += np.random.default_rng(2).normal(0, 1.0, x.shape[1]).astype(np.float32)  # +20 dB
+    events = feed(h, x, None)
+    got = {(e.channel, e.event) for e in events}
+    assert got == {(5, "dead"), (9, "noisy")}
+    assert "dead or unplugged" in next(e.message() for e in events if e.channel == 5)
+    assert sorted(h.excluded) == [5, 9]
+    # Both recover: once their averaged level is back inside the gate (the 2-s average of a
+    # +20 dB channel takes ~5 s) and has stayed there a whole window, they are restored.
+    back = feed(h, plane_wave(geo, 12.0, 0.0, seed=3), None, t0=4.0)
+    assert {(e.channel, e.event) for e in back} == {(5, "restored"), (9, "restored")}
+    assert h.excluded == []
+
+
+def test_clipping_below_full_scale_is_named_but_kept(geo):
+    h = ChannelHealth(geo, FS, HOP, Config().health)
+    x = plane_wave(geo, 3.0, 0.0)
+    x = np.clip(x, -0.02, 0.02)  # a saturated preamp: flat tops far below full scale
+    events = feed(h, x, None)
+    assert {e.event for e in events} == {"clipped"} and len(events) == geo.size
+    assert h.excluded == []  # warned, not excluded: clipped mics still carry the phase
+    healthy = ChannelHealth(geo, FS, HOP, Config().health)
+    assert feed(healthy, plane_wave(geo, 3.0, 0.0), 0.0) == []
+
+
+def test_pipeline_rebuilds_the_front_end_without_dead_mics(geo):
+    from soundmap.io.poses import Poses
+    from soundmap.pipeline import GivenPoses, Pipeline
+    from soundmap.runner import load_models
+
+    cfg = Config()
+    x = plane_wave(geo, 5.0, 30.0)
+    x[[0, 8, 16, 24]] = 0.0
+    poses = GivenPoses(Poses(np.array([0.0, 10.0]), np.zeros(2), np.zeros(2), np.zeros(2)))
+    pipe = Pipeline(geo, load_models(None, cfg), poses, cfg)
+    seen = []
+    pipe.on_health = seen.append
+    rec = pipe.run(x)
+    assert sorted(e.channel for e in seen) == [0, 8, 16, 24]
+    assert pipe.frontend.geometry.size == 28
+    assert sorted({e["channel"] for e in rec.health}) == [0, 8, 16, 24]
+    # The source is still found, at its direction, by the 28 healthy mics.
+    late = [o.azimuth_deg for o in rec.observations if o.t > 3.0]
+    assert late and np.median(np.abs(np.asarray(late) - 30.0)) < 1.0
