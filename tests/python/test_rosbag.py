@@ -138,26 +138,26 @@ def test_s32le_and_audio_frame(tmp_path):
 
 
 def test_gap_is_filled_with_silence_and_reported_strict_refuses(tmp_path, capsys):
-    x = make_bag(tmp_path / "gap.bag", fmt="F32LE", gap_at=1.0, gap_s=0.5)
+    x = make_bag(tmp_path / "gap.bag", fmt="F32LE", gap_at=1.0, gap_s=0.5, chunk=400)
     _, b = _plan(tmp_path / "gap.bag")
-    assert b.report.gaps == [(1.024, 0.48)]  # whole chunks: 15 chunks of 32 ms were missing
+    assert b.report.gaps == [(1.0, 0.5)]  # 20 chunks of 25 ms were not recorded
     assert b.samples.shape == x.shape  # same length: the gap is silence
-    a, z = int(1.024 * FS), int(1.504 * FS)
+    a, z = int(1.0 * FS), int(1.5 * FS)
     assert not b.samples[:, a:z].any()
     assert np.array_equal(b.samples[:, z:], x[:, z:]) and np.array_equal(b.samples[:, :a],
                                                                           x[:, :a])
-    assert "gap: 0.480 s missing at t = 1.024 s (filled with silence)" in b.report.lines()
-    with pytest.raises(InputError, match=r"--strict refuses the recording: gap: 0.480 s "
-                       r"missing at t = 1.024 s"):
+    assert "gap: 0.500 s missing at t = 1.000 s (filled with silence)" in b.report.lines()
+    with pytest.raises(InputError, match=r"--strict refuses the recording: gap: 0.500 s "
+                       r"missing at t = 1.000 s"):
         _plan(tmp_path / "gap.bag", strict=True)
     # the whole run: silence in, the gap listed in bag.json, times from the first sample
     out = tmp_path / "run"
     assert main(["run", "--bag", str(tmp_path / "gap.bag"), "--array", "soundmap32",
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "bag: gap: 0.480 s missing at t = 1.024 s" in printed
+    assert "bag: gap: 0.500 s missing at t = 1.000 s" in printed
     report = json.loads((out / "bag.json").read_text())
-    assert report["audio"]["gaps"] == [{"t": 1.024, "seconds": 0.48}]
+    assert report["audio"]["gaps"] == [{"t": 1.0, "seconds": 0.5}]
     assert report["poses_from"] == "tf" and report["array_frame"] == "mic_array"
     rows = list(csv.DictReader((out / "poses.csv").open()))
     assert float(rows[0]["t"]) == pytest.approx(0.032)
@@ -214,7 +214,7 @@ def test_audio_info_channels_disagreeing_with_the_array(tmp_path):
 def test_bag_info_lists_what_run_uses_on_each_fixture(tmp_path, capsys):
     make_bag(tmp_path / "ok.bag")
     make_bag(tmp_path / "frame.bag", audio="frame", fmt="float")
-    make_bag(tmp_path / "gap.bag", gap_at=1.0)
+    make_bag(tmp_path / "gap.bag", gap_at=1.0, chunk=400)
     make_bag(tmp_path / "dup.bag", duplicate_at=0.5)
     make_bag(tmp_path / "mp3.bag", coding="mp3")
     make_bag(tmp_path / "notf.bag", mount=False)
@@ -224,7 +224,7 @@ def test_bag_info_lists_what_run_uses_on_each_fixture(tmp_path, capsys):
         "ok.bag": ["S16LE", "base_link -> mic_array: (0.100, 0.050, 0.000) m, yaw 30.00",
                    "poses: /tf map -> odom -> base_link", "run --bag would use:"],
         "frame.bag": ["audio_utils/msg/AudioFrame", "float"],
-        "gap.bag": ["gap: 0.480 s missing at t = 1.024 s", "--strict refuses this recording"],
+        "gap.bag": ["gap: 0.500 s missing at t = 1.000 s", "--strict refuses this recording"],
         "dup.bag": ["duplicate chunk at t = 0.512 s (dropped)"],
         "mp3.bag": ["run --bag would stop:", "'mp3'-coded audio"],
         "notf.bag": ["run --bag would stop: no /tf link from base_link to mic_array"],
