@@ -74,6 +74,18 @@ Outputs in DIR (written only when the whole run succeeded)
   observations.csv  t,azimuth_deg,power,fit_residual,label,distance,stream_id
   poses.csv         the pose used at each frame
   map.png, tracks.png (+ metrics.json with --truth)
+  health.json       only when a microphone went bad: channel-health events (dead, noisy,
+                    delayed, clipped, restored; each also a warning) and the mics left out at
+                    the end. Dead, noisy and delayed mics are left out of the front-end (DSBF
+                    and MLF rebuilt for the others) until they recover; [health] in --config
+                    sets the gates, health.enabled = false turns it off.
+  The audio is read in blocks and the CSV rows are written as they are made: memory does not
+  grow with the recording's length (--resample reads a recording of another rate whole).
+  Warned: clipped audio (> 1 % of samples at full scale), samples far beyond full scale,
+  near-silent audio; refused: all-zero audio.
+  --config: [pcms] applies pcms.unknown_scale and pcms.min_margin to the models' decision; a
+  [pcms] training key (bands, clusters, ...) that differs from the models' is refused (it
+  takes effect in `soundmap pcms train --config`).
   bag.json          with --bag: what was read (topics, format, frames, pose source, mounting)
                     and the audio check (chunks, gaps filled with silence, duplicates dropped)
   --bag-out OUT.mcap  also the map as visualization_msgs/MarkerArray over time, one message
@@ -86,7 +98,8 @@ Outputs in DIR (written only when the whole run succeeded)
   inputs are never written over: a run that would replace one is refused before it starts.
 """
 
-OUTPUTS = ("map.json", "estimates.csv", "observations.csv", "poses.csv", "map.png", "tracks.png")
+OUTPUTS = ("map.json", "estimates.csv", "observations.csv", "poses.csv", "map.png", "tracks.png",
+           "health.json")
 BAG_OUTPUTS = ("bag.json",)
 
 
@@ -174,7 +187,7 @@ def run_files(args: argparse.Namespace) -> int:
     from soundmap.data import array_path
     from soundmap.errors import InputError
     from soundmap.io.arrays import ArrayGeometry
-    from soundmap.io.audio import read_audio
+    from soundmap.io.audio import open_audio
     from soundmap.outputs import OutputFolder, map_inputs
     from soundmap.runner import load_models, localized_poses, run_pipeline, write_outputs
 
@@ -202,9 +215,11 @@ def run_files(args: argparse.Namespace) -> int:
     with folder as tmp:
         cfg = Config.load(args.config) if args.config else Config()
         geo = ArrayGeometry.load(args.array)
-        audio = read_audio(args.audio, channels=geo.size, sample_rate=cfg.frontend.sample_rate,
+        # Read in blocks as the chain goes (memory does not grow with the recording's length;
+        # --resample of another rate reads it whole).
+        audio = open_audio(args.audio, channels=geo.size, sample_rate=cfg.frontend.sample_rate,
                            resample=args.resample)
-        if audio.samples.shape[1] < cfg.frontend.frame_length:
+        if audio.frames < cfg.frontend.frame_length:
             raise InputError(f"the recording is {audio.duration:.3f} s long; one frame needs "
                              f"{cfg.frontend.frame_length / cfg.frontend.sample_rate:.3f} s")
         models = load_models(args.models, cfg)
@@ -214,7 +229,7 @@ def run_files(args: argparse.Namespace) -> int:
 
             poses = read_poses(args.poses)
             first = cfg.frontend.frame_length / 2 / audio.sample_rate
-            last = (audio.samples.shape[1] - cfg.frontend.frame_length / 2) / audio.sample_rate
+            last = (audio.frames - cfg.frontend.frame_length / 2) / audio.sample_rate
             if poses.t[0] > first or poses.t[-1] < last:
                 raise InputError(
                     f"{args.poses} covers t = {poses.t[0]:.3f}..{poses.t[-1]:.3f} s but the "
@@ -223,7 +238,7 @@ def run_files(args: argparse.Namespace) -> int:
             provider = GivenPoses(poses)
         else:
             provider = localized_poses(args.map, args.odometry, args.scans, cfg, start)
-        rec = run_pipeline(geo, models, provider, audio, cfg)
+        rec = run_pipeline(geo, models, provider, audio, cfg, out=tmp)
         write_outputs(rec, tmp, truth=args.truth)
     print(f"wrote {args.out}/ ({', '.join(folder.written)})")
     return 0
