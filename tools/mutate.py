@@ -70,6 +70,12 @@ MUTATIONS = [
           "      arg = 0;\n      s.owner[k] = 0;\n")],
         [T + "test_frontend.py::test_fbs_sir_gain"]),
     Mutation(
+        "frontend_no_detections", "the front-end reports no detections at all",
+        "cpp/src/frontend.cpp",
+        [("  r.detections = mlf_.fit(r.spectrum);\n",
+          "  r.detections = mlf_.fit(r.spectrum);\n  r.detections.clear();\n")],
+        [T + "test_frontend.py::test_reverberant_spurious"]),
+    Mutation(
         "pcms_model0", "PCMs always picks model 0", "cpp/src/pcms.cpp",
         [("  r.model = close && clear ? r.nearest : -1;\n",
           "  r.model = 0;\n  (void)close;\n  (void)clear;\n")],
@@ -122,6 +128,14 @@ MUTATIONS = [
         [("        if not self.tail_env:\n            return out\n",
           "        if True:\n            return out\n")],
         [T + "test_sim.py::test_acceptance2_rt20_calibrated_paper_room"]),
+    Mutation(
+        "sim_noise_20db_low", "the simulator's diffuse noise is 20 dB below the requested SNR",
+        "python/soundmap/sim/render.py",
+        [("        noise *= math.sqrt(p_sig / 10 ** (scn.snr_db / 10)"
+          " / float(np.mean(noise**2)))\n",
+          "        noise *= 0.1 * math.sqrt(p_sig / 10 ** (scn.snr_db / 10)"
+          " / float(np.mean(noise**2)))\n")],
+        [T + "test_sim.py::test_moving_render_outputs_cache_and_noise"]),
     Mutation(
         "rt20_estimator_scale", "the RT20 estimator extrapolates the -5..-25 dB slope to 50 dB",
         "python/soundmap/sim/acoustics.py",
@@ -305,7 +319,12 @@ def main(argv: list[str] | None = None) -> int:
     dirty_cpp = False
     for m in muts:
         t0 = time.time()
-        orig = apply(src, m)
+        try:
+            orig = apply(src, m)
+        except RuntimeError as e:  # the code moved on: this mutation needs updating
+            m.result = "NOT APPLIED"
+            print(f"  {m.name:28s} {m.result}: {e}", flush=True)
+            continue
         try:
             if m.cpp or dirty_cpp:
                 if not build(src, bld, work / f"build-{m.name}.log"):
@@ -331,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
         fails = ", ".join(f.split("/")[-1] for f in m.failed) or "-"
         print(f"| {m.name:{w}s} | {m.what} | {m.path} | {m.result} | {fails} |")
     killed = sum(m.result == "killed" for m in muts)
+    # a mutation whose text is gone (NOT APPLIED) counts as not killed: update it
     print(f"\n{killed} of {len(muts)} mutations killed")
     return 0 if killed == len(muts) else 1
 
