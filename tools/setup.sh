@@ -53,10 +53,11 @@ install_python() {
   # Build requirements go in first so the package builds without isolation: a fixed build
   # directory then keeps CMake's cache and rebuilds only what changed.
   "$venv/bin/python" -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12" ninja cmake
-  # The optional extras (ROS bags, live input) are installed too: every command works after set-up.
-  local extras="[ros,live]" defines=()
+  # The optional extras (ROS bags, live input, Dask batches, the rerun viewer) are installed too:
+  # every command works after set-up.
+  local extras="[ros,live,batch,view]" defines=()
   if [ "$with_tests" = "1" ]; then
-    extras="[test,ros,live]"
+    extras="[test,ros,live,batch,view]"
     defines=(-Ccmake.define.SOUNDMAP_BUILD_TESTS=ON)
   fi
   say "building and installing soundmap$extras ($jobs jobs)"
