@@ -20,6 +20,15 @@
 namespace soundmap {
 namespace {
 
+// The generator's normal distribution is protected; a pointer to member through a derived
+// class reaches it without touching MRPT.
+struct NormalCacheAccess : mrpt::random::CRandomGenerator {
+  static void reset(mrpt::random::CRandomGenerator& g) {
+    (g.*(&NormalCacheAccess::m_normdistribution)).reset();
+  }
+};
+void reset_normal_cache(mrpt::random::CRandomGenerator& g) { NormalCacheAccess::reset(g); }
+
 constexpr double kPi = 3.14159265358979323846;
 double wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
 
@@ -167,7 +176,11 @@ ParticleFilterLocalizer::ParticleFilterLocalizer(const OccupancyMap& map, Locali
     throw std::invalid_argument("LocalizationConfig: lf_sigma > 0 and lf_decimation >= 1 needed");
   impl_ = std::make_unique<Impl>(map);
   // MRPT samples from one process-wide generator: seeding it here makes a run reproducible.
+  // randomize() reseeds the Mersenne twister but not its normal distribution, which may hold
+  // the second value of an earlier Box-Muller pair: reset that too, or a second filter in the
+  // same process draws differently from the first (seen: 2.5e-7 m between identical runs).
   mrpt::random::getRandomGenerator().randomize(c.seed);
+  reset_normal_cache(mrpt::random::getRandomGenerator());
 
   auto& lo = impl_->grid->likelihoodOptions;
   lo.likelihoodMethod = mrpt::maps::COccupancyGridMap2D::lmLikelihoodField_Thrun;
