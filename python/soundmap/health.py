@@ -166,7 +166,8 @@ class ChannelHealth:
         arrival = -(self._mics @ u) / SPEED_OF_SOUND  # s, earlier for mics facing the source
         phase = ((2 * np.pi) * np.outer(arrival, f_band)).astype(np.float32)
         aligned = spec * (np.cos(phase) + 1j * np.sin(phase))
-        beam = aligned.mean(axis=0)
+        out = self.excluded  # the beam of the mics in use: a noisy or dead one would blur it
+        beam = (np.delete(aligned, out, axis=0) if out else aligned).mean(axis=0)
         x = aligned * np.conj(beam)[None, :]
         x /= np.abs(x) + _EPS
         if self._cross is None:
