@@ -138,10 +138,12 @@ def class_files(clips: Mapping[str, Sequence[np.ndarray]], folder: Path) -> dict
 
 def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
             silence_floor_db: float = -40.0, workers: int = 2, desc: str = "room training",
-            seconds: float = SCENE_SECONDS) -> dict[str, np.ndarray]:
+            seconds: float = SCENE_SECONDS, executor=None) -> dict[str, np.ndarray]:
     """Separated frames of `scenes` random rooms of `seconds` whose loudspeakers play `clips`
     ({label: [mono 16 kHz signals]}, concatenated per class with 0.25 s gaps). Uses `workers`
-    processes."""
+    processes, or the rooms run on `executor` (a soundmap.executors.Executor: a local pool or
+    a Dask cluster; it must see this machine's temporary folder) and `workers` is ignored. The
+    frames are the same either way: the rooms' results are joined in room order."""
     import contextlib
     import multiprocessing as mp
 
@@ -154,7 +156,9 @@ def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
         jobs = [(scene(i, seed, files, seconds), silence_floor_db) for i in range(scenes)]
         with contextlib.ExitStack() as stack:
             bar = stack.enter_context(progress_bar(total=scenes, desc=desc, unit="room"))
-            if workers > 1:
+            if executor is not None:
+                results = executor.map(_job, jobs)  # in room order, whatever finishes first
+            elif workers > 1:
                 pool = stack.enter_context(mp.get_context("fork").Pool(workers))
                 results = pool.imap(_job, jobs)  # in order: the frames do not depend on timing
             else:

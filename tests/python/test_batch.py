@@ -1,0 +1,266 @@
+"""soundmap batch (issue #19): manifests, the local pool, a real Dask cluster, killed workers,
+--resume; and soundmap view's rerun recording of a run folder."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from soundmap.batch import load_manifest
+from soundmap.errors import InputError
+
+BIN = Path(sys.executable).parent
+SOUNDMAP = str(BIN / "soundmap")
+DASK = BIN / "dask"
+
+# Tiny jobs: 3 s of the two-talker scene on the simulator's poses, two values of a tracking
+# key; plus a job that fails (no such scenario) and must not stop the batch.
+MANIFEST = """\
+[[job]]
+kind = "demo"
+name = "exp5"
+scenario = "paper-exp5"
+seed = 0
+duration = 3
+true_poses = true
+
+[[job]]
+kind = "demo"
+name = "broken"
+scenario = "no-such-scenario"
+
+[sweep]
+"tracking.max_join_deg" = [5.0, 15.0]
+"""
+
+# Three ok jobs for the kill test: the first ends before a worker is killed.
+KILL_MANIFEST = """\
+[[job]]
+kind = "demo"
+name = "exp5"
+scenario = "paper-exp5"
+seed = [0, 1, 2]
+duration = 3
+true_poses = true
+"""
+
+
+def _batch(*args: str, check: bool = False) -> subprocess.CompletedProcess:
+    p = subprocess.run([SOUNDMAP, "batch", *args], capture_output=True, text=True, timeout=600)
+    if check:
+        assert p.returncode == 0, p.stdout + p.stderr
+    return p
+
+
+def _rows(path: Path, drop_seconds: bool = True) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if drop_seconds:
+        for r in rows:
+            r.pop("seconds")
+    return rows
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("batch")
+    (d / "m.toml").write_text(MANIFEST)
+    (d / "kill.toml").write_text(KILL_MANIFEST)
+    return d
+
+
+@pytest.fixture(scope="module")
+def local_batch(work: Path) -> Path:
+    out = work / "local"
+    p = _batch(str(work / "m.toml"), "--out", str(out), "--workers", "2")
+    assert p.returncode == 1, p.stdout + p.stderr  # the broken jobs failed, the rest ran
+    return out
+
+
+def test_manifest_expands_seeds_and_sweep_and_names_bad_keys(tmp_path: Path) -> None:
+    m = tmp_path / "m.toml"
+    m.write_text(KILL_MANIFEST + '\n[sweep]\n"tracking.epsilon" = [100.0, 150.0]\n'
+                 '"triangulation.window" = [2.0]\n')
+    man = load_manifest(m, tmp_path / "out")
+    assert [j.name for j in man.jobs] == [f"exp5-seed{s}-s{k:02d}" for s in range(3)
+                                          for k in range(2)]
+    assert man.sweep_keys == ["tracking.epsilon", "triangulation.window"]
+    assert man.jobs[1].config == {"tracking": {"epsilon": 150.0}, "triangulation": {"window": 2.0}}
+    assert {j.options["seed"] for j in man.jobs} == {0, 1, 2}
+    m.write_text(KILL_MANIFEST + '\n[sweep]\n"tracking.epsilonn" = [1.0]\n')
+    with pytest.raises(InputError, match="tracking.epsilonn"):
+        load_manifest(m, tmp_path / "out")
+    m.write_text('[[job]]\nkind = "demo"\naudio = "x.wav"\n')
+    with pytest.raises(InputError, match=r"m.toml: \[\[job\]\] #1: unknown key\(s\) audio"):
+        load_manifest(m, tmp_path / "out")
+    m.write_text('[[job]]\nkind = "run"\narray = "soundmap32"\n')
+    with pytest.raises(InputError, match="needs audio and array"):
+        load_manifest(m, tmp_path / "out")
+
+
+def test_local_batch_writes_runs_results_and_summary(local_batch: Path) -> None:
+    rows = _rows(local_batch / "results.csv", drop_seconds=False)
+    assert [r["job"] for r in rows] == ["exp5-s00", "exp5-s01", "broken-s00", "broken-s01"]
+    assert list(rows[0])[:6] == ["job", "kind", "status", "error", "seconds",
+                                 "tracking.max_join_deg"]
+    assert [r["tracking.max_join_deg"] for r in rows] == ["5.0", "15.0"] * 2
+    for r in rows[:2]:
+        assert r["status"] == "ok" and r["error"] == ""
+        assert float(r["seconds"]) > 0
+        metrics = json.loads((local_batch / "jobs" / r["job"] / "metrics.json").read_text())
+        assert float(r["mean_distance_error_mm"]) == pytest.approx(
+            metrics["mean_distance_error_mm"])
+        assert float(r["map_recognition.correct"]) == metrics["map_recognition"]["correct"]
+        # the job's config reached its run: the sweep value is in the config it ran with
+        cfg = json.loads((local_batch / "jobs" / f"{r['job']}.config.json").read_text())
+        assert cfg["tracking"]["max_join_deg"] == float(r["tracking.max_join_deg"])
+        assert (local_batch / "jobs" / r["job"] / "map.png").is_file()
+        assert json.loads((local_batch / "jobs" / f"{r['job']}.json").read_text())[
+            "threads"] == "1"  # BLAS/OpenMP pinned in the worker
+    for r in rows[2:]:
+        assert r["status"] == "failed" and "no-such-scenario" in r["error"]
+        assert r["mean_distance_error_mm"] == ""
+        assert "Traceback" in (local_batch / "jobs" / f"{r['job']}.log").read_text()
+    summary = (local_batch / "summary.md").read_text()
+    assert "2 ok, 2 failed" in summary and "| mean_distance_error_mm | 2 |" in summary
+    assert "tracking.max_join_deg = 5.0" in summary and "sweep.png" in summary
+    assert (local_batch / "sweep.png").stat().st_size > 1000
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1."""
+    if not DASK.is_file():
+        pytest.skip("the batch extra (dask.distributed) is not installed")
+    d = tmp_path_factory.mktemp("dask")
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    procs = [subprocess.Popen([str(DASK), "scheduler", "--host", "127.0.0.1", "--port",
+                               str(port), "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=open(d / "scheduler.log", "w"), env=env,
+                              start_new_session=True)]
+    for k in range(2):
+        procs.append(subprocess.Popen(
+            [str(DASK), "worker", addr, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+             "--name", f"w{k}", "--local-directory", str(d / f"w{k}")],
+            stdout=subprocess.DEVNULL, stderr=open(d / f"worker{k}.log", "w"), env=env,
+            start_new_session=True))
+    from distributed import Client
+
+    with Client(addr, timeout=60) as c:
+        c.wait_for_workers(2, timeout=120)
+    yield addr, procs
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+    assert all(p.poll() is not None for p in procs)  # torn down
+
+
+def test_dask_cluster_batch_equals_local(work: Path, local_batch: Path, dask_cluster) -> None:
+    addr, procs = dask_cluster
+    out = work / "dask"
+    p = _batch(str(work / "m.toml"), "--out", str(out), "--executor", "dask", "--address", addr)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert f"dask ({addr}), 2 worker(s)" in p.stdout
+    assert _rows(out / "results.csv") == _rows(local_batch / "results.csv")
+    for job in ("exp5-s00", "exp5-s01"):
+        for f in ("map.json", "metrics.json", "estimates.csv"):
+            assert (out / "jobs" / job / f).read_bytes() == \
+                (local_batch / "jobs" / job / f).read_bytes()
+    pids = {json.loads((out / "jobs" / f"{j}.json").read_text())["pid"]
+            for j in ("exp5-s00", "exp5-s01", "broken-s00", "broken-s01")}
+    assert len(pids) == 2  # both workers took jobs
+    assert all(p.poll() is None for p in procs)
+
+
+def _wait_for_record(folder: Path, proc: subprocess.Popen, timeout: float = 300) -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        for f in sorted(folder.glob("jobs/*.json")):
+            if not f.name.endswith(".config.json"):
+                try:
+                    return json.loads(f.read_text())
+                except ValueError:
+                    pass
+        assert proc.poll() is None, "the batch ended before any job did"
+        time.sleep(0.2)
+    raise AssertionError("no job finished")
+
+
+def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path) -> None:
+    """One local worker runs the three jobs in turn; it is killed after the first ended. The
+    first job's run folder and record stay; the others are recorded as failed (their worker
+    died); --resume runs just those two and keeps the first untouched."""
+    out = work / "kill"
+    proc = subprocess.Popen([SOUNDMAP, "batch", str(work / "kill.toml"), "--out", str(out),
+                             "--workers", "1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    first = _wait_for_record(out, proc)
+    assert first["status"] == "ok"
+    os.kill(first["pid"], signal.SIGKILL)  # the worker process, mid-way through the next job
+    stdout, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 1, stdout
+    rows = {r["job"]: r for r in _rows(out / "results.csv")}
+    assert rows[first["job"]]["status"] == "ok"
+    died = [r for r in rows.values() if r["status"] != "ok"]
+    assert died and all("WorkerDied" in r["error"] for r in died), rows
+    kept = out / "jobs" / first["job"] / "map.json"
+    stamp = (kept.stat().st_mtime_ns, kept.read_bytes())
+    p = _batch(str(work / "kill.toml"), "--out", str(out), "--resume", "--workers", "2",
+               check=True)
+    assert f"resume: {3 - len(died)} finished job(s) kept, {len(died)} to run" in p.stdout
+    assert all(r["status"] == "ok" for r in _rows(out / "results.csv"))
+    assert (kept.stat().st_mtime_ns, kept.read_bytes()) == stamp
+    # a batch folder is not reused without --resume, nor resumed with another manifest
+    assert "not empty" in _batch(str(work / "kill.toml"), "--out", str(out)).stderr
+    assert "another manifest" in _batch(str(work / "m.toml"), "--out", str(out),
+                                        "--resume").stderr
+
+
+def test_view_writes_a_recording_of_the_run(local_batch: Path, tmp_path: Path) -> None:
+    from soundmap.view import read_recording
+
+    run = local_batch / "jobs" / "exp5-s01"
+    rrd = tmp_path / "run.rrd"
+    p = subprocess.run([SOUNDMAP, "view", str(run), "--out", str(rrd), "--no-open"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    got = read_recording(rrd)
+    for e in ("/world/robot/pose", "/world/robot/path", "/world/detections",
+              "/world/streams/positions", "/world/truth/speakers", "/spectrum/image"):
+        assert e in got, sorted(got)
+    with (run / "poses.csv").open() as f:
+        times = [float(r["t"]) for r in csv.DictReader(f)]
+    pose_t = got["/world/robot/pose"]["t"]
+    assert len(pose_t) == len(times)
+    assert min(pose_t) == pytest.approx(times[0]) and max(pose_t) == pytest.approx(times[-1])
+    sources = json.loads((run / "map.json").read_text())["sources"]
+    ids = {e.split("/")[4] for e in got if e.startswith("/world/map/sources/")}
+    assert sources and ids == {str(s["id"]) for s in sources}
+    for s in sources:  # each appears when it was first seen
+        assert got[f"/world/map/sources/{s['id']}"]["t"] == [pytest.approx(s["first_seen"])]
+    assert "run.rrd exists" in subprocess.run(
+        [SOUNDMAP, "view", str(run), "--out", str(rrd), "--no-open"], capture_output=True,
+        text=True).stderr
