@@ -2,6 +2,7 @@
 
 import csv
 import json
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -193,3 +194,58 @@ def test_exp5_talkers_tracked_through_the_crossing_with_their_labels(models):
         labels = Counter(o.label for o in rec.observations
                          if o.stream_id == sid and o.label != "unknown")
         assert labels.most_common(1)[0][0] == s.label, labels
+
+
+def _observations(out) -> list[dict]:
+    return list(csv.DictReader((out / "observations.csv").open()))
+
+
+def test_run_options_config_models_resample(exp5, tmp_path, capsys):
+    """`run --config`, `--models` and `--resample` change what they say they change (issue #21:
+    these options had no test)."""
+    from scipy.signal import resample_poly
+
+    from soundmap import library
+
+    wav, poses = str(exp5.out_dir / "audio.wav"), str(exp5.out_dir / "poses.csv")
+    base = ["run", "--array", "soundmap32", "--poses", poses]
+    ref = tmp_path / "ref"
+    assert main([*base, "--audio", wav, "--out", str(ref)]) == 0
+    per_frame = Counter(r["t"] for r in _observations(ref))
+    assert max(per_frame.values()) >= 2  # both talkers are detected in some frames
+    # --config: one source per frame at most
+    cfg = tmp_path / "one.toml"
+    cfg.write_text("[frontend]\nmax_sources = 1\n")
+    one = tmp_path / "one"
+    assert main([*base, "--audio", wav, "--config", str(cfg), "--out", str(one)]) == 0
+    assert max(Counter(r["t"] for r in _observations(one)).values()) == 1
+    # --models: the clean models' labels (and a broken file is refused, nothing written)
+    clean = tmp_path / "clean"
+    models = library.default_models_path()
+    assert main([*base, "--audio", wav, "--models", str(models), "--out", str(clean)]) == 0
+    from soundmap.pcms import PcmsModelSet
+
+    labels = set(PcmsModelSet.load(models).labels) | {"unknown"}
+    got = {r["label"] for r in _observations(clean)}
+    assert got <= labels and got != {"unknown"}
+    bad = tmp_path / "bad.pcms"
+    bad.write_bytes(b"junk")
+    capsys.readouterr()
+    assert main([*base, "--audio", wav, "--models", str(bad), "--out", str(tmp_path / "b")]) == 1
+    assert "not a soundmap PCMs model" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+    # --resample: the same scene at 48 kHz is refused without it and maps the same sources with
+    # it (each map source within 0.3 m of the 16-kHz run's)
+    hi = tmp_path / "hi.wav"
+    write_audio(hi, resample_poly(exp5.audio.astype(np.float64), 3, 1, axis=1), 48000)
+    assert main([*base, "--audio", str(hi), "--out", str(tmp_path / "r0")]) == 1
+    assert "48000 Hz" in capsys.readouterr().err
+    rs = tmp_path / "rs"
+    assert main([*base, "--audio", str(hi), "--resample", "--out", str(rs)]) == 0
+    a = json.loads((ref / "map.json").read_text())["sources"]
+    b = json.loads((rs / "map.json").read_text())["sources"]
+    pos = [(s["x"], s["y"]) for s in a if s["kind"] == "position"]
+    pos_rs = [(s["x"], s["y"]) for s in b if s["kind"] == "position"]
+    assert len(b) == len(a) and len(pos_rs) == len(pos) and pos
+    for x, y in pos:
+        assert min(np.hypot(x - u, y - v) for u, v in pos_rs) <= 0.3
