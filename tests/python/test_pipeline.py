@@ -249,3 +249,36 @@ def test_run_options_config_models_resample(exp5, tmp_path, capsys):
     assert len(b) == len(a) and len(pos_rs) == len(pos) and pos
     for x, y in pos:
         assert min(np.hypot(x - u, y - v) for u, v in pos_rs) <= 0.3
+
+
+def test_run_sensor_log_route(exp5, tmp_path, capsys):
+    """`run --odometry --scans --map --start`: a sensor log simulated along the scene's true path
+    (simulate_sensors on the paper room); the poses the run used match the truth and the source
+    map is the one of the true-pose run (issue #21: this route had no test)."""
+    from soundmap.robot import OccupancyMap, simulate_sensors
+
+    room = OccupancyMap.paper_room()
+    data = simulate_sensors(room, exp5.poses, seed=2)  # 10 Hz, from t = 0
+    odo = tmp_path / "odom.csv"
+    odo.write_text("t,dx,dy,dtheta\n" + "".join(
+        f"{t:.3f},{a:.6f},{b:.6f},{c:.6f}\n" for t, (a, b, c) in zip(data.t, data.odometry,
+                                                                     strict=True)))
+    scans = tmp_path / "scans.npz"
+    with open(scans, "wb") as fh:
+        np.savez(fh, t=data.t, ranges=data.scans)
+    mp = room.save(tmp_path / "room.yaml")
+    x, y, th = data.truth[0]
+    out = tmp_path / "log"
+    assert main(["run", "--audio", str(exp5.out_dir / "audio.wav"), "--array", "soundmap32",
+                 "--odometry", str(odo), "--scans", str(scans), "--map", str(mp),
+                 f"--start={x},{y},{th}", "--truth", str(exp5.out_dir / "truth.json"),
+                 "--out", str(out)]) == 0
+    capsys.readouterr()
+    used = read_poses(out / "poses.csv")
+    true = exp5.poses.interpolate(used.t)
+    err = np.hypot(used.x - true[:, 0], used.y - true[:, 1])
+    # measured 0.44 cm (6 s); a route that ignored the log (or its start) is metres off
+    assert len(used.t) > 150 and np.sqrt(np.mean(err**2)) <= 0.015, np.sqrt(np.mean(err**2))
+    ms = json.loads((out / "metrics.json").read_text())["map_sources"]
+    assert ms["matched"] == 2 and ms["false"] == 0 and ms["duplicates"] == 0, ms
+    assert ms["mean_error_mm"] is None or ms["mean_error_mm"] <= 300.0  # measured 169 mm
