@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import filecmp
+import os
 import shutil
 import subprocess
 import sys
@@ -47,25 +48,28 @@ def main() -> int:
     a.out.mkdir(parents=True)
     m = a.out / "sweep.toml"
     m.write_text(manifest(a.seeds, a.duration))
+    # A private, empty simulator cache: the first batch renders every scene (two workers may
+    # render the same one at once), the second reads them all from the cache.
+    env = {**os.environ, "SOUNDMAP_SIM_CACHE": str(a.out / "sim-cache")}
     exe = Path(sys.executable).with_name("soundmap")
     wall = {}
     for kind in ("local", "dask"):
         t0 = time.perf_counter()
         subprocess.run([str(exe), "batch", str(m), "--out", str(a.out / kind), "--executor",
-                        kind, "--workers", str(a.workers)], check=True)
+                        kind, "--workers", str(a.workers)], check=True, env=env)
         wall[kind] = time.perf_counter() - t0
     local, dask = rows(a.out / "local" / "results.csv"), rows(a.out / "dask" / "results.csv")
     same_rows = local == dask
     diff_files = []
     for r in local:
-        for f in ("map.json", "metrics.json", "estimates.csv", "observations.csv"):
+        for f in ("map.json", "metrics.json", "estimates.csv", "observations.csv", "poses.csv"):
             p, q = (a.out / k / "jobs" / r["job"] / f for k in ("local", "dask"))
             if not (p.is_file() and q.is_file() and filecmp.cmp(p, q, shallow=False)):
                 diff_files.append(f"{r['job']}/{f}")
     ok = sum(r["status"] == "ok" for r in local)
     print(f"\n{len(local)} jobs ({ok} ok): results.csv local vs dask "
           f"{'IDENTICAL' if same_rows else 'DIFFERENT'} (all columns but seconds); per-job "
-          f"map.json/metrics.json/estimates.csv/observations.csv: "
+          f"map.json/metrics.json/estimates.csv/observations.csv/poses.csv: "
           f"{'all identical' if not diff_files else 'differ: ' + ', '.join(diff_files)}")
     print(f"wall: local pool {wall['local']:.0f} s, dask LocalCluster {wall['dask']:.0f} s "
           f"({a.workers} workers each)")

@@ -231,6 +231,27 @@ def _scenario(name: str, seed: int | None):
     return Scenario.from_dict(data, base_dir=s.base_dir, default_name=s.name, source=s.source)
 
 
+def _warm_render_cache(scenario, duration: float | None) -> None:
+    """Render the scene into the simulator's cache first (when it is not there), so the demo
+    below always reads it from the cache. A fresh render's in-memory result and the cached
+    files differ in the last digits (poses.csv), which moves the particle filter's poses by
+    ~1e-6 m: without this a job's numbers would depend on whether an earlier job, on whichever
+    worker, had rendered the same scene, and local and Dask batches would differ."""
+    from soundmap.sim.render import cache_root, render, render_key, sound_files
+
+    root = cache_root()
+    if root is None:  # SOUNDMAP_SIM_CACHE=off: every job renders afresh, alike
+        return
+    scn = scenario.with_duration(duration)
+    if not (root / render_key(scn, sound_files(scn)) / "truth.json").is_file():
+        import tempfile
+
+        # into a folder of our own: render(out_dir=None) would copy the files into the cache
+        # entry in place, under a job of another worker that is reading it
+        with tempfile.TemporaryDirectory(prefix="soundmap-batch-sim-") as d:
+            render(scn, out_dir=Path(d) / "sim", show_progress=False)
+
+
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1, sort_keys=False) + "\n")
@@ -256,6 +277,7 @@ def _run_demo(spec: JobSpec, config_path: Path | None) -> None:
         argv += ["--true-poses"]
     args = build_parser().parse_args(argv)
     scenario = _scenario(args.scenario, o.get("seed"))
+    _warm_render_cache(scenario, args.duration)
     folder = OutputFolder(args.out, force=True,
                           inputs=[*scenario_inputs(scenario), args.config, args.models],
                           will_write=demo.OUTPUTS, command="soundmap batch (demo)")

@@ -22,7 +22,7 @@ BIN = Path(sys.executable).parent
 SOUNDMAP = str(BIN / "soundmap")
 DASK = BIN / "dask"
 
-# Tiny jobs: 3 s of the two-talker scene on the simulator's poses, two values of a tracking
+# Tiny jobs: 2 s of the two-talker scene on the simulator's poses, two values of a tracking
 # key; plus a job that fails (no such scenario) and must not stop the batch.
 MANIFEST = """\
 [[job]]
@@ -30,7 +30,7 @@ kind = "demo"
 name = "exp5"
 scenario = "paper-exp5"
 seed = 0
-duration = 3
+duration = 2
 true_poses = true
 
 [[job]]
@@ -42,20 +42,30 @@ scenario = "no-such-scenario"
 "tracking.max_join_deg" = [5.0, 15.0]
 """
 
-# Three ok jobs for the kill test: the first ends before a worker is killed.
+# The kill test's jobs: MANIFEST's two ok jobs (their scene is in the simulator's cache); the
+# first ends before its worker is killed.
 KILL_MANIFEST = """\
 [[job]]
 kind = "demo"
 name = "exp5"
 scenario = "paper-exp5"
-seed = [0, 1, 2]
-duration = 3
+seed = 0
+duration = 2
 true_poses = true
+
+[sweep]
+"tracking.max_join_deg" = [5.0, 15.0]
 """
 
 
+# The simulator's cache of the jobs' scenes: the tests' own, empty at first (as on a fresh
+# machine, where a first render and a cached one must give the same numbers).
+ENV: dict[str, str] = {}
+
+
 def _batch(*args: str, check: bool = False) -> subprocess.CompletedProcess:
-    p = subprocess.run([SOUNDMAP, "batch", *args], capture_output=True, text=True, timeout=600)
+    p = subprocess.run([SOUNDMAP, "batch", *args], capture_output=True, text=True, timeout=600,
+                       env=ENV or None)
     if check:
         assert p.returncode == 0, p.stdout + p.stderr
     return p
@@ -73,6 +83,7 @@ def _rows(path: Path, drop_seconds: bool = True) -> list[dict[str, str]]:
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("batch")
+    ENV.update({**os.environ, "SOUNDMAP_SIM_CACHE": str(d / "sim-cache")})
     (d / "m.toml").write_text(MANIFEST)
     (d / "kill.toml").write_text(KILL_MANIFEST)
     return d
@@ -88,7 +99,8 @@ def local_batch(work: Path) -> Path:
 
 def test_manifest_expands_seeds_and_sweep_and_names_bad_keys(tmp_path: Path) -> None:
     m = tmp_path / "m.toml"
-    m.write_text(KILL_MANIFEST + '\n[sweep]\n"tracking.epsilon" = [100.0, 150.0]\n'
+    m.write_text(KILL_MANIFEST.replace("seed = 0", "seed = [0, 1, 2]").split("[sweep]")[0]
+                 + '[sweep]\n"tracking.epsilon" = [100.0, 150.0]\n'
                  '"triangulation.window" = [2.0]\n')
     man = load_manifest(m, tmp_path / "out")
     assert [j.name for j in man.jobs] == [f"exp5-seed{s}-s{k:02d}" for s in range(3)
@@ -96,8 +108,8 @@ def test_manifest_expands_seeds_and_sweep_and_names_bad_keys(tmp_path: Path) -> 
     assert man.sweep_keys == ["tracking.epsilon", "triangulation.window"]
     assert man.jobs[1].config == {"tracking": {"epsilon": 150.0}, "triangulation": {"window": 2.0}}
     assert {j.options["seed"] for j in man.jobs} == {0, 1, 2}
-    m.write_text(KILL_MANIFEST + '\n[sweep]\n"tracking.epsilonn" = [1.0]\n')
-    with pytest.raises(InputError, match="tracking.epsilonn"):
+    m.write_text(KILL_MANIFEST.replace("max_join_deg", "max_join_degg"))
+    with pytest.raises(InputError, match="tracking.max_join_degg"):
         load_manifest(m, tmp_path / "out")
     m.write_text('[[job]]\nkind = "demo"\naudio = "x.wav"\n')
     with pytest.raises(InputError, match=r"m.toml: \[\[job\]\] #1: unknown key\(s\) audio"):
@@ -143,14 +155,14 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def dask_cluster(tmp_path_factory):
+def dask_cluster(tmp_path_factory, work: Path):
     """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1."""
     if not DASK.is_file():
         pytest.skip("the batch extra (dask.distributed) is not installed")
     d = tmp_path_factory.mktemp("dask")
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
-    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    env = {**ENV, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
     procs = [subprocess.Popen([str(DASK), "scheduler", "--host", "127.0.0.1", "--port",
                                str(port), "--no-dashboard"], stdout=subprocess.DEVNULL,
                               stderr=open(d / "scheduler.log", "w"), env=env,
@@ -209,14 +221,16 @@ def _wait_for_record(folder: Path, proc: subprocess.Popen, timeout: float = 300)
     raise AssertionError("no job finished")
 
 
-def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path) -> None:
-    """One local worker runs the three jobs in turn; it is killed after the first ended. The
-    first job's run folder and record stay; the others are recorded as failed (their worker
-    died); --resume runs just those two and keeps the first untouched."""
+def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path,
+                                                                  local_batch: Path) -> None:
+    """One local worker runs the two jobs in turn; it is killed after the first ended. The
+    first job's run folder and record stay; the other is recorded as failed (its worker died);
+    --resume runs just that one, keeps the first untouched, and the results are the local
+    batch's."""
     out = work / "kill"
     proc = subprocess.Popen([SOUNDMAP, "batch", str(work / "kill.toml"), "--out", str(out),
                              "--workers", "1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+                            text=True, env=ENV)
     first = _wait_for_record(out, proc)
     assert first["status"] == "ok"
     os.kill(first["pid"], signal.SIGKILL)  # the worker process, mid-way through the next job
@@ -228,10 +242,11 @@ def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path) ->
     assert died and all("WorkerDied" in r["error"] for r in died), rows
     kept = out / "jobs" / first["job"] / "map.json"
     stamp = (kept.stat().st_mtime_ns, kept.read_bytes())
-    p = _batch(str(work / "kill.toml"), "--out", str(out), "--resume", "--workers", "2",
+    p = _batch(str(work / "kill.toml"), "--out", str(out), "--resume", "--workers", "1",
                check=True)
-    assert f"resume: {3 - len(died)} finished job(s) kept, {len(died)} to run" in p.stdout
+    assert f"resume: {2 - len(died)} finished job(s) kept, {len(died)} to run" in p.stdout
     assert all(r["status"] == "ok" for r in _rows(out / "results.csv"))
+    assert _rows(out / "results.csv") == _rows(local_batch / "results.csv")[:2]
     assert (kept.stat().st_mtime_ns, kept.read_bytes()) == stamp
     # a batch folder is not reused without --resume, nor resumed with another manifest
     assert "not empty" in _batch(str(work / "kill.toml"), "--out", str(out)).stderr
@@ -245,7 +260,7 @@ def test_view_writes_a_recording_of_the_run(local_batch: Path, tmp_path: Path) -
     run = local_batch / "jobs" / "exp5-s01"
     rrd = tmp_path / "run.rrd"
     p = subprocess.run([SOUNDMAP, "view", str(run), "--out", str(rrd), "--no-open"],
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=300, env=ENV)
     assert p.returncode == 0, p.stdout + p.stderr
     got = read_recording(rrd)
     for e in ("/world/robot/pose", "/world/robot/path", "/world/detections",
@@ -264,3 +279,23 @@ def test_view_writes_a_recording_of_the_run(local_batch: Path, tmp_path: Path) -
     assert "run.rrd exists" in subprocess.run(
         [SOUNDMAP, "view", str(run), "--out", str(rrd), "--no-open"], capture_output=True,
         text=True).stderr
+
+
+def test_room_training_on_the_executor_gives_the_serial_frames() -> None:
+    """room_training.collect on a 2-worker LocalExecutor: the same frames, in the same order,
+    as serially (the default path is unchanged)."""
+    import numpy as np
+
+    from soundmap import room_training
+    from soundmap.executors import LocalExecutor
+
+    rng = np.random.default_rng(0)
+    t = np.arange(3 * 16000) / 16000
+    clips = {name: [(0.3 * np.sin(2 * np.pi * f * t) + 0.02 * rng.standard_normal(len(t))
+                     ).astype(np.float32)] for name, f in (("low", 800.0), ("high", 2200.0))}
+    serial = room_training.collect(clips, scenes=2, seed=0, workers=1, seconds=2.0)
+    with LocalExecutor(2) as ex:
+        pooled = room_training.collect(clips, scenes=2, seed=0, seconds=2.0, executor=ex)
+    assert serial and sorted(serial) == sorted(pooled)
+    for k in serial:
+        assert len(serial[k]) > 0 and np.array_equal(serial[k], pooled[k])
