@@ -117,11 +117,12 @@ class Metrics:
 
 
 def load_truth(path: str | Path) -> list[Speaker]:
+    from soundmap.io.text import read_text
+
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"truth file {p} does not exist")
+    text = read_text(p, "truth file")
     try:
-        data = json.loads(p.read_text())
+        data = json.loads(text)
         speakers = [Speaker(int(s["id"]), str(s["label"]), float(s["x"]), float(s["y"]),
                             [(float(a), float(b)) for a, b in s.get("active", [])])
                     for s in data["speakers"]]
@@ -130,6 +131,17 @@ def load_truth(path: str | Path) -> list[Speaker]:
                          f"\"active\"}}...]}} ({e})") from e
     if not speakers:
         raise InputError(f"{p} lists no speakers")
+    for s in speakers:
+        if not (math.isfinite(s.x) and math.isfinite(s.y)):
+            raise InputError(f"{p}: speaker {s.id} has a non-finite position")
+        for a, b in s.active:
+            if not (math.isfinite(a) and math.isfinite(b) and a <= b):
+                raise InputError(f"{p}: speaker {s.id}: active span [{a}, {b}] must be "
+                                 "[start, end] seconds with start <= end")
+    ids = [s.id for s in speakers]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise InputError(f"{p}: speaker id {dup} is used twice; ids must be unique")
     return speakers
 
 

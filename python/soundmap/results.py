@@ -23,6 +23,7 @@ DIR/metrics.json    written by `soundmap evaluate` / `soundmap demo`
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -156,39 +157,92 @@ class RunRecord:
 
 def read_run(out: Path, max_frames: int | None = None) -> RunRecord:
     """Read a run folder back (for `soundmap evaluate` and plots). max_frames: keep the rows of
-    at most this many evenly spaced frames (pictures of long runs in bounded memory)."""
+    at most this many evenly spaced frames (pictures of long runs in bounded memory). A file
+    that is not what soundmap writes raises InputError naming it."""
     out = Path(out)
+    if not out.is_dir():
+        raise InputError(f"{out} is not a soundmap run folder: no such folder")
     for name in ("map.json", "estimates.csv", "observations.csv", "poses.csv"):
         if not (out / name).is_file():
             raise InputError(f"{out} is not a soundmap run folder: {name} is missing")
-    rec = RunRecord(final_map=json.loads((out / "map.json").read_text()))
+    try:
+        return _read_run(out, max_frames)
+    except InputError:
+        raise
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError) as e:
+        raise InputError(f"{out}: a run file is not what soundmap writes ({type(e).__name__}: "
+                         f"{e}); re-run the command that made the folder") from e
+
+
+_HEADERS = {"estimates.csv": ESTIMATE_HEADER, "observations.csv": OBSERVATION_HEADER,
+            "poses.csv": ["t", "x", "y", "theta"]}
+
+
+def _rows(out: Path, name: str):
+    """The rows of a run folder's CSV as dicts, after checking its header."""
+    from soundmap.io.text import read_text
+
+    text = read_text(out / name, "run file")
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    if reader.fieldnames is None or [h.strip() for h in reader.fieldnames] != _HEADERS[name]:
+        raise InputError(f"{out / name}: header must be {','.join(_HEADERS[name])}, got "
+                         f"{reader.fieldnames}")
+    for row in reader:
+        if None in row.values() or None in row:
+            raise InputError(f"{out / name}: row {reader.line_num} does not have "
+                             f"{len(_HEADERS[name])} values")
+        yield row
+
+
+def _finite(out: Path, name: str, *values: float) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"{out / name}: a NaN or Inf value where soundmap writes numbers")
+
+
+def _read_run(out: Path, max_frames: int | None) -> RunRecord:
+    from soundmap.io.text import read_text
+
+    data = json.loads(read_text(out / "map.json", "run file"))
+    if not isinstance(data, dict) or not isinstance(data.get("sources", []), list) or not all(
+            isinstance(s, dict) and s.get("kind") in ("position", "direction")
+            and ("x" in s and "y" in s if s.get("kind") == "position" else
+                 "bearing" in s and "from" in s)
+            for s in data.get("sources", [])):
+        raise InputError(f"{out / 'map.json'}: expected {{\"sources\": [{{\"kind\": "
+                         "\"position\", \"x\", \"y\", ...} or {\"kind\": \"direction\", "
+                         "\"bearing\", \"from\", ...}], ...}: re-run the command that made it")
+    rec = RunRecord(final_map=data)
     keep = None
     if max_frames is not None:
-        with (out / "poses.csv").open(newline="") as f:
-            times = [r[0] for r in csv.reader(f)][1:]
+        times = [r["t"] for r in _rows(out, "poses.csv")]
         stride = max(1, -(-len(times) // max(max_frames, 1)))
         keep = {float(t) for t in times[::stride]} if stride > 1 else None
-    with (out / "estimates.csv").open(newline="") as f:
-        for r in csv.DictReader(f):
-            if keep is not None and float(r["t"]) not in keep:
-                continue
-            rec.estimates.append(EstimateRow(
-                float(r["t"]), int(r["stream_id"]), r["label"], r["kind"], float(r["x"]),
-                float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan,
-                int(r["source_id"]) if r.get("source_id") else -1))
-    with (out / "observations.csv").open(newline="") as f:
-        for r in csv.DictReader(f):
-            if keep is not None and float(r["t"]) not in keep:
-                continue
-            rec.observations.append(ObservationRow(
-                float(r["t"]), float(r["azimuth_deg"]), float(r["power"]),
-                float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"])))
-    with (out / "poses.csv").open(newline="") as f:
-        for r in csv.DictReader(f):
-            if keep is not None and float(r["t"]) not in keep:
-                continue
-            rec.frame_times.append(float(r["t"]))
-            rec.frame_poses.append((float(r["x"]), float(r["y"]), float(r["theta"])))
+    for r in _rows(out, "estimates.csv"):
+        if keep is not None and float(r["t"]) not in keep:
+            continue
+        e = EstimateRow(
+            float(r["t"]), int(r["stream_id"]), r["label"], r["kind"], float(r["x"]),
+            float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan,
+            int(r["source_id"]) if r.get("source_id") else -1)
+        if e.kind not in ("position", "direction"):
+            raise InputError(f"{out / 'estimates.csv'}: kind {e.kind!r} (position or direction)")
+        _finite(out, "estimates.csv", e.t, e.x, e.y)
+        rec.estimates.append(e)
+    for r in _rows(out, "observations.csv"):
+        if keep is not None and float(r["t"]) not in keep:
+            continue
+        o = ObservationRow(
+            float(r["t"]), float(r["azimuth_deg"]), float(r["power"]),
+            float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"]))
+        _finite(out, "observations.csv", o.t, o.azimuth_deg)
+        rec.observations.append(o)
+    for r in _rows(out, "poses.csv"):
+        if keep is not None and float(r["t"]) not in keep:
+            continue
+        pose = (float(r["x"]), float(r["y"]), float(r["theta"]))
+        _finite(out, "poses.csv", float(r["t"]), *pose)
+        rec.frame_times.append(float(r["t"]))
+        rec.frame_poses.append(pose)
     return rec
 
 

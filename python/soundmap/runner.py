@@ -59,34 +59,56 @@ def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
     -fov/2 + i * fov / (rays - 1) in the robot frame (anticlockwise, both ends included); its t
     must equal the odometry times. Times count in seconds from the first audio sample."""
     import csv
+    import io
+    import zipfile
 
     import numpy as np
 
-    if not Path(odometry).is_file():
-        raise InputError(f"odometry file {odometry} does not exist")
-    with Path(odometry).open(newline="") as f:
-        rows = list(csv.reader(f))
+    from soundmap.io.poses import MAX_SPEED, MAX_YAW_RATE
+    from soundmap.io.text import read_text
+
+    rows = list(csv.reader(io.StringIO(read_text(odometry, "odometry file"), newline="")))
     if not rows or [h.strip() for h in rows[0][:4]] != ["t", "dx", "dy", "dtheta"]:
         raise InputError(f"{odometry}: header must be t,dx,dy,dtheta")
+    body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
+    if any(len(r) < 4 for r in body):
+        k = next(i for i, r in enumerate(body) if len(r) < 4)
+        raise InputError(f"{odometry}: row {k + 2} has {len(body[k])} values; every row needs "
+                         "t,dx,dy,dtheta")
     try:
-        odo = np.array([[float(c) for c in r[:4]] for r in rows[1:] if r], float)
+        odo = np.array([[float(c) for c in r[:4]] for r in body], float).reshape(-1, 4)
     except ValueError as e:
         raise InputError(f"{odometry}: non-numeric value ({e})") from e
     if len(odo) < 2:
         raise InputError(f"{odometry}: needs at least two rows")
+    if not np.all(np.isfinite(odo)):
+        k = int(np.argwhere(~np.isfinite(odo))[0][0])
+        raise InputError(f"{odometry}: row {k + 2} has a NaN or Inf value")
     if np.any(np.diff(odo[:, 0]) <= 0):
         k = int(np.argmax(np.diff(odo[:, 0]) <= 0))
         raise InputError(f"{odometry}: times must increase strictly (row {k + 3})")
-    if not Path(scans).is_file():
-        raise InputError(f"scans file {scans} does not exist")
+    dt = np.diff(odo[:, 0])
+    v = np.hypot(odo[1:, 1], odo[1:, 2]) / dt
+    w = np.abs(odo[1:, 3]) / dt
+    if v.max() > MAX_SPEED or w.max() > MAX_YAW_RATE:
+        k = int(np.argmax(np.maximum(v / MAX_SPEED, w / MAX_YAW_RATE)))
+        raise InputError(
+            f"{odometry}: row {k + 3} moves {v[k]:.3g} m/s, turns {w[k]:.3g} rad/s (limits "
+            f"{MAX_SPEED:g} m/s, {MAX_YAW_RATE:g} rad/s): increments in mm or degrees, times in "
+            "ms, or an encoder glitch? dx, dy are metres, dtheta radians, t seconds")
     try:
-        z = np.load(scans)
-        st, ranges = np.asarray(z["t"], float), np.asarray(z["ranges"], float)
-    except (OSError, KeyError, ValueError) as e:
-        raise InputError(f"{scans}: expected an .npz with arrays t and ranges ({e})") from e
+        with np.load(scans, allow_pickle=False) as z:
+            st, ranges = np.asarray(z["t"], float), np.asarray(z["ranges"], float)
+    except FileNotFoundError as e:
+        raise InputError(f"scans file {scans} does not exist") from e
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise InputError(f"{scans}: expected an .npz with arrays t and ranges "
+                         f"({type(e).__name__}: {e})") from e
     if ranges.ndim != 2 or len(st) != len(odo) or not np.allclose(st, odo[:, 0], atol=1e-6):
         raise InputError(f"{scans}: t must equal the odometry times and ranges be (N, rays); "
                          f"got {len(st)} scans for {len(odo)} odometry rows")
+    if np.any(ranges[np.isfinite(ranges)] < 0):
+        raise InputError(f"{scans}: negative ranges; ranges are metres >= 0, NaN for no return")
     odo[0, 1:] = 0.0  # no motion before the first row: the filter starts there
     return [SensorStep(float(odo[k, 0]), tuple(odo[k, 1:]), ranges[k]) for k in range(len(odo))]
 

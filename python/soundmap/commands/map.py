@@ -56,9 +56,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def read_observations(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
-    if not path.is_file():
-        raise InputError(f"{path} does not exist")
-    with path.open(newline="") as fh:
+    import io
+
+    from soundmap.io.text import read_text
+
+    with io.StringIO(read_text(path, "detections file"), newline="") as fh:
         reader = csv.DictReader(fh)
         need = {"t", "azimuth_deg", "label"}
         if reader.fieldnames is None or not need <= set(reader.fieldnames):
@@ -67,6 +69,9 @@ def read_observations(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], np
             )
         t, az, lab, pw = [], [], [], []
         for row_no, row in enumerate(reader, start=2):
+            if None in row.values() or None in row:  # a short or a long row
+                raise InputError(f"{path}: row {row_no} does not have one value per column of "
+                                 f"the header ({','.join(reader.fieldnames)})")
             try:
                 t.append(float(row["t"]))
                 az.append(float(row["azimuth_deg"]))
@@ -80,6 +85,9 @@ def read_observations(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], np
         raise InputError(f"{path}: rows must be sorted by t; row {k + 3} is before row {k + 2}")
     if not np.all(np.isfinite(t_arr)) or not np.all(np.isfinite(az)):
         raise InputError(f"{path}: a t or azimuth_deg value is NaN or Inf")
+    if len(az) and np.max(np.abs(az)) > 360.0:
+        raise InputError(f"{path}: azimuth_deg {np.max(np.abs(az)):.6g} is not an angle in "
+                         "degrees (-360..360)")
     return t_arr, np.array(az), lab, np.array(pw)
 
 

@@ -228,6 +228,10 @@ def run_files(args: argparse.Namespace) -> int:
             from soundmap.pipeline import GivenPoses
 
             poses = read_poses(args.poses)
+            try:
+                poses.check_plausible(audio.duration)
+            except InputError as e:
+                raise InputError(f"{args.poses}: {e}") from e
             first = cfg.frontend.frame_length / 2 / audio.sample_rate
             last = (audio.frames - cfg.frontend.frame_length / 2) / audio.sample_rate
             if poses.t[0] > first or poses.t[-1] < last:

@@ -10,6 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.io.text import read_text
+
+MAX_APERTURE = 5.0  # m: a robot's array is far smaller; more is a unit mistake
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,11 @@ class ArrayGeometry:
                 f"array '{self.name}': mics {i[0]} and {j[0]} are at the same position "
                 f"{mics[i[0]].tolist()} (duplicate entry?)"
             )
+        aperture = float(d.max())
+        if aperture > MAX_APERTURE:
+            raise InputError(
+                f"array '{self.name}': mics are {aperture:.4g} m apart (more than "
+                f"{MAX_APERTURE:g} m): coordinates in mm or cm? They are metres")
         object.__setattr__(self, "mics", mics)
 
     @property
@@ -43,10 +51,8 @@ class ArrayGeometry:
     @classmethod
     def from_json(cls, path: str | Path) -> ArrayGeometry:
         p = Path(path)
-        if not p.is_file():
-            raise InputError(f"array file {p} does not exist")
         try:
-            data = json.loads(p.read_text())
+            data = json.loads(read_text(p, "array file"))
         except json.JSONDecodeError as e:
             raise InputError(f"{p}: not valid JSON ({e})") from e
         if not isinstance(data, dict) or "mics" not in data:

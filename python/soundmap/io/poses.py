@@ -4,14 +4,20 @@ radians in the map frame — interpolated to frame times."""
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.io.text import read_text
 
 POSE_HEADER = ["t", "x", "y", "theta"]
+
+
+MAX_SPEED = 3.0  # m/s: faster than any indoor robot (issue #12's plausibility bound)
+MAX_YAW_RATE = 10.0  # rad/s
 
 
 @dataclass
@@ -42,6 +48,32 @@ class Poses:
                 f"is not after row {k + 1} (t = {self.t[k]}). Sort the file by t."
             )
 
+    def check_plausible(self, duration: float | None = None) -> None:
+        """Refuse poses that no robot drives: faster than MAX_SPEED or turning faster than
+        MAX_YAW_RATE (times in ms? headings in degrees? a jump?), or (given the recording's
+        duration) sampled so sparsely that the times must be in other units."""
+        if len(self.t) < 2:
+            return
+        dt = np.diff(self.t)
+        v = np.hypot(np.diff(self.x), np.diff(self.y)) / dt
+        w = np.abs(np.diff(np.unwrap(self.theta))) / dt
+        if v.max() > MAX_SPEED:
+            k = int(np.argmax(v))
+            raise InputError(
+                f"poses: {v[k]:.3g} m/s between t = {self.t[k]:.3f} and {self.t[k + 1]:.3f} s "
+                f"(more than {MAX_SPEED:g} m/s): positions in mm, times in ms, or a jump? x, y "
+                "are metres, t seconds")
+        if w.max() > MAX_YAW_RATE:
+            k = int(np.argmax(w))
+            raise InputError(
+                f"poses: heading turns at {w[k]:.3g} rad/s between t = {self.t[k]:.3f} and "
+                f"{self.t[k + 1]:.3f} s (more than {MAX_YAW_RATE:g} rad/s): theta in degrees? "
+                "theta is radians")
+        if duration is not None and np.median(dt) > max(1.0, duration):
+            raise InputError(
+                f"poses: one pose every {np.median(dt):.3g} s for a {duration:.3g}-s recording: "
+                "times in ms? t counts seconds from the first audio sample")
+
     def interpolate(self, times: np.ndarray) -> np.ndarray:
         """(len(times), 3) poses at the given times; heading interpolated on the circle.
         Times outside the pose range raise InputError naming the range."""
@@ -63,10 +95,7 @@ class Poses:
 
 def read_poses(path: str | Path) -> Poses:
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"poses file {p} does not exist")
-    with p.open(newline="") as f:
-        rows = list(csv.reader(f))
+    rows = list(csv.reader(io.StringIO(read_text(p, "poses file"), newline="")))
     if not rows:
         raise InputError(f"{p} is empty; expected header {','.join(POSE_HEADER)}")
     header = [h.strip() for h in rows[0]]

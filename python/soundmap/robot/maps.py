@@ -136,11 +136,12 @@ def load_map(path: str | Path) -> OccupancyMap:
     import yaml
     from PIL import Image, UnidentifiedImageError
 
+    from soundmap.io.text import read_text
+
     p = map_path(path)
-    if not p.is_file():
-        raise InputError(f"map file {p} does not exist")
+    text = read_text(p, "map file")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise InputError(f"{p}: malformed YAML ({e}); expected map_server keys image, "
                          f"resolution, origin") from e
@@ -172,12 +173,15 @@ def load_map(path: str | Path) -> OccupancyMap:
     try:
         with Image.open(img_path) as im:
             gray = np.asarray(im.convert("L"), dtype=float) / 255.0
-    except (UnidentifiedImageError, OSError) as e:
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:  # PIL's parsers
         raise InputError(f"{img_path}: not a readable PGM/PNG image ({e})") from e
     occ = gray if negate else 1.0 - gray
     cells = np.full(gray.shape, UNKNOWN, dtype=np.int8)
     cells[occ > occ_t] = OCCUPIED
     cells[occ < free_t] = FREE
+    if not np.any(cells == FREE):
+        raise InputError(f"{img_path}: the map has no free cell (free_thresh {free_t}, negate "
+                         f"{int(negate)}): the robot cannot be anywhere; is the image inverted?")
     return OccupancyMap(cells[::-1].copy(), res, (float(origin[0]), float(origin[1])))
 
 
