@@ -62,7 +62,7 @@ def child(mode: str, wav: Path, poses_csv: Path, out: Path, minutes: float) -> N
     """One route; prints a JSON line with per-minute wall times."""
     from soundmap.config import Config
     from soundmap.io.arrays import ArrayGeometry
-    from soundmap.io.audio import AudioStream, read_audio
+    from soundmap.io.audio import AudioStream
     from soundmap.io.poses import read_poses
     from soundmap.pipeline import GivenPoses, Pipeline
     from soundmap.runner import load_models, write_outputs
@@ -88,8 +88,13 @@ def child(mode: str, wav: Path, poses_csv: Path, out: Path, minutes: float) -> N
         stream = AudioStream([wav], geo.size, 16000)
         rec = pipe.run_blocks(stream.blocks(), 0, tick)
     else:
-        audio = read_audio(wav, channels=geo.size)
-        samples = audio.samples[:, :int(minutes * 60 * 16000)]
+        import soundfile as sf
+
+        # the first `minutes` of the file, whole in memory (as read_audio holds a recording)
+        data, _ = sf.read(str(wav), frames=int(minutes * 60 * 16000), dtype="float32",
+                          always_2d=True)
+        samples = np.ascontiguousarray(data.T)
+        del data
         rec = pipe.run(samples, tick)
     write_outputs(rec, out)
     walls = np.diff([0.0, *[m[0] for m in marks]]).tolist()
