@@ -11,7 +11,7 @@ from soundmap.errors import SoundmapError
 
 # Pipeline order: front-end, identification, simulation, robot, the whole chain.
 COMMANDS = ("info", "localize", "pcms", "data", "sim", "robot", "map", "demo", "run", "evaluate",
-            "explore", "bag", "live", "batch", "view")
+            "explore", "bag", "live", "batch", "view", "config")
 
 EPILOG = """\
 Start with `soundmap demo` (simulate the paper's 11-loudspeaker room, map it, score it).

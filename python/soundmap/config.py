@@ -377,3 +377,86 @@ def _coerce(value: Any, default: Any, name: str) -> Any:
             raise InputError(f"'{name}' must be a number, got {value!r}")
         return float(value)
     return value
+
+
+# ---- config dump: every parameter with its default and doc, as a valid config file ----------
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """Each field's trailing comment in the dataclass source (the parameter's doc), or, for a
+    section generated from a C++ params struct, the header's /// comments when the source tree
+    is at hand."""
+    import inspect
+    import re
+
+    docs: dict[str, str] = {}
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        src = ""
+    for line in src.splitlines():
+        m = re.match(r"\s+(\w+): [^=]+=.*?#\s*(.+)$", line)
+        if m:
+            docs[m.group(1)] = m.group(2).strip()
+    if not docs and cls.__name__ == "SourceMapConfig":
+        header = Path(__file__).resolve().parents[2] / "cpp/include/soundmap/source_map.hpp"
+        if header.is_file():
+            text = header.read_text()
+            start = text.index("struct SourceMapParams")
+            body = text[start:text.index("};", start)]
+            pending: list[str] = []
+            for line in body.splitlines():
+                s = line.strip()
+                if s.startswith("///"):
+                    pending.append(s[3:].strip())
+                    continue
+                m = re.match(r"(?:double|int|bool)\s+(\w+)\s*=\s*[^;]+;\s*(?:///<\s*(.*))?", s)
+                if m:
+                    docs[m.group(1)] = (m.group(2) or " ".join(pending)).strip()
+                pending = [] if m or not s.startswith("///") else pending
+    return docs
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return json.dumps(str(v))
+
+
+# Sections a run takes from elsewhere: the PCMs models carry the settings they were trained
+# with, so [pcms] is dumped as comments (it configures `soundmap pcms train --config`).
+_COMMENTED_SECTIONS = {"pcms"}
+
+
+def dump_toml(cfg: Config | None = None) -> str:
+    """Every parameter of cfg (default: the paper's set-up) with its doc, as TOML that
+    Config.load reads back to the same configuration."""
+    cfg = cfg or Config()
+    out = ["# soundmap configuration: every parameter with its default (soundmap config dump).",
+           "# Give it to a command with --config FILE; keep only the keys you change.", ""]
+    for f in dataclasses.fields(cfg):
+        section = getattr(cfg, f.name)
+        cls = type(section)
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        commented = f.name in _COMMENTED_SECTIONS
+        prefix = "# " if commented else ""
+        out.append(f"# {doc}")
+        if commented:
+            out.append("# (how PCMs models are trained: `soundmap pcms train --config`; a run "
+                       "uses its models' own settings and takes only pcms.unknown_scale and "
+                       "pcms.min_margin)")
+        out.append(f"{prefix}[{f.name}]")
+        docs = _field_docs(cls)
+        for sf in dataclasses.fields(section):
+            v = getattr(section, sf.name)
+            d = docs.get(sf.name, "")
+            if v is None:
+                out.append(f"# {sf.name} = (unset{': ' + d if d else ''})")
+                continue
+            line = f"{prefix}{sf.name} = {_toml_value(v)}"
+            out.append(f"{line}  # {d}" if d else line)
+        out.append("")
+    return "\n".join(out)

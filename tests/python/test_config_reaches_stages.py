@@ -32,3 +32,30 @@ def test_run_applies_pcms_decision_keys_and_refuses_training_keys(tmp_path):
     with pytest.raises(InputError, match=r"pcms\.bands = 24 but the models have 32.*"
                        r"pcms\.clusters = 10 but the models have 15.*pcms train --config"):
         load_models(None, Config.load(other))
+
+
+def test_config_dump_reads_back_to_the_defaults_and_the_same_run(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    from soundmap.cli import main
+
+    assert main(["config", "dump"]) == 0
+    text = capsys.readouterr().out
+    assert "[frontend]" in text and "[source_map]" in text and "# [pcms]" in text
+    assert "bearing_sigma_deg = 2.0  # Bearing noise" in text  # docs from the C++ header
+    dumped = tmp_path / "c.toml"
+    dumped.write_text(text)
+    cfg = Config.load(dumped)
+    assert cfg == Config()
+    assert not any(k.startswith("pcms.") for k in cfg.given_keys)
+    # The default run and the run with the dumped config write the same files.
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+    from bad_inputs import make_base, run_args
+
+    make_base(tmp_path / "base")
+    d = tmp_path / "base"
+    assert main(run_args(d, **{"--out": str(tmp_path / "a")})) == 0
+    assert main([*run_args(d, **{"--out": str(tmp_path / "b")}), "--config", str(dumped)]) == 0
+    for name in ("map.json", "estimates.csv", "observations.csv"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
