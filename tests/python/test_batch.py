@@ -299,3 +299,19 @@ def test_room_training_on_the_executor_gives_the_serial_frames() -> None:
     assert serial and sorted(serial) == sorted(pooled)
     for k in serial:
         assert len(serial[k]) > 0 and np.array_equal(serial[k], pooled[k])
+
+
+def test_without_the_extras_the_message_names_them(tmp_path: Path) -> None:
+    """dask.distributed and rerun made unimportable: each command says which extra to install."""
+    (tmp_path / "m.toml").write_text(MANIFEST)
+    code = ("import sys; sys.modules['distributed'] = None; sys.modules['rerun'] = None\n"
+            "from soundmap.cli import main\n"
+            f"a = main(['batch', {str(tmp_path / 'm.toml')!r}, '--out', "
+            f"{str(tmp_path / 'out')!r}, '--executor', 'dask'])\n"
+            f"b = main(['view', {str(tmp_path)!r}])\n"
+            "sys.exit(10 * a + b)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 11, p.stderr
+    assert "install the batch extra, pip install 'soundmap[batch]'" in p.stderr
+    assert "install the view extra, pip install 'soundmap[view]'" in p.stderr
+    assert not (tmp_path / "out").exists()
