@@ -99,6 +99,7 @@ def make_base(folder: Path) -> None:
     img[0, :] = img[-1, :] = img[:, 0] = img[:, -1] = 0
     (folder / "room.pgm").write_bytes(b"P5\n120 80\n255\n" + img.tobytes())
     (folder / "room.yaml").write_text(MAP_YAML)
+    (folder / "scene.toml").write_text(SCENE)
     # a run folder for `evaluate`, and a detections CSV for `map`
     from soundmap.cli import main
 
@@ -108,6 +109,34 @@ def make_base(folder: Path) -> None:
     (folder / "obs.csv").write_text("t,azimuth_deg,label\n" + "".join(
         f"{0.032 * k + 0.032:.3f},{10 + 0.1 * k:.2f},dog\n" for k in range(12)))
 
+
+SCENE = """name = "bad-inputs"
+seed = 0
+duration = 0.5
+
+[room]
+size = [8.0, 6.0, 3.0]
+origin = [-4.0, -3.0, 0.0]
+rt20 = 0.15
+
+[array]
+name = "soundmap32"
+height = 0.8
+
+[noise]
+snr_db = 15.0
+
+[[speakers]]
+id = 1
+position = [2.0, 1.0, 1.0]
+label = "dog"
+active = [[0.0, 0.5]]
+
+[trajectory]
+kind = "polyline"
+speed = 0.4
+waypoints = [[-2.0, 0.0], [2.0, 0.0]]
+"""
 
 MAP_YAML = ("image: room.pgm\nresolution: 0.1\norigin: [-6.0, -4.0, 0.0]\nnegate: 0\n"
             "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
@@ -514,6 +543,118 @@ def all_cases() -> list[Case]:
             change(d / "rec.wav")
             return loc_args(d)
         cases.append(Case("localize", f"audio: {name}", expect, make_loc))
+    # `soundmap map --poses`: the same poses breakers through another command
+    add("map poses", "poses.csv", text_breakers(good_poses), map_args)
+    add("map poses", "poses.csv", {k: v for k, v in csv_breakers(
+        "t,x,y,theta", pose_row, 11).items() if k not in ("times in ms", "negative times")},
+        map_args)
+    # `soundmap robot plan --map`: the occupancy map through the planner
+    def plan_args(d: Path) -> list[str]:
+        return ["robot", "plan", "--map", str(d / "room.yaml"), "--start", "-4,0,0",
+                "--goal", "4,0", "--out", str(d / "planout")]
+    add("robot map", "room.yaml", {k: v for k, v in text_breakers(MAP_YAML).items()}, plan_args)
+    add("robot map", "room.yaml", {
+        "no image": ("error", yaml_with(image=None)),
+        "resolution 0": ("error", yaml_with(resolution="0")),
+        "resolution text": ("error", yaml_with(resolution="fine")),
+        "origin of 2": ("error", yaml_with(origin="[0.0, 0.0]")),
+        "thresholds swapped": ("error", yaml_with(occupied_thresh="0.1", free_thresh="0.9")),
+        "YAML syntax error": ("error", lambda p: p.write_text("image: [room.pgm\n")),
+    }, plan_args)
+    add("robot map", "room.pgm", {
+        "garbage image": ("error", lambda p: p.write_bytes(b"\x00\x01garbage" * 50)),
+        "truncated image": ("error", lambda p: p.write_bytes(p.read_bytes()[:2000])),
+        "no free cell": ("error", lambda p: p.write_bytes(pgm_ok + bytes(120 * 80))),
+    }, plan_args)
+    for name, expect, argv in [
+            ("start in a wall", "error", ["--start", "-6,0,0"]),
+            ("start outside the map", "error", ["--start", "-60,0,0"]),
+            ("goal outside the map", "error", ["--goal", "40,0"]),
+            ("start x,y only", "error", ["--start", "1,2"]),
+            ("goal words", "error", ["--goal", "a,b"]),
+            ("start NaN", "error", ["--start", "nan,0,0"]),
+            ("valid plan", "ok", [])]:
+        def make_plan(d: Path, argv=argv) -> list[str]:
+            a = plan_args(d)
+            for i in range(0, len(argv), 2):
+                a[a.index(argv[i]) + 1] = argv[i + 1]
+            return a
+        cases.append(Case("robot plan", name, expect, make_plan))
+    # `soundmap pcms identify MODELS FILE`
+    def ident(d: Path, models: str = "default") -> list[str]:
+        return ["pcms", "identify", models, str(d / "rec.wav")]
+    for name, (expect, change) in {
+            "empty file": ("error", lambda p: p.write_bytes(b"")),
+            "random bytes": ("error", lambda p: p.write_bytes(bytes(range(256)) * 8)),
+            "NaN samples": ("error", lambda p: wav(np.where(np.arange(n) == n // 2, np.nan,
+                                                            base).astype(np.float32))(p)),
+            "truncated": ("error", lambda p: p.write_bytes(p.read_bytes()[:1000])),
+            "a directory": ("error", lambda p: (p.unlink(), p.mkdir())),
+            "valid": ("ok", lambda p: None)}.items():
+        def make_ident(d: Path, change=change) -> list[str]:
+            change(d / "rec.wav")
+            return ident(d)
+        cases.append(Case("pcms identify", f"audio: {name}", expect, make_ident))
+    for name, (expect, change) in {
+            "models missing": ("error", lambda p: None),
+            "models empty": ("error", lambda p: p.write_bytes(b"")),
+            "models text": ("error", lambda p: p.write_text("models\n")),
+            "models a zip of nothing": ("error", lambda p: np.savez(str(p), a=np.zeros(1)) or
+                                        Path(str(p) + ".npz").replace(p))}.items():
+        def make_im(d: Path, change=change) -> list[str]:
+            change(d / "m.pcms")
+            return ident(d, str(d / "m.pcms"))
+        cases.append(Case("pcms identify", name, expect, make_im))
+    # `soundmap bag info BAG` on things that are not bags
+    def bag_case(make_bag: Callable[[Path], Path]) -> Callable[[Path], list[str]]:
+        return lambda d: ["bag", "info", str(make_bag(d))]
+    for name, make_bag in [
+            ("an empty .bag", lambda d: (d / "x.bag").write_bytes(b"") or d / "x.bag"),
+            ("random bytes .bag", lambda d: (d / "x.bag").write_bytes(bytes(range(256)) * 4)
+             or d / "x.bag"),
+            ("a text .mcap", lambda d: (d / "x.mcap").write_text("hello\n") or d / "x.mcap"),
+            ("an empty folder", lambda d: (d / "bagdir").mkdir() or d / "bagdir"),
+            ("missing", lambda d: d / "nothere.bag"),
+            ("a WAV file", lambda d: d / "rec.wav")]:
+        cases.append(Case("bag", name, "error", bag_case(make_bag)))
+    # `soundmap sim render SCENARIO.toml`: the scenario file
+    def sim_args(d: Path) -> list[str]:
+        return ["sim", "render", str(d / "scene.toml"), "--out", str(d / "simout"),
+                "--no-cache"]
+
+    def scene_with(old: str, new: str) -> Callable[[Path], None]:
+        return lambda p: p.write_text(SCENE.replace(old, new))
+    add("scenario", "scene.toml", {k: v for k, v in text_breakers(SCENE).items()
+                                   if k != "header only"}, sim_args)
+    add("scenario", "scene.toml", {
+        "TOML syntax error": ("error", scene_with("[room]", "[room")),
+        "unknown key": ("error", scene_with("rt20 = 0.15", "rt20 = 0.15\nrt21 = 1")),
+        "size of 2": ("error", scene_with("size = [8.0, 6.0, 3.0]", "size = [8.0, 6.0]")),
+        "negative size": ("error", scene_with("size = [8.0, 6.0, 3.0]",
+                                              "size = [-8.0, 6.0, 3.0]")),
+        "rt20 0": ("error", scene_with("rt20 = 0.15", "rt20 = 0.0")),
+        "rt20 text": ("error", scene_with("rt20 = 0.15", "rt20 = \"long\"")),
+        "speaker outside the room": ("error", scene_with("position = [2.0, 1.0, 1.0]",
+                                                         "position = [20.0, 1.0, 1.0]")),
+        "unknown sound class": ("error", scene_with('label = "dog"', 'label = "dragon"')),
+        "missing sound file": ("error", scene_with('label = "dog"', 'sound = "nothere.wav"')),
+        "duration 0": ("error", scene_with("duration = 0.5", "duration = 0.0")),
+        "duration negative": ("error", scene_with("duration = 0.5", "duration = -3.0")),
+        "duration NaN": ("error", scene_with("duration = 0.5", "duration = nan")),
+        "no speakers": ("error", lambda p: p.write_text(SCENE.split("[[speakers]]")[0] +
+                                                       SCENE.split("[trajectory]")[1].join(
+                                                           ["[trajectory]", ""]))),
+        "unknown trajectory kind": ("error", scene_with('kind = "polyline"', 'kind = "fly"')),
+        "one waypoint": ("error", scene_with("waypoints = [[-2.0, 0.0], [2.0, 0.0]]",
+                                             "waypoints = [[-2.0, 0.0]]")),
+        "waypoint outside the room": ("error", scene_with(
+            "waypoints = [[-2.0, 0.0], [2.0, 0.0]]", "waypoints = [[-2.0, 0.0], [30.0, 0.0]]")),
+        "speed 0": ("error", scene_with("speed = 0.4", "speed = 0.0")),
+        "snr text": ("error", scene_with("snr_db = 15.0", "snr_db = \"loud\"")),
+        "unknown array": ("error", scene_with('name = "soundmap32"', 'name = "soundmap99"')),
+        "active reversed": ("error", scene_with("active = [[0.0, 0.5]]", "active = [[0.5, 0.1]]")),
+        "valid": ("ok", lambda p: None),
+    }, sim_args)
     # flags
     def flags(*extra: str, drop: tuple[str, ...] = ()) -> Callable[[Path], list[str]]:
         def f(d: Path) -> list[str]:

@@ -12,10 +12,11 @@ from bad_inputs import all_cases, run_table  # noqa: E402
 
 def test_every_bad_input_gets_its_message():
     cases = all_cases()
-    assert len(cases) >= 300
+    assert len(cases) >= 400
     assert {c.kind for c in cases} >= {"poses", "odometry", "scans", "array", "audio", "truth",
                                        "config", "models", "flags", "map", "evaluate",
-                                       "detections", "localize"}
+                                       "detections", "localize", "scenario", "robot map",
+                                       "robot plan", "pcms identify", "bag", "map poses"}
     results = run_table(cases)
     wrong = [f"{r.case.kind}: {r.case.name}: {r.verdict()}: "
              f"{(r.traceback or r.stderr).strip().splitlines()[-1:]}" for r in results

@@ -71,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.io.text import read_text
 
 SAMPLE_RATE = 16000
 
@@ -235,7 +236,7 @@ class Scenario:
                     f"built-ins: {', '.join(builtin_names())}, or a family member such as "
                     "intermittent-0")
         try:
-            data = tomllib.loads(p.read_text())
+            data = tomllib.loads(read_text(p, "scenario file"))
         except tomllib.TOMLDecodeError as e:
             raise InputError(f"{p}: not valid TOML: {e}") from e
         try:
