@@ -143,10 +143,21 @@ class TrackScore:
     unambiguous: int = 0
     dropped: int = 0  # unambiguous observations the tracker dropped (id -1)
     main_stream: dict[int, int] = field(default_factory=dict)  # source -> its main stream id
+    sources: int = 0  # sources in the scene
+
+    # At most this share of the unambiguous observations may be dropped (measured <= 0.0019
+    # over exp5 seeds 0-99 with the shipped tracker).
+    MAX_DROPPED = 0.02
 
     @property
     def clean(self) -> bool:
-        return self.swaps == 0 and self.splits == 0
+        """No swap, no split, and neither of the two failures those cannot see: a tracker
+        that drops (nearly) everything, or one that puts several sources in one stream (each
+        source's sequence is then all one id): every source needs its own main stream."""
+        own = len(self.main_stream) == self.sources and \
+            len(set(self.main_stream.values())) == self.sources
+        return (self.swaps == 0 and self.splits == 0 and own
+                and self.dropped <= self.MAX_DROPPED * max(self.unambiguous, 1))
 
 
 def run_scene(scene: Scene, mapper: SoundMapper | None = None) -> np.ndarray:
@@ -182,7 +193,7 @@ def score_tracking(scene: Scene, ids: np.ndarray, ambiguous_deg: float = 10.0,
         for j in range(i + 1, n_src):
             sep = np.minimum(sep, np.abs(np.angle(np.exp(1j * (az[:, i] - az[:, j])))))
     use = (np.degrees(sep[scene.frame]) > ambiguous_deg) & (scene.truth >= 0)
-    score = TrackScore()
+    score = TrackScore(sources=n_src)
     score.unambiguous = int(use.sum())
     score.dropped = int((use & (ids < 0)).sum())
     use &= ids >= 0

@@ -23,16 +23,10 @@ from soundmap.mapping_scenes import (
 )
 
 
-def tracked_cleanly(scene, ids, max_dropped: float = 0.02) -> bool:
-    """score_tracking's `clean` (no swap, no split) is blind to two failures: a tracker that drops
-    every observation (nothing left to swap) and one that puts every source in one stream (each
-    source's sequence is then all one id). This verdict also requires that the tracker kept the
-    unambiguous observations (at most max_dropped dropped; measured <= 0.0019 over exp5 seeds
-    0-99) and that every source has its own main stream."""
-    s = score_tracking(scene, ids)
-    n_src = len(scene.sources)
-    own = len(s.main_stream) == n_src and len(set(s.main_stream.values())) == n_src
-    return s.clean and own and s.dropped <= max_dropped * max(s.unambiguous, 1)
+def tracked_cleanly(scene, ids) -> bool:
+    """score_tracking's verdict: no swap, no split, at most 2 % of the unambiguous observations
+    dropped and a main stream of its own for every source (TrackScore.clean)."""
+    return score_tracking(scene, ids).clean
 
 
 def test_tracking_scorer_controls():
@@ -42,7 +36,7 @@ def test_tracking_scorer_controls():
     truth = scene.truth.copy()
     late = scene.t[scene.frame] > scene.t[len(scene.t) // 2]
     perfect = np.where(truth >= 0, truth + 10, -1)
-    assert score_tracking(scene, perfect).clean and tracked_cleanly(scene, perfect)
+    assert tracked_cleanly(scene, perfect)
     assert tracked_cleanly(scene, run_scene(scene))  # the real tracker, for reference
     swapped = np.where(late & (truth >= 0), 21 - perfect, perfect)  # 10 <-> 11 halfway
     s = score_tracking(scene, swapped)
