@@ -88,8 +88,9 @@ def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
         k = int(np.argmax(np.diff(odo[:, 0]) <= 0))
         raise InputError(f"{odometry}: times must increase strictly (row {k + 3})")
     dt = np.diff(odo[:, 0])
-    v = np.hypot(odo[1:, 1], odo[1:, 2]) / dt
-    w = np.abs(odo[1:, 3]) / dt
+    with np.errstate(over="ignore"):  # 1e308 m increments: inf, refused just below
+        v = np.hypot(odo[1:, 1], odo[1:, 2]) / dt
+        w = np.abs(odo[1:, 3]) / dt
     if v.max() > MAX_SPEED or w.max() > MAX_YAW_RATE:
         k = int(np.argmax(np.maximum(v / MAX_SPEED, w / MAX_YAW_RATE)))
         raise InputError(
