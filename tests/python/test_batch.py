@@ -22,8 +22,9 @@ BIN = Path(sys.executable).parent
 SOUNDMAP = str(BIN / "soundmap")
 DASK = BIN / "dask"
 
-# Tiny jobs: 2 s of the two-talker scene on the simulator's poses, two values of a tracking
-# key; plus a job that fails (no such scenario) and must not stop the batch.
+# Tiny jobs, each once per value of a tracking key: 2 s of the two-talker scene on the
+# simulator's poses (demo), a job that fails (no such scenario) and must not stop the batch,
+# and `run` on a recording of that scene (paths relative to the manifest).
 MANIFEST = """\
 [[job]]
 kind = "demo"
@@ -37,6 +38,14 @@ true_poses = true
 kind = "demo"
 name = "broken"
 scenario = "no-such-scenario"
+
+[[job]]
+kind = "run"
+name = "rec"
+audio = "rec/audio.wav"
+array = "soundmap32"
+poses = "rec/poses.csv"
+truth = "rec/truth.json"
 
 [sweep]
 "tracking.max_join_deg" = [5.0, 15.0]
@@ -86,6 +95,9 @@ def work(tmp_path_factory) -> Path:
     ENV.update({**os.environ, "SOUNDMAP_SIM_CACHE": str(d / "sim-cache")})
     (d / "m.toml").write_text(MANIFEST)
     (d / "kill.toml").write_text(KILL_MANIFEST)
+    from soundmap.sim import render
+
+    render("paper-exp5", out_dir=d / "rec", duration=2.0, cache=False, show_progress=False)
     return d
 
 
@@ -121,11 +133,12 @@ def test_manifest_expands_seeds_and_sweep_and_names_bad_keys(tmp_path: Path) -> 
 
 def test_local_batch_writes_runs_results_and_summary(local_batch: Path) -> None:
     rows = _rows(local_batch / "results.csv", drop_seconds=False)
-    assert [r["job"] for r in rows] == ["exp5-s00", "exp5-s01", "broken-s00", "broken-s01"]
+    assert [r["job"] for r in rows] == ["exp5-s00", "exp5-s01", "broken-s00", "broken-s01",
+                                        "rec-s00", "rec-s01"]
     assert list(rows[0])[:6] == ["job", "kind", "status", "error", "seconds",
                                  "tracking.max_join_deg"]
-    assert [r["tracking.max_join_deg"] for r in rows] == ["5.0", "15.0"] * 2
-    for r in rows[:2]:
+    assert [r["tracking.max_join_deg"] for r in rows] == ["5.0", "15.0"] * 3
+    for r in rows[:2] + rows[4:]:
         assert r["status"] == "ok" and r["error"] == ""
         assert float(r["seconds"]) > 0
         metrics = json.loads((local_batch / "jobs" / r["job"] / "metrics.json").read_text())
@@ -138,12 +151,12 @@ def test_local_batch_writes_runs_results_and_summary(local_batch: Path) -> None:
         assert (local_batch / "jobs" / r["job"] / "map.png").is_file()
         assert json.loads((local_batch / "jobs" / f"{r['job']}.json").read_text())[
             "threads"] == "1"  # BLAS/OpenMP pinned in the worker
-    for r in rows[2:]:
+    for r in rows[2:4]:
         assert r["status"] == "failed" and "no-such-scenario" in r["error"]
         assert r["mean_distance_error_mm"] == ""
         assert "Traceback" in (local_batch / "jobs" / f"{r['job']}.log").read_text()
     summary = (local_batch / "summary.md").read_text()
-    assert "2 ok, 2 failed" in summary and "| mean_distance_error_mm | 2 |" in summary
+    assert "4 ok, 2 failed" in summary and "| mean_distance_error_mm | 4 |" in summary
     assert "tracking.max_join_deg = 5.0" in summary and "sweep.png" in summary
     assert (local_batch / "sweep.png").stat().st_size > 1000
 
@@ -197,12 +210,12 @@ def test_dask_cluster_batch_equals_local(work: Path, local_batch: Path, dask_clu
     assert p.returncode == 1, p.stdout + p.stderr
     assert f"dask ({addr}), 2 worker(s)" in p.stdout
     assert _rows(out / "results.csv") == _rows(local_batch / "results.csv")
-    for job in ("exp5-s00", "exp5-s01"):
+    for job in ("exp5-s00", "exp5-s01", "rec-s00", "rec-s01"):
         for f in ("map.json", "metrics.json", "estimates.csv"):
             assert (out / "jobs" / job / f).read_bytes() == \
                 (local_batch / "jobs" / job / f).read_bytes()
     pids = {json.loads((out / "jobs" / f"{j}.json").read_text())["pid"]
-            for j in ("exp5-s00", "exp5-s01", "broken-s00", "broken-s01")}
+            for j in ("exp5-s00", "exp5-s01", "broken-s00", "broken-s01", "rec-s00", "rec-s01")}
     assert len(pids) == 2  # both workers took jobs
     assert all(p.poll() is None for p in procs)
 
