@@ -359,25 +359,36 @@ def render(scenario: Scenario | str | Path, out_dir: str | Path | None = None,
             _copy(root / key, Path(out_dir))
             res.out_dir = Path(out_dir)
         return res
+    # A fresh render is returned as read back from its files, exactly as a cached one is (the
+    # poses as poses.csv holds them): the same scene gives the same numbers whether or not it
+    # was in the cache.
     work = Path(tempfile.mkdtemp(prefix="soundmap-sim-"))
     if root is None and out_dir is None:
-        return _render(scn, files, work, show_progress)  # the temporary folder is the result
+        res = _render(scn, files, work, show_progress)  # the temporary folder is the result
+        return _reloaded(work, res)
     try:
         res = _render(scn, files, work, show_progress)
         if root is not None:
             root.mkdir(parents=True, exist_ok=True)
-            tmp = root / f".{key}.{os.getpid()}"
+            tmp = root / f".{key}.{os.getpid()}.{time.monotonic_ns()}"
             shutil.copytree(work, tmp, dirs_exist_ok=True)
             try:
-                os.replace(tmp, root / key)
-            except OSError:  # a concurrent render got there first
+                os.replace(tmp, root / key)  # atomic: a reader sees the whole entry or none
+            except OSError:  # a concurrent render got there first (same content)
                 shutil.rmtree(tmp, ignore_errors=True)
-        final = Path(out_dir) if out_dir is not None else root / key  # type: ignore[operator]
-        _copy(work, final)
-        res.out_dir = final
-        return res
+        if out_dir is None:
+            return _reloaded(root / key, res)  # type: ignore[operator]
+        _copy(work, Path(out_dir))
+        return _reloaded(Path(out_dir), res)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _reloaded(d: Path, fresh: SimResult) -> SimResult:
+    """The result as read from folder d, with the loudspeaker signals of the fresh render."""
+    res = _load(d)
+    res.sources = fresh.sources
+    return res
 
 
 def _finite(v):
