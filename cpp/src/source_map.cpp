@@ -487,6 +487,16 @@ void SourceMap::close_chunk(Chunk&& chunk) {
 }
 
 void SourceMap::merge_sources() {
+  // One merge at a time, then the pairs again (the list changed). Each merge removes a source;
+  // a split inside one may add sources back, so the passes are bounded as well: a long run with
+  // many sounds must not recurse without end (it overflowed the stack as recursion).
+  const size_t limit = 4 * sources_.size() + 16;
+  for (size_t pass = 0; pass < limit; ++pass) {
+    if (!merge_one()) return;
+  }
+}
+
+bool SourceMap::merge_one() {
   const double floor2 = params_.position_floor * params_.position_floor;
   for (size_t i = 0; i < sources_.size(); ++i) {
     for (size_t j = i + 1; j < sources_.size(); ++j) {
@@ -571,10 +581,10 @@ void SourceMap::merge_sources() {
       solve(into);
       changed_.push_back(into.id);
       split(into);
-      merge_sources();  // the list changed: start over (few changed pairs)
-      return;
+      return true;  // the list changed: merge_sources() starts over (few changed pairs)
     }
   }
+  return false;
 }
 
 void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,

@@ -138,6 +138,34 @@ def _convert_map_source(e) -> MapSource:
         spans=[(float(a), float(b)) for a, b in e.spans], residual=float(e.residual))
 
 
+class HistoryPrefix(Sequence):
+    """The first n entries of a growing history list, without copying it: a snapshot of the
+    map at t shows the streams ended by t, and costs O(1) per frame however long the run."""
+
+    def __init__(self, items: list, n: int | None = None):
+        self._items = items
+        self._n = len(items) if n is None else n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return self._items[:self._n][k]
+        if not -self._n <= k < self._n:
+            raise IndexError(k)
+        return self._items[k % self._n]
+
+    def __iter__(self):
+        return iter(self._items[:self._n])
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other)
+
+    def __repr__(self) -> str:
+        return f"HistoryPrefix({self._n} ended streams)"
+
+
 @dataclass
 class MapSnapshot:
     """The map at time t: live sources (by id), ended sources (history, in the order they
@@ -146,7 +174,7 @@ class MapSnapshot:
 
     t: float
     sources: list[MappedSource]
-    history: list[MappedSource] = field(default_factory=list)
+    history: Sequence[MappedSource] = field(default_factory=list)
     assignments: list[int] = field(default_factory=list)
 
 
@@ -279,7 +307,7 @@ class SoundMapper:
         return MapSnapshot(
             t=t,
             sources=[_convert(s) for s in self._map.sources],
-            history=list(self._history),
+            history=HistoryPrefix(self._history),
             assignments=list(ids),
         )
 

@@ -50,7 +50,8 @@ struct SourceMapParams {
   /// A source goes on the map (sources()) once it has this many bearings (0.6 s of a sound
   /// detected in every frame; the middle of the flat 15-30 range on the calibration rooms).
   int min_observations = 20;
-  /// Label posterior (chosen by tools/calibrate_source_labels.py on rooms of training clips):
+  /// Label posterior (chosen by tools/calibrate_source_labels.py on rooms of training clips,
+  /// in-sample; the held-out-sources protocol keeps it, see README 'The source map'):
   /// a frame's log-likelihood for model c is -distance_c / temperature; the
   /// open-set hypothesis ("unknown", a sound unlike every model) has the frame's nearest
   /// distance plus unknown_margin: a model wins only by being nearest consistently, and a sound
@@ -163,6 +164,7 @@ class SourceMap {
   void solve(Source& s) const;
   void split(Source& s);
   void merge_sources();
+  bool merge_one();  ///< the first mergeable pair, merged; false when there is none
   bool fits_position(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
   bool fits_joint(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
   std::string decided_label(const LabelEvidence& evidence) const;
