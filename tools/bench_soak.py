@@ -85,8 +85,12 @@ def child(mode: str, wav: Path, poses_csv: Path, out: Path, minutes: float) -> N
 
         out.mkdir(parents=True, exist_ok=True)
         pipe.record.writer = RecordWriter(out)
+        import itertools
+
         stream = AudioStream([wav], geo.size, 16000)
-        rec = pipe.run_blocks(stream.blocks(), 0, tick)
+        block = 16384
+        n_blocks = -(-int(minutes * 60 * 16000) // block)  # the first `minutes` of the file
+        rec = pipe.run_blocks(itertools.islice(stream.blocks(block), n_blocks), 0, tick)
     else:
         import soundfile as sf
 
