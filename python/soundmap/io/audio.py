@@ -55,11 +55,7 @@ def read_audio(
     rate: int | None = None
     for path in paths:
         p = Path(path)
-        if not p.is_file():
-            raise InputError(f"audio file {p} does not exist")
-        if p.stat().st_size == 0:
-            raise InputError(f"audio file {p} is empty (0 bytes)")
-        _check_wav_complete(p)
+        _file_info(p)  # exists, not empty, not truncated, readable, holds samples
         try:
             data, fs = sf.read(str(p), dtype="float32", always_2d=True)
         except (RuntimeError, sf.LibsndfileError) as e:
@@ -76,17 +72,8 @@ def read_audio(
         parts.append(data.T)
     samples = np.ascontiguousarray(np.concatenate(parts, axis=0), dtype=np.float32)
     assert rate is not None
-    bad = ~np.isfinite(samples)
-    if bad.any():
-        ch, fr = np.argwhere(bad)[0]
-        raise InputError(
-            f"audio contains NaN or Inf (first at channel {ch}, sample {fr}, t = {fr / rate:.3f} s)"
-        )
-    if channels is not None and samples.shape[0] != channels:
-        raise InputError(
-            f"audio has {samples.shape[0]} channels but the array has {channels} mics; "
-            "channel i must be mic i of the array file"
-        )
+    _check_finite(samples, rate)
+    _check_channels(samples.shape[0], channels)
     if sample_rate is not None and rate != sample_rate:
         if not resample:
             raise InputError(f"audio is at {rate} Hz; soundmap runs at {sample_rate} Hz")
@@ -156,10 +143,7 @@ class AudioStream:
             self.frames = int(info.frames)
             counts.append(int(info.channels))
         self.channels = sum(counts)
-        if channels is not None and self.channels != channels:
-            raise InputError(
-                f"audio has {self.channels} channels but the array has {channels} mics; "
-                "channel i must be mic i of the array file")
+        _check_channels(self.channels, channels)
         self.levels = AudioLevels()
 
     @property
@@ -178,12 +162,7 @@ class AudioStream:
                 if n == 0:
                     return
                 block = np.ascontiguousarray(np.concatenate([x[:n] for x in parts], axis=1).T)
-                bad = ~np.isfinite(block)
-                if bad.any():
-                    ch, fr = np.argwhere(bad)[0]
-                    raise InputError(
-                        f"audio contains NaN or Inf (first at channel {ch}, sample "
-                        f"{start + fr}, t = {(start + fr) / self.sample_rate:.3f} s)")
+                _check_finite(block, self.sample_rate, start)
                 self.levels.add(block)
                 start += n
                 yield block
@@ -192,6 +171,22 @@ class AudioStream:
         finally:
             for f in files:
                 f.close()
+
+
+def _check_finite(samples: np.ndarray, rate: int, start: int = 0) -> None:
+    """NaN/Inf refused, naming the first one's channel, sample and time (samples begin at
+    sample `start` of the recording)."""
+    bad = ~np.isfinite(samples)
+    if bad.any():
+        ch, fr = np.argwhere(bad)[0]
+        raise InputError(f"audio contains NaN or Inf (first at channel {ch}, sample "
+                         f"{start + fr}, t = {(start + fr) / rate:.3f} s)")
+
+
+def _check_channels(have: int, want: int | None) -> None:
+    if want is not None and have != want:
+        raise InputError(f"audio has {have} channels but the array has {want} mics; channel i "
+                         "must be mic i of the array file")
 
 
 def _file_info(p: Path):
