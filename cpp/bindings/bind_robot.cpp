@@ -68,7 +68,24 @@ void bind_robot(py::module_& m) {
       .def_readwrite("refine", &LocalizationConfig::refine)
       .def_readwrite("refine_iterations", &LocalizationConfig::refine_iterations)
       .def_readwrite("refine_feedback", &LocalizationConfig::refine_feedback)
-      .def_readwrite("seed", &LocalizationConfig::seed);
+      .def_readwrite("seed", &LocalizationConfig::seed)
+      .def_readwrite("recovery", &LocalizationConfig::recovery)
+      .def_readwrite("alpha_slow", &LocalizationConfig::alpha_slow)
+      .def_readwrite("alpha_fast", &LocalizationConfig::alpha_fast)
+      .def_readwrite("lost_ratio", &LocalizationConfig::lost_ratio)
+      .def_readwrite("lost_likelihood", &LocalizationConfig::lost_likelihood)
+      .def_readwrite("agreement_tol", &LocalizationConfig::agreement_tol)
+      .def_readwrite("uncertain_std", &LocalizationConfig::uncertain_std)
+      .def_readwrite("uncertain_std_deg", &LocalizationConfig::uncertain_std_deg)
+      .def_readwrite("mode_separation", &LocalizationConfig::mode_separation)
+      .def_readwrite("mode_separation_deg", &LocalizationConfig::mode_separation_deg)
+      .def_readwrite("mode_min_share", &LocalizationConfig::mode_min_share)
+      .def_readwrite("mode_equal_tol", &LocalizationConfig::mode_equal_tol)
+      .def_readwrite("recovery_particles", &LocalizationConfig::recovery_particles)
+      .def_readwrite("recovery_keep", &LocalizationConfig::recovery_keep)
+      .def_readwrite("recovery_uniform", &LocalizationConfig::recovery_uniform)
+      .def_readwrite("recovery_pow_factor", &LocalizationConfig::recovery_pow_factor)
+      .def_readwrite("recovery_cooldown", &LocalizationConfig::recovery_cooldown);
 
   py::class_<PoseEstimate>(m, "PoseEstimate")
       .def_readonly("t", &PoseEstimate::t)
@@ -76,7 +93,14 @@ void bind_robot(py::module_& m) {
       .def_readonly("cov", &PoseEstimate::cov)
       .def_readonly("pf_mean", &PoseEstimate::pf_mean)
       .def_readonly("particles", &PoseEstimate::particles)
-      .def_readonly("refined", &PoseEstimate::refined);
+      .def_readonly("refined", &PoseEstimate::refined)
+      .def_property_readonly("health", [](const PoseEstimate& e) { return std::string(to_string(e.health)); })
+      .def_readonly("likelihood", &PoseEstimate::likelihood)
+      .def_readonly("w_fast", &PoseEstimate::w_fast)
+      .def_readonly("w_slow", &PoseEstimate::w_slow)
+      .def_readonly("agreement", &PoseEstimate::agreement)
+      .def_readonly("injected", &PoseEstimate::injected)
+      .def_readonly("modes", &PoseEstimate::modes);
 
   py::class_<ParticleFilterLocalizer>(m, "ParticleFilterLocalizer")
       .def(py::init<const OccupancyMap&, LocalizationConfig>(), py::arg("map"), py::arg("config") = LocalizationConfig{})

@@ -545,16 +545,17 @@ void write_outputs(const Outputs& o, const fs::path& out) {
     csv += format(",%d\n", e.source_id);
   }
   write_text(tmp / "estimates.csv", csv);
-  csv = "t,azimuth_deg,power,fit_residual,label,distance,stream_id\n";
+  // Given poses: every frame's localization health is `tracking` (the last columns).
+  csv = "t,azimuth_deg,power,fit_residual,label,distance,stream_id,pose_health\n";
   for (const ObservationRow& r : o.observations) {
-    csv += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d\n", r.t, r.azimuth_deg, r.power, r.fit_residual,
+    csv += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d,tracking\n", r.t, r.azimuth_deg, r.power, r.fit_residual,
                   r.label.c_str(), r.distance, r.stream_id);
   }
   write_text(tmp / "observations.csv", csv);
-  csv = "t,x,y,theta\n";
+  csv = "t,x,y,theta,health\n";
   for (size_t i = 0; i < o.frame_t.size(); ++i) {
     const Pose2D& p = o.frame_pose[i];
-    csv += format("%.4f,%.5f,%.5f,%.6f\n", o.frame_t[i], p.x, p.y, p.theta);
+    csv += format("%.4f,%.5f,%.5f,%.6f,tracking\n", o.frame_t[i], p.x, p.y, p.theta);
   }
   write_text(tmp / "poses.csv", csv);
   fs::remove_all(out);
@@ -646,7 +647,17 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
   }
   st.frames = static_cast<int>(frames);
   Json sources = Json::array(), history = Json::array(), streams = Json::array();
-  for (const MapSourceEntry& s : map.source_map().sources()) sources.push_back(map_source_json(s));
+  // pose_health: the pose quality of each source's evidence (soundmap.pipeline.final_map_json).
+  std::map<int, int> per_stream;
+  for (const ObservationRow& r : out.observations)
+    if (r.stream_id >= 0) ++per_stream[r.stream_id];
+  for (const MapSourceEntry& s : map.source_map().sources()) {
+    Json j = map_source_json(s);
+    int n = 0;
+    for (const int sid : s.streams) n += per_stream.count(sid) ? per_stream.at(sid) : 0;
+    j["pose_health"] = n ? Json{{"tracking", n}} : Json::object();
+    sources.push_back(j);
+  }
   for (const MappedSource& s : map.history()) history.push_back(source_json(s));
   for (const MappedSource& s : map.sources()) streams.push_back(source_json(s));
   out.final_map["sources"] = sources;   // the source map: one entry per sound

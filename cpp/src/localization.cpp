@@ -161,9 +161,170 @@ struct ParticleFilterLocalizer::Impl {
   Eigen::VectorXd cos_a, sin_a;
   Eigen::Vector3d origin;  // map frame = grid frame + origin
   bool global_phase = false;  // true from init_global until the cloud has collapsed to one pose
+  // Recovery state (augmented MCL): likelihood averages, steps since the last injection.
+  double w_slow = -1.0, w_fast = -1.0;
+  int since_injection = 1 << 20;
+  std::vector<Eigen::Vector2d> free_cells;  // map-frame lower-left corners of the free cells
+  std::vector<Eigen::Vector2d> coarse;      // candidate positions of sensor resetting
+  double cell = 0.1;
+  std::mt19937 rng;
   explicit Impl(const OccupancyMap& m)
-      : grid(to_mrpt(m, 4, 0.0f)), field(m, 4, 0.4), origin(m.origin_x(), m.origin_y(), 0.0) {}
+      : grid(to_mrpt(m, 4, 0.0f)), field(m, 4, 0.4), origin(m.origin_x(), m.origin_y(), 0.0),
+        cell(m.resolution()) {
+    const int stride = std::max(1, static_cast<int>(std::lround(0.2 / m.resolution())));
+    for (int iy = 0; iy < m.height(); ++iy)
+      for (int ix = 0; ix < m.width(); ++ix) {
+        if (m.at(ix, iy) != OccupancyMap::kFree) continue;
+        const Eigen::Vector2d c(m.origin_x() + ix * m.resolution(), m.origin_y() + iy * m.resolution());
+        free_cells.push_back(c);
+        if (ix % stride == 0 && iy % stride == 0) coarse.emplace_back(c.array() + 0.5 * m.resolution());
+      }
+  }
+
+  // Mean per-ray likelihood of scan points `pts` (robot frame) at map-frame pose x: the
+  // likelihood-field model z_hit exp(-d^2 / 2 sigma^2) + z_random on the sub-cell distance field.
+  double score(const Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, double sigma,
+               double z_rand) const {
+    if (pts.empty()) return 0.0;
+    const double cs = std::cos(x.z()), sn = std::sin(x.z()), k = -0.5 / (sigma * sigma);
+    double sum = 0;
+    double gx, gy;
+    for (const auto& p : pts) {
+      const double d = field.eval(x.x() + cs * p.x() - sn * p.y(), x.y() + sn * p.x() + cs * p.y(), gx, gy);
+      sum += (1.0 - z_rand) * std::exp(k * d * d) + z_rand;
+    }
+    return sum / static_cast<double>(pts.size());
+  }
+
+  // Share of the returns `pts` whose end lies within tol of the map at pose x.
+  double agreement(const Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, double tol) const {
+    if (pts.empty()) return 0.0;
+    const double cs = std::cos(x.z()), sn = std::sin(x.z());
+    int ok = 0;
+    double gx, gy;
+    for (const auto& p : pts)
+      ok += std::abs(field.eval(x.x() + cs * p.x() - sn * p.y(), x.y() + sn * p.x() + cs * p.y(), gx, gy)) < tol;
+    return static_cast<double>(ok) / static_cast<double>(pts.size());
+  }
+
+  // Scan-to-map Gauss-Newton from x (map frame) on the signed distance field, Huber weight and a
+  // 0.25 m gate (clutter returns are dropped). Returns the rays used in the last iteration.
+  int match(Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, int iterations) const {
+    int used = 0;
+    for (int it = 0; it < iterations; ++it) {
+      Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d g = Eigen::Vector3d::Zero();
+      const double cs = std::cos(x.z()), sn = std::sin(x.z());
+      used = 0;
+      for (const auto& p : pts) {
+        const double px = p.x(), py = p.y();
+        double gx, gy;
+        const double d = field.eval(x.x() + cs * px - sn * py, x.y() + sn * px + cs * py, gx, gy);
+        if (std::abs(d) > 0.25) continue;
+        const double w = std::abs(d) < 0.03 ? 1.0 : 0.03 / std::abs(d);
+        const Eigen::Vector3d J(gx, gy, gx * (-sn * px - cs * py) + gy * (cs * px - sn * py));
+        H += w * J * J.transpose();
+        g += w * J * d;
+        ++used;
+      }
+      if (used < 10) break;
+      H.diagonal().array() += 1e-6;
+      const Eigen::Vector3d dx = -H.ldlt().solve(g);
+      x += dx;
+      x.z() = wrap(x.z());
+      if (dx.head<2>().norm() < 1e-5 && std::abs(dx.z()) < 1e-6) break;
+    }
+    return used;
+  }
+
+  Eigen::Vector3d uniform_free_pose() {
+    std::uniform_int_distribution<std::size_t> pick(0, free_cells.size() - 1);
+    std::uniform_real_distribution<double> u(0.0, 1.0);
+    const auto& c = free_cells[pick(rng)];
+    return {c.x() + cell * u(rng), c.y() + cell * u(rng), wrap(2 * kPi * u(rng))};
+  }
 };
+
+namespace {
+
+// One mode of the particle cloud: weighted mean pose, covariance and share of the weight.
+struct Mode {
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  double share = 0.0;
+};
+
+// Greedy clustering of (a stride subsample of) the particles in order of weight: a particle joins
+// the first mode whose seed lies within `sep` m and `sep_phi` rad, else seeds a new one (at most
+// 16; the rest counts as spread). Means are taken on the unit circle for the heading.
+std::vector<Mode> find_modes(const mrpt::slam::CMonteCarloLocalization2D& pdf, const Eigen::Vector3d& origin,
+                             double sep, double sep_phi) {
+  const auto& ps = pdf.m_particles;
+  const std::size_t n = ps.size(), stride = std::max<std::size_t>(1, n / 1500);
+  std::vector<std::size_t> idx;
+  for (std::size_t i = 0; i < n; i += stride) idx.push_back(i);
+  double max_lw = -std::numeric_limits<double>::infinity();
+  for (auto i : idx) max_lw = std::max(max_lw, ps[i].log_w);
+  std::vector<double> w(idx.size());
+  double total = 0;
+  for (std::size_t k = 0; k < idx.size(); ++k) total += (w[k] = std::exp(ps[idx[k]].log_w - max_lw));
+  std::vector<std::size_t> order(idx.size());
+  for (std::size_t k = 0; k < order.size(); ++k) order[k] = k;
+  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return w[a] > w[b]; });
+  struct Acc { Eigen::Vector3d seed; double w = 0, sx = 0, sy = 0, sc = 0, ss = 0, sxx = 0, syy = 0, sxy = 0; };
+  std::vector<Acc> acc;
+  std::vector<std::vector<std::size_t>> members;
+  for (auto k : order) {
+    const auto& d = ps[idx[k]].d;
+    const Eigen::Vector3d p(d.x + origin.x(), d.y + origin.y(), d.phi);
+    std::size_t j = 0;
+    for (; j < acc.size(); ++j)
+      if ((p.head<2>() - acc[j].seed.head<2>()).norm() < sep && std::abs(wrap(p.z() - acc[j].seed.z())) < sep_phi) break;
+    if (j == acc.size()) {
+      if (acc.size() == 16) continue;
+      acc.push_back({p});
+      members.emplace_back();
+    }
+    auto& a = acc[j];
+    a.w += w[k];
+    a.sx += w[k] * p.x();
+    a.sy += w[k] * p.y();
+    a.sc += w[k] * std::cos(p.z());
+    a.ss += w[k] * std::sin(p.z());
+    a.sxx += w[k] * p.x() * p.x();
+    a.syy += w[k] * p.y() * p.y();
+    a.sxy += w[k] * p.x() * p.y();
+    members[j].push_back(k);
+  }
+  std::vector<Mode> modes;
+  for (std::size_t j = 0; j < acc.size(); ++j) {
+    const auto& a = acc[j];
+    Mode m;
+    m.share = a.w / total;
+    m.mean << a.sx / a.w, a.sy / a.w, std::atan2(a.ss, a.sc);
+    m.cov(0, 0) = std::max(0.0, a.sxx / a.w - m.mean.x() * m.mean.x());
+    m.cov(1, 1) = std::max(0.0, a.syy / a.w - m.mean.y() * m.mean.y());
+    m.cov(0, 1) = m.cov(1, 0) = a.sxy / a.w - m.mean.x() * m.mean.y();
+    double sphi = 0;
+    for (auto k : members[j]) sphi += w[k] * std::pow(wrap(ps[idx[k]].d.phi - m.mean.z()), 2);
+    m.cov(2, 2) = sphi / a.w;
+    modes.push_back(m);
+  }
+  std::stable_sort(modes.begin(), modes.end(), [](const Mode& a, const Mode& b) { return a.share > b.share; });
+  return modes;
+}
+
+}  // namespace
+
+const char* to_string(LocalizationHealth h) {
+  switch (h) {
+    case LocalizationHealth::tracking: return "tracking";
+    case LocalizationHealth::uncertain: return "uncertain";
+    case LocalizationHealth::lost: return "lost";
+    case LocalizationHealth::ambiguous: return "ambiguous";
+  }
+  return "?";
+}
 
 ParticleFilterLocalizer::ParticleFilterLocalizer(const OccupancyMap& map, LocalizationConfig config)
     : config_(std::move(config)) {
@@ -174,7 +335,17 @@ ParticleFilterLocalizer::ParticleFilterLocalizer(const OccupancyMap& map, Locali
     throw std::invalid_argument("LocalizationConfig: laser needs >= 2 rays, fov > 0, max_range > 0");
   if (!(c.lf_sigma > 0) || c.lf_decimation < 1)
     throw std::invalid_argument("LocalizationConfig: lf_sigma > 0 and lf_decimation >= 1 needed");
+  if (!(c.alpha_slow > 0 && c.alpha_slow < c.alpha_fast && c.alpha_fast <= 1) || !(c.lost_ratio > 0) ||
+      c.recovery_particles < c.min_particles || !(c.recovery_keep >= 0 && c.recovery_keep < 1) ||
+      !(c.recovery_uniform >= 0 && c.recovery_uniform <= 1) || !(c.mode_min_share > 0 && c.mode_min_share <= 0.5) ||
+      !(c.mode_separation > 0) || !(c.recovery_pow_factor > 0))
+    throw std::invalid_argument(
+        "LocalizationConfig: recovery needs 0 < alpha_slow < alpha_fast <= 1, lost_ratio > 0, "
+        "recovery_particles >= min_particles, 0 <= recovery_keep < 1, 0 <= recovery_uniform <= 1, "
+        "0 < mode_min_share <= 0.5, mode_separation > 0, recovery_pow_factor > 0");
   impl_ = std::make_unique<Impl>(map);
+  if (impl_->free_cells.empty()) throw std::invalid_argument("map has no free cell to localize in");
+  impl_->rng.seed(c.seed);
   // MRPT samples from one process-wide generator: seeding it here makes a run reproducible.
   // randomize() reseeds the Mersenne twister but not its normal distribution, which may hold
   // the second value of an earlier Box-Muller pair: reset that too, or a second filter in the
@@ -249,6 +420,8 @@ void ParticleFilterLocalizer::init_pose(const Eigen::Vector3d& mean, const Eigen
   pdf.options.KLD_params.KLD_maxSampleSize = static_cast<unsigned>(config_.max_particles);
   impl_->global_phase = false;
   impl_->pf.m_options.powFactor = config_.pow_factor;
+  impl_->w_slow = impl_->w_fast = -1.0;
+  impl_->since_injection = 1 << 20;
 }
 
 void ParticleFilterLocalizer::init_global() {
@@ -263,6 +436,8 @@ void ParticleFilterLocalizer::init_global() {
   // onto the first lucky particle; no refinement until one mode is left.
   impl_->global_phase = true;
   impl_->pf.m_options.powFactor = config_.global_pow_factor;
+  impl_->w_slow = impl_->w_fast = -1.0;
+  impl_->since_injection = 1 << 20;
 }
 
 PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Eigen::VectorXd& ranges,
@@ -288,61 +463,86 @@ PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Ei
   sf.insert(scan);
 
   // After a large uniform prior, let KLD shrink to the tracking bound once the cloud is compact.
-  auto& pdf = impl_->pdf;
-  impl_->pf.executeOn(pdf, &actions, &sf);
+  auto& im = *impl_;
+  auto& pdf = im.pdf;
+  im.pf.executeOn(pdf, &actions, &sf);
   const auto [cov33, mean2] = pdf.getCovarianceAndMean();
   if (pdf.size() <= static_cast<std::size_t>(c.max_particles))
     pdf.options.KLD_params.KLD_maxSampleSize = static_cast<unsigned>(c.max_particles);
 
   PoseEstimate est;
   est.t = t;
-  est.pf_mean = Eigen::Vector3d(mean2.x(), mean2.y(), mean2.phi()) + impl_->origin;
+  est.pf_mean = Eigen::Vector3d(mean2.x(), mean2.y(), mean2.phi()) + im.origin;
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j) est.cov(i, j) = cov33(i, j);
   est.particles = static_cast<int>(pdf.size());
   est.mean = est.pf_mean;
 
-  // Scan-to-map refinement of the mean: Gauss-Newton on the sub-cell distance field with a
-  // Huber weight and a 0.25 m gate (clutter returns are dropped). Only trusted when the PF has
-  // converged (position std < 0.3 m) and the step stays inside the PF's 3-sigma ellipse.
-  const double pos_std = std::sqrt(std::max(0.0, 0.5 * (est.cov(0, 0) + est.cov(1, 1))));
-  if (impl_->global_phase && pos_std < 0.1 && std::sqrt(std::max(0.0, est.cov(2, 2))) < 0.05) {
-    impl_->global_phase = false;  // one mode left: track
-    impl_->pf.m_options.powFactor = c.pow_factor;
+  // The scan's returns in the robot frame: all of them (matching, agreement) and every
+  // lf_decimation-th (the likelihood, as the filter weighs them).
+  std::vector<Eigen::Vector2d> pts, dec;
+  for (int i = 0; i < c.laser.rays; ++i) {
+    const double r = ranges[i];
+    if (!(std::isfinite(r) && r > 0 && r < c.laser.max_range)) continue;
+    pts.emplace_back(r * im.cos_a[i], r * im.sin_a[i]);
+    if (i % c.lf_decimation == 0) dec.push_back(pts.back());
   }
-  if (c.refine && !impl_->global_phase && pos_std < 0.3) {
-    Eigen::Vector3d x = est.pf_mean;
-    int used = 0;
-    for (int it = 0; it < c.refine_iterations; ++it) {
-      Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
-      Eigen::Vector3d g = Eigen::Vector3d::Zero();
-      const double cs = std::cos(x.z()), sn = std::sin(x.z());
-      used = 0;
-      for (int i = 0; i < c.laser.rays; ++i) {
-        const double r = ranges[i];
-        if (!(std::isfinite(r) && r > 0 && r < c.laser.max_range)) continue;
-        const double px = r * impl_->cos_a[i], py = r * impl_->sin_a[i];
-        const double qx = x.x() + cs * px - sn * py, qy = x.y() + sn * px + cs * py;
-        double gx, gy;
-        const double d = impl_->field.eval(qx, qy, gx, gy);
-        if (std::abs(d) > 0.25) continue;
-        const double w = std::abs(d) < 0.03 ? 1.0 : 0.03 / std::abs(d);
-        const Eigen::Vector3d J(gx, gy, gx * (-sn * px - cs * py) + gy * (cs * px - sn * py));
-        H += w * J * J.transpose();
-        g += w * J * d;
-        ++used;
-      }
-      if (used < 10) break;
-      H.diagonal().array() += 1e-6;
-      const Eigen::Vector3d dx = -H.ldlt().solve(g);
-      x += dx;
-      x.z() = wrap(x.z());
-      if (dx.head<2>().norm() < 1e-5 && std::abs(dx.z()) < 1e-6) break;
+
+  // Modes of the cloud: with several, the mean of all particles lies between them and means
+  // nothing; the strongest mode is reported, the others are candidates.
+  const auto modes = find_modes(pdf, im.origin, c.mode_separation, c.mode_separation_deg * kPi / 180.0);
+  std::vector<const Mode*> strong;
+  double covered = 0;
+  for (const auto& m : modes)
+    if (m.share >= c.mode_min_share) {
+      strong.push_back(&m);
+      covered += m.share;
     }
-    Eigen::Vector3d diff = x - est.pf_mean;
+  if (strong.size() > 1 || (strong.size() == 1 && strong[0]->share < 0.9)) {
+    est.mean = strong.empty() ? est.pf_mean : strong[0]->mean;
+    if (!strong.empty()) est.cov = strong[0]->cov;
+  }
+
+  // Scan-to-map refinement of the mean (Gauss-Newton on the sub-cell distance field). Only
+  // trusted when the PF has converged (position std < 0.3 m) and the step stays inside the PF's
+  // 3-sigma ellipse.
+  const double pos_std = std::sqrt(std::max(0.0, 0.5 * (est.cov(0, 0) + est.cov(1, 1))));
+  const double phi_std = std::sqrt(std::max(0.0, est.cov(2, 2)));
+  if (im.global_phase && strong.size() == 1 && strong[0]->share > 0.97 && pos_std < 0.1 && phi_std < 0.05) {
+    im.global_phase = false;  // one mode left: track
+    im.pf.m_options.powFactor = c.pow_factor;
+  }
+  if (c.refine && !im.global_phase && pos_std < 0.3) {
+    Eigen::Vector3d x = est.mean;
+    const int used = im.match(x, pts, c.refine_iterations);
+    Eigen::Vector3d diff = x - est.mean;
     diff.z() = wrap(diff.z());
-    const double gate_xy = 3.0 * pos_std + 0.05, gate_th = 3.0 * std::sqrt(std::max(0.0, est.cov(2, 2))) + 0.05;
-    if (used >= 10 && x.allFinite() && diff.head<2>().norm() < gate_xy && std::abs(diff.z()) < gate_th) {
+    const double gate_xy = 3.0 * pos_std + 0.05, gate_th = 3.0 * phi_std + 0.05;
+    bool accept = used >= 10 && x.allFinite() && diff.head<2>().norm() < gate_xy && std::abs(diff.z()) < gate_th;
+    // A displaced piece of furniture (or a person standing still) pulls the particle mean between
+    // the map's fit and its own, out of the gate above. Scan matching from a few starts around the
+    // mean finds the pose that explains clearly more of the scan; that one is taken instead.
+    const Eigen::Vector3d base = accept ? x : est.mean;
+    const double ag0 = im.agreement(base, pts, c.agreement_tol);
+    if (ag0 < 0.9) {
+      Eigen::Vector3d best = base;
+      double best_ag = ag0;
+      for (int k = 0; k < 8; ++k) {
+        const double a = kPi * k / 4;
+        Eigen::Vector3d y = base + Eigen::Vector3d(0.2 * std::cos(a), 0.2 * std::sin(a), 0.0);
+        if (im.match(y, pts, c.refine_iterations) < 10 || !y.allFinite()) continue;
+        const double ag = im.agreement(y, pts, c.agreement_tol);
+        if (ag > best_ag) best_ag = ag, best = y;
+      }
+      Eigen::Vector3d d2 = best - est.mean;
+      d2.z() = wrap(d2.z());
+      if (best_ag > ag0 + 0.1 && d2.head<2>().norm() < 0.6 && std::abs(d2.z()) < 0.2) {
+        x = best;
+        diff = d2;
+        accept = true;
+      }
+    }
+    if (accept) {
       est.mean = x;
       est.refined = true;
       if (c.refine_feedback) {
@@ -356,7 +556,176 @@ PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Ei
       }
     }
   }
+
+  // Failure detection (augmented MCL): the scan likelihood at (a stride sample of) the particles,
+  // against its short- and long-term averages; and the share of returns the map explains at the
+  // reported pose.
+  {
+    const auto& ps = pdf.m_particles;
+    const std::size_t stride = std::max<std::size_t>(1, ps.size() / 200);
+    double sum = 0;
+    int n = 0;
+    for (std::size_t i = 0; i < ps.size(); i += stride, ++n)
+      sum += im.score(Eigen::Vector3d(ps[i].d.x, ps[i].d.y, ps[i].d.phi) + im.origin, dec, c.lf_sigma, c.lf_z_random);
+    est.likelihood = n ? sum / n : 0.0;
+  }
+  if (im.w_slow < 0) im.w_slow = im.w_fast = est.likelihood;
+  im.w_slow += c.alpha_slow * (est.likelihood - im.w_slow);
+  im.w_fast += c.alpha_fast * (est.likelihood - im.w_fast);
+  est.w_slow = im.w_slow;
+  est.w_fast = im.w_fast;
+  est.agreement = im.agreement(est.mean, pts, c.agreement_tol);
+  ++im.since_injection;
+
+  const bool few_returns = dec.size() < 5;
+  const bool lost = !few_returns && (im.w_fast < c.lost_ratio * im.w_slow || est.likelihood < c.lost_likelihood ||
+                                     covered < 0.5);
+  // Several modes are a real ambiguity only when each explains the scan as well as the best:
+  // each mode's pose is matched to the scan and scored on all returns. Equal modes are kept at
+  // equal particle counts: resampling would otherwise let one die by chance (a symmetric room's
+  // twins), and the filter would silently pick one. Once the scans tell them apart (a mode falls
+  // below the best by more than mode_equal_tol) the tempered weights decide.
+  int explaining = 0;
+  std::vector<Eigen::Vector3d> matched;
+  if (strong.size() > 1) {
+    std::vector<double> sc;
+    for (const auto* m : strong) {
+      Eigen::Vector3d x = m->mean;
+      if (im.match(x, pts, c.refine_iterations) < 10 || !x.allFinite()) x = m->mean;
+      matched.push_back(x);
+      sc.push_back(im.score(x, pts, c.lf_sigma, c.lf_z_random));
+    }
+    const double best = *std::max_element(sc.begin(), sc.end());
+    std::vector<Eigen::Vector3d> equal;
+    for (std::size_t k = 0; k < strong.size(); ++k)
+      if (sc[k] >= best - c.mode_equal_tol) equal.push_back(strong[k]->mean);
+    explaining = static_cast<int>(equal.size());
+    if (explaining > 1) balance_modes(equal);
+  }
+  if (lost)
+    est.health = LocalizationHealth::lost;
+  else if (explaining > 1)
+    est.health = LocalizationHealth::ambiguous;
+  else if (im.global_phase || few_returns || pos_std > c.uncertain_std || phi_std > c.uncertain_std_deg * kPi / 180.0)
+    est.health = LocalizationHealth::uncertain;
+  else
+    est.health = LocalizationHealth::tracking;
+  est.modes.resize(static_cast<Eigen::Index>(strong.size()), 4);
+  for (std::size_t k = 0; k < strong.size(); ++k)
+    est.modes.row(static_cast<Eigen::Index>(k)) << (matched.empty() ? strong[k]->mean : matched[k]).transpose(),
+        strong[k]->share;
+
+  // Recovery: the particles no longer explain the scans. Inject poses where this scan fits
+  // (sensor resetting: the best coarse candidates, refined by scan matching) and uniform ones,
+  // keep a few old particles (a false alarm costs little), and let the tempered filter pick.
+  if (c.recovery && lost && !few_returns && im.since_injection >= c.recovery_cooldown) {
+    inject(pts, dec);
+    est.injected = true;
+  }
   return est;
+}
+
+void ParticleFilterLocalizer::balance_modes(const std::vector<Eigen::Vector3d>& modes) {
+  const auto& c = config_;
+  auto& im = *impl_;
+  auto& ps = im.pdf.m_particles;
+  const double sep_phi = c.mode_separation_deg * kPi / 180.0;
+  std::vector<std::vector<std::size_t>> members(modes.size());
+  for (std::size_t i = 0; i < ps.size(); ++i) {
+    const Eigen::Vector3d p = Eigen::Vector3d(ps[i].d.x, ps[i].d.y, ps[i].d.phi) + im.origin;
+    for (std::size_t j = 0; j < modes.size(); ++j)
+      if ((p.head<2>() - modes[j].head<2>()).norm() < c.mode_separation &&
+          std::abs(wrap(p.z() - modes[j].z())) < sep_phi) {
+        members[j].push_back(i);
+        break;
+      }
+  }
+  std::size_t total = 0;
+  for (const auto& m : members) total += m.size();
+  const std::size_t target = total / modes.size();
+  // Particles of the modes above the target are overwritten by copies from those below it.
+  std::vector<std::size_t> spare;
+  for (auto& m : members)
+    if (m.size() > target) {
+      std::shuffle(m.begin(), m.end(), im.rng);
+      spare.insert(spare.end(), m.begin() + static_cast<std::ptrdiff_t>(target), m.end());
+    }
+  std::size_t next = 0;
+  for (const auto& m : members) {
+    if (m.empty()) continue;
+    std::uniform_int_distribution<std::size_t> pick(0, m.size() - 1);
+    for (std::size_t k = m.size(); k < target && next < spare.size(); ++k) ps[spare[next++]] = ps[m[pick(im.rng)]];
+  }
+}
+
+void ParticleFilterLocalizer::inject(const std::vector<Eigen::Vector2d>& pts, const std::vector<Eigen::Vector2d>& dec) {
+  const auto& c = config_;
+  auto& im = *impl_;
+  auto& pdf = im.pdf;
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  // Coarse candidates: every 0.2 m of free space x 24 headings, scored on the decimated returns.
+  constexpr int kHeadings = 24;
+  std::vector<std::pair<double, Eigen::Vector3d>> cand;
+  cand.reserve(im.coarse.size() * kHeadings);
+  for (const auto& p : im.coarse)
+    for (int h = 0; h < kHeadings; ++h) {
+      const Eigen::Vector3d x(p.x(), p.y(), wrap(2 * kPi * h / kHeadings));
+      cand.emplace_back(im.score(x, dec, c.lf_sigma, c.lf_z_random), x);
+    }
+  const std::size_t top = std::min<std::size_t>(cand.size(), 64);
+  std::partial_sort(cand.begin(), cand.begin() + static_cast<std::ptrdiff_t>(top), cand.end(),
+                    [](const auto& a, const auto& b) { return a.first > b.first; });
+  // Refine the best by scan matching and keep the distinct ones that fit about as well as the best.
+  std::vector<std::pair<double, Eigen::Vector3d>> fits;
+  for (std::size_t k = 0; k < top; ++k) {
+    Eigen::Vector3d x = cand[k].second;
+    im.match(x, pts, 12);
+    if (!x.allFinite()) continue;
+    const double s = im.score(x, dec, c.lf_sigma, c.lf_z_random);
+    bool dup = false;
+    for (auto& f : fits)
+      if ((f.second.head<2>() - x.head<2>()).norm() < 0.3 && std::abs(wrap(f.second.z() - x.z())) < 0.25) {
+        if (s > f.first) f = {s, x};
+        dup = true;
+        break;
+      }
+    if (!dup) fits.emplace_back(s, x);
+  }
+  std::stable_sort(fits.begin(), fits.end(), [](const auto& a, const auto& b) { return a.first > b.first; });
+  const double best = fits.empty() ? 0.0 : fits.front().first;
+  std::vector<Eigen::Vector3d> seeds;
+  for (const auto& f : fits)
+    if (f.first >= 0.8 * best && seeds.size() < 8) seeds.push_back(f.second);
+
+  const std::size_t n_total = static_cast<std::size_t>(c.recovery_particles);
+  const std::size_t n_keep = std::min(pdf.m_particles.size(), static_cast<std::size_t>(c.recovery_keep * n_total));
+  std::vector<mrpt::math::TPose2D> out;
+  out.reserve(n_total);
+  const auto& old = pdf.m_particles;
+  for (std::size_t k = 0; k < n_keep; ++k) out.push_back(old[k * old.size() / std::max<std::size_t>(n_keep, 1)].d);
+  const std::size_t n_new = n_total - n_keep;
+  const std::size_t n_uniform = seeds.empty() ? n_new : static_cast<std::size_t>(c.recovery_uniform * n_new);
+  for (std::size_t k = 0; k < n_uniform; ++k) {
+    const Eigen::Vector3d x = im.uniform_free_pose() - im.origin;
+    out.emplace_back(x.x(), x.y(), x.z());
+  }
+  const double sxy = std::max(0.05, c.odom_std_xy), sphi = std::max(0.03, c.odom_std_phi_deg * kPi / 180.0);
+  for (std::size_t k = 0; out.size() < n_total; ++k) {
+    const Eigen::Vector3d x = seeds[k % seeds.size()] - im.origin;
+    out.emplace_back(x.x() + sxy * n01(im.rng), x.y() + sxy * n01(im.rng), wrap(x.z() + sphi * n01(im.rng)));
+  }
+  pdf.resetDeterministic(mrpt::math::TPose2D(0, 0, 0), out.size());
+  for (std::size_t k = 0; k < out.size(); ++k) {
+    pdf.m_particles[k].d = out[k];
+    pdf.m_particles[k].log_w = 0;
+  }
+  pdf.options.KLD_params.KLD_maxSampleSize =
+      static_cast<unsigned>(std::max({c.global_particles, c.max_particles, c.recovery_particles}));
+  im.global_phase = true;
+  im.pf.m_options.powFactor = c.recovery_pow_factor;
+  im.since_injection = 0;
+  im.w_fast = im.w_slow;  // the averages restart from the long-term level
 }
 
 Eigen::MatrixX3d ParticleFilterLocalizer::particles() const {

@@ -251,6 +251,25 @@ class LocalizationConfig:
     refine_feedback: bool = True  # re-centre the particles on the refined pose
     rate_hz: float = 10.0  # localization steps per second (odometry + scan pairs)
     seed: int = 0
+    # Failure detection and recovery (augmented MCL, as AMCL's recovery_alpha_slow/fast): the
+    # mean per-ray scan likelihood at the particles, its short- and long-term averages.
+    recovery: bool = True  # inject particles (sensor resetting + uniform) when lost
+    alpha_slow: float = 0.01  # long-term likelihood average per step (~10 s at 10 Hz)
+    alpha_fast: float = 0.3  # short-term likelihood average per step (~0.3 s)
+    lost_ratio: float = 0.6  # short / long average below this: lost
+    lost_likelihood: float = 0.25  # mean per-ray likelihood below this: lost
+    agreement_tol: float = 0.15  # m, a return is explained by the map within this distance
+    uncertain_std: float = 0.15  # m, position std above this: uncertain
+    uncertain_std_deg: float = 5.0  # deg, heading std above this: uncertain
+    mode_separation: float = 1.0  # m, particles further apart belong to different modes
+    mode_separation_deg: float = 45.0
+    mode_min_share: float = 0.1  # a mode with this share of the weight is a candidate pose
+    mode_equal_tol: float = 0.02  # modes whose scan likelihood is this near the best are equal
+    recovery_particles: int = 6000  # particles after an injection
+    recovery_keep: float = 0.1  # share of the old particles kept on injection
+    recovery_uniform: float = 0.1  # share of the injected particles uniform over free space
+    recovery_pow_factor: float = 0.3  # tempered weights after an injection, until one mode is left
+    recovery_cooldown: int = 10  # steps between injections
 
 
 @dataclass

@@ -22,7 +22,7 @@ import numpy as np
 from soundmap.config import Config
 from soundmap.errors import InputError
 from soundmap.io.arrays import ArrayGeometry
-from soundmap.io.poses import Poses
+from soundmap.io.poses import HEALTH_STATES, UNTRUSTED, Poses
 from soundmap.results import EstimateRow, ObservationRow, RunRecord
 
 
@@ -33,6 +33,10 @@ class PoseProvider(ABC):
     def pose_at(self, t: float) -> tuple[float, float, float]:
         """(x, y, theta) of the array centre at time t."""
 
+    def health_at(self, t: float) -> str:
+        """Localization health of pose_at(t) (soundmap.io.poses.HEALTH_STATES), after pose_at."""
+        return "tracking"
+
 
 class GivenPoses(PoseProvider):
     """Poses from a file (t,x,y,theta), interpolated to frame times."""
@@ -40,6 +44,16 @@ class GivenPoses(PoseProvider):
     def __init__(self, poses: Poses):
         self.poses = poses
         self._theta = np.unwrap(poses.theta)  # once, not per frame
+
+    def health_at(self, t: float) -> str:
+        """The health column of the latest pose at or before t (a file without one: tracking);
+        a frame between two poses takes the worse of the two."""
+        h = self.poses.health
+        if h is None:
+            return "tracking"
+        k = int(np.searchsorted(self.poses.t, t, side="right")) - 1
+        pair = {str(h[max(k, 0)]), str(h[min(k + 1, len(h) - 1)])}
+        return next((s for s in ("lost", "ambiguous", "uncertain") if s in pair), "tracking")
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
         p = self.poses
@@ -74,6 +88,8 @@ class LocalizedPoses(PoseProvider):
         self.estimates: list[tuple[float, np.ndarray]] = (
             [(float(start[0]), np.asarray(start[1], float))] if start is not None else [])
         self.covariances: list[np.ndarray] = []
+        # Localization health of each estimate (the known start pose: tracking).
+        self.health: list[str] = ["tracking"] * len(self.estimates)
 
     def add(self, step: SensorStep) -> None:
         if self._pending and step.t <= self._pending[-1].t:
@@ -87,6 +103,19 @@ class LocalizedPoses(PoseProvider):
                                       s.t)
             self.estimates.append((s.t, np.asarray(est.mean, float)))
             self.covariances.append(np.asarray(est.cov, float))
+            self.health.append(getattr(est, "health", "tracking"))
+
+    def health_at(self, t: float) -> str:
+        self._advance(t)
+        return self.health[-1] if self.health else "lost"
+
+    def health_seconds(self) -> dict[str, float]:
+        """Seconds spent in each health state so far (each estimate holds until the next)."""
+        out = dict.fromkeys(HEALTH_STATES, 0.0)
+        times = [t for t, _ in self.estimates]
+        for k in range(len(times) - 1):
+            out[self.health[k]] += times[k + 1] - times[k]
+        return out
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
         self._advance(t)
@@ -148,6 +177,8 @@ class Pipeline:
         self._frames = 0
         self.record = RunRecord()
         self.last_snapshot = None
+        # Observations per stream and pose health: the pose quality of each map source's evidence.
+        self._stream_pose_health: dict[int, dict[str, int]] = {}
 
     def push(self, hop: np.ndarray) -> FrameOutput | None:
         """Online: give one hop (M x hop_length) of audio; returns the frame it completes."""
@@ -171,6 +202,7 @@ class Pipeline:
         from soundmap.mapping import Observation
 
         pose = self.poses.pose_at(t)
+        pose_health = self.poses.health_at(t)
         fr = self.frontend.process(frame if self._keep is None else frame[self._keep])
         if self.health is not None:
             self._check_health(frame, t, fr)
@@ -180,12 +212,16 @@ class Pipeline:
         dist = self.models.distances(fr.separated) if fr.detections else np.zeros((0, 0))
         observations = [Observation(d.azimuth_deg, i.label, d.power, dk)
                         for d, i, dk in zip(fr.detections, ids, dist, strict=True)]
-        snap = self.mapper.update(t, pose, observations)
-        stream_ids = snap.assignments
+        # A pose that is lost or ambiguous would put the bearings anywhere: they are kept in
+        # observations.csv (stream -1, marked) but join no stream and no triangulation.
+        trusted = pose_health not in UNTRUSTED
+        snap = self.mapper.update(t, pose, observations if trusted else [])
+        stream_ids = snap.assignments if trusted else [-1] * len(observations)
         rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
-                               int(sid), dk)
+                               int(sid), dk, pose_health)
                 for d, i, sid, dk in zip(fr.detections, ids, stream_ids, dist, strict=True)]
-        self._record(t, pose, rows, snap)
+        self._count_pose_health(rows)
+        self._record(t, pose, rows, snap, pose_health)
         self.last_snapshot = snap
         return FrameOutput(t, pose, rows, snap)
 
@@ -216,8 +252,14 @@ class Pipeline:
         self.frontend = Frontend(sub, self.config.frontend)
         self._keep = keep if out else None
 
-    def _record(self, t, pose, rows, snap) -> None:
-        self.record.add(t, pose, rows, _estimate_rows(t, snap))
+    def _record(self, t, pose, rows, snap, pose_health: str = "tracking") -> None:
+        self.record.add(t, pose, rows, _estimate_rows(t, snap), pose_health)
+
+    def _count_pose_health(self, rows: list[ObservationRow]) -> None:
+        for o in rows:
+            if o.stream_id >= 0:
+                c = self._stream_pose_health.setdefault(o.stream_id, {})
+                c[o.pose_health] = c.get(o.pose_health, 0) + 1
 
     def frame_count(self, n_samples: int) -> int:
         """Full frames in a recording of n_samples (frame i covers [hop i, hop i + n))."""
@@ -250,7 +292,8 @@ class Pipeline:
 
     def finish(self) -> dict:
         """The final map (the source map, ended and live streams) as written to map.json."""
-        self.record.final_map = final_map_json(self.last_snapshot, self.mapper.map_sources())
+        self.record.final_map = final_map_json(self.last_snapshot, self.mapper.map_sources(),
+                                               self._stream_pose_health)
         return self.record.final_map
 
 
@@ -287,18 +330,26 @@ def remap(rec: RunRecord, config: Config | None = None,
     for o in rec.observations:
         by_t.setdefault(o.t, []).append(o)
     snap = None
-    for t, pose in zip(rec.frame_times, rec.frame_poses, strict=True):
+    health = rec.frame_health or ["tracking"] * len(rec.frame_times)
+    counts: dict[int, dict[str, int]] = {}
+    for t, pose, ph in zip(rec.frame_times, rec.frame_poses, health, strict=True):
         obs = by_t.get(t, [])
+        trusted = ph not in UNTRUSTED
         snap = mapper.update(t, pose, [
             Observation(o.azimuth_deg, o.label, o.power,
                         o.distances if models and o.distances is not None else None)
-            for o in obs])
+            for o in obs] if trusted else [])
         out.frame_times.append(t)
         out.frame_poses.append(pose)
-        out.observations.extend(dataclasses.replace(o, stream_id=int(sid))
-                                for o, sid in zip(obs, snap.assignments, strict=True))
+        out.frame_health.append(ph)
+        sids = snap.assignments if trusted else [-1] * len(obs)
+        for o, sid in zip(obs, sids, strict=True):
+            out.observations.append(dataclasses.replace(o, stream_id=int(sid)))
+            if sid >= 0:
+                c = counts.setdefault(int(sid), {})
+                c[o.pose_health] = c.get(o.pose_health, 0) + 1
         out.estimates.extend(_estimate_rows(t, snap))
-    out.final_map = final_map_json(snap, mapper.map_sources())
+    out.final_map = final_map_json(snap, mapper.map_sources(), counts)
     return out
 
 
@@ -347,9 +398,18 @@ def snapshot_to_json(snap) -> dict:
             "history": [_source_json(s) for s in getattr(snap, "history", [])]}
 
 
-def final_map_json(snap, map_sources) -> dict:
+def final_map_json(snap, map_sources,
+                   stream_pose_health: dict[int, dict[str, int]] | None = None) -> dict:
     """map.json: the source map (``sources``), the ended streams (``history``) and the streams
-    live at the end (``streams``)."""
+    live at the end (``streams``). With ``stream_pose_health`` (observations per stream and
+    localization health) each source gets ``pose_health``: its evidence's pose quality."""
     streams = snapshot_to_json(snap) if snap is not None else {"sources": [], "history": []}
-    return {"sources": [map_source_json(s) for s in map_sources],
-            "history": streams["history"], "streams": streams["sources"]}
+    sources = [map_source_json(s) for s in map_sources]
+    if stream_pose_health is not None:
+        for d in sources:
+            counts: dict[str, int] = {}
+            for sid in d["streams"]:
+                for k, v in stream_pose_health.get(int(sid), {}).items():
+                    counts[k] = counts.get(k, 0) + v
+            d["pose_health"] = {k: counts[k] for k in HEALTH_STATES if k in counts}
+    return {"sources": sources, "history": streams["history"], "streams": streams["sources"]}

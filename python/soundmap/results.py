@@ -15,8 +15,14 @@ DIR/estimates.csv   every time step's estimates (Table I, per stream):
                     stream's source at t, from all its evidence so far; the stream's voted label
                     while it has no source; source_id -1 then)
 DIR/observations.csv every frame's detections: t,azimuth_deg,power,fit_residual,label,distance,
-                    stream_id  (azimuth in the robot frame, degrees counter-clockwise from x)
-DIR/poses.csv       the pose used at each frame: t,x,y,theta (map frame)
+                    stream_id,pose_health  (azimuth in the robot frame, degrees counter-clockwise
+                    from x; pose_health: the localization health of the frame's pose; while it
+                    is lost or ambiguous the detection joins no stream: stream_id -1)
+DIR/poses.csv       the pose used at each frame: t,x,y,theta,health (map frame; health:
+                    tracking, uncertain, lost or ambiguous, soundmap.io.poses.HEALTH_STATES)
+                    map.json sources also carry pose_health: {state: observations}, the pose
+                    quality of each source's evidence.
+Folders written before the health columns existed (no pose_health / health) still read.
 DIR/metrics.json    written by `soundmap evaluate` / `soundmap demo`
 """
 
@@ -35,7 +41,8 @@ from soundmap.errors import InputError
 
 ESTIMATE_HEADER = ["t", "stream_id", "label", "kind", "x", "y", "bearing", "source_id"]
 OBSERVATION_HEADER = ["t", "azimuth_deg", "power", "fit_residual", "label", "distance",
-                      "stream_id"]
+                      "stream_id", "pose_health"]
+POSES_HEADER = ["t", "x", "y", "theta", "health"]
 
 
 @dataclass
@@ -62,6 +69,7 @@ class ObservationRow:
     # PCMs distance to every model (in memory only, for the source map's label evidence): a row
     # of the frame's (detections, models) array, not a copy
     distances: np.ndarray | None = field(default=None, compare=False, repr=False)
+    pose_health: str = "tracking"  # localization health of the frame's pose
 
 
 def _estimate_cells(e: EstimateRow) -> list:
@@ -71,11 +79,11 @@ def _estimate_cells(e: EstimateRow) -> list:
 
 def _observation_cells(o: ObservationRow) -> list:
     return [f"{o.t:.4f}", f"{o.azimuth_deg:.3f}", f"{o.power:.6g}", f"{o.fit_residual:.4f}",
-            o.label, f"{o.distance:.4f}", o.stream_id]
+            o.label, f"{o.distance:.4f}", o.stream_id, o.pose_health]
 
 
-def _pose_cells(t: float, p: tuple[float, float, float]) -> list:
-    return [f"{t:.4f}", f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.6f}"]
+def _pose_cells(t: float, p: tuple[float, float, float], health: str) -> list:
+    return [f"{t:.4f}", f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.6f}", health]
 
 
 class RecordWriter:
@@ -91,14 +99,14 @@ class RecordWriter:
         self._est, self._obs, self._poses = (csv.writer(f) for f in self._files)
         self._est.writerow(ESTIMATE_HEADER)
         self._obs.writerow(OBSERVATION_HEADER)
-        self._poses.writerow(["t", "x", "y", "theta"])
+        self._poses.writerow(POSES_HEADER)
         self.frames = 0
 
     def add(self, t: float, pose: tuple[float, float, float], observations: list[ObservationRow],
-            estimates: list[EstimateRow]) -> None:
+            estimates: list[EstimateRow], health: str = "tracking") -> None:
         self._est.writerows(_estimate_cells(e) for e in estimates)
         self._obs.writerows(_observation_cells(o) for o in observations)
-        self._poses.writerow(_pose_cells(t, pose))
+        self._poses.writerow(_pose_cells(t, pose, health))
         self.frames += 1
 
     def close(self) -> None:
@@ -115,19 +123,22 @@ class RunRecord:
     observations: list[ObservationRow] = field(default_factory=list)
     frame_times: list[float] = field(default_factory=list)
     frame_poses: list[tuple[float, float, float]] = field(default_factory=list)
+    # Localization health of each frame's pose (soundmap.io.poses.HEALTH_STATES).
+    frame_health: list[str] = field(default_factory=list)
     final_map: dict = field(default_factory=dict)
     # Channel-health events (soundmap.health.HealthEvent.json()), written as health.json.
     health: list[dict] = field(default_factory=list, compare=False)
     writer: RecordWriter | None = field(default=None, compare=False, repr=False)
 
     def add(self, t: float, pose: tuple[float, float, float], observations: list[ObservationRow],
-            estimates: list[EstimateRow]) -> None:
+            estimates: list[EstimateRow], health: str = "tracking") -> None:
         """One frame's rows: kept, or written by the writer."""
         if self.writer is not None:
-            self.writer.add(t, pose, observations, estimates)
+            self.writer.add(t, pose, observations, estimates, health)
             return
         self.frame_times.append(t)
         self.frame_poses.append(pose)
+        self.frame_health.append(health)
         self.observations.extend(observations)
         self.estimates.extend(estimates)
 
@@ -148,11 +159,13 @@ class RunRecord:
             w = csv.writer(f)
             w.writerow(OBSERVATION_HEADER)
             w.writerows(_observation_cells(o) for o in self.observations)
+        health = self.frame_health or ["tracking"] * len(self.frame_times)
         with (out / "poses.csv").open("w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["t", "x", "y", "theta"])
-            w.writerows(_pose_cells(t, p)
-                        for t, p in zip(self.frame_times, self.frame_poses, strict=True))
+            w.writerow(POSES_HEADER)
+            w.writerows(_pose_cells(t, p, h)
+                        for t, p, h in zip(self.frame_times, self.frame_poses, health,
+                                           strict=True))
 
 
 def read_run(out: Path, max_frames: int | None = None) -> RunRecord:
@@ -169,13 +182,16 @@ def read_run(out: Path, max_frames: int | None = None) -> RunRecord:
         return _read_run(out, max_frames)
     except InputError:
         raise
-    except (KeyError, ValueError, TypeError, AttributeError, IndexError) as e:
+    except (KeyError, ValueError, TypeError, AttributeError, IndexError, RecursionError,
+            csv.Error) as e:
         raise InputError(f"{out}: a run file is not what soundmap writes ({type(e).__name__}: "
                          f"{e}); re-run the command that made the folder") from e
 
 
 _HEADERS = {"estimates.csv": ESTIMATE_HEADER, "observations.csv": OBSERVATION_HEADER,
-            "poses.csv": ["t", "x", "y", "theta"]}
+            "poses.csv": POSES_HEADER}
+# Headers of folders written before the health columns: read as all tracking.
+_OLD_HEADERS = {"observations.csv": OBSERVATION_HEADER[:-1], "poses.csv": POSES_HEADER[:-1]}
 
 
 def _rows(out: Path, name: str):
@@ -184,13 +200,14 @@ def _rows(out: Path, name: str):
 
     text = read_text(out / name, "run file")
     reader = csv.DictReader(io.StringIO(text, newline=""))
-    if reader.fieldnames is None or [h.strip() for h in reader.fieldnames] != _HEADERS[name]:
+    got = [h.strip() for h in reader.fieldnames] if reader.fieldnames is not None else None
+    if got != _HEADERS[name] and (got is None or got != _OLD_HEADERS.get(name)):
         raise InputError(f"{out / name}: header must be {','.join(_HEADERS[name])}, got "
                          f"{reader.fieldnames}")
     for row in reader:
         if None in row.values() or None in row:
             raise InputError(f"{out / name}: row {reader.line_num} does not have "
-                             f"{len(_HEADERS[name])} values")
+                             f"{len(got)} values")
         yield row
 
 
@@ -233,7 +250,8 @@ def _read_run(out: Path, max_frames: int | None) -> RunRecord:
             continue
         o = ObservationRow(
             float(r["t"]), float(r["azimuth_deg"]), float(r["power"]),
-            float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"]))
+            float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"]),
+            pose_health=_health(out, "observations.csv", r.get("pose_health", "tracking")))
         _finite(out, "observations.csv", o.t, o.azimuth_deg)
         rec.observations.append(o)
     for r in _rows(out, "poses.csv"):
@@ -243,7 +261,17 @@ def _read_run(out: Path, max_frames: int | None) -> RunRecord:
         _finite(out, "poses.csv", float(r["t"]), *pose)
         rec.frame_times.append(float(r["t"]))
         rec.frame_poses.append(pose)
+        rec.frame_health.append(_health(out, "poses.csv", r.get("health", "tracking")))
     return rec
+
+
+def _health(out: Path, name: str, value: str) -> str:
+    from soundmap.io.poses import HEALTH_STATES
+
+    if value not in HEALTH_STATES:
+        raise InputError(f"{out / name}: health {value!r} is not one of "
+                         f"{', '.join(HEALTH_STATES)}")
+    return value
 
 
 def frame_pose_array(rec: RunRecord) -> tuple[np.ndarray, np.ndarray]:

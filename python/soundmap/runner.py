@@ -129,15 +129,28 @@ def localized_poses(map_path: Path, odometry: Path, scans: Path, cfg: Config,
     return LocalizedPoses(loc, steps)
 
 
-def localize_simulated(scenario, true_poses, cfg: Config):
+# The odometry glitch of `soundmap demo --odometry-glitch T` (issue #20): one bogus encoder
+# increment, robot frame.
+GLITCH = (2.0, 0.0, -60.0)  # m, m, deg
+
+
+def localize_simulated(scenario, true_poses, cfg: Config, glitch_t: float | None = None):
     """Simulated odometry + laser along the true path, then the MRPT filter tracking from the
-    known start pose (paper IV-A). Returns the pose provider and the occupancy map."""
+    known start pose (paper IV-A). Returns the pose provider and the occupancy map. With
+    ``glitch_t`` the odometry step at that time reports the bogus GLITCH increment on top of the
+    true motion (the filter must notice it is lost and recover)."""
     import numpy as np
 
     from soundmap.robot import OccupancyMap, ParticleFilterLocalizer, simulate_sensors
 
     occ = OccupancyMap.load(scenario.map or "paper_room")
     data = simulate_sensors(occ, true_poses, cfg.localization, seed=scenario.seed)
+    if glitch_t is not None:
+        if not data.t[1] <= glitch_t <= data.t[-1]:
+            raise InputError(f"--odometry-glitch {glitch_t:g}: the drive lasts "
+                             f"{data.t[1]:.1f}..{data.t[-1]:.1f} s")
+        k = int(np.argmin(np.abs(data.t - glitch_t)))
+        data.odometry[k] += (GLITCH[0], GLITCH[1], np.radians(GLITCH[2]))
     loc = ParticleFilterLocalizer(occ, cfg.localization)
     loc.init_pose(data.truth[0])
     steps = [SensorStep(float(data.t[k]), tuple(data.odometry[k]), data.scans[k])
@@ -182,7 +195,22 @@ def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | AudioStre
         "audition chain"
     print(f"{what}: {pipe.frame_count(n)} frames, {audio.duration:.1f} s of audio in "
           f"{wall:.1f} s ({audio.duration / max(wall, 1e-9):.1f}x real time)")
+    if isinstance(poses, LocalizedPoses):
+        print(localization_summary(poses.health_seconds()))
     return rec
+
+
+def localization_summary(seconds: dict[str, float]) -> str:
+    """One line: how long the robot was not `tracking`, per health state."""
+    total = sum(seconds.values())
+    off = {k: v for k, v in seconds.items() if k != "tracking" and v > 0}
+    if not off:
+        return f"localization: tracking the whole {total:.1f} s"
+    parts = ", ".join(f"{k} {v:.1f} s" for k, v in off.items())
+    note = (" (bearings heard while lost or ambiguous are kept in observations.csv but not "
+            "triangulated)") if any(k in off for k in ("lost", "ambiguous")) else ""
+    return (f"localization: not tracking for {sum(off.values()):.1f} of {total:.1f} s "
+            f"({parts}){note}")
 
 
 # Pictures of long runs draw the rows of at most this many evenly spaced frames (about 10 min

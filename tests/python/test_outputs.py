@@ -263,7 +263,7 @@ def test_run_start_with_negative_numbers_and_odometry_row_0(exp5, tmp_path: Path
     assert main(["run", "--audio", str(exp5.out_dir / "audio.wav"), "--array", "soundmap32",
                  "--odometry", str(odom), "--scans", str(scans), "--map", "paper_room",
                  "--start", "-2.1,2.6,3.14159", "--out", str(out)]) == 0
-    first = np.loadtxt(out / "poses.csv", delimiter=",", skiprows=1, max_rows=1)
+    first = np.loadtxt(out / "poses.csv", delimiter=",", skiprows=1, max_rows=1, usecols=range(4))
     assert np.hypot(first[1] - truth[0, 0], first[2] - truth[0, 1]) < 0.1
     # robot plan/--goal take negative values the same way
     from soundmap.cli import build_parser

@@ -8,10 +8,17 @@
 //    the pose by up to 5 cm, so the PF runs on a 4x supersampled copy of the map (2.5 cm cells).
 //  - The PF mean is refined by a continuous scan-to-map match (Gauss-Newton on a signed sub-cell
 //    distance field), which removes the residual particle-sampling error.
+// Failure detection and recovery (augmented MCL, Thrun et al. "Probabilistic Robotics" 8.3.5, as
+// AMCL's recovery_alpha_slow/fast): a short- and a long-term average of the scan likelihood at the
+// particles; when the short one falls well below the long one the cloud no longer explains the
+// scans (an odometry glitch, a kidnapping) and particles are injected from the current scan
+// (sensor resetting: poses where this scan fits the map) and uniformly over free space, into the
+// same MRPT filter. Distinct modes the scans cannot tell apart are reported, not averaged.
 #pragma once
 
 #include <Eigen/Core>
 #include <memory>
+#include <string>
 #include <vector>
 
 #include "soundmap/occupancy_map.hpp"
@@ -50,7 +57,33 @@ struct LocalizationConfig {
   int refine_iterations = 8;
   bool refine_feedback = true;    ///< shift the particles by the refinement (keeps the PF on track)
   unsigned seed = 0;
+  // Failure detection and recovery (augmented MCL). The likelihood is the mean per-ray scan
+  // likelihood z_hit exp(-d^2 / 2 lf_sigma^2) + z_random at the particles, in (0, 1].
+  bool recovery = true;           ///< inject particles when the filter is lost
+  double alpha_slow = 0.01;       ///< long-term likelihood average, per step (10 Hz: ~10 s)
+  double alpha_fast = 0.3;        ///< short-term likelihood average, per step (~0.3 s)
+  double lost_ratio = 0.6;        ///< short / long below this: lost (inject)
+  double lost_likelihood = 0.25;  ///< mean likelihood below this: lost, whatever the averages
+  double agreement_tol = 0.15;    ///< m, a ray is explained when its end is this near the map
+  double uncertain_std = 0.15;    ///< m, position std above this: uncertain
+  double uncertain_std_deg = 5.0; ///< deg, heading std above this: uncertain
+  double mode_separation = 1.0;   ///< m, particles further apart belong to different modes
+  double mode_separation_deg = 45.0;
+  double mode_min_share = 0.1;    ///< a mode with this share of the weight is a candidate pose
+  double mode_equal_tol = 0.02;   ///< modes whose scan likelihood is this near the best are equal
+  int recovery_particles = 6000;  ///< particles after an injection
+  double recovery_keep = 0.1;     ///< share of the old particles kept on injection
+  double recovery_uniform = 0.1;  ///< share of the injected particles uniform over free space
+  double recovery_pow_factor = 0.3; ///< tempered weights until one mode is left
+  int recovery_cooldown = 10;     ///< steps between injections
 };
+
+/// Localization health per step: `tracking` one compact mode that explains the scan; `uncertain`
+/// converging or spread (just after a recovery, a weak scan); `lost` the particles do not explain
+/// the scans (recovery under way); `ambiguous` several poses explain them equally (a symmetric
+/// room) -- see PoseEstimate::modes. Poses taken while lost or ambiguous must not be trusted.
+enum class LocalizationHealth { tracking = 0, uncertain = 1, lost = 2, ambiguous = 3 };
+const char* to_string(LocalizationHealth h);
 
 /// One localization output (paper IV-A): pose mean (x, y, theta) in the map frame and its 3 x 3
 /// covariance; `pf_mean` is MRPT's particle mean before refinement.
@@ -61,6 +94,15 @@ struct PoseEstimate {
   Eigen::Vector3d pf_mean = Eigen::Vector3d::Zero();
   int particles = 0;
   bool refined = false;
+  LocalizationHealth health = LocalizationHealth::tracking;
+  double likelihood = 0.0;  ///< mean per-ray scan likelihood at the particles this step
+  double w_fast = 0.0;      ///< short-term average of `likelihood`
+  double w_slow = 0.0;      ///< long-term average of `likelihood`
+  double agreement = 0.0;   ///< share of the scan's returns explained by the map at `mean`
+  bool injected = false;    ///< particles were injected (recovery) after this step
+  /// Candidate poses, one row per mode with >= mode_min_share of the weight: x, y, theta, share;
+  /// row 0 is the mode `mean` reports.
+  Eigen::MatrixX4d modes;
 };
 
 class ParticleFilterLocalizer {
@@ -84,6 +126,8 @@ class ParticleFilterLocalizer {
 
  private:
   struct Impl;
+  void inject(const std::vector<Eigen::Vector2d>& returns, const std::vector<Eigen::Vector2d>& decimated);
+  void balance_modes(const std::vector<Eigen::Vector3d>& modes);
   LocalizationConfig config_;
   std::unique_ptr<Impl> impl_;
 };

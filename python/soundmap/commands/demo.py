@@ -50,6 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", type=Path,
                    help="PCMs models (default: the built-in library's room-condition models, "
                    "trained for separated reverberant input)")
+    p.add_argument("--odometry-glitch", type=float, metavar="T",
+                   help="inject one bogus odometry increment (2 m, -60 deg) at T seconds: the "
+                        "particle filter must notice it is lost and recover (poses.csv says "
+                        "when it was not tracking)")
     p.add_argument("--true-poses", action="store_true",
                    help="use the simulator's true poses instead of the particle filter")
     p.set_defaults(func=run)
@@ -61,6 +65,11 @@ def run(args: argparse.Namespace) -> int:
     from soundmap.sim import Scenario
 
     t_start = time.perf_counter()
+    if args.true_poses and args.odometry_glitch is not None:
+        from soundmap.errors import InputError
+
+        raise InputError("--odometry-glitch disturbs the particle filter's odometry; with "
+                         "--true-poses there is no filter: drop one of them")
     scenario = Scenario.load(args.scenario)
     out: Path = DEFAULT_OUT if args.out is None else args.out
     folder = OutputFolder(out, force=args.force or args.out is None,
@@ -97,7 +106,7 @@ def _demo(args: argparse.Namespace, scenario, out: Path):
     if not args.true_poses:
         from soundmap.runner import localize_simulated
 
-        provider, occ = localize_simulated(scenario, sim.poses, cfg)
+        provider, occ = localize_simulated(scenario, sim.poses, cfg, args.odometry_glitch)
         occupancy = occ
     rec = run_pipeline(geo, models, provider, Audio(sim.audio, sim.sample_rate), cfg)
     if not args.true_poses:

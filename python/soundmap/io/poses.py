@@ -1,5 +1,7 @@
 """Robot poses: CSV with header ``t,x,y,theta`` — seconds from the first audio sample, metres and
-radians in the map frame — interpolated to frame times."""
+radians in the map frame — interpolated to frame times. An optional last column ``health`` holds
+the localization health of each pose (HEALTH_STATES; a file without it is all ``tracking``):
+frames whose pose is ``lost`` or ``ambiguous`` are not triangulated."""
 
 from __future__ import annotations
 
@@ -14,6 +16,11 @@ from soundmap.errors import InputError
 from soundmap.io.text import read_text
 
 POSE_HEADER = ["t", "x", "y", "theta"]
+# Localization health of a pose (soundmap.robot's particle filter): one compact mode that
+# explains the scans; converging or spread; the scans are not explained (recovering); several
+# poses explain them equally. Poses that are lost or ambiguous are not trusted.
+HEALTH_STATES = ("tracking", "uncertain", "lost", "ambiguous")
+UNTRUSTED = ("lost", "ambiguous")
 
 
 MAX_SPEED = 3.0  # m/s: faster than any indoor robot (issue #12's plausibility bound)
@@ -28,6 +35,7 @@ class Poses:
     x: np.ndarray
     y: np.ndarray
     theta: np.ndarray
+    health: np.ndarray | None = None  # str per pose (HEALTH_STATES); None: all tracking
 
     def __post_init__(self) -> None:
         n = len(self.t)
@@ -36,6 +44,14 @@ class Poses:
                 raise InputError(f"poses: column {name} has a different length from t")
         if n == 0:
             raise InputError("poses: no rows")
+        if self.health is not None:
+            self.health = np.asarray(self.health, dtype=object)
+            if len(self.health) != n:
+                raise InputError("poses: column health has a different length from t")
+            bad = sorted({str(h) for h in self.health} - set(HEALTH_STATES))
+            if bad:
+                raise InputError(f"poses: health {bad[0]!r} is not one of "
+                                 f"{', '.join(HEALTH_STATES)}")
         arr = np.stack([self.t, self.x, self.y, self.theta])
         if not np.all(np.isfinite(arr)):
             row = int(np.argwhere(~np.isfinite(arr))[0][1])
@@ -57,6 +73,11 @@ class Poses:
         dt = np.diff(self.t)
         v = np.hypot(np.diff(self.x), np.diff(self.y)) / dt
         w = np.abs(np.diff(np.unwrap(self.theta))) / dt
+        if self.health is not None:
+            # A localizer that recovers from being lost jumps to the right pose: expected.
+            trusted = self.health == "tracking"
+            both = trusted[:-1] & trusted[1:]
+            v, w = np.where(both, v, 0.0), np.where(both, w, 0.0)
         if v.max() > MAX_SPEED:
             k = int(np.argmax(v))
             raise InputError(
@@ -95,7 +116,10 @@ class Poses:
 
 def read_poses(path: str | Path) -> Poses:
     p = Path(path)
-    rows = list(csv.reader(io.StringIO(read_text(p, "poses file"), newline="")))
+    try:
+        rows = list(csv.reader(io.StringIO(read_text(p, "poses file"), newline="")))
+    except csv.Error as e:
+        raise InputError(f"{p}: not a CSV file ({e})") from e
     if not rows:
         raise InputError(f"{p} is empty; expected header {','.join(POSE_HEADER)}")
     header = [h.strip() for h in rows[0]]
@@ -110,8 +134,14 @@ def read_poses(path: str | Path) -> Poses:
         raise InputError(f"{p}: non-numeric value ({e})") from e
     if arr.shape[1] != 4:
         raise InputError(f"{p}: every row needs t,x,y,theta")
+    health = None
+    if "health" in header[4:]:
+        col = header.index("health")
+        if any(len(r) <= col for r in body):
+            raise InputError(f"{p}: the health column is empty in some rows")
+        health = np.array([r[col].strip() for r in body], dtype=object)
     try:
-        return Poses(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
+        return Poses(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], health)
     except InputError as e:
         raise InputError(f"{p}: {e}") from e
 
@@ -119,6 +149,7 @@ def read_poses(path: str | Path) -> Poses:
 def write_poses(path: str | Path, poses: Poses) -> None:
     with Path(path).open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(POSE_HEADER)
-        for row in zip(poses.t, poses.x, poses.y, poses.theta, strict=True):
-            w.writerow([f"{v:.6f}" for v in row])
+        w.writerow(POSE_HEADER + (["health"] if poses.health is not None else []))
+        for k, row in enumerate(zip(poses.t, poses.x, poses.y, poses.theta, strict=True)):
+            w.writerow([f"{v:.6f}" for v in row]
+                       + ([poses.health[k]] if poses.health is not None else []))

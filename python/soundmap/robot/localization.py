@@ -10,7 +10,8 @@ signed sub-cell distance field whose result also re-centres the particle cloud.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,17 +34,19 @@ def _laser(cfg: LocalizationConfig):
 
 
 def core_config(cfg: LocalizationConfig):
+    """The C++ LocalizationConfig: every field of cfg the C++ struct has, and the laser."""
     from soundmap import _core
 
     c = _core.LocalizationConfig()
-    for name in ("min_particles", "max_particles", "global_particles", "kld_epsilon", "kld_delta",
-                 "kld_bin_xy", "kld_bin_phi_deg", "lf_sigma", "lf_decimation",
-                 "lf_max_corr_distance", "lf_z_random", "lf_cache", "pow_factor",
-                 "global_pow_factor", "odom_std_xy",
-                 "odom_std_phi_deg", "refine", "refine_iterations", "refine_feedback", "seed"):
-        setattr(c, name, getattr(cfg, name))
+    for f in dataclasses.fields(cfg):
+        if hasattr(c, f.name):
+            setattr(c, f.name, getattr(cfg, f.name))
     c.laser = _laser(cfg)
     return c
+
+
+HEALTH_STATES = ("tracking", "uncertain", "lost", "ambiguous")
+UNTRUSTED = ("lost", "ambiguous")  # poses the audition chain does not triangulate from
 
 
 @dataclass
@@ -56,6 +59,13 @@ class PoseEstimate:
     pf_mean: np.ndarray  # MRPT's particle mean before the scan-matching refinement
     particles: int
     refined: bool
+    # Localization health (soundmap.robot.HEALTH_STATES): tracking, uncertain, lost, ambiguous.
+    health: str = "tracking"
+    likelihood: float = float("nan")  # mean per-ray scan likelihood at the particles
+    agreement: float = float("nan")  # share of the returns the map explains at `mean`
+    injected: bool = False  # recovery injected particles after this step
+    # Candidate poses (x, y, theta, share), one row per mode; row 0 is the reported one.
+    modes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 @dataclass
@@ -101,7 +111,8 @@ class ParticleFilterLocalizer:
                              f"{self.config.laser_rays} rays (LocalizationConfig.laser_rays)")
         e = self._core.step(odo, r, float(t))
         return PoseEstimate(e.t, np.array(e.mean), np.array(e.cov), np.array(e.pf_mean),
-                            e.particles, e.refined)
+                            e.particles, e.refined, e.health, e.likelihood, e.agreement,
+                            e.injected, np.array(e.modes).reshape(-1, 4))
 
     def particles(self) -> np.ndarray:
         return np.asarray(self._core.particles())
