@@ -150,11 +150,11 @@ def _localize(args, cfg, m, poses, global_, out: Path):
     with (out / "estimates.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t", "x", "y", "theta", "cov_xx", "cov_yy", "cov_tt", "true_x", "true_y",
-                    "true_theta", "particles"])
+                    "true_theta", "particles", "health"])
         for e, tru in zip(est, data.truth, strict=True):
             w.writerow([f"{e.t:.3f}", *(f"{v:.5f}" for v in e.mean),
                         *(f"{e.cov[i, i]:.3e}" for i in range(3)), *(f"{v:.5f}" for v in tru),
-                        e.particles])
+                        e.particles, e.health])
     summary = {
         "steps": len(est) - 1, "duration_s": float(data.t[-1] - data.t[0]),
         "position_rmse_m": float(np.sqrt((pos**2).mean())),
@@ -163,6 +163,9 @@ def _localize(args, cfg, m, poses, global_, out: Path):
         if len(bad) and bad[-1] + 1 < len(pos) else float(np.sqrt((pos**2).mean())),
         "converged_after_m": converged_at, "global": bool(global_),
         "min_particles": int(min(e.particles for e in est[1:])),
+        # Localization health per step (tracking, uncertain, lost, ambiguous): steps in each.
+        "health_steps": {h: sum(e.health == h for e in est[1:])
+                         for h in ("tracking", "uncertain", "lost", "ambiguous")},
     }
     return data, np.array([e.mean for e in est]), summary
 

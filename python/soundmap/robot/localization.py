@@ -126,7 +126,8 @@ class ParticleFilterLocalizer:
         else:
             self.init_global()
         first = np.asarray(start, dtype=float) if start is not None else np.full(3, np.nan)
-        out = [PoseEstimate(float(data.t[0]), first.copy(), np.eye(3), first.copy(), 0, False)]
+        out = [PoseEstimate(float(data.t[0]), first.copy(), np.eye(3), first.copy(), 0, False,
+                            "tracking" if start is not None else "lost")]
         for k in progress(range(1, len(data.t)), desc="localize", unit="step"):
             out.append(self.step(data.odometry[k], data.scans[k], float(data.t[k])))
         return out
