@@ -50,8 +50,18 @@ Dsbf::Dsbf(const ArrayGeometry& geometry, const DsbfParams& params)
     throw std::invalid_argument("Dsbf: need 0 < f_min < f_max <= sample_rate / 2, got f_min = " +
                                 std::to_string(p.f_min) + ", f_max = " + std::to_string(p.f_max));
   }
+  // Stated limits (python/soundmap/limits.py): at most 3600 azimuths (steering vectors are
+  // mics x bins x azimuths) and 64 sub-bands. Checked before 360 / step is converted to int.
+  if (!(p.azimuth_step_deg >= 0.1 && p.azimuth_step_deg <= 90.0)) {
+    throw std::invalid_argument("Dsbf: azimuth_step_deg must be in 0.1..90 (at most 3600 "
+                                "azimuths, the limit), got " + std::to_string(p.azimuth_step_deg));
+  }
+  if (p.subbands > 64) {
+    throw std::invalid_argument("Dsbf: subbands must be at most 64 (the limit), got " +
+                                std::to_string(p.subbands));
+  }
   const int ndir = static_cast<int>(std::lround(360.0 / p.azimuth_step_deg));
-  if (!(p.azimuth_step_deg > 0) || ndir < 4 || std::abs(ndir * p.azimuth_step_deg - 360.0) > 1e-6) {
+  if (ndir < 4 || std::abs(ndir * p.azimuth_step_deg - 360.0) > 1e-6) {
     throw std::invalid_argument("Dsbf: azimuth_step_deg must divide 360, got " +
                                 std::to_string(p.azimuth_step_deg));
   }

@@ -18,6 +18,17 @@ std::string trim(const std::string& s) {
   return s.substr(b, e - b + 1);
 }
 
+// File content quoted in a message: printable ASCII only (the message must be valid UTF-8 text
+// for the Python binding; a damaged file holds any bytes), at most 40 characters.
+std::string printable(const std::string& v, std::size_t max_chars = 40) {
+  std::string out;
+  for (const char ch : v.substr(0, max_chars)) {
+    const auto c = static_cast<unsigned char>(ch);
+    out.push_back(c >= 0x20 && c < 0x7f ? ch : '?');
+  }
+  return v.size() > max_chars ? out + "..." : out;
+}
+
 double to_number(const std::string& file, const std::string& key, const std::string& v) {
   try {
     std::size_t used = 0;
@@ -25,7 +36,7 @@ double to_number(const std::string& file, const std::string& key, const std::str
     if (used != v.size() || !std::isfinite(d)) throw std::invalid_argument(v);
     return d;
   } catch (const std::exception&) {
-    throw std::runtime_error(file + ": '" + key + "' must be a number, got '" + v + "'");
+    throw std::runtime_error(file + ": '" + key + "' must be a number, got '" + printable(v) + "'");
   }
 }
 
@@ -52,6 +63,10 @@ OccupancyMap::OccupancyMap(int width, int height, double resolution, double orig
     : width_(width), height_(height), resolution_(resolution), origin_x_(origin_x),
       origin_y_(origin_y), cells_(std::move(cells)) {
   if (width <= 0 || height <= 0) throw std::invalid_argument("OccupancyMap: empty grid");
+  if (static_cast<long long>(width) * height > kMaxCells)
+    throw std::invalid_argument("OccupancyMap: " + std::to_string(width) + " x " +
+                                std::to_string(height) + " cells is more than the limit of " +
+                                std::to_string(kMaxCells));
   if (!(resolution > 0.0) || !std::isfinite(resolution))
     throw std::invalid_argument("OccupancyMap: resolution must be a positive number of metres");
   if (!std::isfinite(origin_x) || !std::isfinite(origin_y))
@@ -76,6 +91,12 @@ int OccupancyMap::cell_y(double y) const {
 }
 
 OccupancyMap OccupancyMap::inflated(double radius) const {
+  if (!std::isfinite(radius) || radius < 0.0)
+    throw std::invalid_argument("OccupancyMap::inflated: radius must be a finite number >= 0 m");
+  if (radius / resolution_ > kMaxInflationCells)
+    throw std::invalid_argument("OccupancyMap::inflated: a " + std::to_string(radius) +
+                                "-m disc is more than " + std::to_string(kMaxInflationCells) +
+                                " cells of " + std::to_string(resolution_) + " m wide (the limit)");
   const int r = static_cast<int>(std::ceil(radius / resolution_ - 1e-9));
   std::vector<std::int8_t> out(cells_.size(), kFree);
   // Disc of cell offsets whose centres lie within radius (plus half a cell: the obstacle cell's
@@ -127,6 +148,10 @@ OccupancyMap OccupancyMap::load_ros(const std::string& yaml_path) {
                                "' (map_server YAML needs image, resolution, origin)");
   const double res = to_number(yaml_path, "resolution", kv["resolution"]);
   if (!(res > 0)) throw std::runtime_error(yaml_path + ": resolution must be > 0 m/px");
+  if (res < kMinResolution || res > kMaxResolution)
+    throw std::runtime_error(yaml_path + ": resolution " + printable(kv["resolution"]) +
+                             " m/px is outside the limits " + std::to_string(kMinResolution) +
+                             ".." + std::to_string(kMaxResolution) + " m");
   std::string o = kv["origin"];
   if (o.size() < 2 || o.front() != '[' || o.back() != ']')
     throw std::runtime_error(yaml_path + ": origin must be a list [x, y, yaw]");
@@ -147,11 +172,12 @@ OccupancyMap OccupancyMap::load_ros(const std::string& yaml_path) {
 
   fs::path img = kv["image"];
   if (img.is_relative()) img = fs::path(yaml_path).parent_path() / img;
+  const std::string img_name = printable(img.string(), 400);  // the YAML's bytes, made printable
   std::ifstream pf(img, std::ios::binary);
-  if (!pf) throw std::runtime_error(yaml_path + ": image " + img.string() + " does not exist");
+  if (!pf) throw std::runtime_error(yaml_path + ": image " + img_name + " does not exist");
   const std::string magic = pgm_token(pf);
   if (magic != "P5" && magic != "P2")
-    throw std::runtime_error(img.string() +
+    throw std::runtime_error(img_name +
                              ": the C++ loader reads PGM (P5/P2) images only; convert it or load "
                              "it from Python (which also reads PNG)");
   int w = 0, h = 0, maxval = 0;
@@ -160,23 +186,36 @@ OccupancyMap OccupancyMap::load_ros(const std::string& yaml_path) {
     h = std::stoi(pgm_token(pf));
     maxval = std::stoi(pgm_token(pf));
   } catch (const std::exception&) {
-    throw std::runtime_error(img.string() + ": malformed PGM header");
+    throw std::runtime_error(img_name + ": malformed PGM header");
   }
   if (w <= 0 || h <= 0 || maxval <= 0 || maxval > 255)
-    throw std::runtime_error(img.string() + ": PGM must be 8-bit with a positive size");
+    throw std::runtime_error(img_name + ": PGM must be 8-bit with a positive size");
+  // The header's size, checked before the pixels are allocated (a damaged or hostile header
+  // could claim 100000 x 100000).
+  if (static_cast<long long>(w) * h > kMaxCells)
+    throw std::runtime_error(img_name + ": a " + std::to_string(w) + " x " +
+                             std::to_string(h) + "-pixel map is more than the limit of " +
+                             std::to_string(kMaxCells) + " cells; crop it or use coarser cells");
   std::vector<int> pix(static_cast<std::size_t>(w) * h);
   if (magic == "P5") {
     pf.get();  // the single whitespace after maxval
     std::vector<unsigned char> raw(pix.size());
     pf.read(reinterpret_cast<char*>(raw.data()), static_cast<std::streamsize>(raw.size()));
     if (pf.gcount() != static_cast<std::streamsize>(raw.size()))
-      throw std::runtime_error(img.string() + ": truncated PGM data");
+      throw std::runtime_error(img_name + ": truncated PGM data");
     std::copy(raw.begin(), raw.end(), pix.begin());
   } else {
     for (auto& p : pix) {
       const std::string t = pgm_token(pf);
-      if (t.empty()) throw std::runtime_error(img.string() + ": truncated PGM data");
-      p = std::stoi(t);
+      if (t.empty()) throw std::runtime_error(img_name + ": truncated PGM data");
+      try {
+        p = std::stoi(t);
+      } catch (const std::exception&) {
+        throw std::runtime_error(img_name + ": PGM pixel '" + printable(t) + "' is not a number");
+      }
+      if (p < 0 || p > maxval)
+        throw std::runtime_error(img_name + ": PGM pixel " + printable(t) + " is outside 0.." +
+                                 std::to_string(maxval));
     }
   }
   std::vector<std::int8_t> cells(pix.size());

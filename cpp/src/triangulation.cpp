@@ -71,6 +71,14 @@ double wrap_angle(double a) {
 
 RansacTriangulator::RansacTriangulator(const TriangulationParams& params) : params_(params) {
   if (params_.max_bearings < 2) throw std::invalid_argument("max_bearings must be >= 2");
+  // Stated limits (python/soundmap/limits.py): N(N-1)/2 cross points per estimate, one
+  // least-squares search per start.
+  if (params_.max_bearings > 1000)
+    throw std::invalid_argument("triangulation.max_bearings must be at most 1000 (the limit), got " +
+                                std::to_string(params_.max_bearings));
+  if (params_.ransac_starts > 1000)
+    throw std::invalid_argument("triangulation.ransac_starts must be at most 1000 (the limit), got " +
+                                std::to_string(params_.ransac_starts));
   if (!(params_.trim > 0.0 && params_.trim <= 1.0)) {
     throw std::invalid_argument("trim must be in (0, 1]");
   }

@@ -123,7 +123,7 @@ def load_manifest(path: str | Path, out: str | Path) -> Manifest:
     raw = p.read_bytes()
     try:
         data = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as e:
         raise InputError(f"{p}: not valid TOML ({e})") from e
     unknown = sorted(set(data) - {"job", "sweep"})
     if unknown:
@@ -140,6 +140,13 @@ def load_manifest(path: str | Path, out: str | Path) -> Manifest:
     for k, vals in sweep.items():
         if not isinstance(vals, list) or not vals:
             raise InputError(f"{p}: [sweep] {k!r} must be a non-empty list of values")
+    from soundmap.limits import MAX_BATCH_JOBS
+
+    n_combos = math.prod(len(v) for v in sweep.values())
+    if n_combos * len(tables) > MAX_BATCH_JOBS:
+        raise InputError(f"{p}: [sweep] has {n_combos} combinations of its values for "
+                         f"{len(tables)} [[job]] table(s), more than the limit of "
+                         f"{MAX_BATCH_JOBS} jobs; split the batch")
     combos = [dict(zip(sweep_keys, c, strict=True))
               for c in itertools.product(*(sweep[k] for k in sweep_keys))] or [{}]
     base = p.parent.resolve()
@@ -186,6 +193,9 @@ def load_manifest(path: str | Path, out: str | Path) -> Manifest:
             file_cfg = _read_config_file(Path(opts["config"]), where)
         seeds = opts.pop("seed", None)
         seed_list = seeds if isinstance(seeds, list) else [seeds]
+        if len(jobs) + len(seed_list) * len(combos) > MAX_BATCH_JOBS:
+            raise InputError(f"{where}: its seeds x sweep combinations make more than the limit "
+                             f"of {MAX_BATCH_JOBS} jobs in the batch; split the batch")
         for seed in seed_list:
             if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
                                      or seed < 0):
@@ -394,7 +404,7 @@ def _finished(job: JobSpec) -> dict | None:
     rec = out.parent / f"{out.name}.json"
     try:
         r = json.loads(rec.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     if r.get("status") == "ok" and (out / ".soundmap-output.json").is_file():
         return r
@@ -425,7 +435,9 @@ def run_batch(manifest: Manifest, out: Path, executor, *, resume: bool = False,
     if resume:
         try:
             old = json.loads((out / "batch.json").read_text())
-        except (OSError, ValueError) as e:
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError, RecursionError) as e:
             raise InputError(f"--resume: {out}/batch.json is missing or unreadable; --resume "
                              "continues a batch started with the same --out") from e
         if old.get("digest") != manifest.digest:

@@ -313,9 +313,12 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Config:
         """Build from nested mappings; unknown sections or keys raise InputError."""
+        from soundmap.limits import check_config
+
         given: set[str] = set()
         cfg = _build(cls, data, "", given)
         cfg.given_keys = frozenset(given)
+        check_config(cfg, cfg.given_keys)  # sizing keys within soundmap.limits' bounds
         return cfg
 
     @classmethod
@@ -381,8 +384,11 @@ def _build(cls: type, data: Any, prefix: str, given: set[str]) -> Any:
 
 
 def _coerce(value: Any, default: Any, name: str) -> Any:
-    if default is None or value is None:
+    if default is None:
         return value
+    if value is None:  # YAML/JSON null: only keys whose default is null take it
+        raise InputError(f"'{name}' must be set to a value (null is not one), default "
+                         f"{default!r}")
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise InputError(f"'{name}' must be true or false, got {value!r}")

@@ -354,10 +354,11 @@ class PcmsModelSet:
         if not zipfile.is_zipfile(p):
             raise InputError(f"{p} is not a soundmap PCMs model file (not an .npz archive; "
                              "corrupt or another format)")
+        from soundmap.io.npz import load_npz
+
         try:
-            with np.load(p, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+            data = load_npz(p, "PCMs model file")
+        except InputError as e:
             raise InputError(f"{p} is not a soundmap PCMs model file (corrupt or another "
                              f"format: {e})") from e
         need = ("format", "version", "labels", "codebooks", "thresholds", "spread_mean",
@@ -375,7 +376,7 @@ class PcmsModelSet:
                                  "`soundmap pcms train`")
             try:
                 s = json.loads(str(data["settings"]))
-            except json.JSONDecodeError as e:
+            except (json.JSONDecodeError, RecursionError) as e:
                 raise InputError(f"{p}: settings are not valid JSON ({e})") from e
             if not isinstance(s, dict):
                 raise InputError(f"{p}: settings must be a JSON object")

@@ -60,14 +60,16 @@ def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
     must equal the odometry times. Times count in seconds from the first audio sample."""
     import csv
     import io
-    import zipfile
 
     import numpy as np
 
     from soundmap.io.poses import MAX_SPEED, MAX_YAW_RATE
     from soundmap.io.text import read_text
 
-    rows = list(csv.reader(io.StringIO(read_text(odometry, "odometry file"), newline="")))
+    try:
+        rows = list(csv.reader(io.StringIO(read_text(odometry, "odometry file"), newline="")))
+    except csv.Error as e:
+        raise InputError(f"{odometry}: not a CSV file ({e})") from e
     if not rows or [h.strip() for h in rows[0][:4]] != ["t", "dx", "dy", "dtheta"]:
         raise InputError(f"{odometry}: header must be t,dx,dy,dtheta")
     body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
@@ -97,17 +99,19 @@ def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:
             f"{odometry}: row {k + 3} moves {v[k]:.3g} m/s, turns {w[k]:.3g} rad/s (limits "
             f"{MAX_SPEED:g} m/s, {MAX_YAW_RATE:g} rad/s): increments in mm or degrees, times in "
             "ms, or an encoder glitch? dx, dy are metres, dtheta radians, t seconds")
+    from soundmap.io.npz import load_npz
+
+    z = load_npz(scans, "scans file")
     try:
-        with np.load(scans, allow_pickle=False) as z:
-            st, ranges = np.asarray(z["t"], float), np.asarray(z["ranges"], float)
-    except FileNotFoundError as e:
-        raise InputError(f"scans file {scans} does not exist") from e
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise InputError(f"{scans}: expected an .npz with arrays t and ranges "
+        st, ranges = np.asarray(z["t"], float), np.asarray(z["ranges"], float)
+    except (KeyError, ValueError, TypeError) as e:
+        raise InputError(f"{scans}: expected an .npz with numeric arrays t and ranges "
                          f"({type(e).__name__}: {e})") from e
-    if ranges.ndim != 2 or len(st) != len(odo) or not np.allclose(st, odo[:, 0], atol=1e-6):
+    if (st.ndim != 1 or ranges.ndim != 2 or ranges.shape[1] < 1 or len(st) != len(odo)
+            or len(ranges) != len(odo) or not np.allclose(st, odo[:, 0], atol=1e-6)):
         raise InputError(f"{scans}: t must equal the odometry times and ranges be (N, rays); "
-                         f"got {len(st)} scans for {len(odo)} odometry rows")
+                         f"got {st.size} scan times, ranges of shape {ranges.shape}, for "
+                         f"{len(odo)} odometry rows")
     if np.any(ranges[np.isfinite(ranges)] < 0):
         raise InputError(f"{scans}: negative ranges; ranges are metres >= 0, NaN for no return")
     odo[0, 1:] = 0.0  # no motion before the first row: the filter starts there

@@ -18,9 +18,17 @@ class OccupancyMap {
   static constexpr std::int8_t kFree = 0;
   static constexpr std::int8_t kOccupied = 100;
   static constexpr std::int8_t kUnknown = -1;
+  /// Stated limits (python/soundmap/limits.py holds the same numbers, docs/robustness.md lists
+  /// them): the most cells a map may have (the filter works on a 4x supersampled copy), the
+  /// finest and coarsest resolution (m per cell) and the widest inflation disc (cells).
+  static constexpr long long kMaxCells = 4'000'000;
+  static constexpr double kMinResolution = 0.01;
+  static constexpr double kMaxResolution = 100.0;
+  static constexpr int kMaxInflationCells = 500;
 
   OccupancyMap() = default;
-  /// Throws std::invalid_argument on a non-positive size/resolution or a cell count mismatch.
+  /// Throws std::invalid_argument on a non-positive size/resolution, a cell count mismatch or a
+  /// size beyond kMaxCells.
   OccupancyMap(int width, int height, double resolution, double origin_x, double origin_y,
                std::vector<std::int8_t> cells);
   /// From a height x width matrix of ROS values, row 0 = lowest y.

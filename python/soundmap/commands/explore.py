@@ -84,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.replan_s <= 0:
         raise InputError(f"--replan-s must be > 0, got {args.replan_s}")
+    from soundmap.limits import MAX_EXPLORE_SECONDS
+
+    if not 1.0 < args.budget_s <= MAX_EXPLORE_SECONDS:
+        raise InputError(f"--budget-s must be > 1 s and at most {MAX_EXPLORE_SECONDS:g} s (the "
+                         f"limit: the loop renders every second of it), got {args.budget_s}")
     scenario = Scenario.load(args.scenario)
     cfg = Config.load(args.config) if args.config else Config()
     models = load_models(args.models, cfg)

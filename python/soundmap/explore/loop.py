@@ -132,8 +132,11 @@ def run_exploration(scenario: Scenario, settings: ExploreSettings, config: Confi
 
     if settings.policy not in POLICIES:
         raise InputError(f"policy must be one of {', '.join(POLICIES)}, got {settings.policy!r}")
-    if not settings.budget_s > 1.0:
-        raise InputError(f"--budget-s must be > 1 s, got {settings.budget_s}")
+    from soundmap.limits import MAX_EXPLORE_SECONDS
+
+    if not 1.0 < settings.budget_s <= MAX_EXPLORE_SECONDS:
+        raise InputError(f"--budget-s must be > 1 s and at most {MAX_EXPLORE_SECONDS:g} s (the "
+                         f"limit: the loop renders every second of it), got {settings.budget_s}")
     cfg = config or Config()
     if models is None:
         from soundmap.runner import load_models

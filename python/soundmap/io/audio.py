@@ -11,6 +11,7 @@ import numpy as np
 import soundfile as sf
 
 from soundmap.errors import InputError
+from soundmap.limits import check_audio_header, check_read_samples
 
 
 @dataclass
@@ -55,7 +56,11 @@ def read_audio(
     rate: int | None = None
     for path in paths:
         p = Path(path)
-        _file_info(p)  # exists, not empty, not truncated, readable, holds samples
+        info = _file_info(p)  # exists, not empty, not truncated, readable, holds samples
+        # the whole file is decoded at once (and resampled): its size within the limit first
+        out_frames = info.frames if sample_rate is None else max(
+            info.frames, -(-info.frames * sample_rate // info.samplerate))
+        check_read_samples(str(p), out_frames, info.channels * len(paths))
         try:
             data, fs = sf.read(str(p), dtype="float32", always_2d=True)
         except (RuntimeError, sf.LibsndfileError) as e:
@@ -201,6 +206,7 @@ def _file_info(p: Path):
         raise InputError(f"cannot read audio {p}: {e} (WAV or FLAC expected)") from e
     if info.frames == 0:
         raise InputError(f"audio file {p} holds no samples")
+    check_audio_header(f"audio file {p}", info.samplerate, info.channels)
     return info
 
 

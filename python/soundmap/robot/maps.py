@@ -15,12 +15,14 @@ the ROS OccupancyGrid values 0 free, 100 occupied, -1 unknown.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.limits import MAX_MAP_RESOLUTION, MIN_MAP_RESOLUTION, check_map_size
 
 FREE, OCCUPIED, UNKNOWN = 0, 100, -1
 
@@ -37,6 +39,7 @@ class OccupancyMap:
         cells = np.asarray(self.cells)
         if cells.ndim != 2 or cells.size == 0:
             raise InputError(f"map: cells must be a non-empty 2-D grid, got shape {cells.shape}")
+        check_map_size("map", int(cells.shape[1]), int(cells.shape[0]))
         bad = ~np.isin(cells, (FREE, OCCUPIED, UNKNOWN))
         if bad.any():
             raise InputError("map: cell values must be 0 (free), 100 (occupied) or -1 (unknown)")
@@ -127,8 +130,12 @@ def _number(p: Path, data: dict, key: str, default: float | None = None) -> floa
                              f"origin)")
         return default
     v = data[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise InputError(f"{p}: '{key}' must be a number, got {v!r}")
+    try:
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    except OverflowError:  # an integer beyond any float
+        ok = False
+    if not ok:
+        raise InputError(f"{p}: '{key}' must be a number, got {str(v)[:40]}")
     return float(v)
 
 
@@ -142,7 +149,7 @@ def load_map(path: str | Path) -> OccupancyMap:
     text = read_text(p, "map file")
     try:
         data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, RecursionError) as e:
         raise InputError(f"{p}: malformed YAML ({e}); expected map_server keys image, "
                          f"resolution, origin") from e
     if not isinstance(data, dict):
@@ -152,6 +159,10 @@ def load_map(path: str | Path) -> OccupancyMap:
     res = _number(p, data, "resolution")
     if res <= 0:
         raise InputError(f"{p}: resolution must be > 0 metres per pixel, got {res}")
+    if not MIN_MAP_RESOLUTION <= res <= MAX_MAP_RESOLUTION:
+        raise InputError(f"{p}: resolution {res:g} m per pixel is outside soundmap's limits "
+                         f"{MIN_MAP_RESOLUTION:g}..{MAX_MAP_RESOLUTION:g} m (0.05 or 0.1 in ROS "
+                         "maps; a finer grid makes the robot's disc hundreds of cells wide)")
     origin = data.get("origin")
     if (not isinstance(origin, list) or len(origin) != 3
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin)):
@@ -172,8 +183,13 @@ def load_map(path: str | Path) -> OccupancyMap:
                          f"the YAML file)")
     try:
         with Image.open(img_path) as im:
+            # the header's size, checked before the pixels are decoded (and allocated)
+            check_map_size(str(img_path), im.size[0], im.size[1])
             gray = np.asarray(im.convert("L"), dtype=float) / 255.0
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:  # PIL's parsers
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError,
+            Image.DecompressionBombError) as e:  # PIL's parsers
+        if isinstance(e, InputError):
+            raise
         raise InputError(f"{img_path}: not a readable PGM/PNG image ({e})") from e
     occ = gray if negate else 1.0 - gray
     cells = np.full(gray.shape, UNKNOWN, dtype=np.int8)

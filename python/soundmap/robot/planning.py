@@ -95,6 +95,17 @@ def plan_trajectory(map: OccupancyMap, start: Sequence[float], goals: Sequence[S
             raise InputError(f"every goal must be (x, y) numbers, got {p.tolist()!r}")
     if cfg.rate_hz < 10:
         raise InputError(f"planning.rate_hz must be >= 10 Hz (got {cfg.rate_hz})")
+    from soundmap.limits import CONFIG, MAX_INFLATION_CELLS, check_number
+
+    for key in ("rate_hz", "robot_radius", "path_clearance", "mean_speed", "max_speed",
+                "subgoal_distance", "min_subgoal_distance"):
+        check_number(f"planning.{key}", getattr(cfg, key), CONFIG[f"planning.{key}"])
+    reach = (cfg.robot_radius + max(cfg.path_clearance, 0.0)) / map.resolution
+    if reach > MAX_INFLATION_CELLS:
+        raise InputError(f"planning.robot_radius + path_clearance = "
+                         f"{cfg.robot_radius + cfg.path_clearance:g} m is {reach:.0f} cells of "
+                         f"the {map.resolution:g}-m map, more than the limit of "
+                         f"{MAX_INFLATION_CELLS} cells")
     try:
         tr = _core.plan_trajectory(map.to_core(), s, [p[:2] for p in g], core_config(cfg))
     except _core.PlanningError as e:

@@ -72,8 +72,10 @@ import numpy as np
 
 from soundmap.errors import InputError
 from soundmap.io.text import read_text
+from soundmap.limits import MAX_ROOM_SIZE, MAX_RT20, MAX_SIM_SECONDS, MAX_SPEAKERS
 
 SAMPLE_RATE = 16000
+MIN_SPEED, MAX_SPEED = 0.01, 3.0  # m/s of a polyline drive (3: poses' plausibility bound)
 
 
 def scenarios_dir() -> Path:
@@ -146,6 +148,14 @@ def _rows(d: dict, key: str, where: str, width: int, min_rows: int = 1) -> np.nd
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{name} has a non-finite value")
     return arr
+
+
+def _speed(t: dict) -> float:
+    v = _num(t, "speed", "trajectory", 0.4, positive=True)
+    if not MIN_SPEED <= v <= MAX_SPEED:
+        raise InputError(f"trajectory.speed = {v:g} m/s is outside {MIN_SPEED:g}..{MAX_SPEED:g} "
+                         "m/s (the limits: the drive's samples grow as length / speed)")
+    return v
 
 
 def _str(d: dict, key: str, where: str, default: Any = None, choices: tuple[str, ...] = ()) -> Any:
@@ -237,7 +247,7 @@ class Scenario:
                     "intermittent-0")
         try:
             data = tomllib.loads(read_text(p, "scenario file"))
-        except tomllib.TOMLDecodeError as e:
+        except (tomllib.TOMLDecodeError, RecursionError) as e:
             raise InputError(f"{p}: not valid TOML: {e}") from e
         try:
             return cls.from_dict(data, base_dir=p.parent, default_name=p.stem, source=str(p))
@@ -258,6 +268,10 @@ class Scenario:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise InputError(f"seed must be a non-negative integer, got {seed!r}")
         duration = _num(data, "duration", "", 30.0, positive=True)
+        if duration > MAX_SIM_SECONDS:
+            raise InputError(f"duration = {duration:g} s is more than the simulator's limit of "
+                             f"{MAX_SIM_SECONDS:g} s (it renders the whole scene in memory; "
+                             "longer recordings go through `soundmap run`)")
         map_name = _str(data, "map", "", None)
 
         # room
@@ -266,8 +280,14 @@ class Scenario:
         size = np.array(_vec(r, "size", "room", (3,), [18.0, 10.0, 3.0]))
         if np.any(size <= 0.5):
             raise InputError(f"room.size must be > 0.5 m in each dimension, got {size.tolist()}")
+        if np.any(size > MAX_ROOM_SIZE):
+            raise InputError(f"room.size {size.tolist()} m: each dimension must be at most "
+                             f"{MAX_ROOM_SIZE:g} m (the limit: room responses grow with it)")
         origin = np.array(_vec(r, "origin", "room", (3,), [-size[0] / 2, -size[1] / 2, 0.0]))
         rt20 = _num(r, "rt20", "room", None, positive=True)
+        if rt20 is not None and rt20 > MAX_RT20:
+            raise InputError(f"room.rt20 = {rt20:g} s is more than the limit of {MAX_RT20:g} s "
+                             "(it sizes every room response)")
         absorption = _num(r, "absorption", "room", None)
         if absorption is not None and not 0.0 < absorption <= 1.0:
             raise InputError(f"room.absorption must be in (0, 1], got {absorption}")
@@ -285,6 +305,9 @@ class Scenario:
                 or not 0 <= max_order <= 30):
             raise InputError(f"room.max_order must be an integer 0..30, got {max_order!r}")
         early = _num(r, "early_distance", "room", 10.0, positive=True)
+        if early > 1000.0:
+            raise InputError(f"room.early_distance = {early:g} m is more than the limit of "
+                             "1000 m (it sizes the image sources)")
         highpass = r.get("highpass", False)
         if not isinstance(highpass, bool):
             raise InputError(f"room.highpass must be true or false, got {highpass!r}")
@@ -312,6 +335,9 @@ class Scenario:
         sp = data.get("speakers")
         if not isinstance(sp, list) or not sp:
             raise InputError("speakers: need at least one [[speakers]] table")
+        if len(sp) > MAX_SPEAKERS:
+            raise InputError(f"speakers: {len(sp)} [[speakers]] tables, more than the limit of "
+                             f"{MAX_SPEAKERS}")
         speakers: list[SpeakerSpec] = []
         for i, s in enumerate(sp):
             w = f"speakers[{i}]"
@@ -386,7 +412,7 @@ class Scenario:
                     raise InputError(f"trajectory.waypoints[{k}] {p.tolist()} is outside the room "
                                      f"({room.bounds_text()}, 0.2 m from the walls)")
             traj = {"kind": kind, "waypoints": wp.tolist(),
-                    "speed": _num(t, "speed", "trajectory", 0.4, positive=True),
+                    "speed": _speed(t),
                     "start_time": _num(t, "start_time", "trajectory", 0.0),
                     "heading_smoothing": _num(t, "heading_smoothing", "trajectory", 0.5),
                     "initial_heading": _num(t, "initial_heading", "trajectory", None),
@@ -433,6 +459,14 @@ class Scenario:
         step_m = _num(rd, "pose_step_m", "render", 0.1, positive=True)
         step_s = _num(rd, "pose_step_s", "render", 0.25, positive=True)
         rate = _num(rd, "poses_rate_hz", "render", 50.0, positive=True)
+        for key, v, lo, hi in (("pose_step_m", step_m, 0.001, None),
+                               ("pose_step_s", step_s, 0.01, None),
+                               ("poses_rate_hz", rate, None, 1000.0),
+                               ("interpolate_within", within, None, 100.0)):
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                raise InputError(f"render.{key} = {v:g} is outside soundmap's limit ("
+                                 f"{f'>= {lo:g}' if lo is not None else f'<= {hi:g}'}): it "
+                                 "sizes the rendered poses and room responses")
         if rate < 10:
             raise InputError(f"render.poses_rate_hz must be >= 10, got {rate}")
         return cls(name, description, int(seed), float(duration), map_name, room, array,
@@ -444,8 +478,9 @@ class Scenario:
 
         if duration is None:
             return self
-        if duration <= 0:
-            raise InputError(f"--duration must be > 0, got {duration}")
+        if not 0 < duration <= MAX_SIM_SECONDS:
+            raise InputError(f"--duration must be > 0 and at most {MAX_SIM_SECONDS:g} s (the "
+                             f"simulator renders the whole scene in memory), got {duration}")
         s = copy.copy(self)
         s.duration = float(duration)
         return s
