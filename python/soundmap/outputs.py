@@ -107,7 +107,7 @@ def read_manifest(folder: Path) -> dict[str, str | None]:
     empty when there is no readable manifest."""
     try:
         data = json.loads((Path(folder) / MANIFEST).read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return {}
     if not isinstance(data, dict) or not isinstance(data.get("files"), list):
         return {}
@@ -128,7 +128,7 @@ def add_to_manifest(folder: str | Path, rel: str) -> None:
     p = Path(folder) / MANIFEST
     try:
         data = json.loads(p.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return
     if not isinstance(data, dict) or not isinstance(data.get("files"), list):
         return

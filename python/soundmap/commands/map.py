@@ -56,11 +56,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def read_observations(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
-    import io
-
     from soundmap.io.text import read_text
 
-    with io.StringIO(read_text(path, "detections file"), newline="") as fh:
+    try:
+        return _read_observations(path, read_text(path, "detections file"))
+    except csv.Error as e:
+        raise InputError(f"{path}: not a CSV file ({e})") from e
+
+
+def _read_observations(path: Path, text: str
+                       ) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+    import io
+
+    with io.StringIO(text, newline="") as fh:
         reader = csv.DictReader(fh)
         need = {"t", "azimuth_deg", "label"}
         if reader.fieldnames is None or not need <= set(reader.fieldnames):

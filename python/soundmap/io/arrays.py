@@ -53,7 +53,7 @@ class ArrayGeometry:
         p = Path(path)
         try:
             data = json.loads(read_text(p, "array file"))
-        except json.JSONDecodeError as e:
+        except (json.JSONDecodeError, RecursionError) as e:
             raise InputError(f"{p}: not valid JSON ({e})") from e
         if not isinstance(data, dict) or "mics" not in data:
             raise InputError(f"{p}: needs a \"mics\" list of [x, y, z] positions in metres")

@@ -556,7 +556,7 @@ class Bag:
     """An open bag (ROS 1 ``.bag`` or ROS 2 folder) and what soundmap can use of it."""
 
     def __init__(self, path: str | Path):
-        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.highlevel import AnyReader
 
         self.path = Path(path)
         if not self.path.exists():
@@ -571,9 +571,12 @@ class Bag:
         try:
             self._reader = AnyReader([self.path], default_typestore=typestore(2))
             self._reader.open()
-        except (AnyReaderError, OSError, ValueError, KeyError) as e:
-            raise InputError(f"bag {self.path} cannot be read ({e}): give a ROS 1 .bag file or "
-                             "a ROS 2 bag folder (.db3 or .mcap storage)") from e
+        except Exception as e:  # noqa: BLE001 - rosbags' parsers raise what a damaged file
+            # makes them hit (AnyReaderError, struct.error, IndexError, MemoryError when a
+            # length field claims more than the machine has, ...): one message for all
+            raise InputError(f"bag {self.path} cannot be read ({type(e).__name__}: "
+                             f"{str(e)[:200]}): give a ROS 1 .bag file or a ROS 2 bag folder "
+                             "(.db3 or .mcap storage)") from e
         r = self._reader
         self.ros = 2 if r.is2 else 1
         self.topics: dict[str, Topic] = {}
@@ -603,16 +606,14 @@ class Bag:
     def messages(self, topic: str) -> list[tuple[int, object]]:
         """(record time ns, message) of a topic, in record order (cached)."""
         if topic not in self._cache:
-            from rosbags.highlevel import AnyReaderError
-
             conns = [c for c in self._reader.connections if c.topic == topic]
             out = []
             try:
                 for conn, t, raw in self._reader.messages(connections=conns):
                     out.append((t, self._reader.deserialize(raw, conn.msgtype)))
-            except AnyReaderError as e:
+            except Exception as e:  # noqa: BLE001 - rosbags' decoders on damaged data
                 raise InputError(f"bag {self.path}, topic {topic}: cannot decode a message "
-                                 f"({e})") from e
+                                 f"({type(e).__name__}: {str(e)[:200]})") from e
             self._cache[topic] = out
             top = self.topics[topic]
             if out:
@@ -626,9 +627,13 @@ class Bag:
             return
         conns = [c for c in self._reader.connections if c.topic == topic]
         first = last = None
-        for _conn, t, _raw in self._reader.messages(connections=conns):
-            first = t if first is None else first
-            last = t
+        try:
+            for _conn, t, _raw in self._reader.messages(connections=conns):
+                first = t if first is None else first
+                last = t
+        except Exception as e:  # noqa: BLE001 - rosbags' readers on damaged data
+            raise InputError(f"bag {self.path}, topic {topic}: cannot read its messages "
+                             f"({type(e).__name__}: {str(e)[:200]})") from e
         top.first_ns, top.last_ns = first, last
 
     def of_type(self, *types: str) -> list[str]:
