@@ -3,7 +3,8 @@
 #   bash tools/setup.sh demo [demo args...]   set up, then run `soundmap demo` (the main job)
 #   bash tools/setup.sh test                  set up with tests, then run ctest and pytest
 #   bash tools/setup.sh install               set up only
-# Environment: SOUNDMAP_VENV (default .venv in the checkout), SOUNDMAP_SKIP_APT=1 to skip apt.
+# Environment: SOUNDMAP_VENV (default .venv in the checkout), SOUNDMAP_SKIP_APT=1 to skip apt,
+# SOUNDMAP_SANITIZE=1 to add the ASan + UBSan ctest run (tools/sanitize.sh) to `test`.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -83,7 +84,13 @@ case "$mode" in
     say "ctest (C++ unit tests and example smoke runs)"
     ctest --test-dir build/py --output-on-failure -j "$jobs"
     say "pytest"
-    "$venv/bin/python" -m pytest -q tests/python "$@" ;;
+    "$venv/bin/python" -m pytest -q tests/python "$@"
+    # The C++ tests and examples under ASan + UBSan (tools/sanitize.sh, docs/robustness.md):
+    # about 8 more minutes on 2 cores, so opt-in until the CI budget allows it.
+    if [ "${SOUNDMAP_SANITIZE:-0}" = "1" ]; then
+      say "sanitizers (SOUNDMAP_SANITIZE=1)"
+      bash "$here/tools/sanitize.sh"
+    fi ;;
   *)
     echo "usage: bash tools/setup.sh {install|demo|test} [args...]" >&2; exit 2 ;;
 esac
