@@ -400,7 +400,11 @@ def _coerce(value: Any, default: Any, name: str) -> Any:
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"'{name}' must be a number, got {value!r}")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError as e:  # an integer beyond any float
+            raise InputError(f"'{name}' must be a number a float can hold, got an integer of "
+                             f"{len(str(value))} digits") from e
     return value
 
 

@@ -126,7 +126,8 @@ def load_truth(path: str | Path) -> list[Speaker]:
         speakers = [Speaker(int(s["id"]), str(s["label"]), float(s["x"]), float(s["y"]),
                             [(float(a), float(b)) for a, b in s.get("active", [])])
                     for s in data["speakers"]]
-    except (KeyError, TypeError, ValueError, json.JSONDecodeError, RecursionError) as e:
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError, RecursionError,
+            OverflowError) as e:
         raise InputError(f"{p}: expected {{\"speakers\": [{{\"id\", \"label\", \"x\", \"y\", "
                          f"\"active\"}}...]}} ({e})") from e
     if not speakers:

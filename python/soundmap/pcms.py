@@ -416,7 +416,7 @@ class PcmsModelSet:
 
         except InputError:
             raise
-        except (ValueError, TypeError, AttributeError, KeyError) as e:
+        except (ValueError, TypeError, AttributeError, KeyError, OverflowError) as e:
             # odd field types (a string where a number belongs, settings that are not a
             # mapping, ...): the file is not one soundmap wrote
             raise InputError(f"{p} is not a valid soundmap PCMs model file ({type(e).__name__}: "

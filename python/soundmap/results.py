@@ -183,7 +183,7 @@ def read_run(out: Path, max_frames: int | None = None) -> RunRecord:
     except InputError:
         raise
     except (KeyError, ValueError, TypeError, AttributeError, IndexError, RecursionError,
-            csv.Error) as e:
+            csv.Error, OverflowError) as e:
         raise InputError(f"{out}: a run file is not what soundmap writes ({type(e).__name__}: "
                          f"{e}); re-run the command that made the folder") from e
 

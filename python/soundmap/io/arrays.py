@@ -71,6 +71,9 @@ class ArrayGeometry:
             return cls(str(data.get("name", p.stem)), np.array(mics, dtype=float))
         except InputError as e:
             raise InputError(f"{p}: {e}") from e
+        except OverflowError as e:  # an integer beyond any float
+            raise InputError(f"{p}: a mic coordinate is too large a number ({e}); they are "
+                             "metres") from e
 
     @classmethod
     def load(cls, name_or_path: str | Path) -> ArrayGeometry:

@@ -139,6 +139,13 @@ def _number(p: Path, data: dict, key: str, default: float | None = None) -> floa
     return float(v)
 
 
+def _is_finite(v: float) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
 def load_map(path: str | Path) -> OccupancyMap:
     import yaml
     from PIL import Image, UnidentifiedImageError
@@ -165,7 +172,8 @@ def load_map(path: str | Path) -> OccupancyMap:
                          "maps; a finer grid makes the robot's disc hundreds of cells wide)")
     origin = data.get("origin")
     if (not isinstance(origin, list) or len(origin) != 3
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin)):
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin)
+            or not all(_is_finite(v) for v in origin)):
         raise InputError(f"{p}: origin must be a list [x, y, yaw] of numbers, got {origin!r}")
     if abs(origin[2]) > 1e-9:
         raise InputError(f"{p}: rotated maps (origin yaw != 0) are not supported; set yaw to 0")

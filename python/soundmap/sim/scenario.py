@@ -108,12 +108,22 @@ def _num(d: dict, key: str, where: str, default: Any = None, *, positive: bool =
     name = f"{where}.{key}" if where else key
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise InputError(f"{name} must be a number, got {v!r}")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError as e:  # an integer beyond any float
+        raise InputError(f"{name} must be finite, got an integer of {len(str(v))} digits") from e
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
         raise InputError(f"{name} must be finite, got {v}")
     if positive and v <= 0:
         raise InputError(f"{name} must be > 0, got {v}")
     return v
+
+
+def _finite(c: float) -> bool:
+    try:
+        return math.isfinite(c)
+    except OverflowError:  # an integer beyond any float
+        return False
 
 
 def _vec(d: dict, key: str, where: str, lengths: tuple[int, ...], default: Any = None) -> Any:
@@ -123,7 +133,7 @@ def _vec(d: dict, key: str, where: str, lengths: tuple[int, ...], default: Any =
     name = f"{where}.{key}" if where else key
     if (not isinstance(v, list) or len(v) not in lengths or
             not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v) or
-            not all(math.isfinite(c) for c in v)):
+            not all(_finite(c) for c in v)):
         want = " or ".join(f"{n} numbers" for n in lengths)
         raise InputError(f"{name} must be a list of {want}, got {v!r}")
     return [float(c) for c in v]
@@ -138,7 +148,8 @@ def _rows(d: dict, key: str, where: str, width: int, min_rows: int = 1) -> np.nd
     if ok:
         for r in v:
             if (not isinstance(r, list) or len(r) != width or
-                    not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in r)):
+                    not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in r)
+                    or not all(_finite(c) for c in r)):
                 ok = False
                 break
     if not ok:
