@@ -89,6 +89,17 @@ def main() -> int:
     t_spec = (time.process_time() - c0) / n_frames
     sm_est = [np.array([d.azimuth_deg for d in r.detections]) for r in res]
     sm_rates, sm_spur = score(sm_est, valid)
+    # The spatial-spectrum seam's second method: SRP-PHAT under the same MLF and FBS.
+    from dataclasses import replace
+
+    from soundmap.config import FrontendConfig
+
+    fe_srp = Frontend(geo, replace(FrontendConfig(), spatial_spectrum="srp-phat"))
+    c0 = time.process_time()
+    srp_res = [fe_srp._core.process_spectra(s) for s in spectra]
+    t_srp = (time.process_time() - c0) / n_frames
+    srp_rates, srp_spur = score([np.array([d.azimuth_deg for d in r.detections])
+                                 for r in srp_res], valid)
 
     n_peer = n_frames if args.peer_frames <= 0 else min(args.peer_frames, n_frames)
     peer_idx = np.unique(np.linspace(0, n_frames - 1, n_peer).round().astype(int))
@@ -115,6 +126,8 @@ def main() -> int:
     print(f"{'method':<28}{'within 5 deg (per source)':<30}{'spurious':>9}{'ms/frame':>10}")
     print(f"{'soundmap DSBF+MLF+FBS':<28}{str(np.round(sm_rates, 3)):<30}{sm_spur:>9.3f}"
           f"{1e3 * t_spec:>10.3f}")
+    print(f"{'soundmap SRP-PHAT+MLF+FBS':<28}{str(np.round(srp_rates, 3)):<30}{srp_spur:>9.3f}"
+          f"{1e3 * t_srp:>10.3f}")
     for name, (t, rates, spur) in peers.items():
         label = "pra SRP-PHAT" if name == "SRP" else "pra MUSIC"
         print(f"{label + ' (oracle count)':<28}{str(np.round(rates, 3)):<30}{spur:>9.3f}"

@@ -5,6 +5,7 @@
 #include "soundmap/dsbf.hpp"
 #include "soundmap/fbs.hpp"
 #include "soundmap/frontend.hpp"
+#include "soundmap/spatial_spectrum.hpp"
 #include "soundmap/mlf.hpp"
 
 namespace py = pybind11;
@@ -40,7 +41,10 @@ void bind_frontend(py::module_& m) {
       .def(py::init<>())
       .def_readwrite("stft", &FrontEndParams::stft)
       .def_readwrite("dsbf", &FrontEndParams::dsbf)
-      .def_readwrite("mlf", &FrontEndParams::mlf);
+      .def_readwrite("mlf", &FrontEndParams::mlf)
+      .def_readwrite("spatial_spectrum", &FrontEndParams::spatial_spectrum);
+  m.def("spatial_spectrum_methods", &spatial_spectrum_methods,
+        "names of the registered spatial-spectrum methods (frontend.spatial_spectrum), default first");
 
   py::class_<SpatialSpectrum>(m, "SpatialSpectrum")
       .def_readonly("azimuths_deg", &SpatialSpectrum::azimuths_deg)
@@ -86,7 +90,9 @@ void bind_frontend(py::module_& m) {
            py::call_guard<py::gil_scoped_release>(),
            "mics x samples float32 -> [FrameResult] for every full frame (loops in C++)")
       .def_property_readonly("stft", &FrontEnd::stft, py::return_value_policy::reference_internal)
-      .def_property_readonly("dsbf", &FrontEnd::dsbf, py::return_value_policy::reference_internal);
+      .def_property_readonly("dsbf", &FrontEnd::dsbf, py::return_value_policy::reference_internal)
+      .def_property_readonly("spatial_spectrum",
+                             [](const FrontEnd& f) { return std::string(f.spatial_spectrum().name()); });
 
   m.def("frequency_band_selection",
         [](const Eigen::MatrixXcf& enhanced) {

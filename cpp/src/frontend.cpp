@@ -19,14 +19,15 @@ FrontEnd::FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params)
     : params_(params),
       stft_(geometry.size(), params.stft),
       dsbf_(geometry, with_stft(params.dsbf, params.stft)),
-      mlf_(dsbf_, params.mlf) {
+      mlf_(dsbf_, params.mlf),
+      method_(&spatial_spectrum_method(params.spatial_spectrum)) {
   params_.dsbf = dsbf_.params();
 }
 
 FrameResult FrontEnd::process_spectra(const Spectra& x, double t) const {
   FrameResult r;
   r.t = t;
-  dsbf_.spectrum(x, r.spectrum);
+  method_->compute(dsbf_, x, r.spectrum);
   r.detections = mlf_.fit(r.spectrum);
   std::vector<double> az;
   for (const Detection& d : r.detections) az.push_back(d.azimuth_deg);

@@ -39,6 +39,9 @@ class FrontendConfig:
     min_peak_to_background: float = 2.0  # MLF: lobe height / background under it (reverb)
     max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
     max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)
+    # The spatial spectrum MLF fits: "dsbf" (paper III-A) or "srp-phat" (steered response power
+    # with the phase transform); soundmap._core.spatial_spectrum_methods() lists them.
+    spatial_spectrum: str = "dsbf"
 
 
 @dataclass

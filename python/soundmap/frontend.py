@@ -76,7 +76,12 @@ def core_params(config: FrontendConfig):  # -> soundmap._core.FrontEndParams
         raise InputError("frontend.max_sources, subbands and max_candidates must be >= 1")
     if not c.max_fit_residual > 0:
         raise InputError("frontend.max_fit_residual must be > 0")
+    methods = _core.spatial_spectrum_methods()
+    if c.spatial_spectrum not in methods:
+        raise InputError(f"frontend.spatial_spectrum {c.spatial_spectrum!r} is not a method: "
+                         f"{', '.join(methods)}")
     p = _core.FrontEndParams()
+    p.spatial_spectrum = c.spatial_spectrum
     s = p.stft
     s.sample_rate, s.frame_length, s.hop_length = c.sample_rate, c.frame_length, c.hop_length
     p.stft = s

@@ -4,12 +4,14 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <string>
 #include <vector>
 
 #include "soundmap/array.hpp"
 #include "soundmap/dsbf.hpp"
 #include "soundmap/fbs.hpp"
 #include "soundmap/mlf.hpp"
+#include "soundmap/spatial_spectrum.hpp"
 #include "soundmap/stft.hpp"
 
 namespace soundmap {
@@ -18,6 +20,9 @@ struct FrontEndParams {
   StftParams stft;
   DsbfParams dsbf;
   MlfParams mlf;
+  /// The spatial spectrum MLF fits (spatial_spectrum.hpp): "dsbf" (paper) or "srp-phat". FBS
+  /// separates from the DSBF-enhanced spectra whichever method localizes.
+  std::string spatial_spectrum = "dsbf";
 };
 
 struct FrameResult {
@@ -42,6 +47,7 @@ class FrontEnd {
   const Stft& stft() const { return stft_; }
   const Dsbf& dsbf() const { return dsbf_; }
   const MainLobeFitter& mlf() const { return mlf_; }
+  const SpatialSpectrumMethod& spatial_spectrum() const { return *method_; }
   const FrontEndParams& params() const { return params_; }
 
  private:
@@ -49,6 +55,7 @@ class FrontEnd {
   Stft stft_;
   Dsbf dsbf_;
   MainLobeFitter mlf_;
+  const SpatialSpectrumMethod* method_;
 };
 
 }  // namespace soundmap

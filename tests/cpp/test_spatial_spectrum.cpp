@@ -1,0 +1,108 @@
+// The spatial-spectrum seam (spatial_spectrum.hpp): every registered method passes one contract,
+// alone and through the front-end (MLF on its spectrum, FBS after it).
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <stdexcept>
+
+#include "soundmap/array_io.hpp"
+#include "soundmap/frontend.hpp"
+#include "soundmap/spatial_spectrum.hpp"
+
+using namespace soundmap;
+
+namespace {
+ArrayGeometry soundmap32() { return load_array_json(SOUNDMAP_DATA_DIR "/arrays/soundmap32.json"); }
+
+double ang_diff(double a, double b) { return std::abs(std::remainder(a - b, 360.0)); }
+
+// Far-field sources with random (non-flat) spectra, at relative levels (dB), plus white noise.
+Spectra scene(const Dsbf& d, const std::vector<std::pair<double, double>>& sources, float noise,
+              std::mt19937& rng) {
+  std::normal_distribution<float> n(0.0f, 1.0f);
+  Spectra x = Spectra::Zero(d.mics(), d.bins());
+  for (const auto& [az, db] : sources) {
+    const Spectra a = d.point_source(az);
+    const float g = std::pow(10.0f, static_cast<float>(db) / 20.0f);
+    for (int k = 0; k < d.bins(); ++k) x.col(k) += a.col(k) * (g * std::complex<float>(n(rng), n(rng)));
+  }
+  for (int k = 0; k < d.bins(); ++k)
+    for (int m = 0; m < d.mics(); ++m) x(m, k) += noise * std::complex<float>(n(rng), n(rng));
+  return x;
+}
+
+int argmax(const Eigen::VectorXf& v) {
+  Eigen::Index i;
+  v.maxCoeff(&i);
+  return static_cast<int>(i);
+}
+}  // namespace
+
+TEST(SpatialSpectrumRegistry, NamesTheKnownMethods) {
+  const auto names = spatial_spectrum_methods();
+  ASSERT_GE(names.size(), 2u);
+  EXPECT_EQ(names.front(), "dsbf");
+  for (const auto& n : names) EXPECT_EQ(spatial_spectrum_method(n).name(), n);
+  try {
+    spatial_spectrum_method("music");
+    FAIL() << "an unknown method must throw";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("srp-phat"), std::string::npos) << e.what();
+  }
+}
+
+class SpatialSpectrumContract : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(SpatialSpectrumContract, LonePointSourcePeaksAtItsDirectionWithUnitHeight) {
+  const Dsbf d(soundmap32());
+  const auto& method = spatial_spectrum_method(GetParam());
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0.0, 360.0);
+  SpatialSpectrum s;
+  for (int trial = 0; trial < 8; ++trial) {
+    const double az = u(rng);
+    method.compute(d, scene(d, {{az, 0.0}}, 0.0f, rng), s);
+    ASSERT_EQ(s.band_power.rows(), d.bands());
+    ASSERT_EQ(s.band_power.cols(), d.directions());
+    ASSERT_EQ(s.power.size(), d.directions());
+    EXPECT_TRUE(s.power.allFinite());
+    // On the grid: the nearest direction; every band agrees; the total is the band-weighted mean.
+    EXPECT_LE(ang_diff(s.azimuths_deg[argmax(s.power)], az), 0.5 * 1.0 + 1e-6) << GetParam() << " az " << az;
+    for (int b = 0; b < d.bands(); ++b)
+      EXPECT_LE(ang_diff(s.azimuths_deg[argmax(s.band_power.row(b).transpose())], az), 1.0) << "band " << b;
+    const Eigen::VectorXf mean = (d.band_weights().transpose() * s.band_power).transpose();
+    EXPECT_LT((mean - s.power).cwiseAbs().maxCoeff(), 1e-4f * s.power.maxCoeff());
+    EXPECT_NEAR(s.power.maxCoeff(), 1.0f, 0.02f) << GetParam();
+  }
+}
+
+TEST_P(SpatialSpectrumContract, FrontEndDetectsTwoSourcesInNoise) {
+  FrontEndParams p;
+  p.spatial_spectrum = GetParam();
+  const FrontEnd fe(soundmap32(), p);
+  EXPECT_EQ(fe.spatial_spectrum().name(), GetParam());
+  std::mt19937 rng(9);
+  int found = 0, spurious = 0, frames = 0;
+  for (int trial = 0; trial < 12; ++trial, ++frames) {
+    const double a = 360.0 * trial / 12.0 + 3.3, b = a + 75.0;
+    const auto r = fe.process_spectra(scene(fe.dsbf(), {{a, 0.0}, {b, -3.0}}, 0.15f, rng));
+    for (const auto& det : r.detections) {
+      const bool hit = ang_diff(det.azimuth_deg, a) < 2.0 || ang_diff(det.azimuth_deg, b) < 2.0;
+      found += hit;
+      spurious += !hit;
+    }
+    EXPECT_EQ(r.separated.rows(), static_cast<Eigen::Index>(r.detections.size()));
+  }
+  std::printf("%s: %d of %d source-frames found, %d spurious\n", GetParam().c_str(), found, 2 * frames, spurious);
+  EXPECT_GE(found, 2 * frames - 1);
+  EXPECT_LE(spurious, 1);
+}
+
+INSTANTIATE_TEST_SUITE_P(Registered, SpatialSpectrumContract, ::testing::ValuesIn(spatial_spectrum_methods()),
+                         [](const auto& info) {
+                           std::string n = info.param;
+                           for (auto& ch : n)
+                             if (ch == '-') ch = '_';
+                           return n;
+                         });
