@@ -120,6 +120,8 @@ void bind_robot(py::module_& m) {
       py::arg("map"), py::arg("poses"), py::arg("laser"), py::arg("odom_std_xy"), py::arg("odom_std_phi_deg"),
       py::arg("seed"), "-> (odometry (N,3), scans (N, rays))");
   m.def("pose_difference", &pose_difference, py::arg("a"), py::arg("b"));
+  m.def("global_planners", &global_planners,
+        "names of the registered global planners (planning.global_planner), default first");
 
   py::class_<PlanningConfig>(m, "PlanningConfig")
       .def(py::init<>())
@@ -137,7 +139,9 @@ void bind_robot(py::module_& m) {
       .def_readwrite("stop_turn_deg", &PlanningConfig::stop_turn_deg)
       .def_readwrite("path_clearance", &PlanningConfig::path_clearance)
       .def_readwrite("ompl_simplify", &PlanningConfig::ompl_simplify)
-      .def_readwrite("seed", &PlanningConfig::seed);
+      .def_readwrite("seed", &PlanningConfig::seed)
+      .def_readwrite("global_planner", &PlanningConfig::global_planner)
+      .def_readwrite("planner_time_limit", &PlanningConfig::planner_time_limit);
 
   py::class_<Trajectory>(m, "Trajectory")
       .def_readonly("t", &Trajectory::t)

@@ -217,6 +217,47 @@ std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, cons
   return out;
 }
 
+namespace {
+
+class AstarPlanner final : public GlobalPlanner {
+ public:
+  const char* name() const override { return "astar"; }
+  std::vector<Eigen::Vector2d> plan(const OccupancyMap& inflated, const Eigen::Vector2d& start,
+                                    const Eigen::Vector2d& goal, const PlanningConfig& c) const override {
+    auto path = astar_grid_path(inflated, start, goal);
+    return c.ompl_simplify ? ompl_simplify(inflated, path, c.seed) : path;
+  }
+};
+
+class RrtConnectPlanner final : public GlobalPlanner {
+ public:
+  const char* name() const override { return "rrt-connect"; }
+  std::vector<Eigen::Vector2d> plan(const OccupancyMap& inflated, const Eigen::Vector2d& start,
+                                    const Eigen::Vector2d& goal, const PlanningConfig& c) const override {
+    return ompl_rrt_connect(inflated, start, goal, c.planner_time_limit, c.seed);
+  }
+};
+
+const AstarPlanner kAstar;
+const RrtConnectPlanner kRrtConnect;
+const GlobalPlanner* const kPlanners[] = {&kAstar, &kRrtConnect};
+
+}  // namespace
+
+const GlobalPlanner& global_planner(const std::string& name) {
+  for (const auto* p : kPlanners)
+    if (name == p->name()) return *p;
+  std::string known;
+  for (const auto* p : kPlanners) known += (known.empty() ? "" : ", ") + std::string(p->name());
+  throw std::invalid_argument("unknown global planner '" + name + "' (known: " + known + ")");
+}
+
+std::vector<std::string> global_planners() {
+  std::vector<std::string> out;
+  for (const auto* p : kPlanners) out.emplace_back(p->name());
+  return out;
+}
+
 double CurvaturePolynomial::kappa(double s) const {
   double k = 0;
   for (std::size_t i = coeffs.size(); i-- > 0;) k = k * s + coeffs[i];
@@ -354,6 +395,13 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
       !(cfg.subgoal_distance > 0) || !(cfg.min_subgoal_distance > 0))
     throw PlanningError("PlanningConfig: radius >= 0 and positive speeds, rate, acceleration, subgoal distances needed");
   if (!start.allFinite()) throw PlanningError("start pose is not finite");
+  const GlobalPlanner& planner = [&]() -> const GlobalPlanner& {
+    try {
+      return global_planner(cfg.global_planner);
+    } catch (const std::invalid_argument& e) {
+      throw PlanningError(std::string("PlanningConfig: ") + e.what());
+    }
+  }();
   const OccupancyMap inflated = map.inflated(cfg.robot_radius);
   if (!map.is_free_point(start.x(), start.y()))
     throw PlanningError("start " + fmt(start.head<2>()) + " is inside an obstacle or off the map");
@@ -379,6 +427,18 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     tr.grid_path_length += len;
     grid_all.insert(grid_all.end(), leg.begin() + (grid_all.empty() ? 0 : 1), leg.end());
     const OccupancyMap* follow = &inflated;
+    if (&planner != &global_planner("astar")) {
+      // Another planner: the path to follow from it, with the extra clearance where it finds one.
+      try {
+        leg = planner.plan(cfg.path_clearance > 0 ? padded : inflated, from, g, cfg);
+      } catch (const PlanningError&) {
+        leg = planner.plan(inflated, from, g, cfg);
+      }
+      path.insert(path.end(), leg.begin() + (path.empty() ? 0 : 1), leg.end());
+      goal_s.push_back(polyline_length(path));
+      from = g;
+      continue;
+    }
     if (cfg.path_clearance > 0) {
       try {
         double padded_len = 0;

@@ -128,3 +128,64 @@ TEST(Planning, ClearErrors) {
     EXPECT_NE(std::string(e.what()).find("unreachable"), std::string::npos) << e.what();
   }
 }
+
+// The global-planner seam: every registered planner passes one contract on the paper room, alone
+// and inside plan_trajectory.
+TEST(GlobalPlannerRegistry, NamesTheKnownPlanners) {
+  const auto names = global_planners();
+  ASSERT_GE(names.size(), 2u);
+  EXPECT_EQ(names.front(), "astar");
+  for (const auto& n : names) EXPECT_EQ(global_planner(n).name(), n);
+  EXPECT_THROW(global_planner("dijkstra"), std::invalid_argument);
+  PlanningConfig cfg;
+  cfg.global_planner = "dijkstra";
+  try {
+    plan_trajectory(room(), Eigen::Vector3d(-7.5, -3.5, 0.0), {{7.5, 3.0}}, cfg);
+    FAIL() << "an unknown planner must be a PlanningError";
+  } catch (const PlanningError& e) {
+    EXPECT_NE(std::string(e.what()).find("rrt-connect"), std::string::npos) << e.what();
+  }
+}
+
+class GlobalPlannerContract : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(GlobalPlannerContract, CollisionFreeNearShortestAndFailsOnUnreachable) {
+  const auto map = room();
+  PlanningConfig cfg;
+  cfg.global_planner = GetParam();
+  const auto inflated = map.inflated(cfg.robot_radius);
+  const auto& planner = global_planner(GetParam());
+  for (const auto& [a, b] : std::vector<std::pair<Eigen::Vector2d, Eigen::Vector2d>>{
+           {{-7.5, -3.5}, {7.5, 3.0}}, {{-4.0, -1.0}, {3.5, 3.6}}, {{5.0, 0.5}, {-7.0, 3.0}}}) {
+    double grid_len = 0;
+    astar_grid_path(inflated, a, b, &grid_len);
+    const auto p = planner.plan(inflated, a, b, cfg);
+    ASSERT_GE(p.size(), 2u);
+    EXPECT_LT((p.front() - a).norm(), 0.1) << GetParam();
+    EXPECT_LT((p.back() - b).norm(), 0.1) << GetParam();
+    Eigen::MatrixX2d xy(static_cast<Eigen::Index>(p.size()), 2);
+    double len = 0;
+    for (std::size_t i = 0; i < p.size(); ++i) {
+      xy.row(static_cast<Eigen::Index>(i)) = p[i].transpose();
+      if (i) len += (p[i] - p[i - 1]).norm();
+    }
+    EXPECT_TRUE(path_is_free(inflated, xy)) << GetParam();
+    EXPECT_GE(len, (b - a).norm() - 1e-9);
+    EXPECT_LE(len, 1.10 * grid_len) << GetParam();
+  }
+  // A goal in a walled-off pocket: a PlanningError, not a path through the wall.
+  std::vector<std::int8_t> cells = map.cells();
+  for (int iy = 0; iy < map.height(); ++iy) cells[static_cast<std::size_t>(iy) * map.width() + map.cell_x(0.0)] = OccupancyMap::kOccupied;
+  const OccupancyMap walled(map.width(), map.height(), map.resolution(), map.origin_x(), map.origin_y(), cells);
+  EXPECT_THROW(planner.plan(walled.inflated(cfg.robot_radius), {-7.5, -3.5}, {7.5, 3.0}, cfg), PlanningError);
+  const auto tr = plan_trajectory(map, Eigen::Vector3d(-7.0, -3.5, 0.0), {{-1.5, -2.5}, {5.0, 0.5}, {0.0, 3.0}}, cfg);
+  check_trajectory(map, tr, cfg, GetParam().c_str(), 1.10);
+}
+
+INSTANTIATE_TEST_SUITE_P(Registered, GlobalPlannerContract, ::testing::ValuesIn(global_planners()),
+                         [](const auto& info) {
+                           std::string n = info.param;
+                           for (auto& ch : n)
+                             if (ch == '-') ch = '_';
+                           return n;
+                         });

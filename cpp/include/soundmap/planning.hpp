@@ -33,6 +33,8 @@ struct PlanningConfig {
   double path_clearance = 0.2;      ///< m of extra margin for the global path (room to round corners)
   bool ompl_simplify = true;        ///< shorten the A* path with OMPL's PathSimplifier
   unsigned seed = 0;                ///< OMPL's RNG seed (only the first seed in a process counts)
+  std::string global_planner = "astar";  ///< GlobalPlanner by name: "astar" or "rrt-connect"
+  double planner_time_limit = 1.0;  ///< s per leg for sampling planners (rrt-connect)
 };
 
 /// A planning failure the user can fix (start/goal in an obstacle, unreachable goal).
@@ -65,6 +67,27 @@ std::vector<Eigen::Vector2d> ompl_simplify(const OccupancyMap& inflated, const s
 std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, const Eigen::Vector2d& start,
                                               const Eigen::Vector2d& goal, double time_limit = 1.0,
                                               unsigned seed = 0);
+
+/// The global-planner seam (in the spirit of OMPL's Planner / planner allocators): a
+/// collision-free polyline from start to goal on the robot-radius-inflated grid. Stateless,
+/// chosen by PlanningConfig::global_planner:
+///   "astar"        8-connected Boost Graph A* (the shortest grid path), then OMPL's
+///                  PathSimplifier (if ompl_simplify) -- the default;
+///   "rrt-connect"  OMPL RRTConnect within planner_time_limit, then simplifyMax.
+/// To add one: derive, add it to the table in planning.cpp; tests/cpp/test_planning.cpp runs every
+/// registered planner through the same contract. Throws PlanningError.
+class GlobalPlanner {
+ public:
+  virtual ~GlobalPlanner() = default;
+  virtual const char* name() const = 0;
+  virtual std::vector<Eigen::Vector2d> plan(const OccupancyMap& inflated, const Eigen::Vector2d& start,
+                                            const Eigen::Vector2d& goal, const PlanningConfig& config) const = 0;
+};
+
+/// The registered planner of this name; std::invalid_argument naming the known ones otherwise.
+const GlobalPlanner& global_planner(const std::string& name);
+/// Names of every registered planner, the default ("astar") first.
+std::vector<std::string> global_planners();
 
 /// Is every point of the polyline (checked every quarter cell) in free space of `inflated`?
 bool path_is_free(const OccupancyMap& inflated, const Eigen::Ref<const Eigen::MatrixX2d>& xy);

@@ -70,8 +70,16 @@ def core_config(cfg: PlanningConfig):
     for name in ("robot_radius", "subgoal_distance", "min_subgoal_distance", "mean_speed",
                  "max_speed", "max_angular_speed", "max_accel", "max_curvature_rate",
                  "max_angular_accel", "spin_threshold_deg", "stop_turn_deg", "rate_hz",
-                 "path_clearance", "ompl_simplify", "seed"):
+                 "path_clearance", "ompl_simplify", "seed", "global_planner",
+                 "planner_time_limit"):
         setattr(c, name, getattr(cfg, name))
+    planners = _core.global_planners()
+    if cfg.global_planner not in planners:
+        raise InputError(f"planning.global_planner {cfg.global_planner!r} is not a planner: "
+                         f"{', '.join(planners)}")
+    if not cfg.planner_time_limit > 0:
+        raise InputError(f"planning.planner_time_limit must be > 0 s (got "
+                         f"{cfg.planner_time_limit})")
     return c
 
 
