@@ -1220,7 +1220,7 @@ def odometry_increments(odom: np.ndarray, laser: np.ndarray) -> np.ndarray:
 def occupancy_from_msg(m, where: str):
     """A soundmap OccupancyMap of a nav_msgs/OccupancyGrid (0..100 and -1 as map_server:
     >= 65 occupied, <= 19 free, in between unknown)."""
-    from soundmap.robot import OccupancyMap
+    from soundmap.robot.maps import OccupancyMap
 
     info = m.info
     w, h = int(info.width), int(info.height)
