@@ -21,7 +21,11 @@ def load_models(path: Path | None, cfg: Config):
     """The PCMs models of a run, with the decision keys of cfg's [pcms] section applied (only
     those the config file set). A [pcms] training key that the config file set to another value
     than the models were trained with is refused: it would otherwise be silently ignored."""
+    from soundmap.pcms import PcmsModelSet
+
     models = _load_model_file(path)
+    if not isinstance(models, PcmsModelSet):  # another classifier: [pcms] does not describe it
+        return models
     given = sorted(k.split(".", 1)[1] for k in cfg.given_keys if k.startswith("pcms."))
     clash = [k for k in given if k not in DECISION_KEYS
              and getattr(cfg.pcms, k) != getattr(models.config, k)]
@@ -37,7 +41,7 @@ def load_models(path: Path | None, cfg: Config):
 
 
 def _load_model_file(path: Path | None):
-    from soundmap.pcms import PcmsModelSet
+    from soundmap.classify import load_classifier
 
     if path is None:
         # The pipeline identifies FBS-separated spectra of a reverberant room: the models
@@ -48,7 +52,7 @@ def _load_model_file(path: Path | None):
         if not Path(path).exists():
             raise InputError(f"no default PCMs models at {path}: run `soundmap data prepare` "
                              "(tools/setup.sh does) or pass --models")
-    return PcmsModelSet.load(path)
+    return load_classifier(path)
 
 
 def read_sensor_log(odometry: Path, scans: Path) -> list[SensorStep]:

@@ -19,7 +19,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # Stage drivers that need no chain: the simulator, localization and planning.
     ("sim/robot", ("soundmap.sim", "soundmap.robot")),
     # Identification: the model file, training from given frames, calibration, evaluation.
-    ("identify", ("soundmap.pcms",)),
+    ("identify", ("soundmap.pcms", "soundmap.classify")),
     # Datasets and recipes: the sound library, room training, the mapping test scenes.
     ("datasets", ("soundmap.library", "soundmap.room_training", "soundmap.mapping_scenes")),
     # The chain and its drivers: pose providers + pipeline + run record + output files.
