@@ -167,9 +167,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def dask_cluster(tmp_path_factory, work: Path):
-    """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1."""
+    """A real `dask scheduler` and two `dask worker` processes on 127.0.0.1 (for the one test
+    that uses them: torn down right after it, not left running through the module)."""
     if not DASK.is_file():
         pytest.skip("the batch extra (dask.distributed) is not installed")
     d = tmp_path_factory.mktemp("dask")
@@ -234,8 +235,8 @@ def _wait_for_record(folder: Path, proc: subprocess.Popen, timeout: float = 300)
     raise AssertionError("no job finished")
 
 
-def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path,
-                                                                  local_batch: Path) -> None:
+def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path, local_batch: Path,
+                                                                  capsys) -> None:
     """One local worker runs the two jobs in turn; it is killed after the first ended. The
     first job's run folder and record stay; the other is recorded as failed (its worker died);
     --resume runs just that one, keeps the first untouched, and the results are the local
@@ -261,13 +262,19 @@ def test_killed_worker_loses_no_finished_job_and_resume_completes(work: Path,
     assert all(r["status"] == "ok" for r in _rows(out / "results.csv"))
     assert _rows(out / "results.csv") == _rows(local_batch / "results.csv")[:2]
     assert (kept.stat().st_mtime_ns, kept.read_bytes()) == stamp
-    # a batch folder is not reused without --resume, nor resumed with another manifest
-    assert "not empty" in _batch(str(work / "kill.toml"), "--out", str(out)).stderr
-    assert "another manifest" in _batch(str(work / "m.toml"), "--out", str(out),
-                                        "--resume").stderr
+    # a batch folder is not reused without --resume, nor resumed with another manifest (the
+    # command's refusals, here in this process: the batch round trips above are subprocesses)
+    from soundmap.cli import main
+
+    capsys.readouterr()
+    assert main(["batch", str(work / "kill.toml"), "--out", str(out)]) == 1
+    assert "not empty" in capsys.readouterr().err
+    assert main(["batch", str(work / "m.toml"), "--out", str(out), "--resume"]) == 1
+    assert "another manifest" in capsys.readouterr().err
 
 
-def test_view_writes_a_recording_of_the_run(local_batch: Path, tmp_path: Path) -> None:
+def test_view_writes_a_recording_of_the_run(local_batch: Path, tmp_path: Path,
+                                           capsys) -> None:
     from soundmap.view import read_recording
 
     run = local_batch / "jobs" / "exp5-s01"
@@ -289,9 +296,12 @@ def test_view_writes_a_recording_of_the_run(local_batch: Path, tmp_path: Path) -
     assert sources and ids == {str(s["id"]) for s in sources}
     for s in sources:  # each appears when it was first seen
         assert got[f"/world/map/sources/{s['id']}"]["t"] == [pytest.approx(s["first_seen"])]
-    assert "run.rrd exists" in subprocess.run(
-        [SOUNDMAP, "view", str(run), "--out", str(rrd), "--no-open"], capture_output=True,
-        text=True).stderr
+    # an existing recording is not overwritten (the refusal, in this process)
+    from soundmap.cli import main
+
+    capsys.readouterr()
+    assert main(["view", str(run), "--out", str(rrd), "--no-open"]) == 1
+    assert "run.rrd exists" in capsys.readouterr().err
 
 
 def test_room_training_on_the_executor_gives_the_serial_frames() -> None:
@@ -306,9 +316,11 @@ def test_room_training_on_the_executor_gives_the_serial_frames() -> None:
     t = np.arange(3 * 16000) / 16000
     clips = {name: [(0.3 * np.sin(2 * np.pi * f * t) + 0.02 * rng.standard_normal(len(t))
                      ).astype(np.float32)] for name, f in (("low", 800.0), ("high", 2200.0))}
-    serial = room_training.collect(clips, scenes=2, seed=0, workers=1, seconds=2.0)
+    # 1-s rooms (the executor distributes whole rooms; the frames of one room are the same code
+    # either way): ~60 frames per run to compare, in 2 rooms, so a room lost or out of order shows
+    serial = room_training.collect(clips, scenes=2, seed=0, workers=1, seconds=1.0)
     with LocalExecutor(2) as ex:
-        pooled = room_training.collect(clips, scenes=2, seed=0, seconds=2.0, executor=ex)
+        pooled = room_training.collect(clips, scenes=2, seed=0, seconds=1.0, executor=ex)
     assert serial and sorted(serial) == sorted(pooled)
     for k in serial:
         assert len(serial[k]) > 0 and np.array_equal(serial[k], pooled[k])

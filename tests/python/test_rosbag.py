@@ -253,8 +253,10 @@ def test_short_scene_through_ros1_and_ros2_bags_gives_the_file_route_map(tmp_pat
     sim = tmp_path / "sim"
     _soundmap("sim", "render", "paper-mapping", "--duration", 2, "--out", sim,
               "--bag", tmp_path / "scene.bag")
-    _soundmap("sim", "render", "paper-mapping", "--duration", 2, "--out", sim, "--force",
-              "--bag", tmp_path / "scene2", "--bag-storage", "mcap")
+    # the same scene again (from the simulator's cache), to a ROS 2 bag; in this process, as
+    # the command's round trip through a subprocess is the render above
+    assert main(["sim", "render", "paper-mapping", "--duration", "2", "--out", str(sim),
+                 "--force", "--bag", str(tmp_path / "scene2"), "--bag-storage", "mcap"]) == 0
     # the bag's odometry, back in the laser frame, is the simulator's to rounding
     from soundmap.runner import read_sensor_log
 

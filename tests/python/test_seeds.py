@@ -32,7 +32,8 @@ def metrics(tmp_path_factory):
         if seed not in _cache:
             scn = dataclasses.replace(Scenario.load("paper-exp5"), seed=seed)
             out = tmp_path_factory.mktemp(f"exp5-seed{seed}")
-            sim = render(scn, out_dir=out, cache=False)
+            # through the session's simulator cache: seed 0 is test_pipeline's shipped scene
+            sim = render(scn, out_dir=out)
             rec = Pipeline(ArrayGeometry.load(scn.array), models, GivenPoses(sim.poses),
                            cfg).run(sim.audio)
             _cache[seed] = evaluate(rec, load_truth(out / "truth.json")).to_json()
