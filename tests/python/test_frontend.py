@@ -1,7 +1,7 @@
 """Acceptance tests of the array front-end (issue 2): pyroomacoustics scenes, 15 dB SNR,
 speech-like harmonic sources, single 64-ms frames, the shipped soundmap32 array.
 
-The measured figures are printed (run with -s to see them)."""
+The measured figures are printed (run with -s -n 0 to see them: -n 0 runs in one process)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Sound streams + RANSAC triangulation (paper IV-C, Table I) on synthetic bearings.
 
 The acceptance checks of issue 6 are the tests named test_acceptance_*; each prints its measured
-figure (run pytest with -s to see them)."""
+figure (run pytest with -s -n 0 to see them)."""
 
 import dataclasses
 import math
