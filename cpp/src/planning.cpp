@@ -117,8 +117,8 @@ std::vector<Eigen::Vector2d> astar_grid_path(const OccupancyMap& m, const Eigen:
   const int W = m.width(), H = m.height();
   const int sx = m.cell_x(start.x()), sy = m.cell_y(start.y());
   const int gx = m.cell_x(goal.x()), gy = m.cell_y(goal.y());
-  if (!m.is_free(sx, sy)) throw PlanningError("start " + fmt(start) + " is inside an obstacle (or within the robot radius of one, or off the map)");
-  if (!m.is_free(gx, gy)) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle (or within the robot radius of one, or off the map); move it into free space");
+  if (!m.is_free(sx, sy)) throw PlanningError("start " + fmt(start) + " is inside an obstacle (or within the robot radius of one, or off the map)", PlanningError::Code::start_blocked);
+  if (!m.is_free(gx, gy)) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle (or within the robot radius of one, or off the map); move it into free space", PlanningError::Code::goal_blocked);
   Graph g(static_cast<std::size_t>(W) * H);
   auto idx = [W](int x, int y) { return static_cast<Vertex>(y) * W + x; };
   const double r = m.resolution(), rd = r * std::sqrt(2.0);
@@ -147,7 +147,7 @@ std::vector<Eigen::Vector2d> astar_grid_path(const OccupancyMap& m, const Eigen:
   } else {
     dist[t] = 0;
   }
-  if (!found) throw PlanningError("goal " + fmt(goal) + " is unreachable from " + fmt(start) + " for a robot of this radius (no free corridor on the inflated map)");
+  if (!found) throw PlanningError("goal " + fmt(goal) + " is unreachable from " + fmt(start) + " for a robot of this radius (no free corridor on the inflated map)", PlanningError::Code::unreachable);
   std::vector<Eigen::Vector2d> path;
   for (Vertex v = t;; v = pred[v]) {
     path.push_back(m.cell_centre(static_cast<int>(v % W), static_cast<int>(v / W)));
@@ -192,8 +192,8 @@ std::vector<Eigen::Vector2d> ompl_simplify(const OccupancyMap& inflated, const s
 
 std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, const Eigen::Vector2d& start,
                                               const Eigen::Vector2d& goal, double time_limit, unsigned seed) {
-  if (!inflated.is_free_point(start.x(), start.y())) throw PlanningError("start " + fmt(start) + " is inside an obstacle");
-  if (!inflated.is_free_point(goal.x(), goal.y())) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle");
+  if (!inflated.is_free_point(start.x(), start.y())) throw PlanningError("start " + fmt(start) + " is inside an obstacle", PlanningError::Code::start_blocked);
+  if (!inflated.is_free_point(goal.x(), goal.y())) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle", PlanningError::Code::goal_blocked);
   seed_ompl(seed);
   auto si = make_si(inflated);
   ompl::geometric::SimpleSetup ss(si);
@@ -205,7 +205,7 @@ std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, cons
   ss.setStartAndGoalStates(a, b);
   ss.setPlanner(std::make_shared<ompl::geometric::RRTConnect>(si));
   if (ss.solve(time_limit) != ompl::base::PlannerStatus::EXACT_SOLUTION)
-    throw PlanningError("OMPL RRTConnect found no path to goal " + fmt(goal));
+    throw PlanningError("OMPL RRTConnect found no path to goal " + fmt(goal), PlanningError::Code::no_path);
   auto& pg = ss.getSolutionPath();
   ompl::geometric::PathSimplifier ps(si);
   ps.simplifyMax(pg);
@@ -369,7 +369,7 @@ Trajectory plan_trajectory(const OccupancyMap& map, const Eigen::Vector3d& start
     try {
       tr = plan_once(map, start, goals, c);
     } catch (const PlanningError& e) {
-      if (std::string(e.what()).find("no collision-free curvature") == std::string::npos) throw;
+      if (e.code() != PlanningError::Code::no_curvature) throw;
       last_error = e.what();
       continue;
     }
@@ -382,39 +382,62 @@ Trajectory plan_trajectory(const OccupancyMap& map, const Eigen::Vector3d& start
     }
     if (cfg.path_clearance <= 0) break;
   }
-  if (best.t.size() == 0) throw PlanningError(last_error);
+  if (best.t.size() == 0) throw PlanningError(last_error, PlanningError::Code::no_curvature);
   return best;
 }
 
 namespace {
-Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
-                     const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& cfg) {
-  if (goals.empty()) throw PlanningError("no goals given: pass at least one goal (x, y)");
-  if (!(cfg.robot_radius >= 0) || !(cfg.max_speed > 0) || !(cfg.mean_speed > 0) ||
-      !(cfg.max_angular_speed > 0) || !(cfg.rate_hz > 0) || !(cfg.max_accel > 0) ||
-      !(cfg.subgoal_distance > 0) || !(cfg.min_subgoal_distance > 0))
-    throw PlanningError("PlanningConfig: radius >= 0 and positive speeds, rate, acceleration, subgoal distances needed");
-  if (!start.allFinite()) throw PlanningError("start pose is not finite");
-  const GlobalPlanner& planner = [&]() -> const GlobalPlanner& {
-    try {
-      return global_planner(cfg.global_planner);
-    } catch (const std::invalid_argument& e) {
-      throw PlanningError(std::string("PlanningConfig: ") + e.what());
-    }
-  }();
-  const OccupancyMap inflated = map.inflated(cfg.robot_radius);
-  if (!map.is_free_point(start.x(), start.y()))
-    throw PlanningError("start " + fmt(start.head<2>()) + " is inside an obstacle or off the map");
-  if (!inflated.is_free_point(start.x(), start.y()))
-    throw PlanningError("start " + fmt(start.head<2>()) + " is within the robot radius (" + std::to_string(cfg.robot_radius) + " m) of an obstacle");
-  for (const auto& g : goals)
-    if (!map.is_free_point(g.x(), g.y()))
-      throw PlanningError("goal " + fmt(g) + " is inside an obstacle or off the map; move it into free space");
+// The plain results of the sections of plan_once.
+struct GlobalPath {
+  std::vector<Eigen::Vector2d> grid;  ///< A* cell-centre path, all legs
+  std::vector<Eigen::Vector2d> path;  ///< the path to follow
+  std::vector<double> goal_s;         ///< arc position of each goal along `path`
+  double grid_length = 0;             ///< m, the radius-only A* length (the reference)
+};
+struct Spin {
+  std::size_t at;   ///< dense sample index where the robot stands
+  double angle;     ///< signed turn (rad)
+  double duration;  ///< s
+};
+struct DriveCurve {
+  std::vector<Eigen::Vector4d> dense;  ///< x, y, theta, kappa every ~1 cm of arc
+  std::vector<Spin> spins;
+  std::vector<Eigen::Vector3d> subgoals;
+};
+struct SpeedProfile {
+  std::vector<double> sarc;  ///< arc length at each dense sample
+  std::vector<double> v;     ///< speed at each dense sample
+  double length = 0;         ///< m
+  double spin_time = 0;      ///< s of in-place turning
+};
 
-  Trajectory tr;
+// An in-place turn of `ang` rad at max_angular_speed / max_angular_accel: its duration, and its
+// trapezoidal rate profile -> (angle, rate) at time t into it.
+double spin_time(const PlanningConfig& cfg, double ang) {
+  const double w_max = cfg.max_angular_speed, alpha = cfg.max_angular_accel;
+  const double a = std::abs(ang);
+  return a >= w_max * w_max / alpha ? a / w_max + w_max / alpha : 2.0 * std::sqrt(a / alpha);
+}
+std::pair<double, double> spin_state(const PlanningConfig& cfg, const Spin& sp, double t) {
+  const double w_max = cfg.max_angular_speed, alpha = cfg.max_angular_accel;
+  const double tr_ = std::min(w_max / alpha, 0.5 * sp.duration), wp = alpha * tr_;
+  double a, w;
+  if (t < tr_) { a = 0.5 * alpha * t * t; w = alpha * t; }
+  else if (t < sp.duration - tr_) { a = 0.5 * alpha * tr_ * tr_ + wp * (t - tr_); w = wp; }
+  else { const double u = std::max(0.0, sp.duration - t); a = std::abs(sp.angle) - 0.5 * alpha * u * u; w = alpha * u; }
+  return {sp.angle >= 0 ? a : -a, sp.angle >= 0 ? w : -w};
+}
+
+// 1. The global path: the grid A* per leg (the shortest length, the reference), and the path to
+// follow from the chosen planner, with path_clearance of extra margin where the map allows it.
+GlobalPath plan_global_path(const OccupancyMap& map, const OccupancyMap& inflated, const Eigen::Vector3d& start,
+                            const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& cfg,
+                            const GlobalPlanner& planner) {
+  GlobalPath gp;
   // Global path: A* per leg, OMPL shortcut per leg (goals stay vertices).
-  std::vector<Eigen::Vector2d> grid_all, path;
-  std::vector<double> goal_s;  // arc position of each goal along `path`
+  auto& grid_all = gp.grid;
+  auto& path = gp.path;
+  auto& goal_s = gp.goal_s;
   Eigen::Vector2d from = start.head<2>();
   // The path to follow is planned with path_clearance of extra margin where the map allows it:
   // simplified paths graze the inflated obstacles at their corners, and a continuous-curvature
@@ -424,7 +447,7 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
   for (const auto& g : goals) {
     double len = 0;
     auto leg = astar_grid_path(inflated, from, g, &len);
-    tr.grid_path_length += len;
+    gp.grid_length += len;
     grid_all.insert(grid_all.end(), leg.begin() + (grid_all.empty() ? 0 : 1), leg.end());
     const OccupancyMap* follow = &inflated;
     if (&planner != &global_planner("astar")) {
@@ -456,14 +479,15 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     goal_s.push_back(polyline_length(path));
     from = g;
   }
-  auto to_mat = [](const std::vector<Eigen::Vector2d>& v) {
-    Eigen::MatrixX2d m(static_cast<Eigen::Index>(v.size()), 2);
-    for (std::size_t i = 0; i < v.size(); ++i) m.row(static_cast<Eigen::Index>(i)) = v[i].transpose();
-    return m;
-  };
-  tr.grid_path = to_mat(grid_all);
-  tr.path = to_mat(path);
+  return gp;
+}
 
+// 2. Subgoals on the path's straight edges and the curvature-polynomial segments between them
+// (paper IV-B), with the in-place turns of a differential-drive robot.
+DriveCurve follow_path(const GlobalPath& gp, const Eigen::Vector3d& start, const OccupancyMap& inflated,
+                       const PlanningConfig& cfg) {
+  const auto& path = gp.path;
+  const auto& goal_s = gp.goal_s;
   std::vector<double> cum(path.size(), 0.0);
   for (std::size_t i = 1; i < path.size(); ++i) cum[i] = cum[i - 1] + (path[i] - path[i - 1]).norm();
   const double L = cum.back();
@@ -500,25 +524,7 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
   // would be a loop: at the start when facing away from the path (toward the path 1 m ahead), and at
   // an intermediate goal where the path turns by more than stop_turn_deg. Curvature polynomials
   // start from the turned heading; curvature is 0 at the stops, so it stays continuous.
-  struct Spin {
-    std::size_t at;   // dense sample index where the robot stands
-    double angle;     // signed turn (rad)
-    double duration;  // s
-  };
   std::vector<Spin> spins;
-  const double w_max = cfg.max_angular_speed, alpha = cfg.max_angular_accel;
-  auto spin_time = [&](double ang) {
-    const double a = std::abs(ang);
-    return a >= w_max * w_max / alpha ? a / w_max + w_max / alpha : 2.0 * std::sqrt(a / alpha);
-  };
-  auto spin_state = [&](const Spin& sp, double t) {  // trapezoidal rate profile -> (angle, rate)
-    const double tr_ = std::min(w_max / alpha, 0.5 * sp.duration), wp = alpha * tr_;
-    double a, w;
-    if (t < tr_) { a = 0.5 * alpha * t * t; w = alpha * t; }
-    else if (t < sp.duration - tr_) { a = 0.5 * alpha * tr_ * tr_ + wp * (t - tr_); w = wp; }
-    else { const double u = std::max(0.0, sp.duration - t); a = std::abs(sp.angle) - 0.5 * alpha * u * u; w = alpha * u; }
-    return std::pair<double, double>(sp.angle >= 0 ? a : -a, sp.angle >= 0 ? w : -w);
-  };
   auto direction_ahead = [&](const Eigen::Vector2d& from, double s_from, double fallback) {
     const Eigen::Vector2d d = point_at(std::min(s_from + 1.0, L)) - from;
     return d.norm() > 1e-6 ? std::atan2(d.y(), d.x()) : fallback;
@@ -527,7 +533,7 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
   {
     const double turn = wrap(direction_ahead(start.head<2>(), 0.0, start.z()) - start.z());
     if (std::abs(turn) > cfg.spin_threshold_deg * kPi / 180.0) {
-      spins.push_back({0, turn, spin_time(turn)});
+      spins.push_back({0, turn, spin_time(cfg, turn)});
       cur.z() = wrap(start.z() + turn);
     }
   }
@@ -593,7 +599,7 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     }
     if (best.seg.empty())
       throw PlanningError("no collision-free curvature polynomial from " + fmt(cur.head<2>()) +
-                          "; the corridor is too tight for this robot radius, or add intermediate goals");
+                          "; the corridor is too tight for this robot radius, or add intermediate goals", PlanningError::Code::no_curvature);
     dense.insert(dense.end(), best.seg.begin(), best.seg.end());
     cur = best.goal;
     kappa_cur = 0;
@@ -604,23 +610,29 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
       const double hin = heading_at(s_cur - 1e-9), hout = heading_at(s_cur + 1e-6);
       if (std::abs(wrap(hout - hin)) > cfg.stop_turn_deg * kPi / 180.0) {
         const double turn = wrap(direction_ahead(cur.head<2>(), s_cur, hout) - cur.z());
-        spins.push_back({dense.size() - 1, turn, spin_time(turn)});
+        spins.push_back({dense.size() - 1, turn, spin_time(cfg, turn)});
         cur.z() = wrap(cur.z() + turn);
         dkappa_cur = 0;
         dense.emplace_back(cur.x(), cur.y(), cur.z(), 0.0);  // same spot, turned heading
       }
     }
   }
-  tr.subgoals.resize(static_cast<Eigen::Index>(subgoals.size()), 3);
-  for (std::size_t i = 0; i < subgoals.size(); ++i) tr.subgoals.row(static_cast<Eigen::Index>(i)) = subgoals[i].transpose();
+  return {std::move(dense), std::move(spins), std::move(subgoals)};
+}
 
+// 3. The velocity profile over arc length.
+SpeedProfile velocity_profile(const DriveCurve& curve, const PlanningConfig& cfg) {
+  const auto& dense = curve.dense;
+  const auto& spins = curve.spins;
+  SpeedProfile sp;
   // Velocity profile over arc length: v <= min(v_cruise, v_max, omega_max / |kappa|), accelerate
   // and brake at max_accel, start and stop at rest. v_cruise is bisected so that the average speed
   // equals mean_speed (paper VI-A: 0.4 m/s) when v_max allows it.
   const std::size_t N = dense.size();
-  std::vector<double> sarc(N, 0.0);
+  std::vector<double>& sarc = sp.sarc;
+  sarc.assign(N, 0.0);
   for (std::size_t i = 1; i < N; ++i) sarc[i] = sarc[i - 1] + (dense[i].head<2>() - dense[i - 1].head<2>()).norm();
-  tr.length = sarc.back();
+  sp.length = sarc.back();
   auto profile = [&](double v_cruise, std::vector<double>& v) {
     v.assign(N, 0.0);
     std::vector<double> dk(N, 0.0);  // |d kappa / ds| between dense samples
@@ -641,20 +653,33 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     for (std::size_t i = 1; i < N; ++i) T += 2 * (sarc[i] - sarc[i - 1]) / std::max(1e-9, v[i] + v[i - 1]);
     return T;
   };
-  std::vector<double> v;
+  std::vector<double>& v = sp.v;
   double lo = 1e-3, hi = cfg.max_speed;
   // The in-place turn counts in the average: the drive itself must make up for it.
-  double T_spin = 0;
+  double& T_spin = sp.spin_time;
   for (const auto& sp : spins) T_spin += sp.duration;
-  const double T_target = tr.length / cfg.mean_speed - T_spin;
-  const double drive_mean = T_target > 0 ? tr.length / T_target : cfg.max_speed;
-  if (tr.length / profile(hi, v) > drive_mean) {
+  const double T_target = sp.length / cfg.mean_speed - T_spin;
+  const double drive_mean = T_target > 0 ? sp.length / T_target : cfg.max_speed;
+  if (sp.length / profile(hi, v) > drive_mean) {
     for (int it = 0; it < 40; ++it) {
       const double mid = 0.5 * (lo + hi);
-      (tr.length / profile(mid, v) > drive_mean ? hi : lo) = mid;
+      (sp.length / profile(mid, v) > drive_mean ? hi : lo) = mid;
     }
     profile(hi, v);
   }
+  return sp;
+}
+
+// 4. The trajectory sampled at rate_hz: in-place turns, then the drive along the dense samples.
+Trajectory sample_trajectory(const DriveCurve& curve, const SpeedProfile& speed, const Eigen::Vector3d& start,
+                             const PlanningConfig& cfg) {
+  const auto& dense = curve.dense;
+  const auto& spins = curve.spins;
+  const auto& sarc = speed.sarc;
+  const auto& v = speed.v;
+  const std::size_t N = dense.size();
+  const double T_spin = speed.spin_time;
+  Trajectory tr;
   // Drive time along the dense samples (td, turns excluded); each in-place turn starts when the
   // robot reaches its sample and shifts everything after it by its duration.
   std::vector<double> td(N, 0.0), spin_start(spins.size(), 0.0);
@@ -680,7 +705,7 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     for (std::size_t q = 0; q < spins.size(); ++q)
       if (t >= spin_start[q] && t < spin_start[q] + spins[q].duration) {
         // In-place turn: heading from the turn profile; curvature 0 (no path), omega = turn rate.
-        const auto [ang, rate] = spin_state(spins[q], t - spin_start[q]);
+        const auto [ang, rate] = spin_state(cfg, spins[q], t - spin_start[q]);
         const auto& p = dense[spins[q].at];
         const double h0 = q == 0 && spins[q].at == 0 ? start.z() : wrap(p[2]);
         tr.x[k] = p[0];
@@ -710,6 +735,50 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
     tr.v[k] = std::min(v[j - 1] + a * (v[j] - v[j - 1]), cfg.max_angular_speed / std::max(1e-9, std::abs(tr.kappa[k])));
     tr.omega[k] = tr.v[k] * tr.kappa[k];
   }
+  return tr;
+}
+
+Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
+                     const std::vector<Eigen::Vector2d>& goals, const PlanningConfig& cfg) {
+  if (goals.empty()) throw PlanningError("no goals given: pass at least one goal (x, y)");
+  if (!(cfg.robot_radius >= 0) || !(cfg.max_speed > 0) || !(cfg.mean_speed > 0) ||
+      !(cfg.max_angular_speed > 0) || !(cfg.rate_hz > 0) || !(cfg.max_accel > 0) ||
+      !(cfg.subgoal_distance > 0) || !(cfg.min_subgoal_distance > 0))
+    throw PlanningError("PlanningConfig: radius >= 0 and positive speeds, rate, acceleration, subgoal distances needed");
+  if (!start.allFinite()) throw PlanningError("start pose is not finite");
+  const GlobalPlanner& planner = [&]() -> const GlobalPlanner& {
+    try {
+      return global_planner(cfg.global_planner);
+    } catch (const std::invalid_argument& e) {
+      throw PlanningError(std::string("PlanningConfig: ") + e.what());
+    }
+  }();
+  const OccupancyMap inflated = map.inflated(cfg.robot_radius);
+  if (!map.is_free_point(start.x(), start.y()))
+    throw PlanningError("start " + fmt(start.head<2>()) + " is inside an obstacle or off the map", PlanningError::Code::start_blocked);
+  if (!inflated.is_free_point(start.x(), start.y()))
+    throw PlanningError("start " + fmt(start.head<2>()) + " is within the robot radius (" + std::to_string(cfg.robot_radius) + " m) of an obstacle", PlanningError::Code::start_blocked);
+  for (const auto& g : goals)
+    if (!map.is_free_point(g.x(), g.y()))
+      throw PlanningError("goal " + fmt(g) + " is inside an obstacle or off the map; move it into free space", PlanningError::Code::goal_blocked);
+
+
+  const GlobalPath gp = plan_global_path(map, inflated, start, goals, cfg, planner);
+  const DriveCurve curve = follow_path(gp, start, inflated, cfg);
+  const SpeedProfile speed = velocity_profile(curve, cfg);
+  Trajectory tr = sample_trajectory(curve, speed, start, cfg);
+  auto to_mat = [](const std::vector<Eigen::Vector2d>& v) {
+    Eigen::MatrixX2d m(static_cast<Eigen::Index>(v.size()), 2);
+    for (std::size_t i = 0; i < v.size(); ++i) m.row(static_cast<Eigen::Index>(i)) = v[i].transpose();
+    return m;
+  };
+  tr.grid_path = to_mat(gp.grid);
+  tr.path = to_mat(gp.path);
+  tr.grid_path_length = gp.grid_length;
+  tr.subgoals.resize(static_cast<Eigen::Index>(curve.subgoals.size()), 3);
+  for (std::size_t i = 0; i < curve.subgoals.size(); ++i)
+    tr.subgoals.row(static_cast<Eigen::Index>(i)) = curve.subgoals[i].transpose();
+  tr.length = speed.length;
   return tr;
 }
 }  // namespace

@@ -40,7 +40,21 @@ struct PlanningConfig {
 /// A planning failure the user can fix (start/goal in an obstacle, unreachable goal).
 class PlanningError : public std::runtime_error {
  public:
-  using std::runtime_error::runtime_error;
+  /// What went wrong, for callers that react to it (nothing matches message text).
+  enum class Code {
+    invalid_config,   ///< a PlanningConfig value, an unknown planner, no goals, a non-finite start
+    start_blocked,    ///< the start is in an obstacle, off the map or within the robot radius
+    goal_blocked,     ///< a goal is in an obstacle or off the map
+    unreachable,      ///< no free corridor to a goal on the inflated map
+    no_path,          ///< a sampling planner found no path in its time
+    no_curvature,     ///< no collision-free curvature polynomial (the corridor is too tight)
+  };
+  explicit PlanningError(const std::string& what, Code code = Code::invalid_config)
+      : std::runtime_error(what), code_(code) {}
+  Code code() const { return code_; }
+
+ private:
+  Code code_;
 };
 
 /// Timed poses along the planned motion (paper IV-B), plus the global path it follows.
