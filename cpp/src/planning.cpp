@@ -17,6 +17,8 @@
 #include <ompl/util/RandomNumbers.h>
 #include <sstream>
 
+#include "soundmap/registry.hpp"
+
 namespace soundmap {
 namespace {
 
@@ -245,18 +247,10 @@ const GlobalPlanner* const kPlanners[] = {&kAstar, &kRrtConnect};
 }  // namespace
 
 const GlobalPlanner& global_planner(const std::string& name) {
-  for (const auto* p : kPlanners)
-    if (name == p->name()) return *p;
-  std::string known;
-  for (const auto* p : kPlanners) known += (known.empty() ? "" : ", ") + std::string(p->name());
-  throw std::invalid_argument("unknown global planner '" + name + "' (known: " + known + ")");
+  return find_by_name(kPlanners, name, "global planner");
 }
 
-std::vector<std::string> global_planners() {
-  std::vector<std::string> out;
-  for (const auto* p : kPlanners) out.emplace_back(p->name());
-  return out;
-}
+std::vector<std::string> global_planners() { return names_of(kPlanners); }
 
 double CurvaturePolynomial::kappa(double s) const {
   double k = 0;

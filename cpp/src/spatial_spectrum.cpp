@@ -1,7 +1,8 @@
 #include "soundmap/spatial_spectrum.hpp"
 
 #include <cmath>
-#include <stdexcept>
+
+#include "soundmap/registry.hpp"
 
 namespace soundmap {
 namespace {
@@ -35,17 +36,9 @@ const SpatialSpectrumMethod* const kMethods[] = {&kDsbf, &kSrpPhat};
 }  // namespace
 
 const SpatialSpectrumMethod& spatial_spectrum_method(const std::string& name) {
-  for (const auto* m : kMethods)
-    if (name == m->name()) return *m;
-  std::string known;
-  for (const auto* m : kMethods) known += (known.empty() ? "" : ", ") + std::string(m->name());
-  throw std::invalid_argument("unknown spatial-spectrum method '" + name + "' (known: " + known + ")");
+  return find_by_name(kMethods, name, "spatial-spectrum method");
 }
 
-std::vector<std::string> spatial_spectrum_methods() {
-  std::vector<std::string> out;
-  for (const auto* m : kMethods) out.emplace_back(m->name());
-  return out;
-}
+std::vector<std::string> spatial_spectrum_methods() { return names_of(kMethods); }
 
 }  // namespace soundmap
