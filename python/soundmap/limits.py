@@ -56,11 +56,12 @@ CONFIG: dict[str, Limit] = {
     "source_map.first_chunk_bearings": Limit(None, 100_000, "bearings of a first chunk"),
     "source_map.min_chunk_bearings": Limit(2, 100_000, "bearings of a chunk"),
     "source_map.chunk_duration": Limit(None, 3600.0, "s of bearings per chunk"),
-    # particle filter: MRPT keeps a pose and a weight per particle and weighs each per ray
-    "localization.min_particles": Limit(1, 1_000_000, "particles (KLD lower bound)"),
-    "localization.max_particles": Limit(1, 1_000_000, "particles (KLD upper bound)"),
-    "localization.global_particles": Limit(1, 1_000_000, "particles of the uniform prior"),
-    "localization.recovery_particles": Limit(1, 1_000_000, "particles after an injection"),
+    # particle filter: MRPT keeps a pose and a weight per particle and weighs each per ray; 1e6
+    # particles took 49 CPU-s for the prior and one step here (277 MB), 2e5 4.2 s (160 MB)
+    "localization.min_particles": Limit(1, 200_000, "particles (KLD lower bound)"),
+    "localization.max_particles": Limit(1, 200_000, "particles (KLD upper bound)"),
+    "localization.global_particles": Limit(1, 200_000, "particles of the uniform prior"),
+    "localization.recovery_particles": Limit(1, 200_000, "particles after an injection"),
     "localization.laser_rays": Limit(2, 10_000, "rays per scan"),
     "localization.lf_decimation": Limit(1, 10_000, "every n-th ray weighs the particles"),
     "localization.refine_iterations": Limit(0, 1000, "Gauss-Newton iterations per step"),
@@ -89,7 +90,7 @@ MAX_TUPLE = 64  # pcms.levels_db / pitch_levels entries (a bit plane each)
 INT32 = 2**31 - 1  # C++ ints: an integer config key outside +-INT32 cannot reach its stage
 
 # Files and headers.
-MAX_MAP_CELLS = 4_000_000  # width x height of an occupancy map (2000 x 2000 cells); the
+MAX_MAP_CELLS = 1_000_000  # width x height of an occupancy map (1000 x 1000 cells); the
 # filter works on a 4x supersampled copy (16x the cells) with a distance field per cell
 MIN_MAP_RESOLUTION = 0.01  # m per cell: a finer grid makes the 0.3-m robot disc and the
 # likelihood field's 0.3-m reach hundreds of cells wide
@@ -150,7 +151,7 @@ def check_map_size(where: str, width: int, height: int, resolution: float | None
     allocated."""
     if width * height > MAX_MAP_CELLS:
         raise InputError(f"{where}: a {width} x {height}-cell map is larger than soundmap's "
-                         f"limit of {MAX_MAP_CELLS} cells (e.g. 2000 x 2000): crop it or use "
+                         f"limit of {MAX_MAP_CELLS} cells (e.g. 1000 x 1000): crop it or use "
                          "coarser cells")
     if resolution is not None and not MIN_MAP_RESOLUTION <= resolution <= MAX_MAP_RESOLUTION:
         raise InputError(f"{where}: resolution {resolution:g} m per cell is outside "

@@ -243,3 +243,22 @@ def test_absurd_size_gets_a_clear_error_quickly(results: dict[str, dict], name: 
     assert len(lines) == 1 and lines[0].startswith("soundmap"), r["stderr"]
     assert "limit" in lines[0] or "at most" in lines[0] or "outside" in lines[0], lines[0]
     assert r["s"] < DEADLINE_S, f"{name}: {r['s']:.1f} CPU s"
+
+
+def test_cpp_states_the_same_map_limits() -> None:
+    """cpp/include/soundmap/occupancy_map.hpp and soundmap.limits hold the same numbers."""
+    import re
+
+    from soundmap import limits
+
+    h = (ROOT / "cpp/include/soundmap/occupancy_map.hpp").read_text()
+
+    def const(name: str) -> float:
+        m = re.search(rf"{name} = ([0-9.']+);", h)
+        assert m, name
+        return float(m.group(1).replace("'", ""))
+
+    assert const("kMaxCells") == limits.MAX_MAP_CELLS
+    assert const("kMinResolution") == limits.MIN_MAP_RESOLUTION
+    assert const("kMaxResolution") == limits.MAX_MAP_RESOLUTION
+    assert const("kMaxInflationCells") == limits.MAX_INFLATION_CELLS

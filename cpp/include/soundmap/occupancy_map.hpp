@@ -21,7 +21,7 @@ class OccupancyMap {
   /// Stated limits (python/soundmap/limits.py holds the same numbers, docs/robustness.md lists
   /// them): the most cells a map may have (the filter works on a 4x supersampled copy), the
   /// finest and coarsest resolution (m per cell) and the widest inflation disc (cells).
-  static constexpr long long kMaxCells = 4'000'000;
+  static constexpr long long kMaxCells = 1'000'000;
   static constexpr double kMinResolution = 0.01;
   static constexpr double kMaxResolution = 100.0;
   static constexpr int kMaxInflationCells = 500;
