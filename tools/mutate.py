@@ -256,8 +256,9 @@ def pytest(src: Path, work: Path, tests: list[str], cache: str) -> tuple[int, li
         "MPLCONFIGDIR": str(work / "mpl"),
         "MPLBACKEND": "Agg",
     })
-    p = run(["nice", "-n", "10", str(PY), "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
-             "--rootdir", str(src), *tests], cwd=src, env=env)
+    # -n 0: one process (pyproject's -n auto would turn -x's stop into rc 2, "interrupted")
+    p = run(["nice", "-n", "10", str(PY), "-m", "pytest", "-q", "-x", "-n", "0", "-p",
+             "no:cacheprovider", "--rootdir", str(src), *tests], cwd=src, env=env)
     failed = [ln.split(" ", 1)[1].split(" - ")[0] for ln in p.stdout.splitlines()
               if ln.startswith(("FAILED ", "ERROR "))]
     return p.returncode, failed, p.stdout[-3000:] + p.stderr[-2000:]
