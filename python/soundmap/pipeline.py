@@ -141,6 +141,9 @@ class FrameOutput:
     pose: tuple[float, float, float]
     observations: list[ObservationRow]
     snapshot: object  # soundmap.mapping.MapSnapshot
+    estimates: list[EstimateRow] = field(default_factory=list)  # estimates.csv rows of t
+    spectrum: np.ndarray | None = None  # the frame's spatial spectrum (power per azimuth)
+    pose_health: str = "tracking"
 
 
 @dataclass
@@ -167,6 +170,8 @@ class Pipeline:
                                         self.config.health)
         self._keep: np.ndarray | None = None  # the mics the front-end uses (None: all)
         self.on_health: Callable[[object], None] | None = None  # called with each event
+        # Called with every frame's output (e.g. soundmap.view.LiveRecording: run --view).
+        self.on_frame: Callable[[FrameOutput], None] | None = None
         self.mapper = SoundMapper(self.config.tracking, self.config.triangulation,
                                   self.config.source_map, list(self.models.labels))
         self._n = fe.frame_length
@@ -221,9 +226,13 @@ class Pipeline:
                                int(sid), dk, pose_health)
                 for d, i, sid, dk in zip(fr.detections, ids, stream_ids, dist, strict=True)]
         self._count_pose_health(rows)
-        self._record(t, pose, rows, snap, pose_health)
+        est = _estimate_rows(t, snap)
+        self.record.add(t, pose, rows, est, pose_health)
         self.last_snapshot = snap
-        return FrameOutput(t, pose, rows, snap)
+        out = FrameOutput(t, pose, rows, snap, est, fr.spectrum.power, pose_health)
+        if self.on_frame is not None:
+            self.on_frame(out)
+        return out
 
     def _check_health(self, frame: np.ndarray, t: float, fr) -> None:
         """Feed the channel-health monitor; when the set of bad mics changes, the front-end is
@@ -251,9 +260,6 @@ class Pipeline:
                             self.geometry.mics[keep]) if out else self.geometry
         self.frontend = Frontend(sub, self.config.frontend)
         self._keep = keep if out else None
-
-    def _record(self, t, pose, rows, snap, pose_health: str = "tracking") -> None:
-        self.record.add(t, pose, rows, _estimate_rows(t, snap), pose_health)
 
     def _count_pose_health(self, rows: list[ObservationRow]) -> None:
         for o in rows:

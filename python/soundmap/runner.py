@@ -168,7 +168,7 @@ def localize_simulated(scenario, true_poses, cfg: Config, glitch_t: float | None
 
 
 def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | AudioStream, cfg: Config,
-                 out: Path | None = None) -> RunRecord:
+                 out: Path | None = None, on_frame=None) -> RunRecord:
     """Offline run with a progress bar; prints the real-time factor. An AudioStream is read in
     blocks; with ``out`` the per-frame rows go straight to out's CSV files (RecordWriter), so
     memory does not grow with the recording's length. Audio level problems (clipping, scale)
@@ -178,6 +178,7 @@ def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | AudioStre
 
     pipe = Pipeline(geometry, models, poses, cfg)
     pipe.on_health = lambda e: warn(e.message())
+    pipe.on_frame = on_frame  # e.g. soundmap.view.LiveRecording.frame (run --view)
     if out is not None:
         pipe.record.writer = RecordWriter(out)
     n = audio.frames if isinstance(audio, AudioStream) else audio.samples.shape[1]

@@ -143,78 +143,14 @@ def record(run_dir: str | Path, out: str | Path, *, truth: Path | None = None,
         est_by_t: dict[float, list] = {}
         for e in rec.estimates:
             est_by_t.setdefault(round(e.t, 4), []).append(e)
-        active = None
+        active: list[bool] | None = None
         for k, (t, (x, y, th)) in enumerate(zip(times, poses, strict=True)):
             stream.set_time(TIMELINE, duration=float(t))
-            log("world/robot/pose", rr.Points2D([[x, y]], radii=0.12, colors=[(30, 30, 30)]))
-            log("world/robot/heading", rr.Arrows2D(origins=[[x, y]],
-                                                   vectors=[[0.5 * math.cos(th),
-                                                             0.5 * math.sin(th)]]))
-            if k % PATH_EVERY == 0 or k == len(times) - 1:
-                log("world/robot/path", rr.LineStrips2D([poses[:k + 1, :2]], radii=0.02,
-                                                        colors=[(90, 90, 90)]))
-            obs = obs_by_t.get(round(float(t), 4), [])
-            if obs:
-                ends = [[x + RAY_M * math.cos(th + math.radians(o.azimuth_deg)),
-                         y + RAY_M * math.sin(th + math.radians(o.azimuth_deg))] for o in obs]
-                log("world/detections", rr.LineStrips2D(
-                    [[[x, y], e] for e in ends], radii=0.01,
-                    colors=[colour.get(o.label, colour["unknown"]) for o in obs],
-                    labels=[o.label for o in obs]))
-            else:
-                log("world/detections", rr.Clear(recursive=False))
-            est = est_by_t.get(round(float(t), 4), [])
-            pos = [e for e in est if e.kind == "position"]
-            rays = [e for e in est if e.kind != "position"]
-            if pos:
-                log("world/streams/positions", rr.Points2D(
-                    [[e.x, e.y] for e in pos], radii=0.08,
-                    colors=[colour.get(e.label, colour["unknown"]) for e in pos],
-                    labels=[f"stream {e.stream_id}: {e.label}" for e in pos]))
-            else:
-                log("world/streams/positions", rr.Clear(recursive=False))
-            if rays:
-                log("world/streams/directions", rr.LineStrips2D(
-                    [[[e.x, e.y], [e.x + SOURCE_RAY_M * math.cos(e.bearing),
-                                   e.y + SOURCE_RAY_M * math.sin(e.bearing)]] for e in rays],
-                    radii=0.015, colors=[colour.get(e.label, colour["unknown"]) for e in rays],
-                    labels=[f"stream {e.stream_id}: {e.label}" for e in rays]))
-            else:
-                log("world/streams/directions", rr.Clear(recursive=False))
-            if speakers:
-                now = [any(a <= t <= b for a, b in s.get("active", [[-math.inf, math.inf]]))
-                       for s in speakers]
-                if now != active:
-                    log("world/truth/speakers", rr.Points2D(
-                        [[s["x"], s["y"]] for s in speakers], radii=0.15,
-                        colors=[colour.get(s["label"], (0, 0, 0)) if a else (210, 210, 210)
-                                for s, a in zip(speakers, now, strict=True)],
-                        labels=[s["label"] for s in speakers]))
-                    active = now
-        # The map's sources, each from its first_seen on, at its final estimate.
-        for s in sources:
-            sid = s.get("id")
-            t = float(s.get("first_seen", times[0]))
-            lab = s.get("label", "unknown")
-            p = s.get("probabilities", {}).get(lab)
-            text = f"{sid}: {lab}" + (f" {100 * p:.0f}%" if isinstance(p, (int, float)) else "")
-            col = colour.get(lab, colour["unknown"])
-            base = f"world/map/sources/{sid}"
-            if s.get("kind") == "position":
-                log(base, rr.Points2D([[s["x"], s["y"]]], radii=0.14, colors=[col],
-                                      labels=[text]), t=t)
-                if s.get("covariance") is not None:
-                    log(f"{base}/ellipse", rr.LineStrips2D(
-                        [_ellipse(s["x"], s["y"], s["covariance"])], radii=0.02,
-                        colors=[col]), t=t)
-            else:
-                fx, fy = s.get("from", [s.get("x", 0.0), s.get("y", 0.0)])
-                b = float(s["bearing"])
-                log(base, rr.Points2D([[fx, fy]], radii=0.05, colors=[col], labels=[text]), t=t)
-                log(f"{base}/ray", rr.LineStrips2D(
-                    [[[fx, fy], [fx + SOURCE_RAY_M * math.cos(b),
-                                 fy + SOURCE_RAY_M * math.sin(b)]]], radii=0.03,
-                    colors=[col]), t=t)
+            path = poses[:k + 1, :2] if k % PATH_EVERY == 0 or k == len(times) - 1 else None
+            active = _log_frame(log, rr, colour, float(t), (x, y, th), path,
+                                obs_by_t.get(round(float(t), 4), []),
+                                est_by_t.get(round(float(t), 4), []), speakers, active)
+        _log_sources(log, rr, colour, sources, float(times[0]))
         # The spatial spectrum, when the audio is at hand.
         audio = audio if audio is not None else (
             [run_dir / "sim" / "audio.wav"] if (run_dir / "sim" / "audio.wav").is_file()
@@ -224,13 +160,9 @@ def record(run_dir: str | Path, out: str | Path, *, truth: Path | None = None,
             spec = _spectra(list(audio), array)
             if spec is not None:
                 st, _az, power = spec
-                db = 10 * np.log10(np.maximum(power, 1e-12))
-                db -= db.max(axis=1, keepdims=True)
-                img = np.clip(255 * (1 + db / 20.0), 0, 255).astype(np.uint8)
                 for k in range(0, len(st), SPECTRUM_EVERY):
-                    rows = img[max(0, k + 1 - SPECTRUM_ROWS):k + 1]
-                    pad = np.zeros((SPECTRUM_ROWS - len(rows), img.shape[1]), np.uint8)
-                    log("spectrum/image", rr.Image(np.vstack([pad, rows])), t=float(st[k]))
+                    rows = power[max(0, k + 1 - SPECTRUM_ROWS):k + 1]
+                    log("spectrum/image", rr.Image(_spectrum_image(rows)), t=float(st[k]))
                     n_spectrum += 1
         stream.flush()
     finally:
@@ -240,6 +172,149 @@ def record(run_dir: str | Path, out: str | Path, *, truth: Path | None = None,
     os.replace(tmp, out)
     return {"entities": sorted(entities), "t0": float(times[0]), "t1": float(times[-1]),
             "sources": len(sources), "spectrum_images": n_spectrum}
+
+
+def _log_frame(log, rr, colour, t: float, pose, path, obs, est, speakers, active):
+    """One frame: the robot, its path so far (when given), the detections as bearing rays, the
+    streams' estimates, the speakers playing now. Returns which speakers play (for the next)."""
+    x, y, th = pose
+    log("world/robot/pose", rr.Points2D([[x, y]], radii=0.12, colors=[(30, 30, 30)]))
+    log("world/robot/heading", rr.Arrows2D(origins=[[x, y]],
+                                           vectors=[[0.5 * math.cos(th), 0.5 * math.sin(th)]]))
+    if path is not None:
+        log("world/robot/path", rr.LineStrips2D([path], radii=0.02, colors=[(90, 90, 90)]))
+    if obs:
+        ends = [[x + RAY_M * math.cos(th + math.radians(o.azimuth_deg)),
+                 y + RAY_M * math.sin(th + math.radians(o.azimuth_deg))] for o in obs]
+        log("world/detections", rr.LineStrips2D(
+            [[[x, y], e] for e in ends], radii=0.01,
+            colors=[colour.get(o.label, colour["unknown"]) for o in obs],
+            labels=[o.label for o in obs]))
+    else:
+        log("world/detections", rr.Clear(recursive=False))
+    pos = [e for e in est if e.kind == "position"]
+    rays = [e for e in est if e.kind != "position"]
+    if pos:
+        log("world/streams/positions", rr.Points2D(
+            [[e.x, e.y] for e in pos], radii=0.08,
+            colors=[colour.get(e.label, colour["unknown"]) for e in pos],
+            labels=[f"stream {e.stream_id}: {e.label}" for e in pos]))
+    else:
+        log("world/streams/positions", rr.Clear(recursive=False))
+    if rays:
+        log("world/streams/directions", rr.LineStrips2D(
+            [[[e.x, e.y], [e.x + SOURCE_RAY_M * math.cos(e.bearing),
+                           e.y + SOURCE_RAY_M * math.sin(e.bearing)]] for e in rays],
+            radii=0.015, colors=[colour.get(e.label, colour["unknown"]) for e in rays],
+            labels=[f"stream {e.stream_id}: {e.label}" for e in rays]))
+    else:
+        log("world/streams/directions", rr.Clear(recursive=False))
+    if speakers:
+        now = [any(a <= t <= b for a, b in s.get("active", [[-math.inf, math.inf]]))
+               for s in speakers]
+        if now != active:
+            log("world/truth/speakers", rr.Points2D(
+                [[s["x"], s["y"]] for s in speakers], radii=0.15,
+                colors=[colour.get(s["label"], (0, 0, 0)) if a else (210, 210, 210)
+                        for s, a in zip(speakers, now, strict=True)],
+                labels=[s["label"] for s in speakers]))
+        return now
+    return active
+
+
+def _log_sources(log, rr, colour, sources: list[dict], t0: float) -> None:
+    """The map's sources, each from its first_seen on, at its final estimate."""
+    for s in sources:
+        sid = s.get("id")
+        t = float(s.get("first_seen", t0))
+        lab = s.get("label", "unknown")
+        p = s.get("probabilities", {}).get(lab)
+        text = f"{sid}: {lab}" + (f" {100 * p:.0f}%" if isinstance(p, (int, float)) else "")
+        col = colour.get(lab, colour["unknown"])
+        base = f"world/map/sources/{sid}"
+        if s.get("kind") == "position":
+            log(base, rr.Points2D([[s["x"], s["y"]]], radii=0.14, colors=[col],
+                                  labels=[text]), t=t)
+            if s.get("covariance") is not None:
+                log(f"{base}/ellipse", rr.LineStrips2D(
+                    [_ellipse(s["x"], s["y"], s["covariance"])], radii=0.02,
+                    colors=[col]), t=t)
+        else:
+            fx, fy = s.get("from", [s.get("x", 0.0), s.get("y", 0.0)])
+            b = float(s["bearing"])
+            log(base, rr.Points2D([[fx, fy]], radii=0.05, colors=[col], labels=[text]), t=t)
+            log(f"{base}/ray", rr.LineStrips2D(
+                [[[fx, fy], [fx + SOURCE_RAY_M * math.cos(b),
+                             fy + SOURCE_RAY_M * math.sin(b)]]], radii=0.03,
+                colors=[col]), t=t)
+
+
+def _spectrum_image(rows: np.ndarray) -> np.ndarray:
+    """The last SPECTRUM_ROWS spatial spectra (power, rows x azimuth) as a uint8 image, each
+    row in dB below its own peak (20 dB range), newest at the bottom."""
+    db = 10 * np.log10(np.maximum(rows, 1e-12))
+    db -= db.max(axis=1, keepdims=True)
+    img = np.clip(255 * (1 + db / 20.0), 0, 255).astype(np.uint8)
+    pad = np.zeros((SPECTRUM_ROWS - len(img), img.shape[1]), np.uint8)
+    return np.vstack([pad, img])
+
+
+class LiveRecording:
+    """The .rrd of a run written as its frames come (`soundmap run --view`): Pipeline.on_frame
+    feeds ``frame``, ``close`` adds the map's sources and renames the file into place. Entity
+    paths as ``record``; memory stays bounded (the path keeps one point every PATH_EVERY frames,
+    the spectrum its last SPECTRUM_ROWS rows)."""
+
+    def __init__(self, out: str | Path, labels: list[str], name: str = "run") -> None:
+        self.rr = need_rerun()
+        self.out = Path(out)
+        self.tmp = self.out.with_name(f".{self.out.name}.{os.getpid()}.tmp")
+        self.colour = _palette([*labels, "unknown"])
+        self.stream = self.rr.RecordingStream(APP_ID, recording_id=f"soundmap-run-{name}")
+        self.stream.save(str(self.tmp))
+        self.stream.log("world", self.rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        self.entities: set[str] = set()
+        self.frames = 0
+        self.t0 = self.t1 = math.nan
+        self._path: list[tuple[float, float]] = []
+        self._spectra: list[np.ndarray] = []
+
+    def _log(self, path: str, item, *, t: float | None = None, static: bool = False) -> None:
+        if t is not None:
+            self.stream.set_time(TIMELINE, duration=float(t))
+        self.stream.log(path, item, static=static)
+        self.entities.add(path)
+
+    def frame(self, out) -> None:  # out: soundmap.pipeline.FrameOutput
+        t = float(out.t)
+        self.t0 = t if self.frames == 0 else self.t0
+        self.t1 = t
+        self.stream.set_time(TIMELINE, duration=t)
+        path = None
+        if self.frames % PATH_EVERY == 0:
+            self._path.append((out.pose[0], out.pose[1]))
+            path = np.asarray(self._path)
+        _log_frame(self._log, self.rr, self.colour, t, out.pose, path, out.observations,
+                   out.estimates, None, None)
+        if out.spectrum is not None:
+            self._spectra = [*self._spectra[-(SPECTRUM_ROWS - 1):], np.asarray(out.spectrum)]
+            if self.frames % SPECTRUM_EVERY == 0:
+                self._log("spectrum/image", self.rr.Image(_spectrum_image(np.stack(self._spectra))))
+        self.frames += 1
+
+    def close(self, final_map: dict | None) -> dict[str, Any]:
+        sources = list((final_map or {}).get("sources", []))
+        try:
+            _log_sources(self._log, self.rr, self.colour, sources,
+                         self.t0 if self.frames else 0.0)
+            self.stream.flush()
+        finally:
+            self.stream.disconnect()
+        if not self.tmp.is_file():
+            raise InputError(f"rerun wrote no recording to {self.tmp}")
+        os.replace(self.tmp, self.out)
+        return {"entities": sorted(self.entities), "t0": self.t0, "t1": self.t1,
+                "sources": len(sources), "frames": self.frames}
 
 
 def display_available() -> bool:

@@ -71,9 +71,14 @@ Outputs in DIR (written only when the whole run succeeded)
   estimates.csv     t,stream_id,label,kind,x,y,bearing,source_id   (every time step, per
                     stream (Table I); kind position or direction; bearing in rad, map frame,
                     for direction rows; label and source_id of the stream's map source so far)
-  observations.csv  t,azimuth_deg,power,fit_residual,label,distance,stream_id
-  poses.csv         the pose used at each frame
+  observations.csv  t,azimuth_deg,power,fit_residual,label,distance,stream_id,pose_health
+  poses.csv         the pose used at each frame: t,x,y,theta,health (the localization health:
+                    tracking, uncertain, lost, ambiguous; detections heard while lost or
+                    ambiguous are kept in observations.csv with stream_id -1, not triangulated)
   map.png, tracks.png (+ metrics.json with --truth)
+  view.rrd          with --view: a rerun recording written as the run goes (robot, detections,
+                    streams, spatial spectrum per frame; the map's sources at the end); the
+                    viewer opens when there is a display (needs the view extra)
   health.json       only when a microphone went bad: channel-health events (dead, noisy,
                     delayed, clipped, restored; each also a warning) and the mics left out at
                     the end. Dead, noisy and delayed mics are left out of the front-end (DSBF
@@ -134,6 +139,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resample", action="store_true",
                    help="resample audio that is not at 16 kHz instead of refusing it")
     p.add_argument("--truth", type=Path, help="also score the run against this truth.json")
+    p.add_argument("--view", action="store_true",
+                   help="record DIR/view.rrd (rerun) while the run goes, and open the viewer "
+                        "when there is a display (the view extra: rerun-sdk)")
     b = p.add_argument_group("ROS bags (see above)")
     b.add_argument("--bag", type=Path, metavar="BAG",
                    help="ROS 1 .bag or ROS 2 bag folder: audio, poses and mounting from it")
@@ -209,7 +217,12 @@ def run_files(args: argparse.Namespace) -> int:
     start = None if args.poses else _start_pose(args.start)
     inputs = [*args.audio, array_path(str(args.array)), args.poses, args.odometry, args.scans,
               *map_inputs(args.map), args.models, args.config, args.truth]
-    will_write = [*OUTPUTS, *(["metrics.json"] if args.truth else [])]
+    will_write = [*OUTPUTS, *(["metrics.json"] if args.truth else []),
+                  *(["view.rrd"] if args.view else [])]
+    if args.view:
+        from soundmap.view import need_rerun
+
+        need_rerun()  # before any processing: says which extra to install
     folder = OutputFolder(args.out, force=args.force, inputs=inputs, will_write=will_write,
                           command="soundmap run")
     with folder as tmp:
@@ -242,14 +255,36 @@ def run_files(args: argparse.Namespace) -> int:
             provider = GivenPoses(poses)
         else:
             provider = localized_poses(args.map, args.odometry, args.scans, cfg, start)
-        rec = run_pipeline(geo, models, provider, audio, cfg, out=tmp)
+        live = None
+        if args.view:
+            from soundmap.view import LiveRecording
+
+            live = LiveRecording(tmp / "view.rrd", list(models.labels), Path(args.out).name)
+        rec = run_pipeline(geo, models, provider, audio, cfg, out=tmp,
+                           on_frame=live.frame if live else None)
         write_outputs(rec, tmp, truth=args.truth)
+        if live is not None:
+            info = live.close(rec.final_map)
+            print(f"view.rrd: {info['frames']} frames, {info['sources']} map source(s)")
     print(f"wrote {args.out}/ ({', '.join(folder.written)})")
+    if args.view:
+        from soundmap.view import display_available, open_viewer
+
+        rrd = Path(args.out) / "view.rrd"
+        if display_available() and open_viewer(rrd):
+            print("opened the rerun viewer")
+        else:
+            print(f"no display: open it with `rerun {rrd}` where there is one")
     return 0
 
 
 def run_bag(args: argparse.Namespace) -> int:
     """``run --bag``: the same chain on a ROS bag's audio and poses (soundmap.bag_run)."""
+    if args.view:
+        from soundmap.errors import InputError
+
+        raise InputError("--view records runs of --audio files; for a bag run, record the "
+                         "finished folder with `soundmap view DIR`")
     import json
     from contextlib import ExitStack
 
