@@ -10,9 +10,11 @@ import pytest
 # another one wrote, so none depends on which worker or in what order it runs.
 SPREAD = {"test_bad_inputs.py", "test_frontend.py", "test_pipeline.py", "test_robot.py",
           "test_health.py", "test_streaming.py", "test_outputs.py"}
-# Started first: the longest unit (test_batch's tests on its batch folder, ~1.5 min) must not
-# start last, as the suite's wall time is at least its own.
-FIRST = ("test_batch.py", "test_seeds.py", "test_rosbag.py")
+# Started first, longest first (CPU seconds measured 2026-12-17 under load): test_batch's tests
+# on its batch folder (~65 s), test_tools_run (~40), test_rosbag (~25), test_seeds (~20),
+# test_localization_health (~17). A long unit started last would end the suite alone.
+FIRST = ("test_batch.py", "test_tools_run.py", "test_rosbag.py", "test_seeds.py",
+         "test_localization_health.py")
 
 
 @pytest.fixture(scope="session", autouse=True)
