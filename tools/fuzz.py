@@ -732,6 +732,7 @@ def worker_main(conn: Connection, seeds: Path, work: Path, seed: int, memory_gb:
         rel = random.Random(f"{seed}/{name}/{index}").choice(reader.targets)
         target = d / rel
         make_case(reader, index, seed, seeds, target)
+        conn.send("begin")  # the case is made: the reader's deadline starts now
         outcome = classify(reader, d, target)
         shutil.copyfile(seeds / rel, target)  # the next case starts from the seed again
         conn.send(outcome)
@@ -777,6 +778,16 @@ class Stats:
                     f"{self.total('error'):8d} {self.total('other'):6d} "
                     f"{self.total('crash'):6d} {self.total('hang'):5d}")
         return "\n".join(rows)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (from /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
 
 
 class Pool:
@@ -847,7 +858,10 @@ def run_fuzz(readers: list[Reader], *, cases: int, seconds: float | None, seed: 
                     slot["case"] = (r.name, next_index[r.name])
                     next_index[r.name] += 1
                     issued += 1
-                    slot["deadline"] = time.monotonic() + timeout
+                    # making the case (some mutations parse and re-dump deep YAML) gets its own
+                    # allowance; the reader's deadline starts at the worker's "begin"
+                    slot["deadline"] = time.monotonic() + 4 * timeout
+                    slot["begun"] = False
                     try:
                         slot["conn"].send(slot["case"])
                     except OSError:
@@ -863,7 +877,14 @@ def run_fuzz(readers: list[Reader], *, cases: int, seconds: float | None, seed: 
             for slot in busy:
                 if slot["conn"] in ready:
                     try:
-                        outcome, etype, where, text = slot["conn"].recv()
+                        msg = slot["conn"].recv()
+                        if msg == "begin":
+                            slot["begun"] = True
+                            slot["cpu0"] = _cpu_seconds(slot["proc"].pid)
+                            slot["deadline"] = time.monotonic() + timeout
+                            slot["hard"] = time.monotonic() + 4 * timeout
+                            continue
+                        outcome, etype, where, text = msg
                         finish(slot, outcome, etype, where, text)
                     except (EOFError, OSError):
                         slot["proc"].join(5)
@@ -871,7 +892,15 @@ def run_fuzz(readers: list[Reader], *, cases: int, seconds: float | None, seed: 
                         finish(slot, "crash", f"exit {code}", "", "")
                         pool.restart(slot)
                 elif time.monotonic() >= slot["deadline"]:
-                    finish(slot, "hang", f"> {timeout:g} s", "", "")
+                    # a busy machine slows a worker without it hanging: past the deadline a
+                    # case is a hang when the worker used `timeout` CPU seconds on it, or after
+                    # 4 x timeout of wall time whatever it used
+                    used = _cpu_seconds(slot["proc"].pid) - slot.get("cpu0", 0.0)
+                    if (slot["begun"] and used < timeout
+                            and time.monotonic() < slot["hard"]):
+                        slot["deadline"] = time.monotonic() + timeout / 4
+                        continue
+                    finish(slot, "hang", f"> {timeout:g} s ({used:.0f} CPU s)", "", "")
                     pool.restart(slot)
             if progress and time.monotonic() - last_print > 10:
                 last_print = time.monotonic()

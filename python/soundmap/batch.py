@@ -97,6 +97,14 @@ def _read_config_file(path: Path, where: str) -> dict[str, Any]:
     return json.loads(text)
 
 
+def _is_file(p: Path) -> bool:
+    """Path.is_file, False for a name the file system cannot take (too long, a NUL byte)."""
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
     d = data
@@ -177,10 +185,8 @@ def load_manifest(path: str | Path, out: str | Path) -> Manifest:
                 v = str(base / v)
             elif k == "audio":
                 v = [str(base / a) for a in (v if isinstance(v, list) else [v])]
-            elif k == "map" or k == "scenario":
-                v = str(base / v) if (base / str(v)).is_file() else str(v)
-            elif k == "array":
-                v = str(base / v) if (base / str(v)).is_file() else str(v)
+            elif k in ("map", "scenario", "array"):
+                v = str(base / v) if _is_file(base / str(v)) else str(v)
             opts[k] = v
         if kind == "run":
             if not opts.get("audio") or not opts.get("array"):

@@ -332,7 +332,11 @@ class Config:
     def load(cls, path: str | Path) -> Config:
         """Read a TOML (.toml), YAML (.yaml/.yml) or JSON (.json) file."""
         p = Path(path)
-        if not p.is_file():
+        try:
+            is_file = p.is_file()
+        except (OSError, ValueError) as e:  # a name too long for the file system, a NUL byte
+            raise InputError(f"config file {str(p)[:200]}: not a usable file name ({e})") from e
+        if not is_file:
             raise InputError(f"config file {p} does not exist")
         try:
             text = p.read_text(encoding="utf-8")
@@ -374,9 +378,9 @@ def _build(cls: type, data: Any, prefix: str, given: set[str]) -> Any:
     if not isinstance(data, dict):
         raise InputError(f"'{prefix.rstrip('.') or 'config'}' must be a table/mapping")
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted((k for k in data if k not in fields), key=str)  # YAML keys may be any type
     if unknown:
-        names = ", ".join(prefix + u for u in unknown)
+        names = ", ".join(prefix + str(u) for u in unknown)
         raise InputError(f"unknown config key(s) {names}; known: {', '.join(sorted(fields))}")
     kwargs: dict[str, Any] = {}
     for name, value in data.items():

@@ -11,6 +11,7 @@ import numpy as np
 
 from soundmap.errors import InputError
 from soundmap.io.text import read_text
+from soundmap.limits import MAX_CHANNELS
 
 MAX_APERTURE = 5.0  # m: a robot's array is far smaller; more is a unit mistake
 
@@ -30,6 +31,9 @@ class ArrayGeometry:
             raise InputError(f"array '{self.name}' needs at least 2 mics, got {len(mics)}")
         if not np.all(np.isfinite(mics)):
             raise InputError(f"array '{self.name}' has a non-finite mic coordinate")
+        if len(mics) > MAX_CHANNELS:
+            raise InputError(f"array '{self.name}' has {len(mics)} mics, more than the limit "
+                             f"of {MAX_CHANNELS} (a repeated list?)")
         d = np.linalg.norm(mics[:, None, :] - mics[None, :, :], axis=-1)
         i, j = np.nonzero(np.triu(d < 1e-3, k=1))
         if len(i):

@@ -58,8 +58,8 @@ def _check_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, p: Path, what: str
                 shape, _fortran, dtype = np.lib.format.read_array_header_2_0(f)
             else:
                 raise ValueError(f"npy format version {version}")
-        except (ValueError, EOFError, SyntaxError, TypeError, OverflowError,
-                UnicodeDecodeError) as e:
+        except Exception as e:  # noqa: BLE001 - numpy's header parser (ast, tokenize) on
+            # whatever bytes a damaged header holds: ValueError, SyntaxError, TokenError, ...
             raise InputError(f"{p}: {name} in the {what} has a damaged .npy header "
                              f"({type(e).__name__}: {e})") from e
     if dtype.hasobject:

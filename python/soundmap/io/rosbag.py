@@ -725,6 +725,9 @@ class Bag:
         if c < 1:
             raise InputError(f"bag {self.path}: {fmt.info_topic or fmt.topic} says "
                              f"{c} channels (field channels / channel_count)")
+        from soundmap.limits import MAX_READ_SAMPLES, check_audio_header
+
+        check_audio_header(f"bag {self.path}, {fmt.info_topic or fmt.topic}", fmt.sample_rate, c)
         width = np.dtype(fmt.dtype).itemsize
         parts: list[np.ndarray] = []
         pos = 0  # samples so far (incl. silence)
@@ -770,6 +773,12 @@ class Bag:
                 delta = stamp - expected
                 if delta > tol_ns:
                     gap = int(round(delta * fmt.sample_rate / 1e9))
+                    if (pos + gap + n) * c > MAX_READ_SAMPLES:
+                        raise InputError(
+                            f"bag {self.path}, {fmt.topic} message {k}: its stamp is "
+                            f"{delta / 1e9:.6g} s after the audio so far; filled with silence "
+                            f"the recording would pass {MAX_READ_SAMPLES} samples, the limit "
+                            "of a bag's audio (a wrong stamp?)")
                     rep.gaps.append((pos / fmt.sample_rate, gap / fmt.sample_rate))
                     parts.append(np.zeros((c, gap), np.float32))
                     pos += gap
@@ -786,6 +795,9 @@ class Bag:
                 else:
                     rep.max_jitter_s = max(rep.max_jitter_s, abs(delta) / 1e9)
                 rep.drift_s = delta / 1e9 if abs(delta) <= tol_ns else rep.drift_s
+            if (pos + n) * c > MAX_READ_SAMPLES:
+                raise InputError(f"bag {self.path}, {fmt.topic}: more than {MAX_READ_SAMPLES} "
+                                 "samples of audio, the limit of a bag's audio (read whole)")
             x = np.frombuffer(raw, fmt.dtype).reshape(n, c).T.astype(np.float32)
             if fmt.scale != 1.0:
                 x *= np.float32(fmt.scale)

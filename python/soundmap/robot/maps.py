@@ -139,6 +139,28 @@ def _number(p: Path, data: dict, key: str, default: float | None = None) -> floa
     return float(v)
 
 
+def _check_png_chunks(img: Path) -> None:
+    """Every chunk of a PNG fits in the file: PIL allocates what a chunk's length field says
+    (2^31 bytes for a damaged one) before it reads."""
+    import struct
+
+    size = img.stat().st_size
+    with img.open("rb") as f:
+        if f.read(8) != b"\x89PNG\r\n\x1a\n":
+            return  # not a PNG after all: PIL says what it is
+        pos = 8
+        while pos + 8 <= size:
+            f.seek(pos)
+            n, kind = struct.unpack(">I4s", f.read(8))
+            if pos + 12 + n > size:
+                raise InputError(f"{img}: PNG chunk {kind!r} at byte {pos} claims {n} bytes "
+                                 f"but the file ends {size - pos - 12} bytes later: a damaged "
+                                 "or truncated image")
+            if kind == b"IEND":
+                return
+            pos += 12 + n
+
+
 def _is_finite(v: float) -> bool:
     try:
         return math.isfinite(v)
@@ -156,7 +178,8 @@ def load_map(path: str | Path) -> OccupancyMap:
     text = read_text(p, "map file")
     try:
         data = yaml.safe_load(text)
-    except (yaml.YAMLError, RecursionError) as e:
+    except (yaml.YAMLError, RecursionError, ValueError, OverflowError) as e:
+        # ValueError / OverflowError: PyYAML's constructors (a timestamp like 2001-13-45)
         raise InputError(f"{p}: malformed YAML ({e}); expected map_server keys image, "
                          f"resolution, origin") from e
     if not isinstance(data, dict):
@@ -186,15 +209,21 @@ def load_map(path: str | Path) -> OccupancyMap:
     img_path = Path(data["image"])
     if not img_path.is_absolute():
         img_path = p.parent / img_path
-    if not img_path.is_file():
+    try:
+        is_file = img_path.is_file()
+    except (OSError, ValueError) as e:  # a name too long for the file system, a NUL byte
+        raise InputError(f"{p}: 'image' is not a usable file name ({e})") from e
+    if not is_file:
         raise InputError(f"{p}: image {img_path} does not exist (the 'image' key is relative to "
                          f"the YAML file)")
+    if img_path.suffix.lower() == ".png":
+        _check_png_chunks(img_path)
     try:
         with Image.open(img_path) as im:
             # the header's size, checked before the pixels are decoded (and allocated)
             check_map_size(str(img_path), im.size[0], im.size[1])
             gray = np.asarray(im.convert("L"), dtype=float) / 255.0
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError,
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError, MemoryError,
             Image.DecompressionBombError) as e:  # PIL's parsers
         if isinstance(e, InputError):
             raise
