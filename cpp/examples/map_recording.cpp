@@ -230,7 +230,7 @@ struct PcmsSettings {
   double threshold_sigmas = 3.0;
   double probability_floor = 0.01;
   double silence_floor_db = -40.0;  ///< dBFS; quieter training frames are left out
-  BinarizerParams binarizer;        ///< f 100-8000 Hz, 24 mel bands, levels -15..15 dB, slopes
+  BinarizerParams binarizer;        ///< f 100-8000 Hz, 32 mel bands, levels -15..15 dB, slopes
   DecisionParams decision;          ///< unknown_scale 1, min_margin 8 nats, floor 0.01
 };
 

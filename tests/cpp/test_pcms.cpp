@@ -32,8 +32,8 @@ TEST(Pcms, BinarizerIsLevelInvariantAndSized) {
   b.set_bits(m.data(), a);
   b.set_bits(m2.data(), c);
   EXPECT_EQ(a, c);
-  EXPECT_EQ(b.bands(), 24);
-  EXPECT_EQ(b.dims(), 24 * 7 + 23);  // 7 level planes + the slope plane
+  EXPECT_EQ(b.bands(), 32);  // the default of python/soundmap/config.py PcmsConfig
+  EXPECT_EQ(b.dims(), 32 * 7 + 31);  // 7 level planes + the slope plane
   BinarizerParams p;
   p.pitch_levels = {0.5};
   EXPECT_GT(SpectrumBinarizer(p).dims(), b.dims());

@@ -42,7 +42,7 @@ struct BinarizerParams {
   int frame_length = 1024;
   double f_min = 100.0;  ///< Hz, band of the binarized spectrum
   double f_max = 8000.0;
-  int bands = 24;  ///< mel-spaced triangular bands
+  int bands = 32;  ///< mel-spaced triangular bands (python/soundmap/config.py PcmsConfig.bands)
   std::vector<double> levels_db = {-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0};  ///< vs frame mean
   bool slope_plane = true;
   bool peak_reference = false;     ///< levels relative to the strongest band, not the mean
