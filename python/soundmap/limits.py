@@ -76,6 +76,11 @@ CONFIG: dict[str, Limit] = {
     "planning.path_clearance": Limit(None, 10.0, "extra inflation (m)"),
     "planning.mean_speed": Limit(0.01, None, "the trajectory's duration (length / speed)"),
     "planning.max_speed": Limit(0.01, None, "the trajectory's duration"),
+    "planning.max_accel": Limit(0.01, None, "the velocity profile's duration (speed / accel)"),
+    "planning.max_angular_speed": Limit(0.01, None, "the in-place turns' duration"),
+    "planning.max_angular_accel": Limit(0.01, None, "the in-place turns' duration"),
+    "planning.max_curvature_rate": Limit(0.001, None, "the curvature polynomials' length"),
+    "planning.planner_time_limit": Limit(None, 60.0, "s a sampling planner runs per leg"),
     "planning.subgoal_distance": Limit(0.01, None, "subgoals along the path"),
     "planning.min_subgoal_distance": Limit(0.01, None, "subgoals along the path"),
     # PCMs training

@@ -40,6 +40,9 @@ CASES: dict[str, list[str]] = {
     "planning.robot_radius = 1e6 m": ["robot", "plan", "--map", "{d}/room.yaml", "--start",
                                       "0,0,0", "--goal", "1,1", "--out", "{d}/plan_out",
                                       "--config", "{d}/radius.toml"],
+    "planning.max_accel = 1e-9 m/s^2": ["robot", "plan", "--map", "{d}/room.yaml", "--start",
+                                        "0,0,0", "--goal", "1,1", "--out", "{d}/plan_out",
+                                        "--config", "{d}/accel.toml"],
     "scenario duration = 1e9 s": ["sim", "render", "{d}/long.toml", "--out", "{d}/sim_out"],
     "scenario trajectory speed = 1e-9 m/s": ["sim", "render", "{d}/slow.toml", "--out",
                                              "{d}/sim_out"],
@@ -103,6 +106,7 @@ def make_inputs(d: Path) -> None:
         "chunks": ("source_map", "max_chunks", "1000000000"),
         "plan_rate": ("planning", "rate_hz", "1e9"),
         "radius": ("planning", "robot_radius", "1e6"),
+        "accel": ("planning", "max_accel", "1e-9"),
     }.items():
         (d / f"{name}.toml").write_text(_toml(sec, key, val))
     (d / "fine.yaml").write_text(MAP_YAML.replace("resolution: 0.1", "resolution: 0.000001"))
