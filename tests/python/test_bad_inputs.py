@@ -16,10 +16,15 @@ from bad_inputs import all_cases, make_base, run_case  # noqa: E402
 KINDS = {"poses", "odometry", "scans", "array", "audio", "truth", "config", "models", "flags",
          "map", "evaluate", "detections", "localize", "scenario", "robot map", "robot plan",
          "pcms identify", "bag", "map poses"}
+# the table, made once per test process (0.5 s each time); a case's make() only writes the case
+# folder it is given, so the cases are shared by the tests
+CASES = all_cases()
 
 
 def test_the_table_covers_every_input_kind():
-    cases = all_cases()
+    cases = all_cases()  # a fresh table: the one the tests share is the same
+    assert [(c.kind, c.name, c.expect) for c in cases] == [(c.kind, c.name, c.expect)
+                                                           for c in CASES]
     assert len(cases) >= 400
     assert {c.kind for c in cases} >= KINDS
     assert len({(c.kind, c.name) for c in cases}) == len(cases)  # each case is one kind's
@@ -34,9 +39,9 @@ def base(tmp_path_factory) -> Path:
 
 
 # every kind the table has (a kind added to tools/bad_inputs.py gets its test without an edit)
-@pytest.mark.parametrize("kind", sorted({c.kind for c in all_cases()} | KINDS))
+@pytest.mark.parametrize("kind", sorted({c.kind for c in CASES} | KINDS))
 def test_every_bad_input_gets_its_message(kind, base, tmp_path):
-    cases = [c for c in all_cases() if c.kind == kind]
+    cases = [c for c in CASES if c.kind == kind]
     assert cases, kind
     results = [run_case(c, base, tmp_path) for c in cases]
     wrong = [f"{r.case.kind}: {r.case.name}: {r.verdict()}: "
