@@ -73,7 +73,8 @@ void bind_mapping(py::module_& m) {
       .def_readwrite("interval", &FusionParams::interval)
       .def_readwrite("merge_chi2", &FusionParams::merge_chi2)
       .def_readwrite("merge_radius", &FusionParams::merge_radius)
-      .def_readwrite("consensus_chi2", &FusionParams::consensus_chi2);
+      .def_readwrite("consensus_chi2", &FusionParams::consensus_chi2)
+      .def_readwrite("max_windows", &FusionParams::max_windows);
 
   py::class_<LabelVoteParams>(m, "LabelVoteParams")
       .def(py::init<>())

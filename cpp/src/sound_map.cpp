@@ -75,6 +75,14 @@ void SoundMap::estimate_stream(const SoundStream& s, MappedSource& out) {
   if (it == last_fused_t_.end() || t_ - it->second >= fusion_.interval - 1e-9) {
     last_fused_t_[s.id] = t_;
     samples.emplace_back(e.position, e.covariance);
+    if (fusion_.max_windows > 1 && static_cast<int>(samples.size()) > fusion_.max_windows) {
+      // Thin the older half to every other window: bounded cost, the spread in time stays.
+      const size_t half = samples.size() / 2;
+      size_t w = 0;
+      for (size_t k = 0; k < samples.size(); ++k)
+        if (k >= half || k % 2 == 0) samples[w++] = samples[k];
+      samples.resize(w);
+    }
   }
   // Candidates: the stored disjoint-window estimates plus the current one (the newest data).
   const size_t nc = samples.size() + 1;

@@ -185,6 +185,9 @@ class TriangulationConfig:
     # summed covariances) and drops the rest: windows that mixed in another sound's bearings
     # give confident wrong positions. <= 0 fuses all. The map reports the fused position.
     consensus_chi2: float = 9.21
+    # Window estimates kept per stream for that consensus (its cost is their square each step):
+    # past this the older half is thinned to every other one (an hour-long stream stays cheap).
+    fusion_max_windows: int = 32
     # Table I-3, the label on the map: the stream's majority label only when it has this many
     # identified frames and this many times the runner-up's votes, else "unknown" (a stray
     # frame or two of a wrong model, or a close vote, is a guess). Chosen on rooms of training

@@ -50,6 +50,8 @@ CONFIG: dict[str, Limit] = {
     "triangulation.ransac_starts": Limit(1, 1000, "RANSAC starts per estimate"),
     "triangulation.min_cross_points": Limit(None, 1_000_000, "cross points per position"),
     "triangulation.fusion_interval": Limit(None, 3600.0, "s between fused estimates"),
+    "triangulation.fusion_max_windows": Limit(2, 4096, "window estimates per stream (consensus: "
+                                              "their square each step)"),
     "source_map.max_chunks": Limit(4, 100_000, "bearing chunks kept per map source"),
     "source_map.chunk_keep": Limit(2, 100_000, "bearings kept per chunk"),
     "source_map.min_observations": Limit(None, 1_000_000, "bearings before a source maps"),

@@ -255,6 +255,7 @@ class SoundMapper:
         fusion.merge_chi2 = self.triangulation.merge_chi2
         fusion.merge_radius = self.triangulation.merge_radius
         fusion.consensus_chi2 = self.triangulation.consensus_chi2
+        fusion.max_windows = self.triangulation.fusion_max_windows
         tri = self.triangulation
         if int(tri.label_min_votes) != tri.label_min_votes or tri.label_min_votes < 1:
             raise InputError("triangulation.label_min_votes must be a whole number >= 1 "

@@ -33,6 +33,10 @@ struct FusionParams {
   /// another sound's bearings (a stream switch, a near-coincident direction) give confident
   /// but wrong positions that plain information fusion would let dominate. <= 0: fuse all.
   double consensus_chi2 = 9.21;
+  /// Disjoint-window estimates kept per stream (the consensus costs their square each step):
+  /// past this the older half is thinned to every other one, so a stream heard for an hour
+  /// keeps estimates spread over its whole life at a bounded cost. 32 x 2 s covers a minute.
+  int max_windows = 32;
 };
 
 /// Table I-3, the label the map reports for a stream: the majority of its identified frames,
