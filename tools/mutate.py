@@ -100,8 +100,8 @@ MUTATIONS = [
         "cpp/src/localization.cpp",
         [("    const bool ok = std::isfinite(r) && r > 0 && r < c.laser.max_range;\n",
           "    const bool ok = false && std::isfinite(r) && r > 0 && r < c.laser.max_range;\n"),
-         ("        if (!(std::isfinite(r) && r > 0 && r < c.laser.max_range)) continue;\n",
-          "        if (true || !(std::isfinite(r) && r > 0 && r < c.laser.max_range))"
+         ("    if (!(std::isfinite(r) && r > 0 && r < c.laser.max_range)) continue;\n",
+          "    if (true || !(std::isfinite(r) && r > 0 && r < c.laser.max_range))"
           " continue;\n")],
         [T + "test_robot.py::test_tracking_on_a_planned_drive"]),
     Mutation(
