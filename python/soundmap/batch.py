@@ -181,10 +181,13 @@ def load_manifest(path: str | Path, out: str | Path) -> Manifest:
             if k in ("kind", "name"):
                 continue
             v = _plain(v)
+            paths = v if k == "audio" and isinstance(v, list) else [v]
+            if k in PATH_KEYS | {"audio"} and not all(isinstance(a, str) for a in paths):
+                raise InputError(f"{where}: {k} must be a file name (a string), got {v!r}")
             if k in PATH_KEYS:
                 v = str(base / v)
             elif k == "audio":
-                v = [str(base / a) for a in (v if isinstance(v, list) else [v])]
+                v = [str(base / a) for a in paths]
             elif k in ("map", "scenario", "array"):
                 v = str(base / v) if _is_file(base / str(v)) else str(v)
             opts[k] = v

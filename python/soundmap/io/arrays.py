@@ -71,8 +71,13 @@ class ArrayGeometry:
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in m)
             ):
                 raise InputError(f"{p}: mics[{k}] must be [x, y, z] in metres, got {m!r}")
+        name = str(data.get("name", p.stem))
         try:
-            return cls(str(data.get("name", p.stem)), np.array(mics, dtype=float))
+            name.encode("utf-8")
+        except UnicodeEncodeError as e:  # a lone surrogate ("\ud800") from JSON
+            raise InputError(f"{p}: \"name\" is not valid text ({e})") from e
+        try:
+            return cls(name, np.array(mics, dtype=float))
         except InputError as e:
             raise InputError(f"{p}: {e}") from e
         except OverflowError as e:  # an integer beyond any float
