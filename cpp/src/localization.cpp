@@ -181,30 +181,28 @@ struct ParticleFilterLocalizer::Impl {
       }
   }
 
-  // Mean per-ray likelihood of scan points `pts` (robot frame) at map-frame pose x: the
-  // likelihood-field model z_hit exp(-d^2 / 2 sigma^2) + z_random on the sub-cell distance field.
-  double score(const Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, double sigma,
-               double z_rand) const {
+  // Mean of f(d) over the scan points `pts` (robot frame) seen from map-frame pose x, d the
+  // signed distance of each point's end to the map; 0 without points.
+  template <class F>
+  double mean_over_returns(const Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, F f) const {
     if (pts.empty()) return 0.0;
-    const double cs = std::cos(x.z()), sn = std::sin(x.z()), k = -0.5 / (sigma * sigma);
-    double sum = 0;
-    double gx, gy;
-    for (const auto& p : pts) {
-      const double d = field.eval(x.x() + cs * p.x() - sn * p.y(), x.y() + sn * p.x() + cs * p.y(), gx, gy);
-      sum += (1.0 - z_rand) * std::exp(k * d * d) + z_rand;
-    }
+    const double cs = std::cos(x.z()), sn = std::sin(x.z());
+    double sum = 0, gx, gy;
+    for (const auto& p : pts) sum += f(field.eval(x.x() + cs * p.x() - sn * p.y(), x.y() + sn * p.x() + cs * p.y(), gx, gy));
     return sum / static_cast<double>(pts.size());
   }
 
-  // Share of the returns `pts` whose end lies within tol of the map at pose x.
+  // Mean per-ray likelihood at pose x: the likelihood-field model z_hit exp(-d^2 / 2 sigma^2) +
+  // z_random on the sub-cell distance field.
+  double score(const Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, double sigma,
+               double z_rand) const {
+    const double k = -0.5 / (sigma * sigma);
+    return mean_over_returns(x, pts, [&](double d) { return (1.0 - z_rand) * std::exp(k * d * d) + z_rand; });
+  }
+
+  // Share of the returns whose end lies within tol of the map at pose x.
   double agreement(const Eigen::Vector3d& x, const std::vector<Eigen::Vector2d>& pts, double tol) const {
-    if (pts.empty()) return 0.0;
-    const double cs = std::cos(x.z()), sn = std::sin(x.z());
-    int ok = 0;
-    double gx, gy;
-    for (const auto& p : pts)
-      ok += std::abs(field.eval(x.x() + cs * p.x() - sn * p.y(), x.y() + sn * p.x() + cs * p.y(), gx, gy)) < tol;
-    return static_cast<double>(ok) / static_cast<double>(pts.size());
+    return mean_over_returns(x, pts, [&](double d) { return std::abs(d) < tol ? 1.0 : 0.0; });
   }
 
   // Scan-to-map Gauss-Newton from x (map frame) on the signed distance field, Huber weight and a
@@ -247,6 +245,11 @@ struct ParticleFilterLocalizer::Impl {
 
 namespace {
 
+// Do two poses (map frame) belong to one mode of the cloud?
+bool same_mode(const Eigen::Vector3d& p, const Eigen::Vector3d& q, double sep, double sep_phi) {
+  return (p.head<2>() - q.head<2>()).norm() < sep && std::abs(wrap(p.z() - q.z())) < sep_phi;
+}
+
 // One mode of the particle cloud: weighted mean pose, covariance and share of the weight.
 struct Mode {
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
@@ -278,8 +281,7 @@ std::vector<Mode> find_modes(const mrpt::slam::CMonteCarloLocalization2D& pdf, c
     const auto& d = ps[idx[k]].d;
     const Eigen::Vector3d p(d.x + origin.x(), d.y + origin.y(), d.phi);
     std::size_t j = 0;
-    for (; j < acc.size(); ++j)
-      if ((p.head<2>() - acc[j].seed.head<2>()).norm() < sep && std::abs(wrap(p.z() - acc[j].seed.z())) < sep_phi) break;
+    while (j < acc.size() && !same_mode(p, acc[j].seed, sep, sep_phi)) ++j;
     if (j == acc.size()) {
       if (acc.size() == 16) continue;
       acc.push_back({p});
@@ -499,8 +501,8 @@ PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Ei
       covered += m.share;
     }
   if (strong.size() > 1 || (strong.size() == 1 && strong[0]->share < 0.9)) {
-    est.mean = strong.empty() ? est.pf_mean : strong[0]->mean;
-    if (!strong.empty()) est.cov = strong[0]->cov;
+    est.mean = strong[0]->mean;
+    est.cov = strong[0]->cov;
   }
 
   // Scan-to-map refinement of the mean (Gauss-Newton on the sub-cell distance field). Only
@@ -618,7 +620,7 @@ PoseEstimate ParticleFilterLocalizer::step(const Eigen::Vector3d& odom, const Ei
   // Recovery: the particles no longer explain the scans. Inject poses where this scan fits
   // (sensor resetting: the best coarse candidates, refined by scan matching) and uniform ones,
   // keep a few old particles (a false alarm costs little), and let the tempered filter pick.
-  if (c.recovery && lost && !few_returns && im.since_injection >= c.recovery_cooldown) {
+  if (c.recovery && lost && im.since_injection >= c.recovery_cooldown) {
     inject(pts, dec);
     est.injected = true;
   }
@@ -634,8 +636,7 @@ void ParticleFilterLocalizer::balance_modes(const std::vector<Eigen::Vector3d>& 
   for (std::size_t i = 0; i < ps.size(); ++i) {
     const Eigen::Vector3d p = Eigen::Vector3d(ps[i].d.x, ps[i].d.y, ps[i].d.phi) + im.origin;
     for (std::size_t j = 0; j < modes.size(); ++j)
-      if ((p.head<2>() - modes[j].head<2>()).norm() < c.mode_separation &&
-          std::abs(wrap(p.z() - modes[j].z())) < sep_phi) {
+      if (same_mode(p, modes[j], c.mode_separation, sep_phi)) {
         members[j].push_back(i);
         break;
       }
@@ -662,7 +663,6 @@ void ParticleFilterLocalizer::inject(const std::vector<Eigen::Vector2d>& pts, co
   const auto& c = config_;
   auto& im = *impl_;
   auto& pdf = im.pdf;
-  std::uniform_real_distribution<double> u01(0.0, 1.0);
   std::normal_distribution<double> n01(0.0, 1.0);
   // Coarse candidates: every 0.2 m of free space x 24 headings, scored on the decimated returns.
   constexpr int kHeadings = 24;

@@ -103,7 +103,7 @@ class LocalizedPoses(PoseProvider):
                                       s.t)
             self.estimates.append((s.t, np.asarray(est.mean, float)))
             self.covariances.append(np.asarray(est.cov, float))
-            self.health.append(getattr(est, "health", "tracking"))
+            self.health.append(est.health)
 
     def health_at(self, t: float) -> str:
         self._advance(t)
@@ -225,7 +225,7 @@ class Pipeline:
         rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
                                int(sid), dk, pose_health)
                 for d, i, sid, dk in zip(fr.detections, ids, stream_ids, dist, strict=True)]
-        self._count_pose_health(rows)
+        count_pose_health(self._stream_pose_health, rows)
         est = _estimate_rows(t, snap)
         self.record.add(t, pose, rows, est, pose_health)
         self.last_snapshot = snap
@@ -260,12 +260,6 @@ class Pipeline:
                             self.geometry.mics[keep]) if out else self.geometry
         self.frontend = Frontend(sub, self.config.frontend)
         self._keep = keep if out else None
-
-    def _count_pose_health(self, rows: list[ObservationRow]) -> None:
-        for o in rows:
-            if o.stream_id >= 0:
-                c = self._stream_pose_health.setdefault(o.stream_id, {})
-                c[o.pose_health] = c.get(o.pose_health, 0) + 1
 
     def frame_count(self, n_samples: int) -> int:
         """Full frames in a recording of n_samples (frame i covers [hop i, hop i + n))."""
@@ -349,11 +343,10 @@ def remap(rec: RunRecord, config: Config | None = None,
         out.frame_poses.append(pose)
         out.frame_health.append(ph)
         sids = snap.assignments if trusted else [-1] * len(obs)
-        for o, sid in zip(obs, sids, strict=True):
-            out.observations.append(dataclasses.replace(o, stream_id=int(sid)))
-            if sid >= 0:
-                c = counts.setdefault(int(sid), {})
-                c[o.pose_health] = c.get(o.pose_health, 0) + 1
+        rows = [dataclasses.replace(o, stream_id=int(sid))
+                for o, sid in zip(obs, sids, strict=True)]
+        out.observations.extend(rows)
+        count_pose_health(counts, rows)
         out.estimates.extend(_estimate_rows(t, snap))
     out.final_map = final_map_json(snap, mapper.map_sources(), counts)
     return out
@@ -402,6 +395,15 @@ def snapshot_to_json(snap) -> dict:
     """The streams of one time step: live (``sources``) and ended (``history``)."""
     return {"sources": [_source_json(s) for s in snap.sources],
             "history": [_source_json(s) for s in getattr(snap, "history", [])]}
+
+
+def count_pose_health(counts: dict[int, dict[str, int]], rows: list[ObservationRow]) -> None:
+    """Add a frame's observations to counts {stream id: {pose health: observations}} (those that
+    joined a stream): the pose quality of each map source's evidence (final_map_json)."""
+    for o in rows:
+        if o.stream_id >= 0:
+            c = counts.setdefault(o.stream_id, {})
+            c[o.pose_health] = c.get(o.pose_health, 0) + 1
 
 
 def final_map_json(snap, map_sources,

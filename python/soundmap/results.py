@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.io.poses import HEALTH_STATES
 
 ESTIMATE_HEADER = ["t", "stream_id", "label", "kind", "x", "y", "bearing", "source_id"]
 OBSERVATION_HEADER = ["t", "azimuth_deg", "power", "fit_residual", "label", "distance",
@@ -266,8 +267,6 @@ def _read_run(out: Path, max_frames: int | None) -> RunRecord:
 
 
 def _health(out: Path, name: str, value: str) -> str:
-    from soundmap.io.poses import HEALTH_STATES
-
     if value not in HEALTH_STATES:
         raise InputError(f"{out / name}: health {value!r} is not one of "
                          f"{', '.join(HEALTH_STATES)}")
