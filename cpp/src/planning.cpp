@@ -2,10 +2,12 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
-#include <boost/graph/adjacency_list.hpp>
-#include <boost/graph/astar_search.hpp>
 #include <cmath>
+#include <functional>
+#include <limits>
 #include <memory>
+#include <queue>
+#include <tuple>
 #include <ompl/base/ScopedState.h>
 #include <ompl/base/SpaceInformation.h>
 #include <ompl/base/spaces/RealVectorStateSpace.h>
@@ -32,36 +34,6 @@ std::string fmt(const Eigen::Vector2d& p) {
   return os.str();
 }
 
-using Graph = boost::adjacency_list<boost::vecS, boost::vecS, boost::undirectedS, boost::no_property,
-                                    boost::property<boost::edge_weight_t, double>>;
-using Vertex = boost::graph_traits<Graph>::vertex_descriptor;
-
-struct FoundGoal {};
-class GoalVisitor : public boost::default_astar_visitor {
- public:
-  explicit GoalVisitor(Vertex goal) : goal_(goal) {}
-  void examine_vertex(Vertex u, const Graph&) const {
-    if (u == goal_) throw FoundGoal{};
-  }
-
- private:
-  Vertex goal_;
-};
-
-class EuclidHeuristic : public boost::astar_heuristic<Graph, double> {
- public:
-  EuclidHeuristic(int width, Vertex goal, double res) : w_(width), goal_(goal), res_(res) {}
-  double operator()(Vertex u) const {
-    const double dx = static_cast<double>(static_cast<int>(u % w_) - static_cast<int>(goal_ % w_));
-    const double dy = static_cast<double>(static_cast<int>(u / w_) - static_cast<int>(goal_ / w_));
-    return res_ * std::sqrt(dx * dx + dy * dy);
-  }
-
- private:
-  std::size_t w_;
-  Vertex goal_;
-  double res_;
-};
 
 std::shared_ptr<ompl::base::SpaceInformation> make_si(const OccupancyMap& inflated) {
   auto space = std::make_shared<ompl::base::RealVectorStateSpace>(2);
@@ -121,37 +93,52 @@ std::vector<Eigen::Vector2d> astar_grid_path(const OccupancyMap& m, const Eigen:
   const int gx = m.cell_x(goal.x()), gy = m.cell_y(goal.y());
   if (!m.is_free(sx, sy)) throw PlanningError("start " + fmt(start) + " is inside an obstacle (or within the robot radius of one, or off the map)", PlanningError::Code::start_blocked);
   if (!m.is_free(gx, gy)) throw PlanningError("goal " + fmt(goal) + " is inside an obstacle (or within the robot radius of one, or off the map); move it into free space", PlanningError::Code::goal_blocked);
-  Graph g(static_cast<std::size_t>(W) * H);
-  auto idx = [W](int x, int y) { return static_cast<Vertex>(y) * W + x; };
+  // A* on the implicit 8-connected grid: a flat cost array and a binary heap, no graph is
+  // built (building one per call was most of a plan's time). Diagonals only when both side
+  // cells are free: the robot may not cut an obstacle corner. The Euclidean heuristic is
+  // consistent for these step costs, so the first pop of the goal is a shortest path.
+  const std::size_t n = static_cast<std::size_t>(W) * H;
+  const auto idx = [W](int x, int y) { return static_cast<std::size_t>(y) * W + x; };
   const double r = m.resolution(), rd = r * std::sqrt(2.0);
-  for (int y = 0; y < H; ++y)
-    for (int x = 0; x < W; ++x) {
-      if (!m.is_free(x, y)) continue;
-      if (m.is_free(x + 1, y)) boost::add_edge(idx(x, y), idx(x + 1, y), r, g);
-      if (m.is_free(x, y + 1)) boost::add_edge(idx(x, y), idx(x, y + 1), r, g);
-      // Diagonals only when both side cells are free: the robot may not cut an obstacle corner.
-      if (m.is_free(x + 1, y + 1) && m.is_free(x + 1, y) && m.is_free(x, y + 1))
-        boost::add_edge(idx(x, y), idx(x + 1, y + 1), rd, g);
-      if (m.is_free(x - 1, y + 1) && m.is_free(x - 1, y) && m.is_free(x, y + 1))
-        boost::add_edge(idx(x, y), idx(x - 1, y + 1), rd, g);
-    }
-  const Vertex s = idx(sx, sy), t = idx(gx, gy);
-  std::vector<Vertex> pred(boost::num_vertices(g));
-  std::vector<double> dist(boost::num_vertices(g));
-  bool found = s == t;
-  if (!found) {
-    try {
-      boost::astar_search(g, s, EuclidHeuristic(W, t, r),
-                          boost::predecessor_map(pred.data()).distance_map(dist.data()).visitor(GoalVisitor(t)));
-    } catch (const FoundGoal&) {
+  const auto heuristic = [&](int x, int y) { return r * std::hypot(x - gx, y - gy); };
+  const std::size_t s = idx(sx, sy), t = idx(gx, gy);
+  std::vector<double> dist(n, std::numeric_limits<double>::infinity());
+  std::vector<std::size_t> pred(n, n);
+  std::vector<char> closed(n, 0);
+  // (f, -g, cell): among equal f, the deeper node first; then the lower cell index
+  using Entry = std::tuple<double, double, std::size_t>;
+  std::priority_queue<Entry, std::vector<Entry>, std::greater<Entry>> open;
+  dist[s] = 0;
+  pred[s] = s;
+  open.emplace(heuristic(sx, sy), -0.0, s);
+  bool found = false;
+  static constexpr int kDx[8] = {1, -1, 0, 0, 1, 1, -1, -1};
+  static constexpr int kDy[8] = {0, 0, 1, -1, 1, -1, 1, -1};
+  while (!open.empty()) {
+    const std::size_t u = std::get<2>(open.top());
+    open.pop();
+    if (closed[u]) continue;
+    closed[u] = 1;
+    if (u == t) {
       found = true;
+      break;
     }
-  } else {
-    dist[t] = 0;
+    const int ux = static_cast<int>(u % W), uy = static_cast<int>(u / W);
+    for (int k = 0; k < 8; ++k) {
+      const int vx = ux + kDx[k], vy = uy + kDy[k];
+      if (!m.is_free(vx, vy)) continue;
+      if (k >= 4 && !(m.is_free(vx, uy) && m.is_free(ux, vy))) continue;
+      const std::size_t v = idx(vx, vy);
+      const double g = dist[u] + (k >= 4 ? rd : r);
+      if (closed[v] || g >= dist[v]) continue;
+      dist[v] = g;
+      pred[v] = u;
+      open.emplace(g + heuristic(vx, vy), -g, v);
+    }
   }
   if (!found) throw PlanningError("goal " + fmt(goal) + " is unreachable from " + fmt(start) + " for a robot of this radius (no free corridor on the inflated map)", PlanningError::Code::unreachable);
   std::vector<Eigen::Vector2d> path;
-  for (Vertex v = t;; v = pred[v]) {
+  for (std::size_t v = t;; v = pred[v]) {
     path.push_back(m.cell_centre(static_cast<int>(v % W), static_cast<int>(v / W)));
     if (v == s) break;
   }

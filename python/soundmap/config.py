@@ -297,7 +297,7 @@ class PlanningConfig:
     path_clearance: float = 0.2  # m extra margin of the followed global path
     ompl_simplify: bool = True  # shorten the A* path with OMPL's PathSimplifier
     seed: int = 0
-    # The global planner (soundmap._core.global_planners()): "astar" (Boost Graph A* + OMPL
+    # The global planner (soundmap._core.global_planners()): "astar" (grid A* + OMPL
     # PathSimplifier, the default) or "rrt-connect" (OMPL RRTConnect + simplifyMax).
     global_planner: str = "astar"
     planner_time_limit: float = 1.0  # s per leg for sampling planners

@@ -1,5 +1,5 @@
 // Path planning and path following (paper IV-B, after Kelly & Nagy's reactive trajectory
-// generation): a shortest 2-D A* path on the robot-radius-inflated grid (Boost Graph astar_search,
+// generation): a shortest 2-D A* path on the robot-radius-inflated grid (implicit-grid A*,
 // 8-connected), shortened by OMPL's PathSimplifier with an OMPL state-validity checker on the same
 // grid, subgoals ~5 m along it, and between subgoals local trajectories whose curvature is a
 // fourth-order (or, as fallback, cubic) polynomial of arc length, kappa(s), solved by Newton
@@ -68,7 +68,7 @@ struct Trajectory {
   double spin_duration = 0;         ///< s of in-place turning (start, sharp goals; v = 0, kappa := 0)
 };
 
-/// 8-connected A* (Boost Graph astar_search, Euclidean heuristic, no corner cutting) between the
+/// 8-connected A* (implicit grid, binary heap, Euclidean heuristic, no corner cutting) between the
 /// cells of two points on a grid whose free cells are traversable. Throws PlanningError.
 std::vector<Eigen::Vector2d> astar_grid_path(const OccupancyMap& inflated, const Eigen::Vector2d& start,
                                              const Eigen::Vector2d& goal, double* length = nullptr);
@@ -85,7 +85,7 @@ std::vector<Eigen::Vector2d> ompl_rrt_connect(const OccupancyMap& inflated, cons
 /// The global-planner seam (in the spirit of OMPL's Planner / planner allocators): a
 /// collision-free polyline from start to goal on the robot-radius-inflated grid. Stateless,
 /// chosen by PlanningConfig::global_planner:
-///   "astar"        8-connected Boost Graph A* (the shortest grid path), then OMPL's
+///   "astar"        8-connected grid A* (the shortest grid path), then OMPL's
 ///                  PathSimplifier (if ompl_simplify) -- the default;
 ///   "rrt-connect"  OMPL RRTConnect within planner_time_limit, then simplifyMax.
 /// To add one: derive, add it to the table in planning.cpp; tests/cpp/test_planning.cpp runs every

@@ -1,4 +1,4 @@
-"""Path planning and path following (paper IV-B, VI-A) behind soundmap._core: A* (Boost Graph)
+"""Path planning and path following (paper IV-B, VI-A) behind soundmap._core: A* (implicit grid)
 on the robot-radius-inflated grid, OMPL PathSimplifier, subgoals ~5 m along the path,
 fourth-order/cubic curvature polynomials between them (continuous curvature, Newton shooting on
 the end pose), and a
