@@ -536,9 +536,14 @@ DriveCurve follow_path(const GlobalPath& gp, const Eigen::Vector3d& start, const
       Eigen::Vector3d goal;
       double s_g = 0, kmax = 1e18, dk_end = 0;
     } best;
+    double tried_s_g = -1.0;
     for (const double D : Ds) {
       double s_g = s_cur + D >= s_stop - 1e-6 ? s_stop : snap(s_cur + D, s_cur + 0.5 * cfg.min_subgoal_distance);
       s_g = std::min(s_g, s_stop);
+      // Near the end every D lands on the same subgoal: solving it again gives the same
+      // polynomial, which cannot beat itself (a short plan used to solve it 7 times).
+      if (s_g == tried_s_g) continue;
+      tried_s_g = s_g;
       const Eigen::Vector2d pg = point_at(s_g);
       std::vector<double> headings{heading_at(s_g - 1e-9)};
       if (s_g >= s_stop - 1e-9 && s_stop < L - 1e-6) {
