@@ -45,13 +45,18 @@ def main() -> int:
     wall = time.perf_counter() - t0
     w = res.wall
     ms = sorted(d.wall_ms for d in res.decisions)
+    cpu = sorted(d.cpu_ms for d in res.decisions)
     print(f"{args.scenario}, {args.budget_s:.0f} s exploration: wall {wall:.1f} s "
           f"({wall / args.budget_s:.2f}x the driven time; target <= 1.0): render "
           f"{w['render']:.1f} s, sensors {w['sensors']:.1f} s, chain + filter {w['chain']:.1f} "
           f"s, decisions {w['decide']:.1f} s, other "
           f"{wall - w['render'] - w['sensors'] - w['chain'] - w['decide']:.1f} s")
-    print(f"  {len(ms)} decisions: median {ms[len(ms) // 2]:.1f} ms, 90th percentile "
-          f"{ms[int(0.9 * (len(ms) - 1))]:.1f} ms, max {ms[-1]:.1f} ms (target <= 50 ms)")
+    print(f"  {len(ms)} decisions ({sum(d.kept for d in res.decisions)} kept the plan being "
+          f"driven): wall median {ms[len(ms) // 2]:.1f} ms, 90th percentile "
+          f"{ms[int(0.9 * (len(ms) - 1))]:.1f} ms, max {ms[-1]:.1f} ms; CPU (the thread's own "
+          f"time, what other jobs on the machine do not move) median {cpu[len(cpu) // 2]:.1f}"
+          f" ms, 90th percentile {cpu[int(0.9 * (len(cpu) - 1))]:.1f} ms, max {cpu[-1]:.1f} ms"
+          " (target <= 50 ms)")
     e = res.exploration_metrics()
     print(f"  {e['positioned']} of {e['sources']} positioned, {e['path_length_m']:.1f} m driven")
     seg = w["render"] / args.budget_s

@@ -5,8 +5,11 @@ fixed). Per scene three runs of the same closed loop (``soundmap.explore.run_exp
 poses, causal rendering), each for --budget-s seconds:
   tour      the scenario's fixed path (the demo's tour);
   explore   the information-gain policy;
-  interest  the same with --interest set to the label of the scene's loudspeaker 1 (a fixed
-            rule, not chosen on the outcome).
+  interest  the same with --interest LABEL, LABEL by a fixed rule applied to the explore run
+            (never to the interest run's outcome): --interest-rule last (default) takes the
+            loudspeaker the explorer heard and positioned last (never positioned counts as
+            last; ties: the lowest id), the one the robot would reach latest without being
+            told, so there is time to gain; --interest-rule first takes loudspeaker 1.
 
 Printed per scene: loudspeakers; heard / positioned (within 200 mm, 2-sigma <= 0.3 m) by tour and
 explorer; path length until every loudspeaker the explorer heard was positioned, for each
@@ -39,7 +42,7 @@ def run_one(scene: str, policy: str, interest: str | None, budget: float, out: P
     from soundmap.sim import Scenario
 
     tag = "interest" if interest else policy
-    f = out / f"{scene}.{tag}.json"
+    f = out / (f"{scene}.{tag}.json" if not interest else f"{scene}.{tag}-{interest}.json")
     if f.is_file():
         return json.loads(f.read_text())
     t0 = time.perf_counter()
@@ -47,10 +50,12 @@ def run_one(scene: str, policy: str, interest: str | None, budget: float, out: P
                           ExploreSettings(policy=policy, budget_s=budget, interest=interest),
                           models=models)
     ms = sorted(d.wall_ms for d in res.decisions)
-    summary = {"scene": scene, "run": tag, "exploration": res.exploration_metrics(),
+    summary = {"scene": scene, "run": tag, "interest": interest,
+               "exploration": res.exploration_metrics(),
                "wall_s": round(time.perf_counter() - t0, 1),
                "wall_parts_s": {k: round(v, 2) for k, v in res.wall.items()},
-               "decision_ms": ms}
+               "decision_ms": ms, "decision_cpu_ms": sorted(d.cpu_ms for d in res.decisions),
+               "kept": sum(d.kept for d in res.decisions)}
     f.write_text(json.dumps(summary, indent=1) + "\n")
     print(f"  {scene} {tag}: {summary['exploration']['positioned']} of "
           f"{summary['exploration']['sources']} positioned, "
@@ -61,6 +66,16 @@ def run_one(scene: str, policy: str, interest: str | None, budget: float, out: P
 
 def first(run: dict) -> dict[int, dict]:
     return {s["id"]: s for s in run["exploration"]["speakers"]}
+
+
+def interest_speaker(expl: dict, rule: str) -> int:
+    """The loudspeaker whose label the interest run asks for (module docstring)."""
+    sp = expl["exploration"]["speakers"]
+    if rule == "first":
+        return sp[0]["id"]
+    heard = [s for s in sp if s["heard_at_s"] is not None] or sp
+    return min(heard, key=lambda s: (-(s["positioned_at_s"] if s["positioned_at_s"] is not None
+                                       else math.inf), s["id"]))["id"]
 
 
 def length_to_position(run: dict, ids: set[int]) -> float | None:
@@ -79,6 +94,8 @@ def main() -> int:
     ap.add_argument("--scenes", nargs="*", default=SCENES)
     ap.add_argument("--out", type=Path, default=Path("out/explore_scenes"))
     ap.add_argument("--no-interest", action="store_true", help="skip the interest runs")
+    ap.add_argument("--interest-rule", choices=("last", "first"), default="last",
+                    help="which loudspeaker's label the interest run asks for (see above)")
     args = ap.parse_args()
     from soundmap.config import Config
     from soundmap.runner import load_models
@@ -89,12 +106,13 @@ def main() -> int:
     rows = []
     for scene in args.scenes:
         scn = Scenario.load(scene)
-        label = scn.speakers[0].label
         tour = run_one(scene, "tour", None, args.budget_s, args.out, models)
         expl = run_one(scene, "explore", None, args.budget_s, args.out, models)
+        sid = interest_speaker(expl, args.interest_rule)
+        label = next(sp.label for sp in scn.speakers if sp.id == sid)
         intr = (None if args.no_interest else
                 run_one(scene, "explore", label, args.budget_s, args.out, models))
-        rows.append((scene, scn, label, tour, expl, intr))
+        rows.append((scene, scn, sid, label, tour, expl, intr))
 
     def fmt(v, unit=""):
         return "-" if v is None else f"{v:.1f}{unit}"
@@ -102,12 +120,12 @@ def main() -> int:
     print(f"\nbudget {args.budget_s:.0f} s per run; positioned = within 200 mm with 2-sigma "
           "<= 0.3 m; L = path length until every loudspeaker the explorer heard was positioned")
     head = (f"{'scene':<14} {'spk':>3} {'tour h/p':>8} {'expl h/p':>8} {'L tour m':>8} "
-            f"{'L expl m':>8} {'ratio':>6} {'only expl':>9}  {'interest (spk 1)':<18} "
+            f"{'L expl m':>8} {'ratio':>6} {'only expl':>9}  {'interest (spk)':<19} "
             f"{'t without':>9} {'t with':>7} {'sooner':>6}")
     print(head)
     print("-" * len(head))
     ratios, wins, sooner_n, n_int = [], 0, 0, 0
-    for scene, scn, label, tour, expl, intr in rows:
+    for scene, scn, sid, label, tour, expl, intr in rows:
         ft, fe = first(tour), first(expl)
         heard_e = {i for i, s in fe.items() if s["heard_at_s"] is not None}
         lt, le = length_to_position(tour, heard_e), length_to_position(expl, heard_e)
@@ -121,7 +139,6 @@ def main() -> int:
             ratio = math.inf
         ratios.append(ratio)
         wins += bool(only)
-        sid = scn.speakers[0].id
         tw = fe[sid]["positioned_at_s"]
         ti = first(intr)[sid]["positioned_at_s"] if intr else None
         soon = None
@@ -133,7 +150,7 @@ def main() -> int:
                        f"/{r['exploration']['positioned']}")
         print(f"{scene:<14} {len(scn.speakers):>3} {h(tour):>8} {h(expl):>8} {fmt(lt):>8} "
               f"{fmt(le):>8} {('inf' if math.isinf(ratio) else f'{ratio:.2f}'):>6} "
-              f"{len(only):>9}  {label:<18} {fmt(tw, ' s'):>9} {fmt(ti, ' s'):>7} "
+              f"{len(only):>9}  {f'{label} ({sid})':<19} {fmt(tw, ' s'):>9} {fmt(ti, ' s'):>7} "
               f"{'-' if soon is None else ('yes' if soon else 'no'):>6}")
     med = statistics.median(ratios) if ratios else math.nan
     print(f"\nacceptance 1: median ratio {med:.2f} (target <= 0.60); scenes where the explorer "
@@ -142,12 +159,18 @@ def main() -> int:
         print(f"acceptance 2: interest loudspeaker positioned sooner in {sooner_n} of {n_int} "
               "scenes (target >= 5 of 6)")
     walls = [r["wall_s"] for *_, t, e, i in rows for r in (t, e, i) if r is not None]
-    ms = [m for *_, t, e, i in rows for r in (e, i) if r is not None for m in r["decision_ms"]]
+    runs = [r for *_, t, e, i in rows for r in (e, i) if r is not None]
+    ms = sorted(m for r in runs for m in r["decision_ms"])
+    cpu = sorted(m for r in runs for m in r.get("decision_cpu_ms", []))
     if ms:
-        ms.sort()
-        print(f"decisions: {len(ms)}, median {ms[len(ms) // 2]:.0f} ms, 90th percentile "
+        print(f"decisions: {len(ms)} ({sum(r.get('kept', 0) for r in runs)} kept the plan "
+              f"being driven); wall median {ms[len(ms) // 2]:.0f} ms, 90th percentile "
               f"{ms[int(0.9 * (len(ms) - 1))]:.0f} ms, max {ms[-1]:.0f} ms; run wall "
               f"{min(walls):.0f}-{max(walls):.0f} s for {args.budget_s:.0f} s budgets")
+    if cpu:
+        print(f"decision CPU (the thread's own time; other jobs on the machine do not move it):"
+              f" median {cpu[len(cpu) // 2]:.1f} ms, 90th percentile "
+              f"{cpu[int(0.9 * (len(cpu) - 1))]:.1f} ms, max {cpu[-1]:.1f} ms (target <= 50 ms)")
     return 0
 
 

@@ -13,7 +13,7 @@ import pytest
 from soundmap.config import Config, PlanningConfig
 from soundmap.explore.gain import BearingModel, Target, direction_hypotheses, expected_gain
 from soundmap.explore.loop import ExploreSettings, run_exploration
-from soundmap.explore.policy import Candidate, Explorer
+from soundmap.explore.policy import Candidate, Explorer, interest_probability
 from soundmap.robot import OccupancyMap
 from soundmap.sim import Scenario
 
@@ -61,8 +61,9 @@ def test_decisions_before_t_ignore_the_scenes_future(runs):
     assert np.allclose(a.audio[:, :n], b.audio[:, :n], rtol=0, atol=1e-4)
     late = np.abs(a.audio[:, n + fs:] - b.audio[:, n + fs:]).max()
     assert late > 1e-2
-    before_a = [json.dumps(d.to_json() | {"decision_ms": 0}) for d in a.decisions if d.t <= CUT]
-    before_b = [json.dumps(d.to_json() | {"decision_ms": 0}) for d in b.decisions if d.t <= CUT]
+    untimed = {"decision_ms": 0, "decision_cpu_ms": 0}
+    before_a = [json.dumps(d.to_json() | untimed) for d in a.decisions if d.t <= CUT]
+    before_b = [json.dumps(d.to_json() | untimed) for d in b.decisions if d.t <= CUT]
     assert len(before_a) >= 2  # the start and at least one decision on what was heard
     assert any(d.sources for d in a.decisions if d.t <= CUT)
     assert before_a == before_b
@@ -78,10 +79,12 @@ def test_a_sound_inside_an_obstacle_never_stalls_the_robot(runs):
     # and each skipped candidate carries its reason
     statuses = [c.status for d in a.decisions for c in d.candidates]
     assert "in_obstacle" in statuses
-    assert all(s in ("scored", "chosen", "in_obstacle", "unreachable") or
+    assert all(s in ("scored", "chosen", "kept", "in_obstacle", "unreachable") or
                s.startswith("planner: ") for s in statuses)
-    # every decision planned a goal (or says why not), and the robot kept driving
-    assert all(d.plan is not None or d.note for d in a.decisions)
+    # every decision planned a goal, kept the plan being driven, or says why not; the robot
+    # kept driving
+    assert all(d.plan is not None or d.kept or d.note for d in a.decisions)
+    assert all(d.goal is not None and d.plan is None for d in a.decisions if d.kept)
     assert a.path_length_m > 1.5
     moving = np.hypot(np.diff(a.true_poses.x), np.diff(a.true_poses.y)) > 1e-4
     assert moving[len(moving) // 2:].any()  # still driving in the second half
@@ -185,3 +188,15 @@ def test_randroom_family_scenes_are_drivable_rooms_with_furniture():
         free = occ.inflated(cfg.robot_radius + cfg.path_clearance)
         tour = build_trajectory(scn)
         assert all(free.is_free(x, y) for x, y in zip(tour.x[::10], tour.y[::10], strict=True))
+
+
+def test_interest_weighs_the_most_label_like_sound_even_when_the_map_says_unknown():
+    # the map cannot name it yet, but among the library's classes it resembles a dog most
+    unsure = {"unknown": 0.992, "dog": 0.0075, "clock": 0.0004, "duck": 0.0001}
+    named_other = {"running_water": 1.0, "dog": 1e-12, "unknown": 1e-9}
+    assert interest_probability(unsure, "dog") > 0.9
+    assert interest_probability(named_other, "dog") < 1e-6
+    assert interest_probability(unsure, "clock") < 0.1
+    # no evidence yet: every class alike; no class at all: nothing to weigh
+    assert interest_probability({"unknown": 1.0, "dog": 0.0, "clock": 0.0}, "dog") == 0.5
+    assert interest_probability({"unknown": 1.0}, "dog") == 0.0

@@ -111,14 +111,16 @@ def run(args: argparse.Namespace) -> int:
     e = res.exploration_metrics()
     print(metrics.table())
     ms = [d.wall_ms for d in res.decisions]
+    cpu = sorted(d.cpu_ms for d in res.decisions)
     print(f"\nexploration ({e['policy']}): {e['positioned']} of {e['sources']} loudspeakers "
           f"positioned (<= 200 mm, 2-sigma <= 0.3 m), {e['path_length_m']:.1f} m in "
           f"{e['time_s']:.0f} s; all positioned at "
           + (f"{e['all_positioned_at_s']:.0f} s / {e['all_positioned_at_m']:.1f} m"
              if e["all_positioned_at_s"] is not None else "- (budget ran out first)"))
     if ms:
-        print(f"{len(ms)} decisions, median {sorted(ms)[len(ms) // 2]:.0f} ms, max "
-              f"{max(ms):.0f} ms")
+        print(f"{len(ms)} decisions ({sum(d.kept for d in res.decisions)} kept the plan "
+              f"being driven), median {sorted(ms)[len(ms) // 2]:.0f} ms, max {max(ms):.0f} ms "
+              f"wall; CPU median {cpu[len(cpu) // 2]:.0f} ms, max {cpu[-1]:.0f} ms")
     w = res.wall
     print(f"wall {time.perf_counter() - t0:.0f} s (render {w['render']:.0f} s, sensors "
           f"{w['sensors']:.0f} s, chain + filter {w['chain']:.0f} s, decisions "

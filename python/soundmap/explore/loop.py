@@ -307,19 +307,21 @@ def _decide(explorer: Explorer, t: float, pose: np.ndarray, sources, reason: str
             decisions: list[Decision], wall: dict, true_pose: np.ndarray | None = None):
     """One decision; returns (motion, goal, decision time). The plan is made from the
     estimated pose and driven from the true one (the controller tracks it; the two differ by
-    the localization error)."""
+    the localization error). A receding-horizon decision that picks the goal already being
+    driven to keeps its plan (the explorer does not plan it again)."""
+    driving_to = None
+    if current is not None:
+        motion, goal = current
+        if goal is not None and not motion.done(t):
+            driving_to = goal
     w = time.perf_counter()
-    dec = explorer.decide(t, (float(pose[0]), float(pose[1]), float(pose[2])), sources, reason)
+    dec = explorer.decide(t, (float(pose[0]), float(pose[1]), float(pose[2])), sources, reason,
+                          driving_to=driving_to)
     wall["decide"] += time.perf_counter() - w
     decisions.append(dec)
     true_pose = pose if true_pose is None else true_pose
-    if current is not None:
-        motion, goal = current
-        # a receding-horizon decision that picks the goal already being driven to keeps its plan
-        if (goal is not None and dec.goal is not None and not motion.done(t)
-                and math.dist(goal, dec.goal) <= 0.5):
-            dec.note = "same goal as the plan being driven: kept"
-            return motion, goal, t
+    if dec.kept:
+        return motion, goal, t
     if dec.plan is None:
         hold = tj.Trajectory(np.array([0.0, 2.0]), np.full(2, true_pose[0]),
                              np.full(2, true_pose[1]), np.full(2, true_pose[2]))

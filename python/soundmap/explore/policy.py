@@ -46,14 +46,15 @@ PATH_STEP_NODES = 6  # grid nodes between bearing positions along a path (0.6-0.
 UNIFORM_CANDIDATES = 24
 MAX_PLAN_TRIES = 6
 VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
-INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL): a sure LABEL counts 10 times
+KEEP_RADIUS = 0.5  # m: a winner this close to the goal being driven to keeps its plan
+INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL | a library class): a sure LABEL counts 10 times
 
 
 @dataclass
 class Candidate:
     xy: tuple[float, float]
-    kind: str  # "uniform" | "view:<source id>"
-    status: str = "scored"  # scored | in_obstacle | unreachable | planner: <reason> | chosen
+    kind: str  # "uniform" | "view:<source id>" | "current" (the goal being driven to)
+    status: str = "scored"  # scored | in_obstacle | unreachable | planner: <reason> | chosen | kept
     path_m: float | None = None
     time_s: float | None = None
     gain: float | None = None
@@ -81,6 +82,8 @@ class Decision:
     plan: Trajectory | None = None
     note: str = ""
     wall_ms: float = 0.0
+    cpu_ms: float = 0.0
+    kept: bool = False  # the plan being driven was kept (no planning)
     sources: list[dict] = field(default_factory=list)
 
     def to_json(self) -> dict:
@@ -90,8 +93,24 @@ class Decision:
                 "plan_length_m": None if self.plan is None else round(self.plan.length, 3),
                 "plan_duration_s": None if self.plan is None else round(self.plan.duration, 3),
                 "note": self.note, "decision_ms": round(self.wall_ms, 2),
+                "decision_cpu_ms": round(self.cpu_ms, 2), "kept": self.kept,
                 "sources": self.sources,
                 "candidates": [c.to_json() for c in self.candidates]}
+
+
+def interest_probability(probabilities: dict[str, float], label: str) -> float:
+    """p(label) among the library's classes: the source map's label posterior with its
+    open-set hypothesis "unknown" taken out. A sound the map still calls unknown (its frames
+    are not consistently near enough one model to name it) keeps the ranking of the classes it
+    resembles, and the most label-like of such sounds is the one to investigate; a sound
+    labelled as another class gets ~0. Uniform when no class has any mass."""
+    closed = {k: v for k, v in probabilities.items() if k != "unknown"}
+    total = sum(closed.values())
+    if not closed:
+        return 0.0
+    if not total > 0.0:
+        return 1.0 / len(closed) if label in closed else 0.0
+    return float(closed.get(label, 0.0) / total)
 
 
 class GridPaths:
@@ -209,7 +228,7 @@ class Explorer:
             heard = 1.0 if age < 2.0 else float(np.clip(span / age, 0.1, 1.0))
             w = 1.0
             if self.interest:
-                w += INTEREST_WEIGHT * float(s.probabilities.get(self.interest, 0.0))
+                w += INTEREST_WEIGHT * interest_probability(s.probabilities, self.interest)
             if s.kind == "position":
                 cov = np.asarray(s.covariance, float)
                 info = np.linalg.inv(cov + 1e-8 * np.eye(2))
@@ -258,9 +277,13 @@ class Explorer:
         return out
 
     # ---- the decision -------------------------------------------------------------------
-    def decide(self, t: float, pose: tuple[float, float, float], sources, reason: str
-               ) -> Decision:
+    def decide(self, t: float, pose: tuple[float, float, float], sources, reason: str,
+               driving_to: tuple[float, float] | None = None) -> Decision:
+        """The next goal. ``driving_to`` is the goal of the plan being driven (None when it is
+        done): it competes as a candidate, and when it wins (or the winner lies within
+        KEEP_RADIUS of it) the plan is kept without planning again."""
         t_wall = time.perf_counter()
+        t_cpu = time.thread_time()
         rng = np.random.default_rng([self.seed, 4401, self.count])
         self.count += 1
         dec = Decision(t, reason, tuple(float(v) for v in pose))  # type: ignore[arg-type]
@@ -269,6 +292,8 @@ class Explorer:
                         "weight": round(tg.weight, 3), "heard": round(tg.heard, 3)}
                        for tg in targets]
         cands = self.candidates(targets, rng)
+        if driving_to is not None:
+            cands.append(Candidate((float(driving_to[0]), float(driving_to[1])), "current"))
         dec.candidates = cands
         g = self.paths
         start = g.nearest_node(pose[0], pose[1])
@@ -294,19 +319,32 @@ class Explorer:
                     turn > math.radians(self.planning.spin_threshold_deg) else 0.0
                 c.time_s = c.path_m / self.planning.mean_speed + spin + GOAL_OVERHEAD_S
             gain, conv, _ = expected_gain(targets, vv, dd, self.model)
-            cover = self._coverage(vv, dd)
+            cover = self._coverage(vv, dd) * self.unheard_weight(targets)
             for i, c in enumerate(scored):
                 c.gain, c.conversions, c.coverage = float(gain[i]), float(conv[i]), \
                     float(cover[i])
                 c.score = (c.gain + c.conversions + c.coverage) / c.time_s
         order = sorted(scored, key=lambda c: -(c.score or 0.0))
+        if (driving_to is not None and order
+                and math.dist(order[0].xy, driving_to) <= KEEP_RADIUS):
+            order[0].status = "kept"
+            dec.goal = (float(driving_to[0]), float(driving_to[1]))
+            dec.kept = True
+            dec.note = "same goal as the plan being driven: kept"
+            return self._stamp(dec, t_wall, t_cpu)
         chosen, tries = self.plan_first(pose, order)
         if chosen is not None:
             dec.goal, dec.plan = chosen
         else:
             dec.note = (f"no candidate planned ({len(scored)} reachable, {tries} tried): "
                         "the robot waits and decides again")
+        return self._stamp(dec, t_wall, t_cpu)
+
+    @staticmethod
+    def _stamp(dec: Decision, t_wall: float, t_cpu: float) -> Decision:
+        # wall time depends on what else the machine runs; the thread's CPU time does not
         dec.wall_ms = 1000.0 * (time.perf_counter() - t_wall)
+        dec.cpu_ms = 1000.0 * (time.thread_time() - t_cpu)
         return dec
 
     def plan_first(self, pose: tuple[float, float, float], order: list[Candidate]
@@ -328,6 +366,16 @@ class Explorer:
             c.status = "chosen"
             return (c.xy, plan), tries
         return None, tries
+
+    def unheard_weight(self, targets: list[Target]) -> float:
+        """The interest weight of the sounds not heard yet (the coverage term): 1 + 9 times the
+        chance that the sound of interest is none of the map's sources, 1 - max p(LABEL) over
+        them. While nothing heard resembles LABEL the robot looks for new sounds; once a
+        source favours it, that source carries the weight instead. 1 without an interest."""
+        if not self.interest:
+            return 1.0
+        ps = [(tg.weight - 1.0) / INTEREST_WEIGHT for tg in targets]
+        return 1.0 + INTEREST_WEIGHT * (1.0 - max(ps, default=0.0))
 
     def _coverage(self, views: np.ndarray, dt: np.ndarray) -> np.ndarray:
         todo = ~self.covered
