@@ -29,11 +29,11 @@ DIR/metrics.json    written by `soundmap evaluate` / `soundmap demo`
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from sys import intern  # a long run's rows share a few labels: one string each, not per row
 
 import numpy as np
 
@@ -46,7 +46,7 @@ OBSERVATION_HEADER = ["t", "azimuth_deg", "power", "fit_residual", "label", "dis
 POSES_HEADER = ["t", "x", "y", "theta", "health"]
 
 
-@dataclass
+@dataclass(slots=True)
 class EstimateRow:
     t: float
     stream_id: int
@@ -58,7 +58,7 @@ class EstimateRow:
     source_id: int = -1  # the source-map entry of the stream at t (-1: none yet)
 
 
-@dataclass
+@dataclass(slots=True)
 class ObservationRow:
     t: float
     azimuth_deg: float
@@ -197,10 +197,10 @@ _OLD_HEADERS = {"observations.csv": OBSERVATION_HEADER[:-1], "poses.csv": POSES_
 
 def _rows(out: Path, name: str):
     """The rows of a run folder's CSV as dicts, after checking its header."""
-    from soundmap.io.text import read_text
+    from soundmap.io.text import iter_text_lines
 
-    text = read_text(out / name, "run file")
-    reader = csv.DictReader(io.StringIO(text, newline=""))
+    # line by line: a long run's CSVs are never held whole (issue #12)
+    reader = csv.DictReader(iter_text_lines(out / name, "run file"))
     got = [h.strip() for h in reader.fieldnames] if reader.fieldnames is not None else None
     if got != _HEADERS[name] and (got is None or got != _OLD_HEADERS.get(name)):
         raise InputError(f"{out / name}: header must be {','.join(_HEADERS[name])}, got "
@@ -239,7 +239,8 @@ def _read_run(out: Path, max_frames: int | None) -> RunRecord:
         if keep is not None and float(r["t"]) not in keep:
             continue
         e = EstimateRow(
-            float(r["t"]), int(r["stream_id"]), r["label"], r["kind"], float(r["x"]),
+            float(r["t"]), int(r["stream_id"]), intern(r["label"]), intern(r["kind"]),
+            float(r["x"]),
             float(r["y"]), float(r["bearing"]) if r["bearing"] else math.nan,
             int(r["source_id"]) if r.get("source_id") else -1)
         if e.kind not in ("position", "direction"):
@@ -251,7 +252,8 @@ def _read_run(out: Path, max_frames: int | None) -> RunRecord:
             continue
         o = ObservationRow(
             float(r["t"]), float(r["azimuth_deg"]), float(r["power"]),
-            float(r["fit_residual"]), r["label"], float(r["distance"]), int(r["stream_id"]),
+            float(r["fit_residual"]), intern(r["label"]), float(r["distance"]),
+            int(r["stream_id"]),
             pose_health=_health(out, "observations.csv", r.get("pose_health", "tracking")))
         _finite(out, "observations.csv", o.t, o.azimuth_deg)
         rec.observations.append(o)
@@ -270,7 +272,7 @@ def _health(out: Path, name: str, value: str) -> str:
     if value not in HEALTH_STATES:
         raise InputError(f"{out / name}: health {value!r} is not one of "
                          f"{', '.join(HEALTH_STATES)}")
-    return value
+    return intern(value)
 
 
 def frame_pose_array(rec: RunRecord) -> tuple[np.ndarray, np.ndarray]:

@@ -6,14 +6,13 @@ frames whose pose is ``lost`` or ``ambiguous`` are not triangulated."""
 from __future__ import annotations
 
 import csv
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from soundmap.errors import InputError
-from soundmap.io.text import read_text
+from soundmap.io.text import iter_text_lines
 
 POSE_HEADER = ["t", "x", "y", "theta"]
 # Localization health of a pose (soundmap.robot's particle filter): one compact mode that
@@ -115,33 +114,50 @@ class Poses:
 
 
 def read_poses(path: str | Path) -> Poses:
+    """A poses CSV (t,x,y,theta[,health]), read row by row into arrays: memory follows the
+    number of poses, not the text (a 60-min log at 60 Hz is 216,000 rows)."""
+    from array import array
+
     p = Path(path)
+    rows = csv.reader(iter_text_lines(p, "poses file"))
+    cols = [array("d") for _ in range(4)]
+    health: list[str] | None = None
+    header: list[str] | None = None
+    col = -1
     try:
-        rows = list(csv.reader(io.StringIO(read_text(p, "poses file"), newline="")))
+        for r in rows:
+            if header is None:
+                header = [h.strip() for h in r]
+                if header[:4] != POSE_HEADER:
+                    raise InputError(f"{p}: header must start with {','.join(POSE_HEADER)}, "
+                                     f"got {r}")
+                if "health" in header[4:]:
+                    col, health = header.index("health"), []
+                continue
+            if not r or not any(c.strip() for c in r):
+                continue
+            if len(r) < 4:
+                raise InputError(f"{p}: every row needs t,x,y,theta (line {rows.line_num} has "
+                                 f"{len(r)} values)")
+            try:
+                for a, c in zip(cols, r[:4], strict=True):
+                    a.append(float(c))
+            except ValueError as e:
+                raise InputError(f"{p}: non-numeric value on line {rows.line_num} ({e})") from e
+            if health is not None:
+                if len(r) <= col:
+                    raise InputError(f"{p}: the health column is empty in some rows (line "
+                                     f"{rows.line_num})")
+                health.append(r[col].strip())
     except csv.Error as e:
         raise InputError(f"{p}: not a CSV file ({e})") from e
-    if not rows:
+    if header is None:
         raise InputError(f"{p} is empty; expected header {','.join(POSE_HEADER)}")
-    header = [h.strip() for h in rows[0]]
-    if header[:4] != POSE_HEADER:
-        raise InputError(f"{p}: header must start with {','.join(POSE_HEADER)}, got {rows[0]}")
-    body = [r for r in rows[1:] if r and any(c.strip() for c in r)]
-    if not body:
+    if not len(cols[0]):
         raise InputError(f"{p} has a header but no poses")
+    t, x, y, th = (np.frombuffer(a, dtype=float).copy() for a in cols)
     try:
-        arr = np.array([[float(c) for c in r[:4]] for r in body])
-    except ValueError as e:
-        raise InputError(f"{p}: non-numeric value ({e})") from e
-    if arr.shape[1] != 4:
-        raise InputError(f"{p}: every row needs t,x,y,theta")
-    health = None
-    if "health" in header[4:]:
-        col = header.index("health")
-        if any(len(r) <= col for r in body):
-            raise InputError(f"{p}: the health column is empty in some rows")
-        health = np.array([r[col].strip() for r in body], dtype=object)
-    try:
-        return Poses(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], health)
+        return Poses(t, x, y, th, None if health is None else np.array(health, dtype=object))
     except InputError as e:
         raise InputError(f"{p}: {e}") from e
 
