@@ -6,6 +6,8 @@ configs, plain dicts: never bound C++ objects) and yields the results, either as
 a job that raised or whose worker died) or in the items' order (:meth:`Executor.map`). Every
 worker pins BLAS/OpenMP to one thread (:func:`pin_threads`): the parallelism is the workers.
 
+* :class:`SerialExecutor`: every job in this process, one after the other (the serial path of
+  ``soundmap data prepare --workers 1``, and a reference for the others' results).
 * :class:`LocalExecutor`: the standard library's ``concurrent.futures.ProcessPoolExecutor``
   (spawned processes, so no thread pool of the parent is inherited half-initialised).
 * :class:`DaskExecutor`: ``dask.distributed``; a ``LocalCluster`` of ``workers`` one-thread
@@ -75,6 +77,23 @@ class Executor:
 
     def describe(self) -> str:
         return f"{self.name}, {self.workers} worker(s)"
+
+
+class SerialExecutor(Executor):
+    """Every job in this process, in the items' order (no pool, no pinning)."""
+
+    name = "serial"
+
+    def as_completed(self, fn, items):
+        for i, item in enumerate(items):
+            try:
+                r = fn(item)
+            except Exception as e:  # the job's own error, as a pool reports it
+                r = e
+            yield i, r
+
+    def describe(self) -> str:
+        return "serial (this process)"
 
 
 class WorkerDied(RuntimeError):

@@ -28,11 +28,15 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from soundmap.config import PcmsConfig
 from soundmap.errors import InputError
+
+if TYPE_CHECKING:
+    from soundmap.executors import Executor
 
 FORMAT = "soundmap-pcms"
 VERSION = 1
@@ -201,7 +205,9 @@ class PcmsModelSet:
               config: PcmsConfig | None = None,
               groups: Mapping[str, Sequence[str]] | None = None,
               frames: Mapping[str, np.ndarray] | None = None,
-              validation_frames: Mapping[str, np.ndarray] | None = None) -> PcmsModelSet:
+              validation_frames: Mapping[str, np.ndarray] | None = None,
+              executor: Executor | None = None,
+              room_seconds: float | None = None) -> PcmsModelSet:
         """clips: {label: [mono 16 kHz float signals]}. Frames below the silence floor are left
         out. Raises InputError for an empty class or one with fewer frames than clusters.
 
@@ -213,7 +219,14 @@ class PcmsModelSet:
         they are (e.g. FBS-separated spectra from simulated rooms, soundmap.room_training), drawn
         from the source files split_by_source keeps for fitting. validation_frames: spectra of
         the held-out source files in the same condition; when given, the decision is calibrated
-        on them instead of on the held-out clean clips, and the final models train on both."""
+        on them instead of on the held-out clean clips, and the final models train on both.
+
+        executor: where the simulated rooms of config.room_scenes run (a
+        soundmap.executors.Executor: serial, a local pool or Dask; `soundmap data prepare`
+        passes the one of its --executor); None keeps room_training.collect's fork pool of 2.
+        The rooms' frames are joined in room order, so the models are the same on any executor.
+        room_seconds: each room's length (default room_training.SCENE_SECONDS), for quick
+        trials and tests."""
         cfg = config or PcmsConfig()
         calibration = None
         room_record = None
@@ -223,12 +236,14 @@ class PcmsModelSet:
         if room:
             from soundmap import room_training
 
+            where = {"executor": executor,
+                     "seconds": room_seconds or room_training.SCENE_SECONDS}
             frames = room_training.collect(fit, cfg.room_scenes, cfg.seed,
-                                           cfg.silence_floor_db, desc="rooms (fit)")
+                                           cfg.silence_floor_db, desc="rooms (fit)", **where)
             if cfg.room_validation_scenes > 0 and len(val) >= 2 and validation_frames is None:
                 validation_frames = room_training.collect(
                     val, cfg.room_validation_scenes, cfg.seed + 1, cfg.silence_floor_db,
-                    desc="rooms (validation)")
+                    desc="rooms (validation)", **where)
             room_record = {"version": room_training.VERSION,
                            "fit_frames": {k: len(v) for k, v in frames.items()},
                            "validation_frames": {k: len(v)

@@ -4,6 +4,47 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from soundmap.config import PcmsConfig
+    from soundmap.executors import Executor
+
+
+PREPARE_DESCRIPTION = """\
+Build the sound library and train the default PCMs models. Idempotent: when manifest.json
+matches this soundmap and every clip's SHA-256 checks out, nothing is rebuilt; the models are
+retrained only when missing, older than the library or made with other settings (then no
+worker is started either).
+
+What it makes
+  python/soundmap/data/library/     16 classes of 16 kHz mono clips + manifest.json (about 15 s,
+                                    in this process: decoding the packages' files in a pool
+                                    measured slower than serially)
+  data/models/default.pcms          clean training (a few seconds, in this process)
+  data/models/default-room.pcms     room-condition models: the front-end's separated frames of
+                                    24 + 8 simulated rooms (soundmap.room_training; about 8 s
+                                    per room and core): the rooms run on the executor
+  (override the places with SOUNDMAP_LIBRARY_DIR, SOUNDMAP_MODELS, SOUNDMAP_ROOM_MODELS)
+
+Executors (as `soundmap batch`)
+  local (default)   a pool of --workers spawned processes on this machine; --workers 1 runs
+                    the rooms one after the other in this process
+  dask              dask.distributed: a LocalCluster of --workers one-thread workers, or the
+                    scheduler at --address (or DASK_SCHEDULER_ADDRESS), e.g. tcp://host:8786.
+                    A room's job names its loudspeakers' WAV files in this machine's
+                    temporary folder (TMPDIR): workers elsewhere must see it (shared file
+                    system) and have soundmap installed. Needs the batch extra:
+                    pip install 'soundmap[batch]'
+  Each worker pins BLAS/OpenMP to one thread. The rooms' frames are joined in room order, so
+  the models are byte-identical on any executor and any number of workers.
+
+Examples
+  soundmap data prepare                              local pool of 2
+  soundmap data prepare --force --workers 1          serial, everything rebuilt
+  soundmap data prepare --force --executor dask --address tcp://10.0.0.5:8786
+"""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,13 +63,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     prep = s.add_parser(
         "prepare",
         help="build the library and train the default models (skipped when already done)",
-        description="Idempotent: when manifest.json matches this soundmap and every clip's "
-        "SHA-256 checks out, nothing is rebuilt; the default models "
-        "(python/soundmap/data/models/default.pcms, clean training) and the room-condition "
-        "models (default-room.pcms, trained with the front-end's separated frames of "
-        "simulated rooms; the demo's default) are retrained only when missing, older than "
-        "the library or made with other settings.")
+        description=PREPARE_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     prep.add_argument("--force", action="store_true", help="rebuild everything")
+    prep.add_argument("--executor", choices=("local", "dask"), default="local",
+                      help="where the simulated rooms of the room-condition training run "
+                      "(default local)")
+    prep.add_argument("--address", metavar="ADDR",
+                      help="Dask scheduler address (default: DASK_SCHEDULER_ADDRESS, else a "
+                      "LocalCluster); only with --executor dask")
+    prep.add_argument("--workers", type=int, default=2,
+                      help="processes of the local pool or the LocalCluster (default 2); "
+                      "--executor local --workers 1 runs every room in this process")
     prep.set_defaults(func=run_prepare)
     ls = s.add_parser("list", help="print the classes with their clip counts and sources")
     ls.set_defaults(func=run_list)
@@ -85,12 +130,9 @@ def _up_to_date(loaded, want) -> bool:
     return have == want
 
 
-def train_default(force: bool = False) -> bool:
-    """Train the default (and room-condition) models from the library's train split, each only
-    when missing, older than the library or made with other settings; True when any was."""
-
-    import soundfile as sf
-
+def models_to_train(force: bool = False) -> list[tuple[Path, PcmsConfig]]:
+    """(path, config) of the models `data prepare` must (re)train: those missing, older than
+    the library's manifest or made with other settings (all with force)."""
     from soundmap import library
     from soundmap.errors import InputError
     from soundmap.pcms import PcmsModelSet
@@ -106,23 +148,64 @@ def train_default(force: bool = False) -> bool:
             if loaded is not None and _up_to_date(loaded, want):
                 continue  # same library, same settings (and room-training code): up to date
         todo.append((out, want))
-    if not todo:
-        return False
+    return todo
+
+
+def train_models(todo: list[tuple[Path, PcmsConfig]], executor: Executor | None = None,
+                 room_seconds: float | None = None) -> None:
+    """Train each (path, config) of todo from the library's train split and save it. The
+    simulated rooms of room-condition configs run on `executor` (None: room_training's fork
+    pool of 2); the models do not depend on where they ran. room_seconds: see
+    PcmsModelSet.train (tests)."""
+    import soundfile as sf
+
+    from soundmap import library
+    from soundmap.pcms import PcmsModelSet
+
     data = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
             for c in library.classes()}
     groups = {c: library.sources(c, "train") for c in library.classes()}
     for out, cfg in todo:
         if cfg.room_scenes > 0:
+            where = executor.describe() if executor is not None else "a fork pool of 2"
             print(f"training {out.name}: simulating {cfg.room_scenes} + "
-                  f"{cfg.room_validation_scenes} rooms of separated frames (about 8 s per room "
-                  "and core)", flush=True)
-        PcmsModelSet.train(data, cfg, groups=groups).save(out)
-    return True
+                  f"{cfg.room_validation_scenes} rooms of separated frames on {where} (about "
+                  "8 s per room and core)", flush=True)
+        PcmsModelSet.train(data, cfg, groups=groups, executor=executor,
+                           room_seconds=room_seconds).save(out)
+
+
+def train_default(force: bool = False, executor: Executor | None = None) -> bool:
+    """Train the default (and room-condition) models from the library's train split, each only
+    when missing, older than the library or made with other settings; True when any was."""
+    todo = models_to_train(force)
+    if todo:
+        train_models(todo, executor)
+    return bool(todo)
+
+
+def prepare_executor(kind: str, workers: int = 2, address: str | None = None) -> Executor:
+    """The executor of `data prepare --executor KIND`: SerialExecutor for local with one
+    worker, else soundmap.executors.make_executor's."""
+    from soundmap.errors import InputError
+    from soundmap.executors import SerialExecutor, make_executor
+
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    if kind == "local" and workers == 1 and not address:
+        return SerialExecutor()
+    return make_executor(kind, workers=workers, address=address)
 
 
 def run_prepare(args: argparse.Namespace) -> int:
     from soundmap import library
+    from soundmap.errors import InputError
+    from soundmap.executors import pin_threads
 
+    if args.address and args.executor != "dask":
+        raise InputError("--address needs --executor dask")
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
     t0 = time.perf_counter()
     was = library.is_prepared() and not args.force
     m = library.prepare(force=args.force)
@@ -130,9 +213,14 @@ def run_prepare(args: argparse.Namespace) -> int:
     print(f"sound library: {n} clips, {len(m['classes'])} classes in {library.library_root()} "
           f"({'already prepared' if was else 'prepared'}; synthesized: "
           f"{', '.join(m['synthesized_classes'])})")
-    trained = train_default(force=args.force or not was)
+    todo = models_to_train(force=args.force or not was)
+    if todo:  # the executor (a pool, a Dask cluster or client) only when there is work
+        if any(cfg.room_scenes > 0 for _, cfg in todo):
+            pin_threads()  # as in the workers: the serial path computes what they compute
+        with prepare_executor(args.executor, args.workers, args.address) as ex:
+            train_models(todo, ex)
     print(f"default PCMs models: {library.default_models_path()}, room-condition models: "
-          f"{library.room_models_path()} ({'trained' if trained else 'up to date'}); "
+          f"{library.room_models_path()} ({'trained' if todo else 'up to date'}); "
           f"{time.perf_counter() - t0:.1f} s")
     return 0
 
