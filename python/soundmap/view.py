@@ -1,7 +1,10 @@
 """A rerun recording (.rrd) of a run folder: the run as a story in time (issue #19).
 
 Every entity is stamped on the timeline ``t`` (seconds from the first audio sample, as in the
-run's files); positions are in the map frame (metres, 2-D):
+run's files); positions are in the map frame (metres; 3-D archetypes at z = 0, ``world`` is
+right-handed with z up, and the recording's default blueprint shows ``world`` from above with +y
+up, as map.png, next to the spectrum: rerun's 2-D views always draw +y downwards, rerun issue
+#1387):
 
 * ``world/robot/pose`` (a point and a heading arrow per frame) and ``world/robot/path`` (the
   path so far, every ``PATH_EVERY`` frames);
@@ -73,6 +76,35 @@ def _ellipse(x: float, y: float, cov: Any, sigmas: float = 2.0, n: int = 48) -> 
     return pts + [x, y]
 
 
+def _z0(xy: Any) -> np.ndarray:
+    """(n, 2) map-frame points -> (n, 3) at z = 0 (the recording's archetypes are 3-D, see the
+    module docstring)."""
+    a = np.asarray(xy, float).reshape(-1, 2)
+    return np.column_stack([a, np.zeros(len(a))])
+
+
+def blueprint(rr, xy: Any):
+    """The default layout: ``world`` seen from straight above (+x right, +y up), framing the
+    points xy (n, 2: the robot's path, the sources), next to the spatial spectrum."""
+    import rerun.blueprint as rrb
+
+    a = np.asarray(xy, float).reshape(-1, 2)
+    a = a[np.all(np.isfinite(a), axis=1)] if len(a) else np.zeros((1, 2))
+    lo, hi = (a.min(axis=0), a.max(axis=0)) if len(a) else (np.zeros(2), np.zeros(2))
+    cx, cy = (lo + hi) / 2
+    height = 1.2 * max(float(np.max(hi - lo)), 4.0)  # the camera's height above the floor
+    top = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital,
+                            position=[cx, cy - 0.02 * height, height],
+                            look_target=[cx, cy, 0.0], eye_up=[0.0, 0.0, 1.0])
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="map (top view)", eye_controls=top,
+                              line_grid=rrb.LineGrid3D(spacing=1.0)),
+            rrb.Spatial2DView(origin="/spectrum", name="spatial spectrum (azimuth x time)"),
+            column_shares=[3, 2]),
+        collapse_panels=True)
+
+
 def _truth(run_dir: Path, truth: Path | None) -> list[dict] | None:
     p = truth if truth is not None else run_dir / "sim" / "truth.json"
     if not p.is_file():
@@ -135,7 +167,7 @@ def record(run_dir: str | Path, out: str | Path, *, truth: Path | None = None,
         if not len(times):
             raise InputError(f"{run_dir}: the run has no frames (poses.csv is empty)")
         # Static context: the world's coordinates.
-        stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         # Robot path and pose per frame, detections per frame (observations are per frame t).
         obs_by_t: dict[float, list] = {}
         for o in rec.observations:
@@ -164,6 +196,10 @@ def record(run_dir: str | Path, out: str | Path, *, truth: Path | None = None,
                     rows = power[max(0, k + 1 - SPECTRUM_ROWS):k + 1]
                     log("spectrum/image", rr.Image(_spectrum_image(rows)), t=float(st[k]))
                     n_spectrum += 1
+        where = [poses[:, :2], *([[s["x"], s["y"]]] for s in [*sources, *(speakers or [])]
+                                 if "x" in s and "y" in s)]
+        stream.send_blueprint(blueprint(rr, np.concatenate([np.reshape(w, (-1, 2))
+                                                            for w in where])))
         stream.flush()
     finally:
         stream.disconnect()
@@ -178,16 +214,16 @@ def _log_frame(log, rr, colour, t: float, pose, path, obs, est, speakers, active
     """One frame: the robot, its path so far (when given), the detections as bearing rays, the
     streams' estimates, the speakers playing now. Returns which speakers play (for the next)."""
     x, y, th = pose
-    log("world/robot/pose", rr.Points2D([[x, y]], radii=0.12, colors=[(30, 30, 30)]))
-    log("world/robot/heading", rr.Arrows2D(origins=[[x, y]],
-                                           vectors=[[0.5 * math.cos(th), 0.5 * math.sin(th)]]))
+    log("world/robot/pose", rr.Points3D(_z0([[x, y]]), radii=0.12, colors=[(30, 30, 30)]))
+    log("world/robot/heading", rr.Arrows3D(
+        origins=_z0([[x, y]]), vectors=_z0([[0.5 * math.cos(th), 0.5 * math.sin(th)]])))
     if path is not None:
-        log("world/robot/path", rr.LineStrips2D([path], radii=0.02, colors=[(90, 90, 90)]))
+        log("world/robot/path", rr.LineStrips3D([_z0(path)], radii=0.02, colors=[(90, 90, 90)]))
     if obs:
         ends = [[x + RAY_M * math.cos(th + math.radians(o.azimuth_deg)),
                  y + RAY_M * math.sin(th + math.radians(o.azimuth_deg))] for o in obs]
-        log("world/detections", rr.LineStrips2D(
-            [[[x, y], e] for e in ends], radii=0.01,
+        log("world/detections", rr.LineStrips3D(
+            [_z0([[x, y], e]) for e in ends], radii=0.01,
             colors=[colour.get(o.label, colour["unknown"]) for o in obs],
             labels=[o.label for o in obs]))
     else:
@@ -195,16 +231,16 @@ def _log_frame(log, rr, colour, t: float, pose, path, obs, est, speakers, active
     pos = [e for e in est if e.kind == "position"]
     rays = [e for e in est if e.kind != "position"]
     if pos:
-        log("world/streams/positions", rr.Points2D(
-            [[e.x, e.y] for e in pos], radii=0.08,
+        log("world/streams/positions", rr.Points3D(
+            _z0([[e.x, e.y] for e in pos]), radii=0.08,
             colors=[colour.get(e.label, colour["unknown"]) for e in pos],
             labels=[f"stream {e.stream_id}: {e.label}" for e in pos]))
     else:
         log("world/streams/positions", rr.Clear(recursive=False))
     if rays:
-        log("world/streams/directions", rr.LineStrips2D(
-            [[[e.x, e.y], [e.x + SOURCE_RAY_M * math.cos(e.bearing),
-                           e.y + SOURCE_RAY_M * math.sin(e.bearing)]] for e in rays],
+        log("world/streams/directions", rr.LineStrips3D(
+            [_z0([[e.x, e.y], [e.x + SOURCE_RAY_M * math.cos(e.bearing),
+                               e.y + SOURCE_RAY_M * math.sin(e.bearing)]]) for e in rays],
             radii=0.015, colors=[colour.get(e.label, colour["unknown"]) for e in rays],
             labels=[f"stream {e.stream_id}: {e.label}" for e in rays]))
     else:
@@ -213,8 +249,8 @@ def _log_frame(log, rr, colour, t: float, pose, path, obs, est, speakers, active
         now = [any(a <= t <= b for a, b in s.get("active", [[-math.inf, math.inf]]))
                for s in speakers]
         if now != active:
-            log("world/truth/speakers", rr.Points2D(
-                [[s["x"], s["y"]] for s in speakers], radii=0.15,
+            log("world/truth/speakers", rr.Points3D(
+                _z0([[s["x"], s["y"]] for s in speakers]), radii=0.15,
                 colors=[colour.get(s["label"], (0, 0, 0)) if a else (210, 210, 210)
                         for s, a in zip(speakers, now, strict=True)],
                 labels=[s["label"] for s in speakers]))
@@ -233,19 +269,20 @@ def _log_sources(log, rr, colour, sources: list[dict], t0: float) -> None:
         col = colour.get(lab, colour["unknown"])
         base = f"world/map/sources/{sid}"
         if s.get("kind") == "position":
-            log(base, rr.Points2D([[s["x"], s["y"]]], radii=0.14, colors=[col],
+            log(base, rr.Points3D(_z0([[s["x"], s["y"]]]), radii=0.14, colors=[col],
                                   labels=[text]), t=t)
             if s.get("covariance") is not None:
-                log(f"{base}/ellipse", rr.LineStrips2D(
-                    [_ellipse(s["x"], s["y"], s["covariance"])], radii=0.02,
+                log(f"{base}/ellipse", rr.LineStrips3D(
+                    [_z0(_ellipse(s["x"], s["y"], s["covariance"]))], radii=0.02,
                     colors=[col]), t=t)
         else:
             fx, fy = s.get("from", [s.get("x", 0.0), s.get("y", 0.0)])
             b = float(s["bearing"])
-            log(base, rr.Points2D([[fx, fy]], radii=0.05, colors=[col], labels=[text]), t=t)
-            log(f"{base}/ray", rr.LineStrips2D(
-                [[[fx, fy], [fx + SOURCE_RAY_M * math.cos(b),
-                             fy + SOURCE_RAY_M * math.sin(b)]]], radii=0.03,
+            log(base, rr.Points3D(_z0([[fx, fy]]), radii=0.05, colors=[col], labels=[text]),
+                t=t)
+            log(f"{base}/ray", rr.LineStrips3D(
+                [_z0([[fx, fy], [fx + SOURCE_RAY_M * math.cos(b),
+                                 fy + SOURCE_RAY_M * math.sin(b)]])], radii=0.03,
                 colors=[col]), t=t)
 
 
@@ -272,7 +309,7 @@ class LiveRecording:
         self.colour = _palette([*labels, "unknown"])
         self.stream = self.rr.RecordingStream(APP_ID, recording_id=f"soundmap-run-{name}")
         self.stream.save(str(self.tmp))
-        self.stream.log("world", self.rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        self.stream.log("world", self.rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.entities: set[str] = set()
         self.frames = 0
         self.t0 = self.t1 = math.nan
@@ -307,6 +344,10 @@ class LiveRecording:
         try:
             _log_sources(self._log, self.rr, self.colour, sources,
                          self.t0 if self.frames else 0.0)
+            where = [np.reshape(self._path, (-1, 2)), *(np.reshape([s["x"], s["y"]], (1, 2))
+                                                        for s in sources
+                                                        if "x" in s and "y" in s)]
+            self.stream.send_blueprint(blueprint(self.rr, np.concatenate(where)))
             self.stream.flush()
         finally:
             self.stream.disconnect()
