@@ -4,7 +4,7 @@
 #   bash tools/setup.sh test                  set up with tests, then run ctest and pytest
 #   bash tools/setup.sh install               set up only
 # Environment: SOUNDMAP_VENV (default .venv in the checkout), SOUNDMAP_SKIP_APT=1 to skip apt,
-# SOUNDMAP_SANITIZE=1 to add the ASan + UBSan ctest run (tools/sanitize.sh) to `test`.
+# SOUNDMAP_SANITIZE=0 to leave out the ASan + UBSan ctest run (tools/sanitize.sh) of `test`.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -86,9 +86,10 @@ case "$mode" in
     say "pytest"
     "$venv/bin/python" -m pytest -q tests/python "$@"
     # The C++ tests and examples under ASan + UBSan (tools/sanitize.sh, docs/robustness.md):
-    # about 8 more minutes on 2 cores, so opt-in until the CI budget allows it.
-    if [ "${SOUNDMAP_SANITIZE:-0}" = "1" ]; then
-      say "sanitizers (SOUNDMAP_SANITIZE=1)"
+    # a second build of the C++ code, about 8 more minutes on 2 cores; SOUNDMAP_SANITIZE=0
+    # skips it for a quicker local run (CI runs it).
+    if [ "${SOUNDMAP_SANITIZE:-1}" != "0" ]; then
+      say "sanitizers (ASan + UBSan; SOUNDMAP_SANITIZE=0 skips)"
       bash "$here/tools/sanitize.sh"
     fi ;;
   *)
