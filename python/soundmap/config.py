@@ -115,10 +115,10 @@ class HealthConfig:
     dead_db: float = 30.0  # dB below the median mic: dead or unplugged
     noisy_db: float = 10.0  # dB above the median mic: noisy
     clip_fraction: float = 0.01  # share of samples at the hop's own peak: clipped (warned)
-    # |extra delay| (samples) against the beam: delayed (excluded). Chosen on intermittent-150
-    # (not the demo): healthy mics read <= 0.44 there (near sounds bend the far-field model),
-    # 1-sample delays 0.67-1.0. In the demo room 1-sample delays read only 0.39-0.49 (missed);
-    # 2-sample ones 1.9-2.2.
+    # |extra delay| (samples) against the beam of the other mics, the frame's near-field bend
+    # taken out: delayed (excluded; restored below half of it). Chosen on intermittent-150..152
+    # (not the demo; docs/robustness.md): at every check there healthy mics read <= 0.15,
+    # 1-sample delays >= 0.93 (median 0.98-1.03), 2-sample ones >= 1.93.
     delay_samples: float = 0.6
     every: int = 8  # frames between level and clipping checks (0.26 s)
     delay_every: int = 16  # frames between cross-spectrum updates and delay checks (cost)

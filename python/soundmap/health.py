@@ -9,10 +9,20 @@ Every frame, on the newest hop of each channel:
 - clipping: the share of samples within 0.1 % of the hop's own peak. A natural signal has one
   such sample per hop (0.2 %); a clipped one has flat tops. Scale-free: clipping well below full
   scale (a saturated preamp) is seen too.
-- delay: every few frames, the cross-spectrum of each mic with the beam steered at the frame's
-  strongest detection (DSBF's far-field model, its delays taken out) is averaged over the
-  window; its GCC-PHAT peak is the mic's extra delay. More than ``delay_samples`` is a miswired
-  or delayed channel (DSBF steers it wrongly).
+- delay: every few frames, the cross-spectrum of each mic with the beam of the *other* mics
+  steered at the frame's strongest detection (DSBF's far-field model, its delays taken out),
+  less the frame's smooth delay surface over the array, is averaged over the window; its
+  GCC-PHAT peak is the mic's extra delay. More than ``delay_samples`` is a miswired or delayed
+  channel (DSBF steers it wrongly). Why each step (measured on intermittent-150..152,
+  docs/robustness.md): a beam holding the mic itself pulls the residual toward 0 wherever the
+  field is incoherent (reverb, other sources): a 1-sample delay read 0.7-0.8; against the
+  others it reads 0.93-1.0. A source 1-2 m away, above or below the array, bends the wavefront
+  by up to ~1 sample at the array's rim (healthy mics read up to 0.65 against the
+  leave-one-out beam); that bend is smooth over the array (a plane and a curvature term,
+  robustly fitted to the frame's per-mic GCC peaks, where a delayed mic is an outlier), so it
+  is taken out frame by frame. Frames where fewer than half the mics fit one smooth wavefront
+  (several sources at once, reverb) are left out. Healthy mics then read <= 0.15, 1-sample
+  delays >= 0.93.
 Dead, noisy and delayed channels are excluded (the pipeline rebuilds the front-end, DSBF
 steering and MLF's main-lobe model, for the others) and restored once they have looked healthy
 for a whole window; clipping is warned about. Every change is an event (health.json).
@@ -148,35 +158,68 @@ class ChannelHealth:
         return out
 
     def _add_cross(self, frame: np.ndarray, azimuth_deg: float) -> None:
-        """This frame's PHAT cross-spectrum of every mic with the beam steered at the dominant
-        direction (delay-and-sum, DSBF's far-field model), with that mic's model delay taken
-        out, into the window's average. The beam stands for the source and attenuates the
-        others, so a mic's residual is its own extra delay."""
+        """This frame's PHAT cross-spectrum of every mic with the beam of the other mics steered
+        at the dominant direction (delay-and-sum, DSBF's far-field model), less the frame's
+        smooth delay surface over the array (_smooth_delays), into the window's average. The
+        beam stands for the source and attenuates the others, so a mic's residual is its own
+        extra delay."""
         n = frame.shape[1]
         if self._window is None or len(self._window) != n:
             self._window = np.hanning(n).astype(np.float32)
             f = np.fft.rfftfreq(n, 1.0 / self.fs)
             self._band = (f >= self.cfg.delay_f_min) & (f <= self.cfg.delay_f_max)
             self._f = f[self._band]
+            self._k = np.nonzero(self._band)[0]
             self._n = n
+        use = np.ones(self.m, bool)  # the beam of the mics in use: a noisy or dead one would
+        use[self.excluded] = False   # blur it
+        if use.sum() < 3:
+            return
         spec = sfft.rfft(frame * self._window, axis=1)[:, self._band]  # float32 in, complex64
-        f_band = self._f
-        u = np.array([math.cos(math.radians(azimuth_deg)), math.sin(math.radians(azimuth_deg)),
-                      0.0])
+        az = math.radians(azimuth_deg)
+        u = np.array([math.cos(az), math.sin(az), 0.0])
         arrival = -(self._mics @ u) / SPEED_OF_SOUND  # s, earlier for mics facing the source
-        phase = ((2 * np.pi) * np.outer(arrival, f_band)).astype(np.float32)
-        aligned = spec * (np.cos(phase) + 1j * np.sin(phase))
-        out = self.excluded  # the beam of the mics in use: a noisy or dead one would blur it
-        beam = (np.delete(aligned, out, axis=0) if out else aligned).mean(axis=0)
-        x = aligned * np.conj(beam)[None, :]
-        x /= np.abs(x) + _EPS
+        x = _leave_one_out_cross(spec * _rotation(arrival, self._f), use)
+        bend = self._smooth_delays(_gcc_peaks(x, self._k, n), u, use)
+        if bend is None:
+            return  # no one wavefront over the array: several sources or reverb, no reference
+        # The bend is taken out of each mic's residual; the beam's own blur by it is common to
+        # all mics and goes with the median in delays().
+        x *= _rotation(bend / self.fs, self._f)
+        self._cross_frames += 1
         if self._cross is None:
             self._cross = x
         else:
             # averaged over delay_window: a delay is a lasting fault, the estimate needs frames
+            # (a plain mean until there are that many: the first frame weighs no more)
             rate = self.cfg.delay_every * self.hop / (self.cfg.delay_window * self.fs)
-            self._cross += min(rate, 1.0) * (x - self._cross)
-        self._cross_frames += 1
+            self._cross += min(max(rate, 1.0 / self._cross_frames), 1.0) * (x - self._cross)
+
+    def _smooth_delays(self, tau: np.ndarray, u: np.ndarray, use: np.ndarray
+                       ) -> np.ndarray | None:
+        """The part of this frame's per-mic residual delays tau (samples) that is smooth over
+        the array, without its constant: a plane (an azimuth error, the source's elevation) and
+        the curvature along and across the direction u (a source near the array), fitted by
+        reweighted least squares over the mics in use with a Cauchy weight of scale 0.3
+        samples (starting from the median), so that a delayed mic is an outlier of the fit, not
+        part of it. None when fewer than half the mics in use lie within 0.5 samples of the
+        fit: the frame holds no one wavefront (several sources, reverb), and its residuals are
+        noise that a fit would spread over the array's rim."""
+        if use.sum() < 10:
+            return np.zeros(self.m)  # too few mics to tell a bend from a delayed mic
+        a = self._mics[:, :2] @ u[:2]
+        b = self._mics[:, :2] @ np.array([-u[1], u[0]])
+        basis = np.stack([np.ones(self.m), a, b, a * a, b * b], axis=1)
+        r = tau - np.median(tau[use])
+        coef = np.zeros(basis.shape[1])
+        for _ in range(3):
+            w = use / (1.0 + (r / 0.3) ** 2)
+            bw = basis.T * w
+            coef = np.linalg.solve(bw @ basis + 1e-12 * np.eye(basis.shape[1]), bw @ tau)
+            r = tau - basis @ coef
+        if not np.all(np.isfinite(coef)) or np.mean(np.abs(r[use]) < 0.5) < 0.5:
+            return None
+        return basis[:, 1:] @ coef[1:]
 
     def delays(self) -> np.ndarray | None:
         """Each channel's extra delay against the beam (samples, median channel 0), or None
@@ -186,17 +229,53 @@ class ChannelHealth:
             return None  # not before a whole window of frames with a dominant source
         # GCC-PHAT of the averaged residual cross-spectrum: a residual e^{-j 2 pi k d / n}
         # peaks at lag d (whole samples here, then refined by the phase slope).
-        n = self._n
-        full = np.zeros((self.m, n // 2 + 1), np.complex64)
-        full[:, np.nonzero(self._band)[0]] = self._cross
-        g = sfft.irfft(full, n, axis=1)
-        lag = np.argmax(g, axis=1)
-        d = np.where(lag > n // 2, lag - n, lag).astype(float)
+        n, k = self._n, self._k.astype(float)
+        d = _gcc(self._cross, self._k, n).argmax(axis=1)
+        d = np.where(d > n // 2, d - n, d).astype(float)
         # Refine by the phase slope left after the GCC lag, weighted by the averaged
         # coherence |C_k| (bins where the beam does not hold the source average out).
-        k = np.nonzero(self._band)[0].astype(float)
         c = self._cross * np.exp(2j * np.pi * k[None, :] * d[:, None] / n)
         w = np.abs(c)
         d = d - (w * k * np.angle(c)).sum(axis=1) / ((w * k * k).sum(axis=1) + _EPS) * n / (
             2 * np.pi)
         return d - np.median(d)
+
+
+def _rotation(delay_s: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(mics, bins) complex64 e^{j 2 pi f delay}: advances each mic by its delay (s)."""
+    phase = ((2 * np.pi) * np.outer(delay_s, f)).astype(np.float32)
+    return np.cos(phase) + 1j * np.sin(phase)
+
+
+def _leave_one_out_cross(aligned: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """PHAT cross-spectrum of every mic with the beam of the *other* mics in use (a mic out of
+    use: with the beam of all in use). A mic inside its own reference pulls its residual phase
+    toward 0 wherever the field is incoherent (reverb, other sources)."""
+    beam = aligned[use].sum(axis=0)[None, :] - np.where(use[:, None], aligned, 0)
+    x = aligned * np.conj(beam)
+    x /= np.abs(x) + _EPS
+    return x
+
+
+def _gcc(cross: np.ndarray, k: np.ndarray, n: int) -> np.ndarray:
+    """GCC-PHAT (mics, n lags) of cross-spectra given on the rfft bins k of an n-point frame."""
+    full = np.zeros((cross.shape[0], n // 2 + 1), np.complex64)
+    full[:, k] = cross
+    return sfft.irfft(full, n, axis=1)
+
+
+def _gcc_peaks(cross: np.ndarray, k: np.ndarray, n: int, max_lag: int = 4) -> np.ndarray:
+    """One frame's per-mic delays (samples): the GCC-PHAT peak within +-max_lag (what a bend
+    and a delayed mic can add to far-field steering; a farther peak in one frame is noise),
+    interpolated by the parabola through it and its neighbours (the band-limited peak is ~3
+    samples wide). Cheaper and, in one frame, steadier than the phase slope, which needs the
+    averaged coherence."""
+    g = _gcc(cross, k, n)[:, np.r_[n - max_lag:n, 0:max_lag + 1]]  # lags -max_lag..max_lag
+    lag = g.argmax(axis=1)
+    rows = np.arange(len(lag))
+    inner = (lag > 0) & (lag < 2 * max_lag)
+    y0 = g[rows, np.maximum(lag - 1, 0)]
+    y1 = g[rows, lag]
+    y2 = g[rows, np.minimum(lag + 1, 2 * max_lag)]
+    frac = np.where(inner, 0.5 * (y0 - y2) / (y0 - 2.0 * y1 + y2 - _EPS), 0.0)
+    return lag - max_lag + np.clip(frac, -0.5, 0.5)

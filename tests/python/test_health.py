@@ -25,6 +25,25 @@ def plane_wave(geo: ArrayGeometry, seconds: float, az_deg: float, delays=None, s
                         ).astype(np.float32)
 
 
+def near_sources(geo: ArrayGeometry, seconds: float, sources, delays=None, noise=0.1, seed=1):
+    """White-noise sources (azimuth deg, range m, height above the array m, rms) as spherical
+    waves (1/r), channel i delayed by delays[i] samples more (exact by FFT), plus independent
+    noise of rms `noise` on every mic (the incoherent part a room's reverb also adds)."""
+    n = int(seconds * FS)
+    rng = np.random.default_rng(seed)
+    f = np.fft.rfftfreq(n, 1 / FS)
+    extra = np.zeros(geo.size) if delays is None else np.asarray(delays, float)
+    spec = np.zeros((geo.size, len(f)), complex)
+    for az, r, h, rms in sources:
+        p = np.array([r * math.cos(math.radians(az)), r * math.sin(math.radians(az)), h])
+        dist = np.linalg.norm(geo.mics - p, axis=1)
+        tau = (dist - np.linalg.norm(p)) / 343.0 + extra / FS
+        spec += np.fft.rfft(rng.normal(0, rms, n))[None] * (np.linalg.norm(p) / dist)[:, None] \
+            * np.exp(-2j * np.pi * f[None] * tau[:, None])
+    x = np.fft.irfft(spec, n) + rng.normal(0, noise, (geo.size, n))
+    return x.astype(np.float32)
+
+
 def feed(h: ChannelHealth, x: np.ndarray, az: float | None, t0: float = 0.0):
     events = []
     for k in range((x.shape[1] - N) // HOP + 1):
@@ -49,6 +68,26 @@ def test_delays_are_measured_against_the_beam(geo):
     assert {(e.channel, e.event) for e in events} == {(3, "delayed"), (11, "delayed"),
                                                        (20, "delayed")}
     assert sorted(h.excluded) == [3, 11, 20]
+
+
+def test_one_sample_delay_near_the_array_is_named_on_all_four_mics(geo):
+    # A source 1.2 m away, 0.3 m above the array (its wavefront bends by up to ~1 sample over
+    # the 0.5-m array), a second source and uncorrelated noise. The earlier estimator (a
+    # far-field beam of all mics as the reference) read healthy mics here up to 1.1 samples
+    # (6 named) and the 4 delayed ones 0.4-1.25. Healthy mics must stay unnamed, the 4 named.
+    sources = [(40.0, 1.2, 0.3, 0.1), (160.0, 2.0, -0.2, 0.07)]
+    bad = [0, 8, 16, 24]
+    d = np.zeros(geo.size)
+    d[bad] = 1.0
+    clean = ChannelHealth(geo, FS, HOP, Config().health)
+    assert feed(clean, near_sources(geo, 14.0, sources), 40.0) == []
+    assert np.max(np.abs(clean.delays())) < 0.25
+    h = ChannelHealth(geo, FS, HOP, Config().health)
+    events = feed(h, near_sources(geo, 14.0, sources, d), 40.0)
+    assert {(e.channel, e.event) for e in events} == {(c, "delayed") for c in bad}
+    est = h.delays()
+    assert est is not None and np.all(np.abs(est[bad] - 1.0) < 0.15)
+    assert np.max(np.abs(np.delete(est, bad))) < 0.25
 
 
 def test_dead_and_noisy_mics_are_excluded_and_restored(geo):
