@@ -11,9 +11,11 @@ ROOT = Path(soundmap.__file__).parent
 # Lowest first. A module belongs to the layer of its longest matching prefix.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # The bound C++ stages, thin wrappers, the config schema, readers and value types (the
-    # occupancy grid is one: io reads it from bags, robot and outputs use it), scoring.
+    # occupancy grid is one: io reads it from bags, robot and outputs use it), scoring, and
+    # where independent jobs run (executors: any layer may hand work to a pool).
     ("core", ("soundmap", "soundmap._core", "soundmap.config", "soundmap.errors",
               "soundmap.limits", "soundmap.progress", "soundmap.data", "soundmap.io",
+              "soundmap.executors",
               "soundmap.frontend", "soundmap.health", "soundmap.mapping", "soundmap.results",
               "soundmap.evaluate", "soundmap.robot.maps")),
     # Stage drivers that need no chain: the simulator, localization and planning.
@@ -24,8 +26,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("datasets", ("soundmap.library", "soundmap.room_training", "soundmap.mapping_scenes")),
     # The chain and its drivers: pose providers + pipeline + run record + output files.
     ("chain", ("soundmap.pipeline", "soundmap.runner", "soundmap.bag_run", "soundmap.live",
-               "soundmap.outputs", "soundmap.viz", "soundmap.view", "soundmap.explore",
-               "soundmap.executors")),
+               "soundmap.outputs", "soundmap.viz", "soundmap.view", "soundmap.explore")),
     # Commands: parse, validate, call.
     ("commands", ("soundmap.commands", "soundmap.cli", "soundmap.__main__", "soundmap.batch")),
 ]
