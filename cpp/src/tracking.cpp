@@ -173,6 +173,7 @@ std::vector<int> StreamTracker::update(double t, const Pose2D& pose,
   if (t < last_t_) throw std::invalid_argument("tracking: time went backwards");
   last_t_ = t;
   just_ended_.clear();
+  ended_.clear();  // bounded memory: only the streams this update ends
   // Streams silent for time_limit end: the sound is gone (paper IV-C-1) -- unless the stream is
   // occluded: its predicted direction lies within occlusion_deg of a stream that is being
   // observed, where the front end cannot separate two sounds; it then waits (up to

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from sys import intern  # thousands of history entries share a few labels
 
 import numpy as np
 
@@ -40,7 +41,7 @@ class Observation:
     distances: np.ndarray | None = None  # PCMs distance (nats) to every model, if known
 
 
-@dataclass
+@dataclass(slots=True)  # a long run keeps thousands in its history: no per-instance dict
 class MappedSource:
     """One sound on the map.
 
@@ -209,7 +210,7 @@ def _convert(s: _core.MappedSource) -> MappedSource:
     f = s.fused_position.tolist() if s.has_fused else None
     return MappedSource(
         id=s.id,
-        label=s.label,
+        label=intern(s.label),
         votes=dict(s.votes),
         kind="position" if pos else "direction",
         x=p[0] if p else None,
@@ -218,7 +219,7 @@ def _convert(s: _core.MappedSource) -> MappedSource:
         bearing=e.bearing if kind != "none" else None,
         first_seen=s.first_seen,
         last_seen=s.last_seen,
-        reason=e.reason,
+        reason=intern(e.reason),
         observations=s.observations,
         origin=(o[0], o[1]),
         bearing_noise_deg=math.degrees(e.bearing_noise) if pos else None,
@@ -228,7 +229,7 @@ def _convert(s: _core.MappedSource) -> MappedSource:
         fused_y=f[1] if f else None,
         fused_covariance=np.array(s.fused_covariance) if f else None,
         source_id=s.source_id,
-        map_label=s.map_label,
+        map_label=intern(s.map_label),
     )
 
 

@@ -85,8 +85,11 @@ class StreamTracker {
   std::vector<int> update(double t, const Pose2D& pose, const std::vector<Observation>& obs);
 
   const std::vector<SoundStream>& live() const { return live_; }
+  /// Streams ended by the last update(), whole. Only those: a run of hours ends thousands, and
+  /// their sample windows are what the tracker would otherwise keep forever (SoundMap keeps
+  /// each one's last estimate in its history).
   const std::vector<SoundStream>& ended() const { return ended_; }
-  /// Streams ended by the last update() (also appended to ended()).
+  /// Ids of the streams ended by the last update() (the streams of ended()).
   const std::vector<int>& just_ended() const { return just_ended_; }
   const SoundStream* find_live(int id) const;
   /// Moves stream `from` into stream `into` (samples by time, votes, counts); `from` vanishes
