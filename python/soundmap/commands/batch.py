@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from soundmap.commands.executor_args import add_executor_arguments
+
 DESCRIPTION = """\
 Run every job of a TOML manifest, each into its own run folder, and tabulate their metrics.
 
@@ -53,13 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("manifest", type=Path, metavar="MANIFEST", help="the batch's TOML manifest")
     p.add_argument("--out", type=Path, metavar="DIR", required=True,
                    help="batch folder: new or empty, or a batch's folder with --resume")
-    p.add_argument("--executor", choices=("local", "dask"), default="local",
-                   help="where the jobs run (default local)")
-    p.add_argument("--address", metavar="ADDR",
-                   help="Dask scheduler address (default: DASK_SCHEDULER_ADDRESS, else a "
-                   "LocalCluster)")
-    p.add_argument("--workers", type=int, default=2,
-                   help="processes of the local pool or the LocalCluster (default 2)")
+    add_executor_arguments(p, "the jobs")
     p.add_argument("--resume", action="store_true",
                    help="continue the batch in DIR: keep its finished jobs, run the rest")
     p.set_defaults(func=run)

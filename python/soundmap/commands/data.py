@@ -7,6 +7,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from soundmap.commands.executor_args import add_executor_arguments
+
 if TYPE_CHECKING:
     from soundmap.config import PcmsConfig
     from soundmap.executors import Executor
@@ -65,15 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="build the library and train the default models (skipped when already done)",
         description=PREPARE_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     prep.add_argument("--force", action="store_true", help="rebuild everything")
-    prep.add_argument("--executor", choices=("local", "dask"), default="local",
-                      help="where the simulated rooms of the room-condition training run "
-                      "(default local)")
-    prep.add_argument("--address", metavar="ADDR",
-                      help="Dask scheduler address (default: DASK_SCHEDULER_ADDRESS, else a "
-                      "LocalCluster); only with --executor dask")
-    prep.add_argument("--workers", type=int, default=2,
-                      help="processes of the local pool or the LocalCluster (default 2); "
-                      "--executor local --workers 1 runs every room in this process")
+    add_executor_arguments(prep, "the simulated rooms of the room-condition training",
+                           workers_note="; --executor local --workers 1 runs every room in "
+                           "this process", address_note="; only with --executor dask")
     prep.set_defaults(func=run_prepare)
     ls = s.add_parser("list", help="print the classes with their clip counts and sources")
     ls.set_defaults(func=run_list)
