@@ -61,6 +61,7 @@ class Target:
     weight: float
     origin: np.ndarray
     label: str = "unknown"
+    interest: float = 0.0  # p(the interest label | a library class); 0 without an interest
 
 
 def logdet2(a: np.ndarray) -> np.ndarray:

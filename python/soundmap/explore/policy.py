@@ -226,20 +226,19 @@ class Explorer:
             span = sum(b - a for a, b in s.spans)
             age = max(t - s.first_seen, 1e-9)
             heard = 1.0 if age < 2.0 else float(np.clip(span / age, 0.1, 1.0))
-            w = 1.0
-            if self.interest:
-                w += INTEREST_WEIGHT * interest_probability(s.probabilities, self.interest)
+            p = interest_probability(s.probabilities, self.interest) if self.interest else 0.0
+            w = 1.0 + INTEREST_WEIGHT * p
             if s.kind == "position":
                 cov = np.asarray(s.covariance, float)
                 info = np.linalg.inv(cov + 1e-8 * np.eye(2))
                 out.append(Target(s.id, True, np.array([[s.x, s.y]]), info[None], heard, w,
-                                  np.array([s.x, s.y]), s.label))
+                                  np.array([s.x, s.y]), s.label, p))
             else:
                 o = np.array(s.origin, float)
                 length = self._ray_length(o, float(s.bearing))
                 pts, info = direction_hypotheses(o, float(s.bearing), length, s.observations,
                                                  self.model)
-                out.append(Target(s.id, False, pts, info, heard, w, o, s.label))
+                out.append(Target(s.id, False, pts, info, heard, w, o, s.label, p))
         return out
 
     def _ray_length(self, o: np.ndarray, bearing: float) -> float:
@@ -374,8 +373,7 @@ class Explorer:
         source favours it, that source carries the weight instead. 1 without an interest."""
         if not self.interest:
             return 1.0
-        ps = [(tg.weight - 1.0) / INTEREST_WEIGHT for tg in targets]
-        return 1.0 + INTEREST_WEIGHT * (1.0 - max(ps, default=0.0))
+        return 1.0 + INTEREST_WEIGHT * (1.0 - max((tg.interest for tg in targets), default=0.0))
 
     def _coverage(self, views: np.ndarray, dt: np.ndarray) -> np.ndarray:
         todo = ~self.covered
