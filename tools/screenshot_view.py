@@ -25,6 +25,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.parse
 import urllib.request
@@ -171,12 +172,13 @@ def screenshot(rrd: Path, png: Path, log: Path, timeout_s: float = 300.0,
          str(web), "--port", str(grpc), str(rrd)], env={**os.environ, "BROWSER": "true"},
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     browser = None
+    profile: Path | None = None
     try:
         _wait_http(f"http://127.0.0.1:{web}/", 60)
         data = urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
         url = f"http://127.0.0.1:{web}/?url={data}"
-        profile = png.parent / "chromium-profile"
-        shutil.rmtree(profile, ignore_errors=True)
+        # a fresh profile of its own (never a folder beside the PNG that someone else made)
+        profile = Path(tempfile.mkdtemp(prefix="soundmap-chromium-"))
         t0 = time.monotonic()
         browser = DevTools([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
                             f"--window-size={SIZE[0]},{SIZE[1]}", url], log)
@@ -203,6 +205,8 @@ def screenshot(rrd: Path, png: Path, log: Path, timeout_s: float = 300.0,
         if browser is not None:
             browser.close()
         _stop(viewer)
+        if profile is not None:
+            shutil.rmtree(profile, ignore_errors=True)
 
 
 def _below_top_bar(png: Path) -> np.ndarray:
