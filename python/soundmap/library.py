@@ -6,8 +6,10 @@ package on these machines ships a recording are synthesized procedurally (seeded
 prepares byte-identical files). ``soundmap data prepare`` reads the sources, resamples them to
 16 kHz mono, cuts long files into clips of at most ``CLIP_SECONDS`` and splits train/test **by
 source file** (every clip of one source file lands in the same split; no file is ever split
-across train and test). It writes a manifest (``manifest.json``) recording each clip's package,
-package version, file, licence and SHA-256, and trains the default PCMs models.
+across train and test; the test split is the held-out sources of the frozen benchmark,
+``soundmap.benchmark``, so added recordings train). It writes a manifest (``manifest.json``)
+recording each clip's package, package version, file, licence and SHA-256, and trains the
+default PCMs models.
 
 Layout: ``<root>/<class>/<train|test>/<clip>.wav`` and ``<root>/manifest.json``, root =
 ``python/soundmap/data/library`` (override: env ``SOUNDMAP_LIBRARY_DIR``).
@@ -22,7 +24,7 @@ import os
 import struct
 import subprocess
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -418,18 +420,31 @@ def _synth(label: str, index: int) -> np.ndarray:
 # Preparation
 
 
-def _split(lengths: dict[str, int]) -> dict[str, str]:
-    """Deterministic split by source file. Sources are ordered by length (longest first, ties by
-    key); positions 1, 4, 7, ... form the test split (about a third, at least one), so the
-    longest recording always trains the model and both splits span the range of lengths."""
+def _split(lengths: dict[str, int], held_out: Collection[str] | None = None) -> dict[str, str]:
+    """Deterministic split by source file. For a class a benchmark version covers, held_out are
+    the source keys it holds out (soundmap.benchmark): exactly those form the test split and
+    every other source trains, however long, so a recording added later never moves a held-out
+    one (docs/benchmark.md). Otherwise (held_out None: a class no benchmark covers yet) sources
+    are ordered by length (longest first, ties by key); positions 1, 4, 7, ... form the test
+    split (about a third, at least one), so the longest recording always trains the model and
+    both splits span the range of lengths. The shipped v1 is this rule's split of the library
+    of 2026-12-17."""
     order = sorted(lengths, key=lambda k: (-lengths[k], k))
-    test = set(order[1::3]) if len(order) > 1 else set()
+    if held_out is not None:
+        test = set(held_out) & set(order)
+    else:
+        test = set(order[1::3]) if len(order) > 1 else set()
     return {k: ("test" if k in test else "train") for k in order}
 
 
 def _recipe() -> str:
-    """A fingerprint of what prepare makes (the source list and this module's code)."""
+    """A fingerprint of what prepare makes (the source list and this module's code, and the
+    benchmark manifests, which fix the test split)."""
+    from soundmap import benchmark
+
     h = hashlib.sha256(Path(__file__).read_bytes())
+    for p in benchmark.manifest_paths():
+        h.update(p.name.encode() + b"\0" + p.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -462,6 +477,8 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
 
     import soundfile as sf
 
+    from soundmap import benchmark
+    from soundmap.errors import warn
     from soundmap.progress import progress
 
     root = root or library_root()
@@ -484,9 +501,11 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
             jobs.append((label, key, meta, lambda la=label, k=i: _synth(la, k)))
     audio = {key: load() for _, key, _, load in progress(jobs, desc="reading sources",
                                                           enabled=None if verbose else False)}
+    held = benchmark.held_out_sources()  # the frozen test split (docs/benchmark.md)
     splits: dict[str, str] = {}
     for label in CLASSES:
-        splits.update(_split({k: len(audio[k]) for la, k, _, _ in jobs if la == label}))
+        splits.update(_split({k: len(audio[k]) for la, k, _, _ in jobs if la == label},
+                             held.get(label)))
     out_clips = []
     clip_n = int(CLIP_SECONDS * SAMPLE_RATE)
     for label, key, meta, _ in jobs:
@@ -514,6 +533,14 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
                               **meta})
     m = {"version": MANIFEST_VERSION, "recipe": _recipe(), "sample_rate": SAMPLE_RATE,
          "classes": list(CLASSES), "synthesized_classes": list(SYNTHESIZED),
-         "packages": {p: _package_version(p) for p in PACKAGES}, "clips": out_clips}
+         "packages": {p: _package_version(p) for p in PACKAGES},
+         "benchmarks": {p.stem: _sha256(p) for p in benchmark.manifest_paths()},
+         "clips": out_clips}
     (root / "manifest.json").write_text(json.dumps(m, indent=1))
+    for v in benchmark.versions():  # another package version makes other clips: say so now
+        diff = benchmark.differences(benchmark.load(v), root)
+        if diff:
+            warn(f"this library does not match benchmark {v}: {diff[0]}"
+                 f"{f' (and {len(diff) - 1} more)' if len(diff) > 1 else ''}; `soundmap pcms "
+                 f"evaluate --benchmark {v}` will refuse it (docs/benchmark.md)")
     return m

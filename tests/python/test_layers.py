@@ -22,8 +22,10 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("sim/robot", ("soundmap.sim", "soundmap.robot")),
     # Identification: the model file, training from given frames, calibration, evaluation.
     ("identify", ("soundmap.pcms", "soundmap.classify")),
-    # Datasets and recipes: the sound library, room training, the mapping test scenes.
-    ("datasets", ("soundmap.library", "soundmap.room_training", "soundmap.mapping_scenes")),
+    # Datasets and recipes: the sound library, its frozen benchmark, room training, the mapping
+    # test scenes.
+    ("datasets", ("soundmap.library", "soundmap.benchmark", "soundmap.room_training",
+                  "soundmap.mapping_scenes")),
     # The chain and its drivers: pose providers + pipeline + run record + output files.
     ("chain", ("soundmap.pipeline", "soundmap.runner", "soundmap.bag_run", "soundmap.live",
                "soundmap.outputs", "soundmap.viz", "soundmap.view", "soundmap.explore")),

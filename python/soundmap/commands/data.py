@@ -58,7 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "asterisk-core-sounds-it-wav, sound-theme-freedesktop and oxygen-sounds (tools/setup.sh "
         "installs them); classes with no such recording are synthesized (seeded). Clips are "
         "16 kHz mono WAV under python/soundmap/data/library/<class>/<train|test>/, split by "
-        "source file, with manifest.json recording each clip's package, file and licence.",
+        "source file, with manifest.json recording each clip's package, file and licence. The "
+        "test split is frozen: the sources the benchmark manifests (data/benchmark/v1.json, ...) "
+        "hold out, whatever recordings are added (they train); see docs/benchmark.md.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     s = p.add_subparsers(dest="data_command", metavar="ACTION")

@@ -1,4 +1,5 @@
-"""Package data: arrays/, maps/, scenarios/ (shipped); library/ and models/ (made at set-up)."""
+"""Package data: arrays/, maps/, scenarios/, benchmark/ (shipped); library/ and models/ (made at
+set-up)."""
 
 from importlib import resources
 from pathlib import Path
