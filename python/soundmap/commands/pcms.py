@@ -18,6 +18,13 @@ analysis settings; see README 'PCMs model file'). The default models trained by
 `soundmap data prepare` are python/soundmap/data/models/default.pcms ("default" names them).
 """
 
+BENCHMARK_HELP = """\
+Benchmark: a versioned manifest shipped with soundmap (data/benchmark/v1.json, ...) of
+held-out library clips with their SHA-256; `soundmap data prepare` keeps exactly those in
+the test split however the library grows (new recordings train). --benchmark refuses a
+library whose clips differ (re-run `soundmap data prepare`). See docs/benchmark.md.
+"""
+
 
 TRAIN_HELP = """Train one K-codeword model per class folder.
 
@@ -61,14 +68,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(t = frame centre in s; label 'unknown' when rejected; silent frames omitted)")
     i.set_defaults(func=run_identify)
 
-    e = s.add_parser("evaluate", help="per-class correct/wrong/unknown rates on DATA_DIR",
+    e = s.add_parser("evaluate", help="per-class correct/wrong/unknown rates on DATA_DIR or "
+                     "the frozen benchmark",
                      epilog=FORMATS + "\nJSON: {\"overall\": {\"correct\", \"wrong\", \"unknown\""
                      " (rates 0-1), \"frames\"}, \"classes\": {NAME: {...}}, \"confusion\": ..., "
-                     "\"silent_frames\": ..., \"clips\": ...}. Classes not in the models count as "
-                     "correct only when 'unknown' (open set).",
+                     "\"silent_frames\": ..., \"clips\": ...}; with --benchmark also \"benchmark\":"
+                     " {\"version\", \"manifest_sha256\", \"clips\", ...}. Classes not in the "
+                     "models count as correct only when 'unknown' (open set).\n\n" + BENCHMARK_HELP,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("models", metavar="MODELS", help="model file, or 'default'")
-    e.add_argument("data_dir", metavar="DATA_DIR")
+    e.add_argument("data_dir", metavar="DATA_DIR", nargs="?",
+                   help="class folders, or library:test; omit it with --benchmark")
+    e.add_argument("--benchmark", nargs="?", const="latest", metavar="VERSION",
+                   help="score the frozen held-out clips of benchmark VERSION (alone: the newest) "
+                   "instead of DATA_DIR, after checking each clip's SHA-256")
     e.add_argument("--json", metavar="OUT", help="write the rates as JSON")
     e.add_argument("--plot", metavar="PNG", help="confusion matrix and accuracy-vs-rejection "
                    "curve picture")
@@ -147,14 +160,33 @@ def run_identify(args: argparse.Namespace) -> int:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    from soundmap.errors import InputError
     from soundmap.pcms import evaluate, format_table, read_class_folders
 
+    if args.data_dir is not None and args.benchmark is not None:
+        raise InputError(f"give DATA_DIR ({args.data_dir}) or --benchmark, not both")
+    if args.data_dir is None and args.benchmark is None:
+        raise InputError("give DATA_DIR (class folders, or library:test) or --benchmark "
+                         "[VERSION] (the frozen held-out clips, docs/benchmark.md)")
     models = _models(args.models)
-    data = read_class_folders(args.data_dir)
+    bench = None
+    if args.benchmark is not None:
+        from soundmap import benchmark, library
+
+        bench = benchmark.load(args.benchmark)
+        data = benchmark.load_clips(bench)
+        print(f"benchmark {bench.version}: {len(bench.clips)} clips of {len(data)} classes in "
+              f"{library.library_root()}, every SHA-256 as in {bench.path.name} (manifest "
+              f"SHA-256 {bench.sha256[:16]})")
+    else:
+        data = read_class_folders(args.data_dir)
     ev = evaluate(models, data)
     print(format_table(ev))
     if args.json:
-        Path(args.json).write_text(json.dumps(ev.to_json(), indent=1))
+        out = ev.to_json()
+        if bench is not None:
+            out["benchmark"] = bench.summary()
+        Path(args.json).write_text(json.dumps(out, indent=1))
     if args.plot:
         plot_evaluation(ev, models, args.plot)
         print(f"picture: {args.plot}")
