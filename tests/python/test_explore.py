@@ -66,6 +66,10 @@ def test_decisions_before_t_ignore_the_scenes_future(runs):
     before_b = [json.dumps(d.to_json() | untimed) for d in b.decisions if d.t <= CUT]
     assert len(before_a) >= 2  # the start and at least one decision on what was heard
     assert any(d.sources for d in a.decisions if d.t <= CUT)
+    # each source as the decision read it: a position with its 1-sigma, or a vantage point
+    for src in (s for d in a.decisions for s in d.to_json()["sources"]):
+        assert ({"x", "y", "std_m"} <= src.keys() and src["std_m"] > 0) if src["positioned"] \
+            else len(src["from"]) == 2
     assert before_a == before_b
     # the path driven until then is the same too
     pa, pb = a.true_poses, b.true_poses

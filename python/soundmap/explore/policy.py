@@ -35,6 +35,8 @@ from soundmap.explore.gain import (
     Target,
     direction_hypotheses,
     expected_gain,
+    inv2,
+    major_std,
 )
 from soundmap.robot.maps import FREE, OccupancyMap
 from soundmap.robot.planning import Trajectory, plan_trajectory
@@ -111,6 +113,19 @@ def interest_probability(probabilities: dict[str, float], label: str) -> float:
     if not total > 0.0:
         return 1.0 / len(closed) if label in closed else 0.0
     return float(closed.get(label, 0.0) / total)
+
+
+def _source_json(tg: Target) -> dict:
+    """A decision's view of one map source: a position's mean and 1-sigma major axis (m), or a
+    direction-only source's vantage point (what the decision read; explore.json)."""
+    d: dict = {"id": tg.id, "positioned": tg.positioned, "label": tg.label,
+               "weight": round(tg.weight, 3), "heard": round(tg.heard, 3)}
+    if tg.positioned:
+        d.update(x=round(float(tg.xy[0, 0]), 3), y=round(float(tg.xy[0, 1]), 3),
+                 std_m=round(float(major_std(inv2(tg.info[0]))), 4))
+    else:
+        d["from"] = [round(float(v), 3) for v in tg.origin]
+    return d
 
 
 class GridPaths:
@@ -287,9 +302,7 @@ class Explorer:
         self.count += 1
         dec = Decision(t, reason, tuple(float(v) for v in pose))  # type: ignore[arg-type]
         targets = self.targets(sources, t)
-        dec.sources = [{"id": tg.id, "positioned": tg.positioned, "label": tg.label,
-                        "weight": round(tg.weight, 3), "heard": round(tg.heard, 3)}
-                       for tg in targets]
+        dec.sources = [_source_json(tg) for tg in targets]
         cands = self.candidates(targets, rng)
         if driving_to is not None:
             cands.append(Candidate((float(driving_to[0]), float(driving_to[1])), "current"))
