@@ -63,6 +63,48 @@ print(json.dumps({"wall": wall, "frames": frames, "duration": duration,
                   "rss_mb": hwm_mb(), "rss_before_mb": base}))
 """
 
+# The same chain with each stage timed (wrappers on the pipeline's own objects): where the time
+# goes, and the front-end's own share, the ceiling of any faster wiring around it.
+STAGES_CHILD = r"""
+import json, os, sys, time
+os.sched_setaffinity(0, {0})
+import numpy as np, soundfile as sf
+from soundmap import Config
+from soundmap.io import ArrayGeometry, read_poses
+from soundmap.pipeline import GivenPoses, Pipeline
+from soundmap.runner import load_models
+d = sys.argv[1]
+cfg = Config()
+pipe = Pipeline(ArrayGeometry.load("soundmap32"), load_models(None, cfg),
+                GivenPoses(read_poses(d + "/poses.csv")), cfg)
+spent = {}
+def timed(name, fn):
+    def run(*a, **k):
+        t = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+    return run
+pipe.frontend.process = timed("front-end (DSBF, MLF, FBS)", pipe.frontend.process)
+pipe.models.identify_batch = timed("PCMs", pipe.models.identify_batch)
+pipe.models.distances = timed("PCMs", pipe.models.distances)
+pipe.mapper.update = timed("streams, triangulation, source map", pipe.mapper.update)
+if pipe.health is not None:
+    pipe.health.update = timed("channel health", pipe.health.update)
+hop = cfg.frontend.hop_length
+frames = 0
+t0 = time.perf_counter()
+with sf.SoundFile(d + "/audio.wav") as f:
+    while True:
+        x = f.read(hop, dtype="float32", always_2d=True)
+        if len(x) < hop:
+            break
+        if pipe.push(np.ascontiguousarray(x.T)) is not None:
+            frames += 1
+print(json.dumps({"wall": time.perf_counter() - t0, "frames": frames, "stages": spent}))
+"""
+
 PEER_CHILD = HWM + r"""
 import json, os, sys, time
 os.sched_setaffinity(0, {0})
@@ -135,6 +177,7 @@ def main() -> int:
           f"{sim.audio.shape[0]} channels, 11 loudspeakers ({out})")
     del sim
     s = child(SOUNDMAP_CHILD, str(out))
+    st = child(STAGES_CHILD, str(out))
     p = child(PEER_CHILD, str(out), str(args.peer_frames))
     s_frame = s["wall"] / s["frames"]
     rt = s["duration"] / s["wall"]
@@ -144,6 +187,17 @@ def main() -> int:
     print(f"  peak RSS {s['rss_mb']:.0f} MB (after set-up, before the first hop: "
           f"{s['rss_before_mb']:.0f} MB; target <= 200 MB: "
           f"{'PASS' if s['rss_mb'] <= 200 else 'FAIL'})")
+    hop_s = 0.032  # one 512-sample hop at 16 kHz: the real-time budget of a frame
+    rest = st["wall"] - sum(st["stages"].values())
+    print(f"  by stage (a second run, each stage timed; {1000 * st['wall'] / st['frames']:.3f} "
+          "ms/frame with the timers):")
+    for name, sec in [*st["stages"].items(), ("the rest (reading, Python wiring, records)",
+                                               rest)]:
+        ms = 1000 * sec / st["frames"]
+        print(f"    {name:<44} {ms:6.3f} ms/frame ({100 * sec / st['wall']:4.1f} %)")
+    fe = st["stages"]["front-end (DSBF, MLF, FBS)"] / st["frames"]
+    print(f"  the front-end alone runs {hop_s / fe:.0f}x real time: no wiring of the chain "
+          "around it can be faster")
     p_rt = 0.032 / p["per_frame"]
     print(f"peer (pra STFT + SRP-PHAT + MFCC/k-NN): {1000 * p['per_frame']:.1f} ms/frame "
           f"(timed on {p['evaluated']} frames), {p_rt:.2f}x real time; peak RSS "
