@@ -21,9 +21,14 @@ def load_models(path: Path | None, cfg: Config):
     """The PCMs models of a run, with the decision keys of cfg's [pcms] section applied (only
     those the config file set). A [pcms] training key that the config file set to another value
     than the models were trained with is refused: it would otherwise be silently ignored."""
+    return configured_models(_load_model_file(path), cfg)
+
+
+def configured_models(models, cfg: Config):
+    """Models (loaded or just trained) with cfg's [pcms] decision keys applied, refusing [pcms]
+    training keys that differ from the models' (load_models)."""
     from soundmap.pcms import PcmsModelSet
 
-    models = _load_model_file(path)
     if not isinstance(models, PcmsModelSet):  # another classifier: [pcms] does not describe it
         return models
     given = sorted(k.split(".", 1)[1] for k in cfg.given_keys if k.startswith("pcms."))

@@ -25,7 +25,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # Datasets and recipes: the sound library, its frozen benchmark, room training, the mapping
     # test scenes.
     ("datasets", ("soundmap.library", "soundmap.benchmark", "soundmap.room_training",
-                  "soundmap.mapping_scenes")),
+                  "soundmap.mapping_scenes", "soundmap.protocols")),
     # The chain and its drivers: pose providers + pipeline + run record + output files.
     ("chain", ("soundmap.pipeline", "soundmap.runner", "soundmap.bag_run", "soundmap.live",
                "soundmap.outputs", "soundmap.viz", "soundmap.view", "soundmap.explore")),

@@ -56,6 +56,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "when it was not tracking)")
     p.add_argument("--true-poses", action="store_true",
                    help="use the simulator's true poses instead of the particle filter")
+    p.add_argument("--protocol", choices=("heldout", "paper"), default="heldout",
+                   help="heldout (default): the PCMs models come from some recordings of each "
+                   "class and the loudspeakers play others (the library's held-out files); "
+                   "paper: the paper's VI-C protocol, every recording cut in half in time, the "
+                   "first half trains room-condition models (trained once, a few minutes, then "
+                   "cached) and the second half plays, so Table II compares like for like")
     p.set_defaults(func=run)
 
 
@@ -70,7 +76,16 @@ def run(args: argparse.Namespace) -> int:
 
         raise InputError("--odometry-glitch disturbs the particle filter's odometry; with "
                          "--true-poses there is no filter: drop one of them")
+    if args.protocol == "paper" and args.models is not None:
+        from soundmap.errors import InputError
+
+        raise InputError("--protocol paper trains its own models on the first half of every "
+                         "recording: drop --models (or use --protocol heldout)")
     scenario = Scenario.load(args.scenario)
+    if args.protocol == "paper":
+        from soundmap.protocols import paper_scenario
+
+        scenario = paper_scenario(scenario)  # before the output folder: a refusal writes nothing
     out: Path = DEFAULT_OUT if args.out is None else args.out
     folder = OutputFolder(out, force=args.force or args.out is None,
                           inputs=[*scenario_inputs(scenario), args.config, args.models],
@@ -90,11 +105,17 @@ def _demo(args: argparse.Namespace, scenario, out: Path):
     from soundmap.io.arrays import ArrayGeometry
     from soundmap.io.audio import Audio
     from soundmap.pipeline import GivenPoses
-    from soundmap.runner import load_models, run_pipeline, write_outputs
+    from soundmap.runner import configured_models, load_models, run_pipeline, write_outputs
     from soundmap.sim import render
 
     cfg = Config.load(args.config) if args.config else Config()
-    models = load_models(args.models, cfg)
+    if args.protocol == "paper":
+        from soundmap.commands.data import room_models_config
+        from soundmap.protocols import paper_models
+
+        models = configured_models(paper_models(room_models_config()), cfg)
+    else:
+        models = load_models(args.models, cfg)
     t0 = time.perf_counter()
     sim = render(scenario, out_dir=out / "sim", duration=args.duration)
     print(f"simulation: {sim.audio.shape[1] / sim.sample_rate:.1f} s of "
