@@ -22,11 +22,7 @@ void bind_array(py::module_& m) {
       .def("horizontal_radius", &ArrayGeometry::horizontal_radius)
       .def("aperture", &ArrayGeometry::aperture);
 
-  py::class_<StftParams>(m, "StftParams")
-      .def(py::init<>())
-      .def_readwrite("sample_rate", &StftParams::sample_rate)
-      .def_readwrite("frame_length", &StftParams::frame_length)
-      .def_readwrite("hop_length", &StftParams::hop_length);
+  bind_params<StftParams>(m, "StftParams");
 
   py::class_<Stft>(m, "Stft")
       .def(py::init<int, const StftParams&>(), py::arg("channels"),

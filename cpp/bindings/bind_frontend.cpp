@@ -13,36 +13,9 @@ namespace py = pybind11;
 namespace soundmap::bindings {
 
 void bind_frontend(py::module_& m) {
-  py::class_<DsbfParams>(m, "DsbfParams")
-      .def(py::init<>())
-      .def_readwrite("sample_rate", &DsbfParams::sample_rate)
-      .def_readwrite("frame_length", &DsbfParams::frame_length)
-      .def_readwrite("f_min", &DsbfParams::f_min)
-      .def_readwrite("f_max", &DsbfParams::f_max)
-      .def_readwrite("azimuth_step_deg", &DsbfParams::azimuth_step_deg)
-      .def_readwrite("subbands", &DsbfParams::subbands)
-      .def_readwrite("focus_distance", &DsbfParams::focus_distance)
-      .def_readwrite("whitening", &DsbfParams::whitening)
-      .def_readwrite("interpolation_margin", &DsbfParams::interpolation_margin);
-
-  py::class_<MlfParams>(m, "MlfParams")
-      .def(py::init<>())
-      .def_readwrite("max_sources", &MlfParams::max_sources)
-      .def_readwrite("power_floor_db", &MlfParams::power_floor_db)
-      .def_readwrite("max_fit_residual", &MlfParams::max_fit_residual)
-      .def_readwrite("weak_floor_db", &MlfParams::weak_floor_db)
-      .def_readwrite("weak_max_fit_residual", &MlfParams::weak_max_fit_residual)
-      .def_readwrite("min_separation_deg", &MlfParams::min_separation_deg)
-      .def_readwrite("min_peak_to_background", &MlfParams::min_peak_to_background)
-      .def_readwrite("max_window_deg", &MlfParams::max_window_deg)
-      .def_readwrite("max_candidates", &MlfParams::max_candidates);
-
-  py::class_<FrontEndParams>(m, "FrontEndParams")
-      .def(py::init<>())
-      .def_readwrite("stft", &FrontEndParams::stft)
-      .def_readwrite("dsbf", &FrontEndParams::dsbf)
-      .def_readwrite("mlf", &FrontEndParams::mlf)
-      .def_readwrite("spatial_spectrum", &FrontEndParams::spatial_spectrum);
+  bind_params<DsbfParams>(m, "DsbfParams");
+  bind_params<MlfParams>(m, "MlfParams");
+  bind_params<FrontEndParams>(m, "FrontEndParams");
   m.def("spatial_spectrum_methods", &spatial_spectrum_methods,
         "names of the registered spatial-spectrum methods (frontend.spatial_spectrum), default first");
 

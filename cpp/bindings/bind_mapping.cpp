@@ -33,83 +33,15 @@ std::string kind_name(EstimateKind k) {
 }  // namespace
 
 void bind_mapping(py::module_& m) {
-  py::class_<TrackingParams>(m, "TrackingParams")
-      .def(py::init<>())
-      .def_readwrite("epsilon", &TrackingParams::epsilon)
-      .def_readwrite("d_threshold", &TrackingParams::d_threshold)
-      .def_readwrite("frame_period", &TrackingParams::frame_period)
-      .def_readwrite("max_dt", &TrackingParams::max_dt)
-      .def_readwrite("time_limit", &TrackingParams::time_limit)
-      .def_readwrite("occlusion_deg", &TrackingParams::occlusion_deg)
-      .def_readwrite("occlusion_time_limit", &TrackingParams::occlusion_time_limit)
-      .def_readwrite("window", &TrackingParams::window)
-      .def_readwrite("prediction_window", &TrackingParams::prediction_window)
-      .def_readwrite("min_observations", &TrackingParams::min_observations)
-      .def_readwrite("duplicate_gate_deg", &TrackingParams::duplicate_gate_deg)
-      .def_readwrite("max_join_deg", &TrackingParams::max_join_deg);
-
-  py::class_<TriangulationParams>(m, "TriangulationParams")
-      .def(py::init<>())
-      .def_readwrite("window", &TriangulationParams::window)
-      .def_readwrite("max_bearings", &TriangulationParams::max_bearings)
-      .def_readwrite("min_bearing_spread_deg", &TriangulationParams::min_bearing_spread_deg)
-      .def_readwrite("min_pair_angle_deg", &TriangulationParams::min_pair_angle_deg)
-      .def_readwrite("min_baseline", &TriangulationParams::min_baseline)
-      .def_readwrite("max_range", &TriangulationParams::max_range)
-      .def_readwrite("min_cross_points", &TriangulationParams::min_cross_points)
-      .def_readwrite("ransac_starts", &TriangulationParams::ransac_starts)
-      .def_readwrite("trim", &TriangulationParams::trim)
-      .def_readwrite("inlier_cutoff", &TriangulationParams::inlier_cutoff)
-      .def_readwrite("refine", &TriangulationParams::refine)
-      .def_readwrite("bearing_noise_floor_deg", &TriangulationParams::bearing_noise_floor_deg)
-      .def_readwrite("bearing_inlier_sigmas", &TriangulationParams::bearing_inlier_sigmas)
-      .def_readwrite("max_position_std", &TriangulationParams::max_position_std)
-      .def_readwrite("max_relative_std", &TriangulationParams::max_relative_std)
-      .def_readwrite("seed", &TriangulationParams::seed);
-
-  py::class_<FusionParams>(m, "FusionParams")
-      .def(py::init<>())
-      .def_readwrite("enabled", &FusionParams::enabled)
-      .def_readwrite("interval", &FusionParams::interval)
-      .def_readwrite("merge_chi2", &FusionParams::merge_chi2)
-      .def_readwrite("merge_radius", &FusionParams::merge_radius)
-      .def_readwrite("consensus_chi2", &FusionParams::consensus_chi2)
-      .def_readwrite("max_windows", &FusionParams::max_windows);
-
-  py::class_<LabelVoteParams>(m, "LabelVoteParams")
-      .def(py::init<>())
-      .def_readwrite("min_votes", &LabelVoteParams::min_votes)
-      .def_readwrite("min_ratio", &LabelVoteParams::min_ratio);
+  bind_params<TrackingParams>(m, "TrackingParams");
+  bind_params<TriangulationParams>(m, "TriangulationParams");
+  bind_params<FusionParams>(m, "FusionParams");
+  bind_params<LabelVoteParams>(m, "LabelVoteParams");
   m.def("vote_label", &vote_label, py::arg("votes"), py::arg("params") = LabelVoteParams{},
         "The map label of a stream's label votes (Table I-3): 'unknown' unless the winner has "
         "min_votes identified frames and min_ratio x the runner-up's.");
 
-  py::class_<SourceMapParams>(m, "SourceMapParams")
-      .def(py::init<>())
-      .def_readwrite("bearing_sigma_deg", &SourceMapParams::bearing_sigma_deg)
-      .def_readwrite("chunk_duration", &SourceMapParams::chunk_duration)
-      .def_readwrite("min_chunk_bearings", &SourceMapParams::min_chunk_bearings)
-      .def_readwrite("first_chunk_bearings", &SourceMapParams::first_chunk_bearings)
-      .def_readwrite("chunk_keep", &SourceMapParams::chunk_keep)
-      .def_readwrite("max_chunks", &SourceMapParams::max_chunks)
-      .def_readwrite("gate", &SourceMapParams::gate)
-      .def_readwrite("label_weight", &SourceMapParams::label_weight)
-      .def_readwrite("continuity_bonus", &SourceMapParams::continuity_bonus)
-      .def_readwrite("split_gate", &SourceMapParams::split_gate)
-      .def_readwrite("huber", &SourceMapParams::huber)
-      .def_readwrite("independent_per_chunk", &SourceMapParams::independent_per_chunk)
-      .def_readwrite("merge_chi2", &SourceMapParams::merge_chi2)
-      .def_readwrite("position_floor", &SourceMapParams::position_floor)
-      .def_readwrite("max_position_std", &SourceMapParams::max_position_std)
-      .def_readwrite("max_relative_std", &SourceMapParams::max_relative_std)
-      .def_readwrite("min_spread_deg", &SourceMapParams::min_spread_deg)
-      .def_readwrite("max_range", &SourceMapParams::max_range)
-      .def_readwrite("min_observations", &SourceMapParams::min_observations)
-      .def_readwrite("temperature", &SourceMapParams::temperature)
-      .def_readwrite("unknown_margin", &SourceMapParams::unknown_margin)
-      .def_readwrite("excess_cap", &SourceMapParams::excess_cap)
-      .def_readwrite("vote_nats", &SourceMapParams::vote_nats)
-      .def_readwrite("min_probability", &SourceMapParams::min_probability);
+  bind_params<SourceMapParams>(m, "SourceMapParams");
 
   py::class_<MapSourceEntry>(m, "MapSourceEntry")
       .def_readonly("id", &MapSourceEntry::id)

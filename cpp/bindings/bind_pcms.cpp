@@ -10,21 +10,7 @@ namespace py = pybind11;
 namespace soundmap::bindings {
 
 void bind_pcms(py::module_& m) {
-  py::class_<BinarizerParams>(m, "BinarizerParams")
-      .def(py::init<>())
-      .def_readwrite("sample_rate", &BinarizerParams::sample_rate)
-      .def_readwrite("frame_length", &BinarizerParams::frame_length)
-      .def_readwrite("f_min", &BinarizerParams::f_min)
-      .def_readwrite("f_max", &BinarizerParams::f_max)
-      .def_readwrite("bands", &BinarizerParams::bands)
-      .def_readwrite("levels_db", &BinarizerParams::levels_db)
-      .def_readwrite("slope_plane", &BinarizerParams::slope_plane)
-      .def_readwrite("peak_reference", &BinarizerParams::peak_reference)
-      .def_readwrite("marginalize_missing", &BinarizerParams::marginalize_missing)
-      .def_readwrite("pitch_f_min", &BinarizerParams::pitch_f_min)
-      .def_readwrite("pitch_f_max", &BinarizerParams::pitch_f_max)
-      .def_readwrite("pitch_lags", &BinarizerParams::pitch_lags)
-      .def_readwrite("pitch_levels", &BinarizerParams::pitch_levels);
+  bind_params<BinarizerParams>(m, "BinarizerParams");
 
   py::class_<SpectrumBinarizer>(m, "SpectrumBinarizer")
       .def(py::init<const BinarizerParams&>(), py::arg("params") = BinarizerParams{})
@@ -54,11 +40,7 @@ void bind_pcms(py::module_& m) {
                   py::arg("probability_floor") = 0.01,
                   py::call_guard<py::gil_scoped_release>());
 
-  py::class_<DecisionParams>(m, "DecisionParams")
-      .def(py::init<>())
-      .def_readwrite("unknown_scale", &DecisionParams::unknown_scale)
-      .def_readwrite("min_margin", &DecisionParams::min_margin)
-      .def_readwrite("probability_floor", &DecisionParams::probability_floor);
+  bind_params<DecisionParams>(m, "DecisionParams");
 
   py::class_<PcmsModelSet>(m, "PcmsModelSet")
       .def(py::init<const BinarizerParams&, std::vector<PitchClusterMap>, const DecisionParams&>(),

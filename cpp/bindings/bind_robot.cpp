@@ -38,54 +38,8 @@ void bind_robot(py::module_& m) {
       .def("is_free_point", &OccupancyMap::is_free_point, py::arg("x"), py::arg("y"))
       .def("inflated", &OccupancyMap::inflated, py::arg("radius"));
 
-  py::class_<LaserConfig>(m, "LaserConfig")
-      .def(py::init<>())
-      .def_readwrite("rays", &LaserConfig::rays)
-      .def_readwrite("fov_deg", &LaserConfig::fov_deg)
-      .def_readwrite("max_range", &LaserConfig::max_range)
-      .def_readwrite("noise_std", &LaserConfig::noise_std)
-      .def_readwrite("outlier_rate", &LaserConfig::outlier_rate);
-
-  py::class_<LocalizationConfig>(m, "LocalizationConfig")
-      .def(py::init<>())
-      .def_readwrite("min_particles", &LocalizationConfig::min_particles)
-      .def_readwrite("max_particles", &LocalizationConfig::max_particles)
-      .def_readwrite("global_particles", &LocalizationConfig::global_particles)
-      .def_readwrite("kld_epsilon", &LocalizationConfig::kld_epsilon)
-      .def_readwrite("kld_delta", &LocalizationConfig::kld_delta)
-      .def_readwrite("kld_bin_xy", &LocalizationConfig::kld_bin_xy)
-      .def_readwrite("kld_bin_phi_deg", &LocalizationConfig::kld_bin_phi_deg)
-      .def_readwrite("laser", &LocalizationConfig::laser)
-      .def_readwrite("lf_sigma", &LocalizationConfig::lf_sigma)
-      .def_readwrite("lf_decimation", &LocalizationConfig::lf_decimation)
-      .def_readwrite("lf_max_corr_distance", &LocalizationConfig::lf_max_corr_distance)
-      .def_readwrite("lf_z_random", &LocalizationConfig::lf_z_random)
-      .def_readwrite("lf_cache", &LocalizationConfig::lf_cache)
-      .def_readwrite("pow_factor", &LocalizationConfig::pow_factor)
-      .def_readwrite("global_pow_factor", &LocalizationConfig::global_pow_factor)
-      .def_readwrite("odom_std_xy", &LocalizationConfig::odom_std_xy)
-      .def_readwrite("odom_std_phi_deg", &LocalizationConfig::odom_std_phi_deg)
-      .def_readwrite("refine", &LocalizationConfig::refine)
-      .def_readwrite("refine_iterations", &LocalizationConfig::refine_iterations)
-      .def_readwrite("refine_feedback", &LocalizationConfig::refine_feedback)
-      .def_readwrite("seed", &LocalizationConfig::seed)
-      .def_readwrite("recovery", &LocalizationConfig::recovery)
-      .def_readwrite("alpha_slow", &LocalizationConfig::alpha_slow)
-      .def_readwrite("alpha_fast", &LocalizationConfig::alpha_fast)
-      .def_readwrite("lost_ratio", &LocalizationConfig::lost_ratio)
-      .def_readwrite("lost_likelihood", &LocalizationConfig::lost_likelihood)
-      .def_readwrite("agreement_tol", &LocalizationConfig::agreement_tol)
-      .def_readwrite("uncertain_std", &LocalizationConfig::uncertain_std)
-      .def_readwrite("uncertain_std_deg", &LocalizationConfig::uncertain_std_deg)
-      .def_readwrite("mode_separation", &LocalizationConfig::mode_separation)
-      .def_readwrite("mode_separation_deg", &LocalizationConfig::mode_separation_deg)
-      .def_readwrite("mode_min_share", &LocalizationConfig::mode_min_share)
-      .def_readwrite("mode_equal_tol", &LocalizationConfig::mode_equal_tol)
-      .def_readwrite("recovery_particles", &LocalizationConfig::recovery_particles)
-      .def_readwrite("recovery_keep", &LocalizationConfig::recovery_keep)
-      .def_readwrite("recovery_uniform", &LocalizationConfig::recovery_uniform)
-      .def_readwrite("recovery_pow_factor", &LocalizationConfig::recovery_pow_factor)
-      .def_readwrite("recovery_cooldown", &LocalizationConfig::recovery_cooldown);
+  bind_params<LaserConfig>(m, "LaserConfig");
+  bind_params<LocalizationConfig>(m, "LocalizationConfig");
 
   py::class_<PoseEstimate>(m, "PoseEstimate")
       .def_readonly("t", &PoseEstimate::t)
@@ -123,25 +77,7 @@ void bind_robot(py::module_& m) {
   m.def("global_planners", &global_planners,
         "names of the registered global planners (planning.global_planner), default first");
 
-  py::class_<PlanningConfig>(m, "PlanningConfig")
-      .def(py::init<>())
-      .def_readwrite("robot_radius", &PlanningConfig::robot_radius)
-      .def_readwrite("subgoal_distance", &PlanningConfig::subgoal_distance)
-      .def_readwrite("min_subgoal_distance", &PlanningConfig::min_subgoal_distance)
-      .def_readwrite("mean_speed", &PlanningConfig::mean_speed)
-      .def_readwrite("max_speed", &PlanningConfig::max_speed)
-      .def_readwrite("max_angular_speed", &PlanningConfig::max_angular_speed)
-      .def_readwrite("max_accel", &PlanningConfig::max_accel)
-      .def_readwrite("max_curvature_rate", &PlanningConfig::max_curvature_rate)
-      .def_readwrite("rate_hz", &PlanningConfig::rate_hz)
-      .def_readwrite("max_angular_accel", &PlanningConfig::max_angular_accel)
-      .def_readwrite("spin_threshold_deg", &PlanningConfig::spin_threshold_deg)
-      .def_readwrite("stop_turn_deg", &PlanningConfig::stop_turn_deg)
-      .def_readwrite("path_clearance", &PlanningConfig::path_clearance)
-      .def_readwrite("ompl_simplify", &PlanningConfig::ompl_simplify)
-      .def_readwrite("seed", &PlanningConfig::seed)
-      .def_readwrite("global_planner", &PlanningConfig::global_planner)
-      .def_readwrite("planner_time_limit", &PlanningConfig::planner_time_limit);
+  bind_params<PlanningConfig>(m, "PlanningConfig");
 
   py::class_<Trajectory>(m, "Trajectory")
       .def_readonly("t", &Trajectory::t)

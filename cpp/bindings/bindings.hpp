@@ -2,12 +2,52 @@
 #pragma once
 
 #include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <cmath>
+#include <string>
+
+#include "soundmap/params.hpp"
 
 namespace soundmap::bindings {
-void bind_array(pybind11::module_& m);  // ArrayGeometry, Stft
-void bind_pcms(pybind11::module_& m);   // PCMs identification
-void bind_robot(pybind11::module_& m);  // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
-void bind_mapping(pybind11::module_& m);  // SoundStream tracking, RansacTriangulator, SoundMap
 void bind_array(pybind11::module_& m);     // ArrayGeometry, Stft
+void bind_pcms(pybind11::module_& m);      // PCMs identification
+void bind_robot(pybind11::module_& m);     // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
+void bind_mapping(pybind11::module_& m);   // SoundStream tracking, RansacTriangulator, SoundMap
 void bind_frontend(pybind11::module_& m);  // Dsbf, MainLobeFitter, FBS, FrontEnd
+
+/// A params struct (SOUNDMAP_PARAMS) from its description: a default constructor, a read-write
+/// attribute per field (doc = the field's doc) and the class attribute `schema`, a tuple of one
+/// dict per field in declaration order: name (member), key (config key; None = not a config
+/// key; for a nested struct the prefix of its keys), type (C++), nested (a params struct),
+/// default, unit, doc, min, max (None = unbounded). Nested types must be bound first.
+template <class T>
+pybind11::class_<T> bind_params(pybind11::module_& m, const char* name) {
+  namespace py = pybind11;
+  py::class_<T> cls(m, name);
+  cls.def(py::init<>());
+  py::list schema;
+  const T defaults{};
+  T::describe([&](const ParamInfo& p, auto member) {
+    using M = std::remove_reference_t<decltype(defaults.*member)>;
+    cls.def_readwrite(p.member, member, p.doc);
+    const std::string key(p.key);
+    const bool nested = is_params<M>::value;
+    const auto bound = [](double v) { return std::isfinite(v) ? py::object(py::float_(v)) : py::none(); };
+    py::dict f;
+    f["name"] = p.member;
+    f["key"] = key == "-" ? py::object(py::none())
+                          : py::object(py::str(key.empty() && !nested ? std::string(p.member) : key));
+    f["type"] = p.type;
+    f["nested"] = nested;
+    f["default"] = py::cast(defaults.*member);
+    f["unit"] = p.unit;
+    f["doc"] = p.doc;
+    f["min"] = bound(p.min);
+    f["max"] = bound(p.max);
+    schema.append(f);
+  });
+  cls.attr("schema") = py::tuple(schema);
+  return cls;
+}
 }  // namespace soundmap::bindings

@@ -1,7 +1,15 @@
 """One configuration object with the paper's parameters as defaults.
 
 Each pipeline stage owns one section. ``Config.load(path)`` reads TOML, YAML or JSON; any key not
-in a section is refused with its dotted name, so a typo never silently falls back to a default.
+in a section is refused with its dotted name, so a typo never silently falls back to a default,
+and a value outside its allowed range is refused naming the key and the range.
+
+The sections of the C++-backed stages (frontend, tracking, triangulation, source_map,
+localization, planning and the identification part of pcms) are generated from the C++ params
+structs' descriptions (cpp/include/soundmap/params.hpp: each field's name, type, default, config
+key, unit, range and doc, stated once in the struct's header, exposed as ``_core.<Struct>.schema``);
+``core_params`` copies a section back into its structs. Only Python's own settings (health, the
+training options of pcms, the localization rate) are declared here, as dataclass fields.
 """
 
 from __future__ import annotations
@@ -13,7 +21,147 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
+from soundmap import _core
 from soundmap.errors import InputError
+
+# ---- sections generated from the C++ params structs' descriptions ---------------------------
+
+@dataclass(frozen=True)
+class Param:
+    """One config key of a generated section, as the C++ description states it."""
+
+    key: str  # within the section
+    core: str  # the _core params struct it belongs to
+    path: tuple[str, ...]  # member path inside that struct (nested structs first)
+    unit: str
+    doc: str
+    min: float | None  # allowed range, inclusive; None = unbounded
+    max: float | None
+
+
+def _core_params_of(core_type: str, prefix: str = "", path: tuple[str, ...] = (),
+                    root: str | None = None) -> list[tuple[Param, Any]]:
+    """(Param, default) of every config key of a C++ params struct, nested structs expanded
+    in place (their keys prefixed by the nesting field's key, their path inside `root`)."""
+    root = root or core_type
+    out: list[tuple[Param, Any]] = []
+    for e in getattr(_core, core_type).schema:
+        if e["nested"]:
+            out += _core_params_of(e["type"], prefix + e["key"], (*path, e["name"]), root)
+        elif e["key"] is not None:
+            out.append((Param(prefix + e["key"], root, (*path, e["name"]), e["unit"],
+                              e["doc"], e["min"], e["max"]), e["default"]))
+    return out
+
+
+def _section_from_core(name: str, core_types: tuple[str, ...], doc: str,
+                       extra: type | None = None,
+                       nullable: frozenset[str] = frozenset()) -> type:
+    """A config section whose keys, defaults, units, ranges and docs are those of C++ params
+    structs (their headers declare each field once), followed by the Python-only fields of the
+    dataclass `extra`. Keys in `nullable` default to None (config: null), which copies as the
+    C++ default (e.g. frontend.focus_distance: far field)."""
+    fields: list[tuple[str, Any, Any]] = []
+    for core_type in core_types:
+        for param, default in _core_params_of(core_type):
+            if isinstance(default, list):  # std::vector: an immutable default
+                default = tuple(default)
+            typ: Any = type(default)
+            if param.key in nullable:
+                typ, default = typ | None, None
+            fields.append((param.key, typ,
+                           field(default=default, metadata={"param": param})))
+    for f in dataclasses.fields(extra) if extra else ():
+        fields.append((f.name, f.type, field(default=f.default)))
+    cls = dataclasses.make_dataclass(name, fields)
+    cls.__doc__ = doc
+    cls.__module__ = __name__
+    cls._core_types = core_types  # type: ignore[attr-defined]
+    cls._extra = extra  # type: ignore[attr-defined]
+    return cls
+
+
+def params_of(section: Any) -> dict[str, Param]:
+    """The C++-described keys of a section (empty for a Python-only one)."""
+    if not dataclasses.is_dataclass(section):
+        return {}
+    return {f.name: f.metadata["param"] for f in dataclasses.fields(section)
+            if "param" in f.metadata}
+
+
+def _to_core_value(value: Any, default: Any) -> Any:
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(default, bool) or isinstance(value, bool):
+        return value
+    if isinstance(default, float) and isinstance(value, int):
+        return float(value)
+    if isinstance(default, int) and isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def core_structs(section: Any) -> dict[str, Any]:
+    """The C++ params structs of a generated section, by _core type name: every described key
+    copied into its member (a None copies as the struct's default)."""
+    out = {t: getattr(_core, t)() for t in type(section)._core_types}
+    for key, param in params_of(section).items():
+        value = getattr(section, key)
+        if value is None:
+            continue
+        target, chain = out[param.core], []
+        for member in param.path[:-1]:
+            chain.append((target, member))
+            target = getattr(target, member)
+        setattr(target, param.path[-1], _to_core_value(value, getattr(target, param.path[-1])))
+        for outer, member in reversed(chain):  # a nested struct may be a copy: put it back
+            setattr(outer, member, target)
+            target = outer
+    return out
+
+
+def core_params(section: Any, core_type: str | None = None) -> Any:
+    """The C++ params struct of a generated section (`core_type` when it spans several)."""
+    structs = core_structs(section)
+    if core_type is None:
+        if len(structs) != 1:
+            raise ValueError(f"{type(section).__name__} spans {', '.join(structs)}: name one")
+        return next(iter(structs.values()))
+    return structs[core_type]
+
+
+def check_ranges(cfg: Any, given: set[str] | frozenset[str] | None = None) -> None:
+    """InputError naming the dotted key and its allowed range (from the C++ description) for
+    every described number outside it; ``given``: check only these dotted keys."""
+    import math
+
+    for section in dataclasses.fields(cfg):
+        sec = getattr(cfg, section.name)
+        for key, p in params_of(sec).items():
+            dotted = f"{section.name}.{key}"
+            v = getattr(sec, key)
+            if (given is not None and dotted not in given) or isinstance(v, bool) \
+                    or not isinstance(v, (int, float)):
+                continue
+            if math.isnan(v) or (p.min is not None and v < p.min) or \
+                    (p.max is not None and v > p.max):
+                raise InputError(f"{dotted} = {v!r} is outside its allowed range "
+                                 f"{_range_text(p)}: {p.doc}")
+
+
+def _range_text(p: Param) -> str:
+    """'lo..hi unit', '>= lo unit', '<= hi unit' or 'any'."""
+    def num(v: float) -> str:
+        return str(int(v)) if v.is_integer() and abs(v) < 1e15 else f"{v:g}"
+
+    unit = f" {p.unit}" if p.unit else ""
+    if p.min is not None and p.max is not None:
+        return f"{num(p.min)}..{num(p.max)}{unit}"
+    if p.min is not None:
+        return f">= {num(p.min)}{unit}"
+    if p.max is not None:
+        return f"<= {num(p.max)}{unit}"
+    return "any"
 
 
 @dataclass
@@ -126,7 +274,6 @@ class HealthConfig:
     delay_f_min: float = 500.0  # Hz, band of the delay estimate
     delay_f_max: float = 6000.0
 
-
 @dataclass
 class TrackingConfig:
     """Sound streams, eq. (2)-(3) of the paper (IV-C-1).
@@ -197,34 +344,10 @@ class TriangulationConfig:
     seed: int = 0
 
 
-def _section_from_core(name: str, core_type: str, doc: str) -> type:
-    """A config section whose keys and defaults are those of a C++ params struct: the struct
-    (its header documents each field) is the one place a parameter is declared."""
-    from soundmap import _core
-
-    inst = getattr(_core, core_type)()
-    names = sorted(n for n in dir(inst) if not n.startswith("_"))
-    fields = [(n, type(getattr(inst, n)), field(default=getattr(inst, n))) for n in names]
-    cls = dataclasses.make_dataclass(name, fields)
-    cls.__doc__ = doc
-    cls.__module__ = __name__
-    return cls
-
-
 SourceMapConfig = _section_from_core(
-    "SourceMapConfig", "SourceMapParams",
+    "SourceMapConfig", ("SourceMapParams",),
     "The source map above the streams: one entry per physical sound over the whole run "
     "(cpp/include/soundmap/source_map.hpp documents every key).")
-
-
-def core_params(section: Any, core_type: str) -> Any:
-    """The C++ params struct of a config section generated by _section_from_core."""
-    from soundmap import _core
-
-    p = getattr(_core, core_type)()
-    for f in dataclasses.fields(section):
-        setattr(p, f.name, getattr(section, f.name))
-    return p
 
 
 @dataclass
@@ -307,14 +430,16 @@ class PlanningConfig:
 class Config:
     """All of soundmap's parameters; ``Config()`` is the paper's set-up."""
 
-    frontend: FrontendConfig = field(default_factory=FrontendConfig)
-    pcms: PcmsConfig = field(default_factory=PcmsConfig)
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)  # type: ignore[valid-type]
+    pcms: PcmsConfig = field(default_factory=PcmsConfig)  # type: ignore[valid-type]
     health: HealthConfig = field(default_factory=HealthConfig)
-    tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)  # type: ignore[valid-type]
+    triangulation: TriangulationConfig = field(  # type: ignore[valid-type]
+        default_factory=TriangulationConfig)
     source_map: SourceMapConfig = field(default_factory=SourceMapConfig)  # type: ignore[valid-type]
-    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
-    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    localization: LocalizationConfig = field(  # type: ignore[valid-type]
+        default_factory=LocalizationConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)  # type: ignore[valid-type]
 
     # The dotted keys a file or mapping set explicitly (from_dict / load), e.g. "pcms.bands":
     # settings that must reach their stage or be refused, never silently fall back.
@@ -329,6 +454,7 @@ class Config:
         cfg = _build(cls, data, "", given)
         cfg.given_keys = frozenset(given)
         check_config(cfg, cfg.given_keys)  # sizing keys within soundmap.limits' bounds
+        check_ranges(cfg, cfg.given_keys)  # described keys within their allowed ranges
         return cfg
 
     @classmethod
@@ -425,37 +551,27 @@ def _coerce(value: Any, default: Any, name: str) -> Any:
 # ---- config dump: every parameter with its default and doc, as a valid config file ----------
 
 def _field_docs(cls: type) -> dict[str, str]:
-    """Each field's trailing comment in the dataclass source (the parameter's doc), or, for a
-    section generated from a C++ params struct, the header's /// comments when the source tree
-    is at hand."""
+    """Each key's doc: for a key described in C++, its doc with unit and allowed range; for a
+    Python field, its trailing comment in the dataclass source."""
     import inspect
     import re
 
     docs: dict[str, str] = {}
-    try:
-        src = inspect.getsource(cls)
-    except (OSError, TypeError):
-        src = ""
-    for line in src.splitlines():
-        m = re.match(r"\s+(\w+): [^=]+=.*?#\s*(.+)$", line)
-        if m:
-            docs[m.group(1)] = m.group(2).strip()
-    if not docs and cls.__name__ == "SourceMapConfig":
-        header = Path(__file__).resolve().parents[2] / "cpp/include/soundmap/source_map.hpp"
-        if header.is_file():
-            text = header.read_text()
-            start = text.index("struct SourceMapParams")
-            body = text[start:text.index("};", start)]
-            pending: list[str] = []
-            for line in body.splitlines():
-                s = line.strip()
-                if s.startswith("///"):
-                    pending.append(s[3:].strip())
-                    continue
-                m = re.match(r"(?:double|int|bool)\s+(\w+)\s*=\s*[^;]+;\s*(?:///<\s*(.*))?", s)
-                if m:
-                    docs[m.group(1)] = (m.group(2) or " ".join(pending)).strip()
-                pending = [] if m or not s.startswith("///") else pending
+    for source in (cls, getattr(cls, "_extra", None)):
+        try:
+            src = inspect.getsource(source) if source is not None else ""
+        except (OSError, TypeError):
+            src = ""
+        for line in src.splitlines():
+            m = re.match(r"\s+(\w+): [^=]+=.*?#\s*(.+)$", line)
+            if m:
+                docs[m.group(1)] = m.group(2).strip()
+    for f in dataclasses.fields(cls):
+        p = f.metadata.get("param")
+        if p is not None:
+            rng = _range_text(p)
+            tag = rng if rng != "any" else p.unit
+            docs[f.name] = f"{p.doc} [{tag}]" if tag else p.doc
     return docs
 
 

@@ -10,23 +10,33 @@
 
 #include "soundmap/array.hpp"
 #include "soundmap/stft.hpp"
+#include "soundmap/params.hpp"
 
 namespace soundmap {
 
+/// DSBF spatial spectrum (paper III-A, V-B); config section [frontend].
+#define SOUNDMAP_DSBF_PARAMS(X)                                                                  \
+  X(int, sample_rate, 16000, "-", "Hz", 1.0, kInf, "the front-end sets it from its StftParams") \
+  X(int, frame_length, 1024, "-", "samples", 16.0, kInf,                                       \
+    "bins = frame_length / 2 + 1; the front-end sets it from its StftParams")                  \
+  X(double, f_min, 700.0, "", "Hz", 0.0, kInf, "DSBF band (paper V-B)")                        \
+  X(double, f_max, 3000.0, "", "Hz", 0.0, kInf, "upper end of the DSBF band")                  \
+  X(double, azimuth_step_deg, 1.0, "", "deg", 0.1, 90.0,                                       \
+    "spatial-spectrum grid 0, step, .. < 360 (must divide 360)")                               \
+  X(int, subbands, 6, "", "", 1.0, 64.0,                                                       \
+    "log-spaced DSBF sub-bands of [f_min, f_max]; MLF fits its main-lobe model per band")      \
+  X(double, focus_distance, 0.0, "", "m", -kInf, kInf,                                         \
+    "far field when <= 0 (config: null), else focus on a circle of this radius")               \
+  X(double, whitening, 1.0, "", "", 0.0, 1.0,                                                  \
+    "per-bin weight (M / sum_m |X_m|^2)^w: 1 = every bin counts once (PHAT-like, so the "      \
+    "narrow high-frequency lobes are not drowned by speech's strong low harmonics), 0 = plain " \
+    "DSBF power")                                                                              \
+  X(int, interpolation_margin, 3, "-", "", 0.0, kInf,                                          \
+    "extra Fourier orders beyond k R kept by the coarse scan; 3 gives < 1e-5 relative error "  \
+    "against the direct computation on soundmap32 (tests/cpp/test_dsbf.cpp)")
+
 struct DsbfParams {
-  int sample_rate = 16000;        ///< Hz (paper V-B)
-  int frame_length = 1024;        ///< samples; bins = frame_length / 2 + 1
-  double f_min = 700.0;           ///< Hz, DSBF band (paper V-B)
-  double f_max = 3000.0;          ///< Hz
-  double azimuth_step_deg = 1.0;  ///< output grid 0, step, .. < 360; must divide 360
-  int subbands = 6;               ///< log-spaced sub-bands of [f_min, f_max] (MLF fits per band)
-  double focus_distance = 0.0;    ///< m; <= 0 is far field, else focus on a circle of this radius
-  /// Per-bin weight (M / sum_m |X_m|^2)^whitening: 1 = every bin counts once (PHAT-like, so the
-  /// narrow high-frequency lobes are not drowned by speech's strong low harmonics), 0 = plain DSBF.
-  double whitening = 1.0;
-  /// Extra Fourier orders beyond k R kept by the coarse scan (see Dsbf); 3 gives < 1e-5
-  /// relative error against the direct computation on soundmap32 (tests/cpp/test_dsbf.cpp).
-  int interpolation_margin = 3;
+  SOUNDMAP_PARAMS(DsbfParams, SOUNDMAP_DSBF_PARAMS)
 };
 
 /// Power over an azimuth grid (paper Fig. 1, "spatial spectrum"), per sub-band and in total.

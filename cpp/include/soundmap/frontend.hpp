@@ -13,16 +13,24 @@
 #include "soundmap/mlf.hpp"
 #include "soundmap/spatial_spectrum.hpp"
 #include "soundmap/stft.hpp"
+#include "soundmap/params.hpp"
 
 namespace soundmap {
 
+/// DSBF, MLF and FBS (paper III-A, V-B): config section [frontend] holds the fields of all
+/// three nested structs under their own names.
+#define SOUNDMAP_FRONTEND_PARAMS(X)                                                              \
+  X(StftParams, stft, {}, "", "", -kInf, kInf, "frames")                                       \
+  X(DsbfParams, dsbf, {}, "", "", -kInf, kInf, "spatial spectrum")                             \
+  X(MlfParams, mlf, {}, "", "", -kInf, kInf, "main-lobe fitting")                              \
+  X(std::string, spatial_spectrum, "dsbf", "", "", -kInf, kInf,                                \
+    "the spatial spectrum MLF fits (spatial_spectrum.hpp; soundmap._core."                     \
+    "spatial_spectrum_methods() lists them): \"dsbf\" (paper III-A) or \"srp-phat\" (steered "  \
+    "response power with the phase transform); FBS separates from the DSBF-enhanced spectra "  \
+    "whichever method localizes")
+
 struct FrontEndParams {
-  StftParams stft;
-  DsbfParams dsbf;
-  MlfParams mlf;
-  /// The spatial spectrum MLF fits (spatial_spectrum.hpp): "dsbf" (paper) or "srp-phat". FBS
-  /// separates from the DSBF-enhanced spectra whichever method localizes.
-  std::string spatial_spectrum = "dsbf";
+  SOUNDMAP_PARAMS(FrontEndParams, SOUNDMAP_FRONTEND_PARAMS)
 };
 
 struct FrameResult {

@@ -22,60 +22,80 @@
 #include <vector>
 
 #include "soundmap/occupancy_map.hpp"
+#include "soundmap/params.hpp"
 
 namespace soundmap {
 
-/// Laser range finder geometry and noise (paper V-A: a SICK scanner, 180 degrees).
+/// The (simulated) laser scanner; config keys localization.laser_<field>.
+#define SOUNDMAP_LASER_PARAMS(X)                                                                 \
+  X(int, rays, 181, "", "", 2.0, kInf, "SICK-like scanner, 180 deg (paper V-A)")               \
+  X(double, fov_deg, 180.0, "", "deg", 0.0, 360.0,                                             \
+    "rays spread evenly, right (-fov/2) to left (+fov/2)")                                     \
+  X(double, max_range, 20.0, "", "m", 0.0, kInf, "longer or missing returns are invalid")      \
+  X(double, noise_std, 0.01, "", "m", 0.0, kInf, "Gaussian range noise of the simulated scanner") \
+  X(double, outlier_rate, 0.01, "", "", 0.0, 1.0,                                              \
+    "fraction of rays replaced by a random short return (simulated clutter)")
+
 struct LaserConfig {
-  int rays = 181;
-  double fov_deg = 180.0;     ///< rays spread evenly, right (-fov/2) to left (+fov/2)
-  double max_range = 20.0;    ///< m; longer or missing returns are invalid
-  double noise_std = 0.01;    ///< m, Gaussian range noise of the simulated scanner
-  double outlier_rate = 0.01; ///< fraction of rays replaced by a random short return (clutter)
+  SOUNDMAP_PARAMS(LaserConfig, SOUNDMAP_LASER_PARAMS)
 };
 
-/// Tuning of the particle filter; defaults are the tuned values (see README / the report).
+/// MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot).
+/// Failure detection and recovery (augmented MCL, as AMCL's recovery_alpha_slow/fast): the
+/// likelihood is the mean per-ray scan likelihood z_hit exp(-d^2 / 2 lf_sigma^2) + z_random at
+/// the particles, in (0, 1], with its short- and long-term averages.
+#define SOUNDMAP_LOCALIZATION_PARAMS(X)                                                          \
+  X(int, min_particles, 1000, "", "", 1.0, kInf, "KLD lower bound")                            \
+  X(int, max_particles, 3000, "", "", 1.0, kInf, "KLD upper bound while tracking")             \
+  X(int, global_particles, 40000, "", "", 1.0, kInf, "uniform prior for global localization")  \
+  X(double, kld_epsilon, 0.02, "", "", 0.0, kInf, "KLD sampling error bound")                  \
+  X(double, kld_delta, 0.01, "", "", 0.0, 1.0, "KLD sampling confidence")                      \
+  X(double, kld_bin_xy, 0.1, "", "m", 0.0, kInf, "KLD histogram bin")                          \
+  X(double, kld_bin_phi_deg, 2.5, "", "deg", 0.0, kInf, "KLD histogram bin")                   \
+  X(LaserConfig, laser, {}, "laser_", "", -kInf, kInf, "the laser scanner")                   \
+  X(double, lf_sigma, 0.1, "", "m", 0.0, kInf, "likelihood-field hit std (MRPT default 0.35)") \
+  X(int, lf_decimation, 5, "", "", 1.0, kInf, "every n-th ray weighs the particles")           \
+  X(double, lf_max_corr_distance, 0.3, "", "m", 0.0, kInf, "likelihood-field reach")           \
+  X(double, lf_z_random, 0.05, "", "", 0.0, 1.0, "likelihood-field random-return share")       \
+  X(bool, lf_cache, true, "", "", -kInf, kInf,                                                 \
+    "MRPT's per-cell likelihood cache (fast, 1-cell granularity)")                             \
+  X(double, pow_factor, 1.0, "", "", 0.0, kInf,                                                \
+    "weight = likelihood^pow (flattens over-confident scans)")                                 \
+  X(double, global_pow_factor, 0.1, "", "", 0.0, kInf,                                         \
+    "tempered weights while globally localizing (keeps modes)")                                \
+  X(double, odom_std_xy, 0.03, "", "m", 0.0, kInf,                                             \
+    "per step: the odometry's noise (motion model = sensor model)")                            \
+  X(double, odom_std_phi_deg, 1.5, "", "deg", 0.0, kInf, "per step")                           \
+  X(bool, refine, true, "", "", -kInf, kInf, "scan-to-map Gauss-Newton refinement of the PF mean") \
+  X(int, refine_iterations, 8, "", "", 0.0, kInf, "Gauss-Newton iterations per step")          \
+  X(bool, refine_feedback, true, "", "", -kInf, kInf, "re-centre the particles on the refined pose") \
+  X(unsigned, seed, 0, "", "", 0.0, 4294967295.0, "the filter's random seed")                  \
+  X(bool, recovery, true, "", "", -kInf, kInf,                                                 \
+    "inject particles (sensor resetting + uniform) when lost")                                 \
+  X(double, alpha_slow, 0.01, "", "", 0.0, 1.0, "long-term likelihood average per step (~10 s at 10 Hz)") \
+  X(double, alpha_fast, 0.3, "", "", 0.0, 1.0, "short-term likelihood average per step (~0.3 s)") \
+  X(double, lost_ratio, 0.6, "", "", 0.0, kInf, "short / long average below this: lost")       \
+  X(double, lost_likelihood, 0.25, "", "", 0.0, kInf, "mean per-ray likelihood below this: lost") \
+  X(double, agreement_tol, 0.15, "", "m", 0.0, kInf, "a return is explained by the map within this distance") \
+  X(double, uncertain_std, 0.15, "", "m", 0.0, kInf, "position std above this: uncertain")     \
+  X(double, uncertain_std_deg, 5.0, "", "deg", 0.0, kInf, "heading std above this: uncertain") \
+  X(double, mode_separation, 1.0, "", "m", 0.0, kInf,                                          \
+    "particles further apart belong to different modes")                                       \
+  X(double, mode_separation_deg, 45.0, "", "deg", 0.0, kInf, "... or further apart in heading") \
+  X(double, mode_min_share, 0.1, "", "", 0.0, 1.0,                                             \
+    "a mode with this share of the weight is a candidate pose")                                \
+  X(double, mode_equal_tol, 0.02, "", "", 0.0, kInf,                                           \
+    "modes whose scan likelihood is this near the best are equal")                             \
+  X(int, recovery_particles, 6000, "", "", 1.0, kInf, "particles after an injection")          \
+  X(double, recovery_keep, 0.1, "", "", 0.0, 1.0, "share of the old particles kept on injection") \
+  X(double, recovery_uniform, 0.1, "", "", 0.0, 1.0,                                           \
+    "share of the injected particles uniform over free space")                                 \
+  X(double, recovery_pow_factor, 0.3, "", "", 0.0, kInf,                                       \
+    "tempered weights after an injection, until one mode is left")                             \
+  X(int, recovery_cooldown, 10, "", "", 0.0, kInf, "steps between injections")
+
 struct LocalizationConfig {
-  int min_particles = 1000;       ///< KLD lower bound (acceptance: >= 1000 particles)
-  int max_particles = 3000;       ///< KLD upper bound while tracking
-  int global_particles = 40000;   ///< uniform prior size for global localization
-  double kld_epsilon = 0.02;
-  double kld_delta = 0.01;
-  double kld_bin_xy = 0.1;        ///< m
-  double kld_bin_phi_deg = 2.5;
-  LaserConfig laser;
-  double lf_sigma = 0.1;          ///< m, likelihood-field hit std (MRPT default 0.35)
-  int lf_decimation = 5;          ///< use every n-th ray in the PF weights (MRPT default 5)
-  double lf_max_corr_distance = 0.3;
-  double lf_z_random = 0.05;
-  bool lf_cache = true;           ///< MRPT's per-cell likelihood cache (fast, 1-cell granularity)
-  double pow_factor = 1.0;        ///< weight = likelihood^pow (flattens over-confident scans)
-  double global_pow_factor = 0.1; ///< tempered weights during global localization (keeps modes)
-  double odom_std_xy = 0.03;      ///< m per step, must match the real odometry noise
-  double odom_std_phi_deg = 1.5;  ///< deg per step
-  bool refine = true;             ///< scan-to-map Gauss-Newton refinement of the output mean
-  int refine_iterations = 8;
-  bool refine_feedback = true;    ///< shift the particles by the refinement (keeps the PF on track)
-  unsigned seed = 0;
-  // Failure detection and recovery (augmented MCL). The likelihood is the mean per-ray scan
-  // likelihood z_hit exp(-d^2 / 2 lf_sigma^2) + z_random at the particles, in (0, 1].
-  bool recovery = true;           ///< inject particles when the filter is lost
-  double alpha_slow = 0.01;       ///< long-term likelihood average, per step (10 Hz: ~10 s)
-  double alpha_fast = 0.3;        ///< short-term likelihood average, per step (~0.3 s)
-  double lost_ratio = 0.6;        ///< short / long below this: lost (inject)
-  double lost_likelihood = 0.25;  ///< mean likelihood below this: lost, whatever the averages
-  double agreement_tol = 0.15;    ///< m, a ray is explained when its end is this near the map
-  double uncertain_std = 0.15;    ///< m, position std above this: uncertain
-  double uncertain_std_deg = 5.0; ///< deg, heading std above this: uncertain
-  double mode_separation = 1.0;   ///< m, particles further apart belong to different modes
-  double mode_separation_deg = 45.0;
-  double mode_min_share = 0.1;    ///< a mode with this share of the weight is a candidate pose
-  double mode_equal_tol = 0.02;   ///< modes whose scan likelihood is this near the best are equal
-  int recovery_particles = 6000;  ///< particles after an injection
-  double recovery_keep = 0.1;     ///< share of the old particles kept on injection
-  double recovery_uniform = 0.1;  ///< share of the injected particles uniform over free space
-  double recovery_pow_factor = 0.3; ///< tempered weights until one mode is left
-  int recovery_cooldown = 10;     ///< steps between injections
+  SOUNDMAP_PARAMS(LocalizationConfig, SOUNDMAP_LOCALIZATION_PARAMS)
 };
 
 /// Localization health per step: `tracking` one compact mode that explains the scan; `uncertain`

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "soundmap/dsbf.hpp"
+#include "soundmap/params.hpp"
 
 namespace soundmap {
 
@@ -38,20 +39,30 @@ class MainLobeModel {
   Eigen::MatrixXi null_left_, null_right_;
 };
 
+/// Main-lobe fitting (MLF, paper III-A); config section [frontend].
+#define SOUNDMAP_MLF_PARAMS(X)                                                                   \
+  X(int, max_sources, 6, "", "", 1.0, kInf, "MLF stops after this many detections per frame")  \
+  X(double, power_floor_db, 7.0, "", "dB", 0.0, kInf,                                          \
+    "peaks below (strongest detection - this) must also ...")                                  \
+  X(double, weak_max_fit_residual, 0.1, "", "", 0.0, kInf,                                     \
+    "... fit the main lobe this well (a clean lobe) ...")                                      \
+  X(double, weak_floor_db, 7.0, "", "dB", 0.0, kInf,                                           \
+    "... and be above (strongest - this); 7 = tier off: in reverberant rooms wall reflections " \
+    "are clean lobes too (12 dB raised spurious to 18 %)")                                     \
+  X(double, max_fit_residual, 0.2, "", "", 0.0, kInf,                                          \
+    "MLF rejects peaks whose normalised misfit exceeds this")                                  \
+  X(double, min_separation_deg, 8.0, "", "deg", 0.0, 360.0,                                    \
+    "no two detections of one frame closer than this")                                         \
+  X(double, min_peak_to_background, 2.0, "", "", 0.0, kInf,                                    \
+    "fitted lobe height over the fitted background under it: reverberant reflections sit on "  \
+    "the diffuse background (reverberant tests: spurious 11 % -> ~6 % at 2, free field same)") \
+  X(double, max_window_deg, 20.0, "", "deg", 0.0, 180.0,                                       \
+    "fit window half-width cap per band: the main lobe between its first nulls, capped so "    \
+    "the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away")                 \
+  X(int, max_candidates, 16, "", "", 1.0, kInf, "peaks MLF examines per frame (accepted or rejected)")
+
 struct MlfParams {
-  int max_sources = 6;           ///< detections per frame at most
-  double power_floor_db = 7.0;   ///< peaks below (strongest detection - this) dB need...
-  double weak_max_fit_residual = 0.1;  ///< ...a misfit below this (a clean main lobe)...
-  double weak_floor_db = 7.0;   ///< ...and to be above (strongest - this) dB (= off)
-  double max_fit_residual = 0.2;  ///< accept a peak only if its normalised misfit is below
-  double min_separation_deg = 8.0;  ///< no second detection this close to an accepted one
-  /// Fitted lobe height over the fitted background under it: reverberant reflections sit on
-  /// the diffuse background (reverberant tests: spurious 11 % -> ~6 % at 2, free field same).
-  double min_peak_to_background = 2.0;
-  /// Fit window per band: the main lobe between its first nulls, capped at this half-width so
-  /// the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away.
-  double max_window_deg = 20.0;
-  int max_candidates = 16;  ///< peaks examined per frame (accepted or rejected)
+  SOUNDMAP_PARAMS(MlfParams, SOUNDMAP_MLF_PARAMS)
 };
 
 /// One located point source (paper III-A): azimuth in the robot frame (deg, 0..360),

@@ -35,22 +35,36 @@
 #include <string>
 #include <vector>
 
+#include "soundmap/params.hpp"
+
 namespace soundmap {
 
+/// The binarized spectrum of PCMs (see the rule above); config section [pcms].
+#define SOUNDMAP_BINARIZER_PARAMS(X)                                                             \
+  X(int, sample_rate, 16000, "-", "Hz", 1.0, kInf, "the frames' rate (set by soundmap.pcms)")   \
+  X(int, frame_length, 1024, "-", "samples", 16.0, kInf, "the frames' length (set by soundmap.pcms)") \
+  X(double, f_min, 100.0, "", "Hz", 0.0, kInf, "band of the binarized spectrum")               \
+  X(double, f_max, 8000.0, "", "Hz", 0.0, kInf, "upper end of the binarized band")             \
+  X(int, bands, 32, "", "", 2.0, kInf, "mel-spaced triangular bands on [f_min, f_max]")        \
+  X(std::vector<double>, levels_db,                                                            \
+    (std::vector<double>{-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0}), "", "dB", -kInf, kInf,    \
+    "level planes: bit for band level > frame reference level + each of these")               \
+  X(bool, slope_plane, true, "", "", -kInf, kInf,                                              \
+    "slope plane: bit where the level rises from the band below")                              \
+  X(bool, peak_reference, false, "", "", -kInf, kInf,                                          \
+    "level planes relative to the frame's strongest band instead of the mean band level: "     \
+    "robust to room noise and FBS leakage (the room-condition models use it)")                 \
+  X(bool, marginalize_missing, true, "", "", -kInf, kInf,                                      \
+    "FBS-emptied bands: marginalized out of the distance (true) or read as all-zero bits")     \
+  X(double, pitch_f_min, 62.0, "", "Hz", 0.0, kInf,                                            \
+    "pitch plane: autocorrelation lags cover f0 in [pitch_f_min, pitch_f_max]")                \
+  X(double, pitch_f_max, 500.0, "", "Hz", 0.0, kInf, "upper end of the pitch plane's f0")      \
+  X(int, pitch_lags, 32, "", "", 1.0, kInf, "log-spaced lags of the pitch plane")              \
+  X(std::vector<double>, pitch_levels, {}, "", "", -kInf, kInf,                                \
+    "pitch plane bits: autocorrelation above each of these (empty: no pitch plane)")
+
 struct BinarizerParams {
-  int sample_rate = 16000;
-  int frame_length = 1024;
-  double f_min = 100.0;  ///< Hz, band of the binarized spectrum
-  double f_max = 8000.0;
-  int bands = 32;  ///< mel-spaced triangular bands (python/soundmap/config.py PcmsConfig.bands)
-  std::vector<double> levels_db = {-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0};  ///< vs frame mean
-  bool slope_plane = true;
-  bool peak_reference = false;     ///< levels relative to the strongest band, not the mean
-  bool marginalize_missing = true; ///< FBS-emptied bands: marginalized (true) or all-zero bits
-  double pitch_f_min = 62.0;  ///< Hz, autocorrelation lags cover f0 in [pitch_f_min, pitch_f_max]
-  double pitch_f_max = 500.0;
-  int pitch_lags = 32;
-  std::vector<double> pitch_levels = {};  ///< empty: no pitch plane
+  SOUNDMAP_PARAMS(BinarizerParams, SOUNDMAP_BINARIZER_PARAMS)
 };
 
 /// Binarized spectrum: one 0/1 float per feature bit (float so Eigen products stay simple).
@@ -129,10 +143,17 @@ struct Identification {
   float margin = 0.0f;        ///< second - distance (nats): log-likelihood ratio of the two
 };
 
+/// The identification decision; config section [pcms].
+#define SOUNDMAP_DECISION_PARAMS(X)                                                              \
+  X(double, unknown_scale, 1.0, "", "", 0.0, kInf, "multiplies each model's distance threshold") \
+  X(double, min_margin, 8.0, "", "nats", 0.0, kInf,                                            \
+    "log-likelihood ratio between the two nearest models; a runner-up closer than this -> "    \
+    "unknown")                                                                                 \
+  X(double, probability_floor, 0.01, "", "", 0.0, 0.5,                                         \
+    "codeword bit probabilities clipped to [floor, 1 - floor]")
+
 struct DecisionParams {
-  double unknown_scale = 1.0;  ///< multiplies every model's threshold
-  double min_margin = 8.0;     ///< nats; a runner-up model closer than this -> unknown
-  double probability_floor = 0.01;  ///< bit probabilities are clipped to [floor, 1 - floor]
+  SOUNDMAP_PARAMS(DecisionParams, SOUNDMAP_DECISION_PARAMS)
 };
 
 /// The model set and the nearest-codebook decision (paper III-B).

@@ -14,27 +14,40 @@
 #include <vector>
 
 #include "soundmap/occupancy_map.hpp"
+#include "soundmap/params.hpp"
 
 namespace soundmap {
 
+/// A* path and curvature-polynomial trajectories (paper IV-B, VI-A).
+#define SOUNDMAP_PLANNING_PARAMS(X)                                                              \
+  X(double, robot_radius, 0.3, "", "m", 0.0, kInf, "obstacle inflation")                       \
+  X(double, subgoal_distance, 5.0, "", "m", 0.0, kInf, "along the global path (paper IV-B)")   \
+  X(double, min_subgoal_distance, 0.4, "", "m", 0.0, kInf,                                     \
+    "subgoals are pulled in (halved) down to this on collision")                               \
+  X(double, mean_speed, 0.4, "", "m/s", 0.0, kInf, "target average (paper VI-A)")              \
+  X(double, max_speed, 1.1, "", "m/s", 0.0, kInf, "speed limit (paper VI-A)")                  \
+  X(double, max_angular_speed, 1.3, "", "rad/s", 0.0, kInf, "turn-rate limit (paper VI-A)")    \
+  X(double, max_accel, 0.5, "", "m/s^2", 0.0, kInf, "along the path")                          \
+  X(double, max_curvature_rate, 1.0, "", "1/(m s)", 0.0, kInf,                                 \
+    "|d kappa / dt| = v |d kappa / ds|: the steering-rate limit")                              \
+  X(double, max_angular_accel, 1.5, "", "rad/s^2", 0.0, kInf, "of the in-place turn at the start") \
+  X(double, spin_threshold_deg, 45.0, "", "deg", 0.0, 360.0,                                   \
+    "turn in place first if the start heading is off by more")                                 \
+  X(double, stop_turn_deg, 100.0, "", "deg", 0.0, 360.0,                                       \
+    "stop and turn in place at a goal where the path turns more")                              \
+  X(double, rate_hz, 20.0, "", "Hz", 0.0, kInf, "trajectory sample rate")                      \
+  X(double, path_clearance, 0.2, "", "m", 0.0, kInf,                                           \
+    "extra margin of the followed global path (room to round corners)")                        \
+  X(bool, ompl_simplify, true, "", "", -kInf, kInf, "shorten the A* path with OMPL's PathSimplifier") \
+  X(unsigned, seed, 0, "", "", 0.0, 4294967295.0,                                              \
+    "OMPL's RNG seed (only the first seed in a process counts)")                               \
+  X(std::string, global_planner, "astar", "", "", -kInf, kInf,                                 \
+    "the global planner (soundmap._core.global_planners()): \"astar\" (grid A* + OMPL "        \
+    "PathSimplifier) or \"rrt-connect\" (OMPL RRTConnect + simplifyMax)")                      \
+  X(double, planner_time_limit, 1.0, "", "s", 0.0, kInf, "per leg for sampling planners (rrt-connect)")
+
 struct PlanningConfig {
-  double robot_radius = 0.3;        ///< m, obstacle inflation
-  double subgoal_distance = 5.0;    ///< m along the global path (paper IV-B)
-  double min_subgoal_distance = 0.4;///< m; subgoals are pulled in (halved) down to this on collision
-  double mean_speed = 0.4;          ///< m/s target average (paper VI-A)
-  double max_speed = 1.1;           ///< m/s
-  double max_angular_speed = 1.3;   ///< rad/s
-  double max_accel = 0.5;           ///< m/s^2 along the path
-  double max_curvature_rate = 1.0;  ///< 1/(m s): |d kappa / dt| = v |d kappa / ds| (steering rate)
-  double max_angular_accel = 1.5;   ///< rad/s^2 of the in-place turn at the start
-  double spin_threshold_deg = 45.0; ///< turn in place first if the start heading is off by more
-  double stop_turn_deg = 100.0;     ///< stop and turn in place at a goal where the path turns more
-  double rate_hz = 20.0;            ///< trajectory sample rate
-  double path_clearance = 0.2;      ///< m of extra margin for the global path (room to round corners)
-  bool ompl_simplify = true;        ///< shorten the A* path with OMPL's PathSimplifier
-  unsigned seed = 0;                ///< OMPL's RNG seed (only the first seed in a process counts)
-  std::string global_planner = "astar";  ///< GlobalPlanner by name: "astar" or "rrt-connect"
-  double planner_time_limit = 1.0;  ///< s per leg for sampling planners (rrt-connect)
+  SOUNDMAP_PARAMS(PlanningConfig, SOUNDMAP_PLANNING_PARAMS)
 };
 
 /// A planning failure the user can fix (start/goal in an obstacle, unreachable goal).

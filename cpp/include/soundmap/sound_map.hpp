@@ -9,34 +9,38 @@
 #include <utility>
 #include <vector>
 
+#include "soundmap/params.hpp"
 #include "soundmap/source_map.hpp"
 #include "soundmap/tracking.hpp"
 #include "soundmap/triangulation.hpp"
 
 namespace soundmap {
 
+/// Fusion of a stream's estimates from disjoint windows (static source) and merging of
+/// same-label streams; config section [triangulation].
+#define SOUNDMAP_FUSION_PARAMS(X)                                                                \
+  X(bool, enabled, true, "fuse", "", -kInf, kInf,                                              \
+    "fuse a stream's estimates from disjoint windows (static source)")                         \
+  X(double, interval, 2.0, "fusion_interval", "s", 0.0, kInf,                                  \
+    "between fused estimates; = the triangulation window, so fused windows do not overlap "   \
+    "and their errors are independent (fusing overlapping windows would be overconfident)")    \
+  X(double, merge_chi2, 9.21, "", "", -kInf, kInf,                                             \
+    "two live streams with the same known label whose positions agree this well (squared "    \
+    "Mahalanobis distance under the summed covariances; 9.21 = 99 % for 2 dof) are one sound " \
+    "split by a mis-association: the younger is merged into the older; <= 0 disables")        \
+  X(double, merge_radius, 0.5, "", "m", -kInf, kInf,                                           \
+    "... or whose positions are closer than this (a split stream's estimate is biased by the " \
+    "other sound's observations it took)")                                                     \
+  X(double, consensus_chi2, 9.21, "", "", -kInf, kInf,                                         \
+    "fusion keeps the largest set of a stream's window estimates that agree (chi2 under the "  \
+    "summed covariances) and drops the rest: windows that mixed in another sound's bearings "  \
+    "give confident wrong positions; <= 0 fuses all")                                          \
+  X(int, max_windows, 32, "fusion_max_windows", "", 2.0, kInf,                                 \
+    "window estimates kept per stream for that consensus (its cost is their square each "     \
+    "step): past this the older half is thinned to every other one")
+
 struct FusionParams {
-  bool enabled = true;
-  /// s between fused estimates; = the triangulation window, so fused windows do not overlap
-  /// and their errors are independent (fusing overlapping windows would be overconfident).
-  double interval = 2.0;
-  /// Two live streams with the same known label whose positions agree (squared Mahalanobis
-  /// distance under the summed covariances below this; 9.21 = 99 % for 2 dof) are one sound
-  /// split by a mis-association: the younger is merged into the older. <= 0 disables.
-  double merge_chi2 = 9.21;
-  /// ... or whose positions are closer than this (m): a split stream's estimate is biased by the
-  /// other sound's observations it took, so its covariance understates the difference.
-  double merge_radius = 0.5;
-  /// Consensus gate of the fusion: of the stream's disjoint-window estimates (and the current
-  /// one), the largest set agreeing with one member (squared Mahalanobis distance under the
-  /// summed covariances below this) is fused; the rest are outliers -- windows that mixed in
-  /// another sound's bearings (a stream switch, a near-coincident direction) give confident
-  /// but wrong positions that plain information fusion would let dominate. <= 0: fuse all.
-  double consensus_chi2 = 9.21;
-  /// Disjoint-window estimates kept per stream (the consensus costs their square each step):
-  /// past this the older half is thinned to every other one, so a stream heard for an hour
-  /// keeps estimates spread over its whole life at a bounded cost. 32 x 2 s covers a minute.
-  int max_windows = 32;
+  SOUNDMAP_PARAMS(FusionParams, SOUNDMAP_FUSION_PARAMS)
 };
 
 /// Table I-3, the label the map reports for a stream: the majority of its identified frames,
@@ -44,9 +48,17 @@ struct FusionParams {
 /// stream that PCMs otherwise rejects (a sound unlike any model) would label it with full
 /// confidence; a close vote between two models is a coin toss. Either reads "unknown".
 /// (The stream's own label for eq. 2-3 stays the plain majority: tracking wants any hint.)
+/// Config section [triangulation].
+#define SOUNDMAP_LABEL_VOTE_PARAMS(X)                                                            \
+  X(int, min_votes, 2, "label_min_votes", "", 1.0, kInf,                                       \
+    "the map label is the stream's majority label only when it has this many identified "     \
+    "frames (1 = plain majority) ...")                                                         \
+  X(double, min_ratio, 1.5, "label_vote_ratio", "", 1.0, kInf,                                 \
+    "... and this many times the runner-up's votes (1 = a tie loses), else 'unknown'; chosen " \
+    "on rooms of training clips, not on the demo (README 'Map labels')")
+
 struct LabelVoteParams {
-  int min_votes = 2;       ///< identified frames the winning label needs (1 = plain majority)
-  double min_ratio = 1.5;  ///< ... and this many times the runner-up's votes (1 = a tie loses)
+  SOUNDMAP_PARAMS(LabelVoteParams, SOUNDMAP_LABEL_VOTE_PARAMS)
 };
 
 /// The map label of `votes` under `params` ("unknown" votes are ignored).

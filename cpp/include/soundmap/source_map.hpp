@@ -13,57 +13,68 @@
 #include <utility>
 #include <vector>
 
+#include "soundmap/params.hpp"
+
 namespace soundmap {
 
+/// The source map above the streams: one entry per physical sound over the whole run.
+#define SOUNDMAP_SOURCE_MAP_PARAMS(X)                                                            \
+  X(double, bearing_sigma_deg, 2.0, "", "deg", 0.0, kInf,                                      \
+    "Bearing noise (1 sigma) of one detection: DSBF/MLF error plus the pose's heading error "  \
+    "in a reverberant room; gates and the position covariance are in units of it")            \
+  X(double, chunk_duration, 1.0, "", "s", 0.0, kInf,                                           \
+    "a stream's bearings are tested against the map in chunks of this length: a stream that "  \
+    "switches to another sound (a crossing) gives chunks that fit the other sound")           \
+  X(int, min_chunk_bearings, 5, "", "", 2.0, kInf,                                             \
+    "a chunk with fewer bearings is only added by continuity")                                 \
+  X(int, first_chunk_bearings, 8, "", "", 0.0, kInf,                                           \
+    "a stream with no source yet closes its first chunk early")                                \
+  X(int, chunk_keep, 16, "", "", 2.0, kInf, "bearings kept per chunk (an even subsample)")     \
+  X(int, max_chunks, 200, "", "", 4.0, kInf,                                                   \
+    "per source; beyond, every other old chunk is dropped")                                    \
+  X(double, gate, 3.0, "", "", 0.0, kInf,                                                      \
+    "a chunk fits a source when the median of its normalized bearing residuals is below this") \
+  X(double, label_weight, 1.0, "", "", -kInf, kInf,                                            \
+    "eq. (2)'s label term on the association cost (in gate units): a chunk whose label "       \
+    "evidence disagrees with the source's label pays this much")                               \
+  X(double, continuity_bonus, 0.5, "", "", -kInf, kInf,                                        \
+    "a chunk whose stream's previous chunk joined a source is pulled to it by this much")      \
+  X(double, split_gate, 4.0, "", "", 0.0, kInf,                                                \
+    "members of a position source whose median normalized residual grows past this split off") \
+  X(double, huber, 1.5, "", "", 0.0, kInf,                                                     \
+    "Huber loss knee (in sigmas) of the bearing-only least squares")                           \
+  X(double, independent_per_chunk, 2.0, "", "", 0.0, kInf,                                     \
+    "bearings of one chunk are not independent (reverberation and pose errors are slow): the " \
+    "covariance counts this many independent bearings per chunk")                              \
+  X(double, merge_chi2, 9.21, "", "", -kInf, kInf,                                             \
+    "two position sources merge when the squared Mahalanobis distance under their summed "     \
+    "covariances (+ position_floor^2 I) is below this (99 % for 2 dof) and labels don't "      \
+    "conflict")                                                                                \
+  X(double, position_floor, 0.1, "", "m", 0.0, kInf, "added to merge covariances (model error)") \
+  X(double, max_position_std, 1.0, "", "m", 0.0, kInf,                                         \
+    "a larger 1-sigma major axis -> direction only")                                           \
+  X(double, max_relative_std, 0.25, "", "", 0.0, kInf, "... or larger than this fraction of the range") \
+  X(double, min_spread_deg, 5.0, "", "deg", 0.0, kInf, "bearings must span this angle at the source") \
+  X(double, max_range, 15.0, "", "m", 0.0, kInf, "from the last vantage point")                \
+  X(int, min_observations, 20, "", "", 0.0, kInf,                                              \
+    "a source goes on the map once it has this many bearings (0.6 s of a sound detected in "   \
+    "every frame; the middle of the flat 15-30 range on the calibration rooms)")               \
+  X(double, temperature, 16.0, "", "nats", 0.0, kInf,                                          \
+    "label posterior (tools/calibrate_source_labels.py, README 'The source map'): a frame's "  \
+    "log-likelihood for model c is -distance_c / temperature")                                 \
+  X(double, unknown_margin, 3.0, "", "nats", -kInf, kInf,                                      \
+    "the open-set hypothesis ('unknown', a sound unlike every model) has the frame's nearest " \
+    "distance plus this: a model wins only by being nearest consistently")                     \
+  X(double, excess_cap, 6.0, "", "nats", 0.0, kInf,                                            \
+    "a frame's excess over its nearest model counts at most this much: a few garbage frames "  \
+    "cannot outvote the rest")                                                                 \
+  X(double, vote_nats, 10.0, "", "nats", 0.0, kInf,                                            \
+    "a label-only observation (no distances) counts as this many nats for its label")          \
+  X(double, min_probability, 0.9, "", "", 0.0, 1.0,                                            \
+    "the map label needs this posterior, else 'unknown'")
+
 struct SourceMapParams {
-  /// Bearing noise (deg, 1 sigma) of one detection: DSBF/MLF error plus the pose's heading error
-  /// in a reverberant room. Gates and the position covariance are in units of it.
-  double bearing_sigma_deg = 2.0;
-  /// A stream's bearings are tested against the map in chunks of this length (s): a stream that
-  /// switches to another sound (a crossing) gives chunks that fit the other sound.
-  double chunk_duration = 1.0;
-  int min_chunk_bearings = 5;    ///< a chunk with fewer bearings is only added by continuity
-  int first_chunk_bearings = 8;  ///< a stream with no source yet closes its first chunk early
-  int chunk_keep = 16;           ///< bearings kept per chunk (an even subsample)
-  int max_chunks = 200;          ///< per source; beyond, every other old chunk is dropped
-  /// A chunk fits a source when the median of its normalized bearing residuals is below this.
-  double gate = 3.0;
-  /// eq. (2)'s label term on the association cost (in gate units): a chunk whose label evidence
-  /// disagrees with the source's label pays this much.
-  double label_weight = 1.0;
-  /// A chunk whose stream's previous chunk joined a source is pulled to it by this much.
-  double continuity_bonus = 0.5;
-  /// Members of a position source whose median normalized residual grows past this split off.
-  double split_gate = 4.0;
-  double huber = 1.5;  ///< Huber loss knee (in sigmas) of the bearing-only least squares
-  /// Bearings of one chunk are not independent (reverberation and pose errors are slow): the
-  /// covariance counts this many independent bearings per chunk.
-  double independent_per_chunk = 2.0;
-  /// Two position sources merge when the squared Mahalanobis distance under their summed
-  /// covariances (+ position_floor^2 I) is below this (99 % for 2 dof) and labels don't conflict.
-  double merge_chi2 = 9.21;
-  double position_floor = 0.1;     ///< m, added to merge covariances (model error)
-  double max_position_std = 1.0;   ///< m; a larger 1-sigma major axis -> direction only
-  double max_relative_std = 0.25;  ///< ... or larger than this fraction of the range
-  double min_spread_deg = 5.0;     ///< bearings must span this angle at the source
-  double max_range = 15.0;         ///< m from the last vantage point
-  /// A source goes on the map (sources()) once it has this many bearings (0.6 s of a sound
-  /// detected in every frame; the middle of the flat 15-30 range on the calibration rooms).
-  int min_observations = 20;
-  /// Label posterior (chosen by tools/calibrate_source_labels.py on rooms of training clips,
-  /// in-sample; the held-out-sources protocol keeps it, see README 'The source map'):
-  /// a frame's log-likelihood for model c is -distance_c / temperature; the
-  /// open-set hypothesis ("unknown", a sound unlike every model) has the frame's nearest
-  /// distance plus unknown_margin: a model wins only by being nearest consistently, and a sound
-  /// whose frames scatter over the models reads unknown.
-  double temperature = 16.0;
-  double unknown_margin = 3.0;  ///< nats
-  /// A frame's excess over its nearest model counts at most this much (nats): a few garbage
-  /// frames (a reflection, another sound leaking through FBS) cannot outvote the rest.
-  double excess_cap = 6.0;
-  /// A label-only observation (no distances) counts as this many nats for its label.
-  double vote_nats = 10.0;
-  double min_probability = 0.9;  ///< the map label needs this posterior, else "unknown"
+  SOUNDMAP_PARAMS(SourceMapParams, SOUNDMAP_SOURCE_MAP_PARAMS)
 };
 
 /// One bearing of a sound: the robot position it was taken from and its map-frame direction.

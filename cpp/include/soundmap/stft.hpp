@@ -6,6 +6,8 @@
 #include <memory>
 #include <mutex>
 
+#include "soundmap/params.hpp"
+
 namespace soundmap {
 
 /// FFTW's planner is not thread-safe (execution of a finished plan is): every stage that makes
@@ -15,10 +17,14 @@ std::mutex& fftw_planner_mutex();
 /// Complex spectra of one frame: one row per channel, one column per bin (0 .. frame/2).
 using Spectra = Eigen::Matrix<std::complex<float>, Eigen::Dynamic, Eigen::Dynamic>;
 
+/// The frames every stage shares (config section [frontend]).
+#define SOUNDMAP_STFT_PARAMS(X)                                                                  \
+  X(int, sample_rate, 16000, "", "Hz", 1.0, kInf, "the whole pipeline runs at this rate (paper V-B)") \
+  X(int, frame_length, 1024, "", "samples", 16.0, kInf, "64 ms")                               \
+  X(int, hop_length, 512, "", "samples", 1.0, kInf, "32 ms")
+
 struct StftParams {
-  int sample_rate = 16000;  ///< Hz; the whole pipeline runs at this rate
-  int frame_length = 1024;  ///< samples (64 ms)
-  int hop_length = 512;     ///< samples (32 ms)
+  SOUNDMAP_PARAMS(StftParams, SOUNDMAP_STFT_PARAMS)
 };
 
 /// Hann-windowed real FFT of a (channels × frame_length) block, FFTW3 underneath.

@@ -9,6 +9,8 @@
 #include <string>
 #include <vector>
 
+#include "soundmap/params.hpp"
+
 namespace soundmap {
 
 /// Robot (array centre) pose in the map frame: x, y in m, theta in rad (counter-clockwise).
@@ -34,26 +36,36 @@ struct StreamSample {
   double power = 0.0;
 };
 
+/// eq. (2)-(3) of the paper (IV-C-1): J_n = |theta_m - theta_hat_n| / dt + epsilon * (1 - L).
+#define SOUNDMAP_TRACKING_PARAMS(X)                                                              \
+  X(double, epsilon, 150.0, "", "deg/s", 0.0, kInf,                                            \
+    "eq. (2) label weight: added to J_n when the labels differ (penalty form eps * (1 - L), "  \
+    "so a matching label makes joining easier; an 'unknown' label costs nothing)")             \
+  X(double, d_threshold, 600.0, "", "deg/s", 0.0, kInf,                                        \
+    "D_thld: join if J_p < D_thld (eq. 3)")                                                    \
+  X(double, frame_period, 0.032, "", "s", 0.0, kInf,                                           \
+    "lower bound of dt in eq. (2) (one 512-sample hop)")                                       \
+  X(double, max_dt, 0.064, "", "s", 0.0, kInf,                                                 \
+    "upper bound of dt: a stale stream must not capture others")                               \
+  X(double, time_limit, 0.5, "", "s", 0.0, kInf,                                               \
+    "a stream not observed this long ends, unless occluded")                                   \
+  X(double, occlusion_deg, 15.0, "", "deg", -kInf, kInf,                                       \
+    "a stream predicted this close to an observed stream waits (occluded) instead of ending")  \
+  X(double, occlusion_time_limit, 8.0, "", "s", 0.0, kInf,                                     \
+    "the longest wait of an occluded stream (0 = off)")                                        \
+  X(double, window, 2.0, "", "s", 0.0, kInf, "observations kept per stream (paper VI-A)")      \
+  X(double, prediction_window, 0.5, "", "s", 0.0, kInf,                                        \
+    "global bearings fitted for the direction prediction")                                     \
+  X(int, min_observations, 5, "", "", 0.0, kInf, "streams with fewer observations stay off the map") \
+  X(double, duplicate_gate_deg, 12.0, "", "deg", -kInf, kInf,                                  \
+    "an unjoined observation this close to an established stream's prediction is a second "   \
+    "detection of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop") \
+  X(double, max_join_deg, 15.0, "", "deg", -kInf, kInf,                                        \
+    "an observation further than this from a stream's prediction never joins it, whatever "   \
+    "the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap); <= 0 = no cap")
+
 struct TrackingParams {
-  /// eq. (2) label weight, deg/s: a label that differs from the stream's adds epsilon to J_n
-  /// (we use the penalty form eps * (1 - L), so a matching label makes joining easier).
-  double epsilon = 150.0;
-  double d_threshold = 600.0;   ///< D_thld, deg/s: join if J_p < D_thld (eq. 3)
-  double frame_period = 0.032;  ///< s; lower bound of the Delta t of eq. (2)
-  double max_dt = 0.064;        ///< s; upper bound of Delta t (see tracking.cpp)
-  double time_limit = 0.5;      ///< s; a stream not observed this long ends ...
-  double occlusion_deg = 15.0;  ///< ... unless predicted this close (deg) to an observed stream
-  double occlusion_time_limit = 8.0;  ///< s; the longest wait of an occluded stream
-  double window = 2.0;          ///< s of samples kept per stream (paper VI-A)
-  double prediction_window = 0.5;  ///< s of global bearings fitted for the bearing-rate model
-  int min_observations = 5;     ///< streams with fewer samples are not put on the map
-  /// An observation that is not joined but lies within this angle (deg) of the predicted
-  /// direction of a stream with >= min_observations starts no new stream (it is dropped, id -1).
-  /// 0: the stream's own gate, D_thld * dt; < 0: never drop.
-  double duplicate_gate_deg = 12.0;
-  /// deg; an observation further than this from a stream's prediction never joins it, whatever
-  /// the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap). <= 0: no cap.
-  double max_join_deg = 15.0;
+  SOUNDMAP_PARAMS(TrackingParams, SOUNDMAP_TRACKING_PARAMS)
 };
 
 /// One tracked sound (paper's 'stream'): its recent samples, label votes and motion model.

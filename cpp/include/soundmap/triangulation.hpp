@@ -7,25 +7,44 @@
 #include <optional>
 #include <string>
 
+#include "soundmap/params.hpp"
+
 namespace soundmap {
 
+/// RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability.
+#define SOUNDMAP_TRIANGULATION_PARAMS(X)                                                         \
+  X(double, window, 2.0, "", "s", 0.0, kInf, "bearings used (paper VI-A)")                     \
+  X(int, max_bearings, 24, "", "", 2.0, kInf,                                                  \
+    "N: even subsample of the window for the N(N-1)/2 cross points")                           \
+  X(double, min_bearing_spread_deg, 5.0, "", "deg", 0.0, kInf,                                 \
+    "below this the bearings are 'nearly parallel': direction only (Table I-2)")               \
+  X(double, min_pair_angle_deg, 3.0, "", "deg", 0.0, kInf,                                     \
+    "cross points of pairs of rays closer in angle than this are dropped")                     \
+  X(double, min_baseline, 0.3, "", "m", 0.0, kInf,                                             \
+    "between the two robot positions of a pair (paper: 330 mm)")                               \
+  X(double, max_range, 15.0, "", "m", 0.0, kInf,                                               \
+    "cross points / positions further away are dropped")                                       \
+  X(int, min_cross_points, 6, "", "", 0.0, kInf, "fewer valid cross points -> no position")    \
+  X(int, ransac_starts, 4, "", "", 1.0, kInf,                                                  \
+    "random starts of the least-squares search (+ the median, + a warm start)")                \
+  X(double, trim, 0.5, "", "", 0.0, 1.0,                                                       \
+    "the search's first i = trim * K points of least mean squared error")                      \
+  X(double, inlier_cutoff, 2.5, "", "", 0.0, kInf,                                             \
+    "grow i with the points within this x the robust radius")                                  \
+  X(bool, refine, true, "", "", -kInf, kInf,                                                   \
+    "bearing-only least squares from the RANSAC inliers (false: the paper's mean)")            \
+  X(double, bearing_noise_floor_deg, 0.5, "", "deg", 0.0, kInf,                                \
+    "lower bound of the bearing noise estimated from the residuals")                           \
+  X(double, bearing_inlier_sigmas, 4.0, "", "", 0.0, kInf,                                     \
+    "bearings further than this x sigma from the estimate are outliers")                       \
+  X(double, max_position_std, 1.5, "", "m", 0.0, kInf,                                         \
+    "1-sigma major axis above this -> direction only ('unreliable')")                          \
+  X(double, max_relative_std, 0.35, "", "", 0.0, kInf, "... or above this fraction of the range") \
+  X(std::uint64_t, seed, 0, "", "", 0.0, kInf,                                                 \
+    "seed of the random search (xor the stream id)")
+
 struct TriangulationParams {
-  double window = 2.0;                  ///< s of bearings used (paper VI-A)
-  int max_bearings = 24;                ///< N: newest-to-oldest even subsample of the window
-  double min_bearing_spread_deg = 5.0;  ///< below: 'nearly parallel' -> direction only (Table I-2)
-  double min_pair_angle_deg = 3.0;      ///< pairs of rays closer in angle are dropped
-  double min_baseline = 0.3;            ///< m between the two robot positions of a pair
-  double max_range = 15.0;              ///< m; cross points / positions further away are dropped
-  int min_cross_points = 6;             ///< fewer -> no position
-  int ransac_starts = 4;  ///< random starts of the LTS search (+ the median, + a warm start)
-  double trim = 0.5;                    ///< first i = trim * K points of least mean squared error
-  double inlier_cutoff = 2.5;           ///< grow i with points within cutoff x robust radius
-  bool refine = true;  ///< bearing-only least squares from the RANSAC inliers (else paper mean)
-  double bearing_noise_floor_deg = 0.5;   ///< lower bound of the residual-estimated noise
-  double bearing_inlier_sigmas = 4.0;     ///< bearings with |residual| > this x sigma are outliers
-  double max_position_std = 1.5;  ///< m; a larger 1-sigma major axis -> direction ('unreliable')
-  double max_relative_std = 0.35;  ///< ... or one larger than this fraction of the range
-  std::uint64_t seed = 0;
+  SOUNDMAP_PARAMS(TriangulationParams, SOUNDMAP_TRIANGULATION_PARAMS)
 };
 
 enum class EstimateKind { None, Direction, Position };
