@@ -274,8 +274,8 @@ class HealthConfig:
     delay_f_min: float = 500.0  # Hz, band of the delay estimate
     delay_f_max: float = 6000.0
 
-@dataclass
-class TrackingConfig:
+TrackingConfig = _section_from_core(
+    "TrackingConfig", ("TrackingParams",),
     """Sound streams, eq. (2)-(3) of the paper (IV-C-1).
 
     J_n = |theta_m - theta_hat_n| / dt + epsilon * (1 - L): a label that differs from the stream's
@@ -284,65 +284,11 @@ class TrackingConfig:
     noise at 32 ms frames the angle term alone is ~100 deg/s per sigma, hence D_thld = 600 deg/s
     (a 19 deg gate at one frame) and epsilon = 150 deg/s (worth ~5 deg at one frame); chosen on
     the exp4/exp5 crossings (seeds 0-199: 3 of 400 runs with a swap or split, vs 7 at 450).
-    """
+    """)
 
-    epsilon: float = 150.0  # deg/s added to J_n when the labels differ
-    d_threshold: float = 600.0  # deg/s, D_thld: join if J_p < D_thld
-    frame_period: float = 0.032  # s, lower bound of dt in eq. (2) (one 512-sample hop)
-    max_dt: float = 0.064  # s, upper bound of dt: a stale stream must not capture others
-    time_limit: float = 0.5  # s; a stream not observed this long ends, unless occluded:
-    occlusion_deg: float = 15.0  # predicted this close (deg) to an observed stream -> it waits
-    occlusion_time_limit: float = 8.0  # s, the longest wait of an occluded stream (0 = off)
-    window: float = 2.0  # s of observations kept per stream (paper VI-A)
-    prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
-    min_observations: int = 5  # streams with fewer observations stay off the map
-    # An unjoined observation this close (deg) to an established stream is a second detection
-    # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
-    duplicate_gate_deg: float = 12.0
-    # deg: an observation further than this from a stream's prediction never joins it, whatever
-    # the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap; in the 11-speaker room
-    # stale streams jumped to other sounds there). exp4/exp5 crossings unchanged. <= 0 = no cap.
-    max_join_deg: float = 15.0
-
-
-@dataclass
-class TriangulationConfig:
-    """RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability."""
-
-    window: float = 2.0  # s of bearings used (paper VI-A)
-    max_bearings: int = 24  # N: even subsample of the window for the N(N-1)/2 cross points
-    min_bearing_spread_deg: float = 5.0  # below this the bearings are 'nearly parallel'
-    min_pair_angle_deg: float = 3.0  # cross points of pairs closer than this are dropped
-    min_baseline: float = 0.3  # m between the two robot positions of a pair (paper: 330 mm)
-    max_range: float = 15.0  # m; cross points / positions further away are dropped
-    min_cross_points: int = 6  # fewer valid cross points -> no position
-    ransac_starts: int = 4  # random starts of the least-squares search (+ median + warm start)
-    trim: float = 0.5  # the search's first i = trim * K points of least mean squared error
-    inlier_cutoff: float = 2.5  # grow i with the points within this x the robust radius
-    refine: bool = True  # bearing-only least squares from the RANSAC inliers (False: paper mean)
-    bearing_noise_floor_deg: float = 0.5  # lower bound of the estimated bearing noise
-    bearing_inlier_sigmas: float = 4.0  # bearings further from the estimate are outliers
-    max_position_std: float = 1.5  # m; 1-sigma major axis above this -> direction only
-    max_relative_std: float = 0.35  # ... or above this fraction of the range
-    fuse: bool = True  # fuse a stream's estimates from disjoint windows (static source)
-    fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
-    merge_chi2: float = 9.21  # same-label streams whose positions agree this well are merged
-    merge_radius: float = 0.5  # m; ... or are closer than this
-    # Fusion keeps the largest set of a stream's window estimates that agree (chi2 under the
-    # summed covariances) and drops the rest: windows that mixed in another sound's bearings
-    # give confident wrong positions. <= 0 fuses all. The map reports the fused position.
-    consensus_chi2: float = 9.21
-    # Window estimates kept per stream for that consensus (its cost is their square each step):
-    # past this the older half is thinned to every other one (an hour-long stream stays cheap).
-    fusion_max_windows: int = 32
-    # Table I-3, the label on the map: the stream's majority label only when it has this many
-    # identified frames and this many times the runner-up's votes, else "unknown" (a stray
-    # frame or two of a wrong model, or a close vote, is a guess). Chosen on rooms of training
-    # clips, not on the demo (README 'Map labels'); 1 and 1.0 give the plain majority.
-    label_min_votes: int = 2
-    label_vote_ratio: float = 1.5
-    seed: int = 0
-
+TriangulationConfig = _section_from_core(
+    "TriangulationConfig", ("TriangulationParams", "FusionParams", "LabelVoteParams"),
+    "RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability.")
 
 SourceMapConfig = _section_from_core(
     "SourceMapConfig", ("SourceMapParams",),

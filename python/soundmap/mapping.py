@@ -24,7 +24,13 @@ from sys import intern  # thousands of history entries share a few labels
 import numpy as np
 
 from soundmap import _core
-from soundmap.config import SourceMapConfig, TrackingConfig, TriangulationConfig, core_params
+from soundmap.config import (
+    SourceMapConfig,
+    TrackingConfig,
+    TriangulationConfig,
+    core_params,
+    core_structs,
+)
 from soundmap.errors import InputError
 
 CHI2_2_95 = 5.991464547107979  # 95 % quantile of chi-square with 2 degrees of freedom
@@ -179,24 +185,14 @@ class MapSnapshot:
     assignments: list[int] = field(default_factory=list)
 
 
-def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:
-    p = _core.TrackingParams()
-    for name in ("epsilon", "d_threshold", "frame_period", "max_dt", "time_limit",
-                 "occlusion_deg", "occlusion_time_limit", "window",
-                 "prediction_window", "min_observations", "duplicate_gate_deg",
-                 "max_join_deg"):
-        setattr(p, name, getattr(cfg, name))
-    return p
+def tracking_params(cfg: TrackingConfig) -> _core.TrackingParams:  # type: ignore[valid-type]
+    return core_params(cfg)
 
 
-def triangulation_params(cfg: TriangulationConfig) -> _core.TriangulationParams:
-    p = _core.TriangulationParams()
-    for name in ("window", "max_bearings", "min_bearing_spread_deg", "min_pair_angle_deg",
-                 "min_baseline", "max_range", "min_cross_points", "ransac_starts", "trim",
-                 "inlier_cutoff", "refine", "bearing_noise_floor_deg", "bearing_inlier_sigmas",
-                 "max_position_std", "max_relative_std", "seed"):
-        setattr(p, name, getattr(cfg, name))
-    return p
+def triangulation_params(
+    cfg: TriangulationConfig,  # type: ignore[valid-type]
+) -> _core.TriangulationParams:
+    return core_params(cfg, "TriangulationParams")
 
 
 def _convert(s: _core.MappedSource) -> MappedSource:
@@ -250,13 +246,6 @@ class SoundMapper:
         self.triangulation = triangulation or TriangulationConfig()
         self.source_map = source_map or SourceMapConfig()
         self.models = list(models)
-        fusion = _core.FusionParams()
-        fusion.enabled = self.triangulation.fuse
-        fusion.interval = self.triangulation.fusion_interval
-        fusion.merge_chi2 = self.triangulation.merge_chi2
-        fusion.merge_radius = self.triangulation.merge_radius
-        fusion.consensus_chi2 = self.triangulation.consensus_chi2
-        fusion.max_windows = self.triangulation.fusion_max_windows
         tri = self.triangulation
         if int(tri.label_min_votes) != tri.label_min_votes or tri.label_min_votes < 1:
             raise InputError("triangulation.label_min_votes must be a whole number >= 1 "
@@ -264,12 +253,12 @@ class SoundMapper:
         if not tri.label_vote_ratio >= 1.0:
             raise InputError(f"triangulation.label_vote_ratio must be >= 1 (got "
                              f"{tri.label_vote_ratio}); 1 lets the plain majority win")
-        labels = _core.LabelVoteParams()
-        labels.min_votes, labels.min_ratio = tri.label_min_votes, tri.label_vote_ratio
+        tri_core = core_structs(self.triangulation)
         try:
             self._map = _core.SoundMap(
-                tracking_params(self.tracking), triangulation_params(self.triangulation), fusion,
-                labels, core_params(self.source_map, "SourceMapParams"), self.models,
+                core_params(self.tracking), tri_core["TriangulationParams"],
+                tri_core["FusionParams"], tri_core["LabelVoteParams"],
+                core_params(self.source_map), self.models,
             )
         except ValueError as e:
             raise InputError(f"mapping config: {e}") from e
