@@ -164,32 +164,9 @@ def _range_text(p: Param) -> str:
     return "any"
 
 
-@dataclass
-class FrontendConfig:
-    """DSBF, MLF and FBS (paper III-A, V-B)."""
-
-    sample_rate: int = 16000  # Hz (paper V-B)
-    frame_length: int = 1024  # samples, 64 ms
-    hop_length: int = 512  # samples, 32 ms
-    f_min: float = 700.0  # Hz, DSBF band (paper V-B)
-    f_max: float = 3000.0  # Hz
-    azimuth_step_deg: float = 1.0  # spatial-spectrum grid (must divide 360)
-    focus_distance: float | None = None  # m; None = far field
-    subbands: int = 6  # log-spaced DSBF sub-bands; MLF fits its main-lobe model per band
-    whitening: float = 1.0  # per-bin weight (M/|X|^2)^w: 1 = PHAT-like, 0 = plain DSBF power
-    max_sources: int = 6  # MLF stops after this many detections per frame
-    power_floor_db: float = 7.0  # MLF: peaks below (strongest - this) dB must also...
-    weak_max_fit_residual: float = 0.1  # ...fit the main lobe this well (clean lobe)...
-    weak_floor_db: float = 7.0  # ...and be above (strongest - this) dB; 7 = tier off: in
-    # reverberant rooms wall reflections are clean lobes too (12 dB raised spurious to 18 %)
-    max_fit_residual: float = 0.2  # MLF rejects peaks whose normalised misfit exceeds this
-    min_separation_deg: float = 8.0  # no two detections of one frame closer than this
-    min_peak_to_background: float = 2.0  # MLF: lobe height / background under it (reverb)
-    max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
-    max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)
-    # The spatial spectrum MLF fits: "dsbf" (paper III-A) or "srp-phat" (steered response power
-    # with the phase transform); soundmap._core.spatial_spectrum_methods() lists them.
-    spatial_spectrum: str = "dsbf"
+FrontendConfig = _section_from_core(
+    "FrontendConfig", ("FrontEndParams",),
+    "DSBF, MLF and FBS (paper III-A, V-B).", nullable=frozenset({"focus_distance"}))
 
 
 @dataclass

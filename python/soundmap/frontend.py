@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from soundmap.config import FrontendConfig
+from soundmap.config import core_params as core_struct
 from soundmap.errors import InputError
 from soundmap.io.arrays import ArrayGeometry
 
@@ -53,7 +54,7 @@ class FrameResult:
     spectrum: SpatialSpectrum
 
 
-def core_params(config: FrontendConfig):  # -> soundmap._core.FrontEndParams
+def core_params(config: FrontendConfig):  # type: ignore[valid-type]  # -> _core.FrontEndParams
     """The C++ parameter block for a FrontendConfig (checked, with messages naming the key)."""
     from soundmap import _core
 
@@ -80,25 +81,7 @@ def core_params(config: FrontendConfig):  # -> soundmap._core.FrontEndParams
     if c.spatial_spectrum not in methods:
         raise InputError(f"frontend.spatial_spectrum {c.spatial_spectrum!r} is not a method: "
                          f"{', '.join(methods)}")
-    p = _core.FrontEndParams()
-    p.spatial_spectrum = c.spatial_spectrum
-    s = p.stft
-    s.sample_rate, s.frame_length, s.hop_length = c.sample_rate, c.frame_length, c.hop_length
-    p.stft = s
-    d = p.dsbf
-    d.f_min, d.f_max, d.azimuth_step_deg = c.f_min, c.f_max, c.azimuth_step_deg
-    d.subbands, d.whitening = c.subbands, c.whitening
-    d.focus_distance = float(c.focus_distance or 0.0)
-    p.dsbf = d
-    m = p.mlf
-    m.max_sources, m.power_floor_db, m.max_fit_residual = (
-        c.max_sources, c.power_floor_db, c.max_fit_residual)
-    m.weak_floor_db, m.weak_max_fit_residual = c.weak_floor_db, c.weak_max_fit_residual
-    m.min_peak_to_background = c.min_peak_to_background
-    m.min_separation_deg, m.max_window_deg, m.max_candidates = (
-        c.min_separation_deg, c.max_window_deg, c.max_candidates)
-    p.mlf = m
-    return p
+    return core_struct(c)  # every key of the section into its member; null focus: far field
 
 
 class Frontend:
