@@ -170,7 +170,33 @@ FrontendConfig = _section_from_core(
 
 
 @dataclass
-class PcmsConfig:
+class _PcmsTraining:
+    """The training options of PCMs (Python only; see PcmsConfig)."""
+
+    clusters: int = 15  # codewords per model (paper VI-A: K = 15)
+    seed: int = 0  # k-means and multi-condition seed
+    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
+    silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
+    # Multi-condition training: this many seeded copies of every training signal, convolved with
+    # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
+    # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
+    # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
+    # Off by default: it cost clean accuracy on every check measured (README 'PCMs').
+    multi_condition: int = 0  # seeded reverberant, noisy copies of every training signal
+    # Room-condition training (soundmap.room_training): this many simulated rooms whose
+    # loudspeakers play the fit part of the training clips; the front-end's separated spectra
+    # of their detections join the training frames, and room_validation_scenes rooms playing the
+    # held-out part calibrate the decision. 0 = none (clean frames only).
+    room_scenes: int = 0  # simulated training rooms (soundmap.room_training); 0 = none
+    room_validation_scenes: int = 0  # simulated rooms that calibrate the decision
+    calibrate_max_wrong: float = 0.04  # 0 = keep unknown_scale / min_margin as given
+    # ... and, held-out frames with their own class's model struck out (open-set proxy), at
+    # least this fraction must come out unknown (when both bounds can hold together).
+    calibrate_min_open_unknown: float = 0.6  # open-set bound of the calibration
+
+
+PcmsConfig = _section_from_core(
+    "PcmsConfig", ("BinarizerParams", "DecisionParams"),
     """Pitch-Cluster-Maps identification (paper III-B, VI-A: K = 15 per model).
 
     Binarization (see cpp/include/soundmap/pcms.hpp): `bands` mel-spaced triangular bands on
@@ -186,45 +212,7 @@ class PcmsConfig:
     frames on the held-out part subject to wrong <= calibrate_max_wrong; the final models are
     then trained on all training data with that decision. calibrate_min_open_unknown adds an
     open-set bound (see soundmap.pcms.calibrate_decision).
-    """
-
-    clusters: int = 15
-    seed: int = 0
-    f_min: float = 100.0  # Hz, band of the binarized spectrum
-    f_max: float = 8000.0
-    unknown_scale: float = 1.0  # multiplies each model's distance threshold
-    bands: int = 32
-    levels_db: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0)
-    slope_plane: bool = True
-    # Level planes relative to the frame's strongest band instead of the mean band level:
-    # robust to room noise and FBS leakage (the room-condition models use it).
-    peak_reference: bool = False
-    # FBS-emptied bands: marginalized out of the distance (True) or read as all-zero bits.
-    marginalize_missing: bool = True
-    pitch_f_min: float = 62.0  # Hz
-    pitch_f_max: float = 500.0
-    pitch_lags: int = 32
-    pitch_levels: tuple[float, ...] = ()
-    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
-    min_margin: float = 8.0  # nats (log-likelihood ratio) between the two nearest models
-    probability_floor: float = 0.01  # codeword bit probabilities clipped to [floor, 1 - floor]
-    silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
-    # Multi-condition training: this many seeded copies of every training signal, convolved with
-    # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
-    # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
-    # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
-    # Off by default: it cost clean accuracy on every check measured (README 'PCMs').
-    multi_condition: int = 0
-    # Room-condition training (soundmap.room_training): this many simulated rooms whose
-    # loudspeakers play the fit part of the training clips; the front-end's separated spectra
-    # of their detections join the training frames, and room_validation_scenes rooms playing the
-    # held-out part calibrate the decision. 0 = none (clean frames only).
-    room_scenes: int = 0
-    room_validation_scenes: int = 0
-    calibrate_max_wrong: float = 0.04  # 0 = keep unknown_scale / min_margin as given
-    # ... and, held-out frames with their own class's model struck out (open-set proxy), at
-    # least this fraction must come out unknown (when both bounds can hold together).
-    calibrate_min_open_unknown: float = 0.6
+    """, extra=_PcmsTraining)
 
 
 @dataclass

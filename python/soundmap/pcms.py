@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from soundmap.config import PcmsConfig
+from soundmap.config import PcmsConfig, core_params
 from soundmap.errors import InputError
 
 if TYPE_CHECKING:
@@ -140,28 +140,14 @@ def room_noise_copy(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return (0.9 * y / (np.max(np.abs(y)) + 1e-12)).astype(np.float32)
 
 
-def _binarizer_params(cfg: PcmsConfig):
-    c = _core()
-    p = c.BinarizerParams()
+def _binarizer_params(cfg: PcmsConfig):  # type: ignore[valid-type]
+    p = core_params(cfg, "BinarizerParams")
     p.sample_rate, p.frame_length = SAMPLE_RATE, FRAME
-    p.f_min, p.f_max = float(cfg.f_min), float(cfg.f_max)
-    p.bands = int(cfg.bands)
-    p.levels_db = [float(v) for v in cfg.levels_db]
-    p.slope_plane = bool(cfg.slope_plane)
-    p.peak_reference = bool(cfg.peak_reference)
-    p.marginalize_missing = bool(cfg.marginalize_missing)
-    p.pitch_f_min, p.pitch_f_max = float(cfg.pitch_f_min), float(cfg.pitch_f_max)
-    p.pitch_lags = int(cfg.pitch_lags)
-    p.pitch_levels = [float(v) for v in cfg.pitch_levels]
     return p
 
 
-def _decision_params(cfg: PcmsConfig):
-    d = _core().DecisionParams()
-    d.unknown_scale = float(cfg.unknown_scale)
-    d.min_margin = float(cfg.min_margin)
-    d.probability_floor = float(cfg.probability_floor)
-    return d
+def _decision_params(cfg: PcmsConfig):  # type: ignore[valid-type]
+    return core_params(cfg, "DecisionParams")
 
 
 @dataclass
