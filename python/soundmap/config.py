@@ -262,79 +262,20 @@ SourceMapConfig = _section_from_core(
 
 
 @dataclass
-class LocalizationConfig:
-    """MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot)."""
+class _LocalizationRate:
+    """The localization rate (Python only: it paces the simulated sensors and the filter)."""
 
-    min_particles: int = 1000  # KLD lower bound
-    max_particles: int = 3000  # KLD upper bound while tracking
-    global_particles: int = 40000  # uniform prior for global localization
-    kld_epsilon: float = 0.02
-    kld_delta: float = 0.01
-    kld_bin_xy: float = 0.1  # m
-    kld_bin_phi_deg: float = 2.5
-    laser_rays: int = 181  # SICK-like scanner, 180 deg (paper V-A)
-    laser_fov_deg: float = 180.0
-    laser_max_range: float = 20.0  # m
-    laser_noise_std: float = 0.01  # m (simulated scanner)
-    laser_outlier_rate: float = 0.01  # simulated clutter returns
-    lf_sigma: float = 0.1  # m, likelihood-field hit std (MRPT default 0.35)
-    lf_decimation: int = 5  # every n-th ray weighs the particles
-    lf_max_corr_distance: float = 0.3  # m
-    lf_z_random: float = 0.05
-    lf_cache: bool = True
-    pow_factor: float = 1.0
-    global_pow_factor: float = 0.1  # tempered weights while globally localizing (keeps modes)
-    odom_std_xy: float = 0.03  # m per step: the odometry's noise (motion model = sensor model)
-    odom_std_phi_deg: float = 1.5  # deg per step
-    refine: bool = True  # scan-to-map Gauss-Newton refinement of the PF mean
-    refine_iterations: int = 8
-    refine_feedback: bool = True  # re-centre the particles on the refined pose
     rate_hz: float = 10.0  # localization steps per second (odometry + scan pairs)
-    seed: int = 0
-    # Failure detection and recovery (augmented MCL, as AMCL's recovery_alpha_slow/fast): the
-    # mean per-ray scan likelihood at the particles, its short- and long-term averages.
-    recovery: bool = True  # inject particles (sensor resetting + uniform) when lost
-    alpha_slow: float = 0.01  # long-term likelihood average per step (~10 s at 10 Hz)
-    alpha_fast: float = 0.3  # short-term likelihood average per step (~0.3 s)
-    lost_ratio: float = 0.6  # short / long average below this: lost
-    lost_likelihood: float = 0.25  # mean per-ray likelihood below this: lost
-    agreement_tol: float = 0.15  # m, a return is explained by the map within this distance
-    uncertain_std: float = 0.15  # m, position std above this: uncertain
-    uncertain_std_deg: float = 5.0  # deg, heading std above this: uncertain
-    mode_separation: float = 1.0  # m, particles further apart belong to different modes
-    mode_separation_deg: float = 45.0
-    mode_min_share: float = 0.1  # a mode with this share of the weight is a candidate pose
-    mode_equal_tol: float = 0.02  # modes whose scan likelihood is this near the best are equal
-    recovery_particles: int = 6000  # particles after an injection
-    recovery_keep: float = 0.1  # share of the old particles kept on injection
-    recovery_uniform: float = 0.1  # share of the injected particles uniform over free space
-    recovery_pow_factor: float = 0.3  # tempered weights after an injection, until one mode is left
-    recovery_cooldown: int = 10  # steps between injections
 
 
-@dataclass
-class PlanningConfig:
-    """A* path and curvature-polynomial trajectories (paper IV-B, VI-A)."""
+LocalizationConfig = _section_from_core(
+    "LocalizationConfig", ("LocalizationConfig",),
+    "MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot).",
+    extra=_LocalizationRate)
 
-    robot_radius: float = 0.3  # m, obstacle inflation
-    subgoal_distance: float = 5.0  # m along the global path
-    min_subgoal_distance: float = 0.4  # m, shortest subgoal step when pulling subgoals in
-    mean_speed: float = 0.4  # m/s (paper VI-A)
-    max_speed: float = 1.1  # m/s
-    max_angular_speed: float = 1.3  # rad/s
-    max_accel: float = 0.5  # m/s^2
-    max_curvature_rate: float = 1.0  # 1/(m s), steering-rate limit
-    max_angular_accel: float = 1.5  # rad/s^2 of the in-place turn at the start
-    spin_threshold_deg: float = 45.0  # turn in place first if the start heading is off by more
-    stop_turn_deg: float = 100.0  # stop and turn in place at a goal where the path turns more
-    rate_hz: float = 20.0  # trajectory sample rate
-    path_clearance: float = 0.2  # m extra margin of the followed global path
-    ompl_simplify: bool = True  # shorten the A* path with OMPL's PathSimplifier
-    seed: int = 0
-    # The global planner (soundmap._core.global_planners()): "astar" (grid A* + OMPL
-    # PathSimplifier, the default) or "rrt-connect" (OMPL RRTConnect + simplifyMax).
-    global_planner: str = "astar"
-    planner_time_limit: float = 1.0  # s per leg for sampling planners
+PlanningConfig = _section_from_core(
+    "PlanningConfig", ("PlanningConfig",),
+    "A* path and curvature-polynomial trajectories (paper IV-B, VI-A).")
 
 
 @dataclass

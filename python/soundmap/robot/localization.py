@@ -10,39 +10,19 @@ signed sub-cell distance field whose result also re-centres the particle cloud.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from soundmap.config import LocalizationConfig
+from soundmap.config import LocalizationConfig, core_params
 from soundmap.errors import InputError
 from soundmap.io.poses import Poses
 from soundmap.robot.maps import OccupancyMap
 
 
-def _laser(cfg: LocalizationConfig):
-    from soundmap import _core
-
-    las = _core.LaserConfig()
-    las.rays = cfg.laser_rays
-    las.fov_deg = cfg.laser_fov_deg
-    las.max_range = cfg.laser_max_range
-    las.noise_std = cfg.laser_noise_std
-    las.outlier_rate = cfg.laser_outlier_rate
-    return las
-
-
-def core_config(cfg: LocalizationConfig):
-    """The C++ LocalizationConfig: every field of cfg the C++ struct has, and the laser."""
-    from soundmap import _core
-
-    c = _core.LocalizationConfig()
-    for f in dataclasses.fields(cfg):
-        if hasattr(c, f.name):
-            setattr(c, f.name, getattr(cfg, f.name))
-    c.laser = _laser(cfg)
-    return c
+def core_config(cfg: LocalizationConfig):  # type: ignore[valid-type]
+    """The C++ LocalizationConfig (laser_* keys into its nested LaserConfig)."""
+    return core_params(cfg)
 
 
 HEALTH_STATES = ("tracking", "uncertain", "lost", "ambiguous")
@@ -156,8 +136,8 @@ def simulate_sensors(map: OccupancyMap, poses: Poses | np.ndarray,
         if not map.is_free(truth[k, 0], truth[k, 1]):
             raise InputError(f"true pose {k} ({truth[k, 0]:.2f}, {truth[k, 1]:.2f}) is not in free "
                              "space of the map")
-    odo, scans = _core.simulate_sensors(map.to_core(), truth, _laser(cfg), cfg.odom_std_xy,
-                                        cfg.odom_std_phi_deg, int(seed))
+    odo, scans = _core.simulate_sensors(map.to_core(), truth, core_config(cfg).laser,
+                                        cfg.odom_std_xy, cfg.odom_std_phi_deg, int(seed))
     return SensorData(t, np.asarray(odo), np.asarray(scans), truth)
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from soundmap.config import PlanningConfig
+from soundmap.config import PlanningConfig, core_params
 from soundmap.errors import InputError
 from soundmap.io.poses import Poses
 from soundmap.robot.maps import OccupancyMap
@@ -63,16 +63,9 @@ class Trajectory:
                 w.writerow([f"{v:.6f}" for v in row])
 
 
-def core_config(cfg: PlanningConfig):
+def core_config(cfg: PlanningConfig):  # type: ignore[valid-type]
     from soundmap import _core
 
-    c = _core.PlanningConfig()
-    for name in ("robot_radius", "subgoal_distance", "min_subgoal_distance", "mean_speed",
-                 "max_speed", "max_angular_speed", "max_accel", "max_curvature_rate",
-                 "max_angular_accel", "spin_threshold_deg", "stop_turn_deg", "rate_hz",
-                 "path_clearance", "ompl_simplify", "seed", "global_planner",
-                 "planner_time_limit"):
-        setattr(c, name, getattr(cfg, name))
     planners = _core.global_planners()
     if cfg.global_planner not in planners:
         raise InputError(f"planning.global_planner {cfg.global_planner!r} is not a planner: "
@@ -80,7 +73,7 @@ def core_config(cfg: PlanningConfig):
     if not cfg.planner_time_limit > 0:
         raise InputError(f"planning.planner_time_limit must be > 0 s (got "
                          f"{cfg.planner_time_limit})")
-    return c
+    return core_params(cfg)
 
 
 def plan_trajectory(map: OccupancyMap, start: Sequence[float], goals: Sequence[Sequence[float]],
