@@ -1,7 +1,15 @@
 """One configuration object with the paper's parameters as defaults.
 
 Each pipeline stage owns one section. ``Config.load(path)`` reads TOML, YAML or JSON; any key not
-in a section is refused with its dotted name, so a typo never silently falls back to a default.
+in a section is refused with its dotted name, so a typo never silently falls back to a default,
+and a value outside its allowed range is refused naming the key and the range.
+
+The sections of the C++-backed stages (frontend, tracking, triangulation, source_map,
+localization, planning and the identification part of pcms) are generated from the C++ params
+structs' descriptions (cpp/include/soundmap/params.hpp: each field's name, type, default, config
+key, unit, range and doc, stated once in the struct's header, exposed as ``_core.<Struct>.schema``);
+``core_params`` copies a section back into its structs. Only Python's own settings (health, the
+training options of pcms, the localization rate) are declared here, as dataclass fields.
 """
 
 from __future__ import annotations
@@ -13,39 +21,182 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
+from soundmap import _core
 from soundmap.errors import InputError
 
+# ---- sections generated from the C++ params structs' descriptions ---------------------------
+
+@dataclass(frozen=True)
+class Param:
+    """One config key of a generated section, as the C++ description states it."""
+
+    key: str  # within the section
+    core: str  # the _core params struct it belongs to
+    path: tuple[str, ...]  # member path inside that struct (nested structs first)
+    unit: str
+    doc: str
+    min: float | None  # allowed range, inclusive; None = unbounded
+    max: float | None
+
+
+def _core_params_of(core_type: str, prefix: str = "", path: tuple[str, ...] = (),
+                    root: str | None = None) -> list[tuple[Param, Any]]:
+    """(Param, default) of every config key of a C++ params struct, nested structs expanded
+    in place (their keys prefixed by the nesting field's key, their path inside `root`)."""
+    root = root or core_type
+    out: list[tuple[Param, Any]] = []
+    for e in getattr(_core, core_type).schema:
+        if e["nested"]:
+            out += _core_params_of(e["type"], prefix + e["key"], (*path, e["name"]), root)
+        elif e["key"] is not None:
+            out.append((Param(prefix + e["key"], root, (*path, e["name"]), e["unit"],
+                              e["doc"], e["min"], e["max"]), e["default"]))
+    return out
+
+
+def _section_from_core(name: str, core_types: tuple[str, ...], doc: str,
+                       extra: type | None = None,
+                       nullable: frozenset[str] = frozenset()) -> type:
+    """A config section whose keys, defaults, units, ranges and docs are those of C++ params
+    structs (their headers declare each field once), followed by the Python-only fields of the
+    dataclass `extra`. Keys in `nullable` default to None (config: null), which copies as the
+    C++ default (e.g. frontend.focus_distance: far field)."""
+    fields: list[tuple[str, Any, Any]] = []
+    for core_type in core_types:
+        for param, default in _core_params_of(core_type):
+            if isinstance(default, list):  # std::vector: an immutable default
+                default = tuple(default)
+            typ: Any = type(default)
+            if param.key in nullable:
+                typ, default = typ | None, None
+            fields.append((param.key, typ,
+                           field(default=default, metadata={"param": param})))
+    for f in dataclasses.fields(extra) if extra else ():
+        fields.append((f.name, f.type, field(default=f.default)))
+    cls = dataclasses.make_dataclass(name, fields)
+    cls.__doc__ = doc
+    cls.__module__ = __name__
+    cls._core_types = core_types  # type: ignore[attr-defined]
+    cls._extra = extra  # type: ignore[attr-defined]
+    return cls
+
+
+def params_of(section: Any) -> dict[str, Param]:
+    """The C++-described keys of a section (empty for a Python-only one)."""
+    if not dataclasses.is_dataclass(section):
+        return {}
+    return {f.name: f.metadata["param"] for f in dataclasses.fields(section)
+            if "param" in f.metadata}
+
+
+def _to_core_value(value: Any, default: Any) -> Any:
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(default, bool) or isinstance(value, bool):
+        return value
+    if isinstance(default, float) and isinstance(value, int):
+        return float(value)
+    if isinstance(default, int) and isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def core_structs(section: Any) -> dict[str, Any]:
+    """The C++ params structs of a generated section, by _core type name: every described key
+    copied into its member (a None copies as the struct's default)."""
+    out = {t: getattr(_core, t)() for t in type(section)._core_types}
+    for key, param in params_of(section).items():
+        value = getattr(section, key)
+        if value is None:
+            continue
+        target, chain = out[param.core], []
+        for member in param.path[:-1]:
+            chain.append((target, member))
+            target = getattr(target, member)
+        setattr(target, param.path[-1], _to_core_value(value, getattr(target, param.path[-1])))
+        for outer, member in reversed(chain):  # a nested struct may be a copy: put it back
+            setattr(outer, member, target)
+            target = outer
+    return out
+
+
+def core_params(section: Any, core_type: str | None = None) -> Any:
+    """The C++ params struct of a generated section (`core_type` when it spans several)."""
+    structs = core_structs(section)
+    if core_type is None:
+        if len(structs) != 1:
+            raise ValueError(f"{type(section).__name__} spans {', '.join(structs)}: name one")
+        return next(iter(structs.values()))
+    return structs[core_type]
+
+
+def check_ranges(cfg: Any, given: set[str] | frozenset[str] | None = None) -> None:
+    """InputError naming the dotted key and its allowed range (from the C++ description) for
+    every described number outside it; ``given``: check only these dotted keys."""
+    import math
+
+    for section in dataclasses.fields(cfg):
+        sec = getattr(cfg, section.name)
+        for key, p in params_of(sec).items():
+            dotted = f"{section.name}.{key}"
+            v = getattr(sec, key)
+            if (given is not None and dotted not in given) or isinstance(v, bool) \
+                    or not isinstance(v, (int, float)):
+                continue
+            if math.isnan(v) or (p.min is not None and v < p.min) or \
+                    (p.max is not None and v > p.max):
+                raise InputError(f"{dotted} = {v!r} is outside its allowed range "
+                                 f"{_range_text(p)}: {p.doc}")
+
+
+def _range_text(p: Param) -> str:
+    """'lo..hi unit', '>= lo unit', '<= hi unit' or 'any'."""
+    def num(v: float) -> str:
+        return str(int(v)) if v.is_integer() and abs(v) < 1e15 else f"{v:g}"
+
+    unit = f" {p.unit}" if p.unit else ""
+    if p.min is not None and p.max is not None:
+        return f"{num(p.min)}..{num(p.max)}{unit}"
+    if p.min is not None:
+        return f">= {num(p.min)}{unit}"
+    if p.max is not None:
+        return f"<= {num(p.max)}{unit}"
+    return "any"
+
+
+FrontendConfig = _section_from_core(
+    "FrontendConfig", ("FrontEndParams",),
+    "DSBF, MLF and FBS (paper III-A, V-B).", nullable=frozenset({"focus_distance"}))
+
 
 @dataclass
-class FrontendConfig:
-    """DSBF, MLF and FBS (paper III-A, V-B)."""
+class _PcmsTraining:
+    """The training options of PCMs (Python only; see PcmsConfig)."""
 
-    sample_rate: int = 16000  # Hz (paper V-B)
-    frame_length: int = 1024  # samples, 64 ms
-    hop_length: int = 512  # samples, 32 ms
-    f_min: float = 700.0  # Hz, DSBF band (paper V-B)
-    f_max: float = 3000.0  # Hz
-    azimuth_step_deg: float = 1.0  # spatial-spectrum grid (must divide 360)
-    focus_distance: float | None = None  # m; None = far field
-    subbands: int = 6  # log-spaced DSBF sub-bands; MLF fits its main-lobe model per band
-    whitening: float = 1.0  # per-bin weight (M/|X|^2)^w: 1 = PHAT-like, 0 = plain DSBF power
-    max_sources: int = 6  # MLF stops after this many detections per frame
-    power_floor_db: float = 7.0  # MLF: peaks below (strongest - this) dB must also...
-    weak_max_fit_residual: float = 0.1  # ...fit the main lobe this well (clean lobe)...
-    weak_floor_db: float = 7.0  # ...and be above (strongest - this) dB; 7 = tier off: in
-    # reverberant rooms wall reflections are clean lobes too (12 dB raised spurious to 18 %)
-    max_fit_residual: float = 0.2  # MLF rejects peaks whose normalised misfit exceeds this
-    min_separation_deg: float = 8.0  # no two detections of one frame closer than this
-    min_peak_to_background: float = 2.0  # MLF: lobe height / background under it (reverb)
-    max_window_deg: float = 20.0  # MLF fit window half-width cap (the 700 Hz lobe is wide)
-    max_candidates: int = 16  # peaks MLF examines per frame (accepted or rejected)
-    # The spatial spectrum MLF fits: "dsbf" (paper III-A) or "srp-phat" (steered response power
-    # with the phase transform); soundmap._core.spatial_spectrum_methods() lists them.
-    spatial_spectrum: str = "dsbf"
+    clusters: int = 15  # codewords per model (paper VI-A: K = 15)
+    seed: int = 0  # k-means and multi-condition seed
+    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
+    silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
+    # Multi-condition training: this many seeded copies of every training signal, convolved with
+    # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
+    # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
+    # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
+    # Off by default: it cost clean accuracy on every check measured (README 'PCMs').
+    multi_condition: int = 0  # seeded reverberant, noisy copies of every training signal
+    # Room-condition training (soundmap.room_training): this many simulated rooms whose
+    # loudspeakers play the fit part of the training clips; the front-end's separated spectra
+    # of their detections join the training frames, and room_validation_scenes rooms playing the
+    # held-out part calibrate the decision. 0 = none (clean frames only).
+    room_scenes: int = 0  # simulated training rooms (soundmap.room_training); 0 = none
+    room_validation_scenes: int = 0  # simulated rooms that calibrate the decision
+    calibrate_max_wrong: float = 0.04  # 0 = keep unknown_scale / min_margin as given
+    # ... and, held-out frames with their own class's model struck out (open-set proxy), at
+    # least this fraction must come out unknown (when both bounds can hold together).
+    calibrate_min_open_unknown: float = 0.6  # open-set bound of the calibration
 
 
-@dataclass
-class PcmsConfig:
+PcmsConfig = _section_from_core(
+    "PcmsConfig", ("BinarizerParams", "DecisionParams"),
     """Pitch-Cluster-Maps identification (paper III-B, VI-A: K = 15 per model).
 
     Binarization (see cpp/include/soundmap/pcms.hpp): `bands` mel-spaced triangular bands on
@@ -61,45 +212,7 @@ class PcmsConfig:
     frames on the held-out part subject to wrong <= calibrate_max_wrong; the final models are
     then trained on all training data with that decision. calibrate_min_open_unknown adds an
     open-set bound (see soundmap.pcms.calibrate_decision).
-    """
-
-    clusters: int = 15
-    seed: int = 0
-    f_min: float = 100.0  # Hz, band of the binarized spectrum
-    f_max: float = 8000.0
-    unknown_scale: float = 1.0  # multiplies each model's distance threshold
-    bands: int = 32
-    levels_db: tuple[float, ...] = (-15.0, -10.0, -5.0, 0.0, 5.0, 10.0, 15.0)
-    slope_plane: bool = True
-    # Level planes relative to the frame's strongest band instead of the mean band level:
-    # robust to room noise and FBS leakage (the room-condition models use it).
-    peak_reference: bool = False
-    # FBS-emptied bands: marginalized out of the distance (True) or read as all-zero bits.
-    marginalize_missing: bool = True
-    pitch_f_min: float = 62.0  # Hz
-    pitch_f_max: float = 500.0
-    pitch_lags: int = 32
-    pitch_levels: tuple[float, ...] = ()
-    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
-    min_margin: float = 8.0  # nats (log-likelihood ratio) between the two nearest models
-    probability_floor: float = 0.01  # codeword bit probabilities clipped to [floor, 1 - floor]
-    silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
-    # Multi-condition training: this many seeded copies of every training signal, convolved with
-    # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
-    # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
-    # sound (paper VI: identification after FBS in a real room). 0 = clean training only.
-    # Off by default: it cost clean accuracy on every check measured (README 'PCMs').
-    multi_condition: int = 0
-    # Room-condition training (soundmap.room_training): this many simulated rooms whose
-    # loudspeakers play the fit part of the training clips; the front-end's separated spectra
-    # of their detections join the training frames, and room_validation_scenes rooms playing the
-    # held-out part calibrate the decision. 0 = none (clean frames only).
-    room_scenes: int = 0
-    room_validation_scenes: int = 0
-    calibrate_max_wrong: float = 0.04  # 0 = keep unknown_scale / min_margin as given
-    # ... and, held-out frames with their own class's model struck out (open-set proxy), at
-    # least this fraction must come out unknown (when both bounds can hold together).
-    calibrate_min_open_unknown: float = 0.6
+    """, extra=_PcmsTraining)
 
 
 @dataclass
@@ -126,9 +239,8 @@ class HealthConfig:
     delay_f_min: float = 500.0  # Hz, band of the delay estimate
     delay_f_max: float = 6000.0
 
-
-@dataclass
-class TrackingConfig:
+TrackingConfig = _section_from_core(
+    "TrackingConfig", ("TrackingParams",),
     """Sound streams, eq. (2)-(3) of the paper (IV-C-1).
 
     J_n = |theta_m - theta_hat_n| / dt + epsilon * (1 - L): a label that differs from the stream's
@@ -137,184 +249,49 @@ class TrackingConfig:
     noise at 32 ms frames the angle term alone is ~100 deg/s per sigma, hence D_thld = 600 deg/s
     (a 19 deg gate at one frame) and epsilon = 150 deg/s (worth ~5 deg at one frame); chosen on
     the exp4/exp5 crossings (seeds 0-199: 3 of 400 runs with a swap or split, vs 7 at 450).
-    """
+    """)
 
-    epsilon: float = 150.0  # deg/s added to J_n when the labels differ
-    d_threshold: float = 600.0  # deg/s, D_thld: join if J_p < D_thld
-    frame_period: float = 0.032  # s, lower bound of dt in eq. (2) (one 512-sample hop)
-    max_dt: float = 0.064  # s, upper bound of dt: a stale stream must not capture others
-    time_limit: float = 0.5  # s; a stream not observed this long ends, unless occluded:
-    occlusion_deg: float = 15.0  # predicted this close (deg) to an observed stream -> it waits
-    occlusion_time_limit: float = 8.0  # s, the longest wait of an occluded stream (0 = off)
-    window: float = 2.0  # s of observations kept per stream (paper VI-A)
-    prediction_window: float = 0.5  # s of global bearings fitted for the direction prediction
-    min_observations: int = 5  # streams with fewer observations stay off the map
-    # An unjoined observation this close (deg) to an established stream is a second detection
-    # of it and is dropped; 0 = the stream's own gate D_thld * dt, < 0 = never drop.
-    duplicate_gate_deg: float = 12.0
-    # deg: an observation further than this from a stream's prediction never joins it, whatever
-    # the gap (D_thld * max_dt alone allows 38 deg after a 64-ms gap; in the 11-speaker room
-    # stale streams jumped to other sounds there). exp4/exp5 crossings unchanged. <= 0 = no cap.
-    max_join_deg: float = 15.0
-
-
-@dataclass
-class TriangulationConfig:
-    """RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability."""
-
-    window: float = 2.0  # s of bearings used (paper VI-A)
-    max_bearings: int = 24  # N: even subsample of the window for the N(N-1)/2 cross points
-    min_bearing_spread_deg: float = 5.0  # below this the bearings are 'nearly parallel'
-    min_pair_angle_deg: float = 3.0  # cross points of pairs closer than this are dropped
-    min_baseline: float = 0.3  # m between the two robot positions of a pair (paper: 330 mm)
-    max_range: float = 15.0  # m; cross points / positions further away are dropped
-    min_cross_points: int = 6  # fewer valid cross points -> no position
-    ransac_starts: int = 4  # random starts of the least-squares search (+ median + warm start)
-    trim: float = 0.5  # the search's first i = trim * K points of least mean squared error
-    inlier_cutoff: float = 2.5  # grow i with the points within this x the robust radius
-    refine: bool = True  # bearing-only least squares from the RANSAC inliers (False: paper mean)
-    bearing_noise_floor_deg: float = 0.5  # lower bound of the estimated bearing noise
-    bearing_inlier_sigmas: float = 4.0  # bearings further from the estimate are outliers
-    max_position_std: float = 1.5  # m; 1-sigma major axis above this -> direction only
-    max_relative_std: float = 0.35  # ... or above this fraction of the range
-    fuse: bool = True  # fuse a stream's estimates from disjoint windows (static source)
-    fusion_interval: float = 2.0  # s between fused estimates (= window: independent errors)
-    merge_chi2: float = 9.21  # same-label streams whose positions agree this well are merged
-    merge_radius: float = 0.5  # m; ... or are closer than this
-    # Fusion keeps the largest set of a stream's window estimates that agree (chi2 under the
-    # summed covariances) and drops the rest: windows that mixed in another sound's bearings
-    # give confident wrong positions. <= 0 fuses all. The map reports the fused position.
-    consensus_chi2: float = 9.21
-    # Window estimates kept per stream for that consensus (its cost is their square each step):
-    # past this the older half is thinned to every other one (an hour-long stream stays cheap).
-    fusion_max_windows: int = 32
-    # Table I-3, the label on the map: the stream's majority label only when it has this many
-    # identified frames and this many times the runner-up's votes, else "unknown" (a stray
-    # frame or two of a wrong model, or a close vote, is a guess). Chosen on rooms of training
-    # clips, not on the demo (README 'Map labels'); 1 and 1.0 give the plain majority.
-    label_min_votes: int = 2
-    label_vote_ratio: float = 1.5
-    seed: int = 0
-
-
-def _section_from_core(name: str, core_type: str, doc: str) -> type:
-    """A config section whose keys and defaults are those of a C++ params struct: the struct
-    (its header documents each field) is the one place a parameter is declared."""
-    from soundmap import _core
-
-    inst = getattr(_core, core_type)()
-    names = sorted(n for n in dir(inst) if not n.startswith("_"))
-    fields = [(n, type(getattr(inst, n)), field(default=getattr(inst, n))) for n in names]
-    cls = dataclasses.make_dataclass(name, fields)
-    cls.__doc__ = doc
-    cls.__module__ = __name__
-    return cls
-
+TriangulationConfig = _section_from_core(
+    "TriangulationConfig", ("TriangulationParams", "FusionParams", "LabelVoteParams"),
+    "RANSAC motion triangulation, Table I of the paper (IV-C-2), and position reliability.")
 
 SourceMapConfig = _section_from_core(
-    "SourceMapConfig", "SourceMapParams",
+    "SourceMapConfig", ("SourceMapParams",),
     "The source map above the streams: one entry per physical sound over the whole run "
     "(cpp/include/soundmap/source_map.hpp documents every key).")
 
 
-def core_params(section: Any, core_type: str) -> Any:
-    """The C++ params struct of a config section generated by _section_from_core."""
-    from soundmap import _core
-
-    p = getattr(_core, core_type)()
-    for f in dataclasses.fields(section):
-        setattr(p, f.name, getattr(section, f.name))
-    return p
-
-
 @dataclass
-class LocalizationConfig:
-    """MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot)."""
+class _LocalizationRate:
+    """The localization rate (Python only: it paces the simulated sensors and the filter)."""
 
-    min_particles: int = 1000  # KLD lower bound
-    max_particles: int = 3000  # KLD upper bound while tracking
-    global_particles: int = 40000  # uniform prior for global localization
-    kld_epsilon: float = 0.02
-    kld_delta: float = 0.01
-    kld_bin_xy: float = 0.1  # m
-    kld_bin_phi_deg: float = 2.5
-    laser_rays: int = 181  # SICK-like scanner, 180 deg (paper V-A)
-    laser_fov_deg: float = 180.0
-    laser_max_range: float = 20.0  # m
-    laser_noise_std: float = 0.01  # m (simulated scanner)
-    laser_outlier_rate: float = 0.01  # simulated clutter returns
-    lf_sigma: float = 0.1  # m, likelihood-field hit std (MRPT default 0.35)
-    lf_decimation: int = 5  # every n-th ray weighs the particles
-    lf_max_corr_distance: float = 0.3  # m
-    lf_z_random: float = 0.05
-    lf_cache: bool = True
-    pow_factor: float = 1.0
-    global_pow_factor: float = 0.1  # tempered weights while globally localizing (keeps modes)
-    odom_std_xy: float = 0.03  # m per step: the odometry's noise (motion model = sensor model)
-    odom_std_phi_deg: float = 1.5  # deg per step
-    refine: bool = True  # scan-to-map Gauss-Newton refinement of the PF mean
-    refine_iterations: int = 8
-    refine_feedback: bool = True  # re-centre the particles on the refined pose
     rate_hz: float = 10.0  # localization steps per second (odometry + scan pairs)
-    seed: int = 0
-    # Failure detection and recovery (augmented MCL, as AMCL's recovery_alpha_slow/fast): the
-    # mean per-ray scan likelihood at the particles, its short- and long-term averages.
-    recovery: bool = True  # inject particles (sensor resetting + uniform) when lost
-    alpha_slow: float = 0.01  # long-term likelihood average per step (~10 s at 10 Hz)
-    alpha_fast: float = 0.3  # short-term likelihood average per step (~0.3 s)
-    lost_ratio: float = 0.6  # short / long average below this: lost
-    lost_likelihood: float = 0.25  # mean per-ray likelihood below this: lost
-    agreement_tol: float = 0.15  # m, a return is explained by the map within this distance
-    uncertain_std: float = 0.15  # m, position std above this: uncertain
-    uncertain_std_deg: float = 5.0  # deg, heading std above this: uncertain
-    mode_separation: float = 1.0  # m, particles further apart belong to different modes
-    mode_separation_deg: float = 45.0
-    mode_min_share: float = 0.1  # a mode with this share of the weight is a candidate pose
-    mode_equal_tol: float = 0.02  # modes whose scan likelihood is this near the best are equal
-    recovery_particles: int = 6000  # particles after an injection
-    recovery_keep: float = 0.1  # share of the old particles kept on injection
-    recovery_uniform: float = 0.1  # share of the injected particles uniform over free space
-    recovery_pow_factor: float = 0.3  # tempered weights after an injection, until one mode is left
-    recovery_cooldown: int = 10  # steps between injections
 
 
-@dataclass
-class PlanningConfig:
-    """A* path and curvature-polynomial trajectories (paper IV-B, VI-A)."""
+LocalizationConfig = _section_from_core(
+    "LocalizationConfig", ("LocalizationConfig",),
+    "MRPT particle filter (paper IV-A, V-A); defaults are the tuned values (soundmap.robot).",
+    extra=_LocalizationRate)
 
-    robot_radius: float = 0.3  # m, obstacle inflation
-    subgoal_distance: float = 5.0  # m along the global path
-    min_subgoal_distance: float = 0.4  # m, shortest subgoal step when pulling subgoals in
-    mean_speed: float = 0.4  # m/s (paper VI-A)
-    max_speed: float = 1.1  # m/s
-    max_angular_speed: float = 1.3  # rad/s
-    max_accel: float = 0.5  # m/s^2
-    max_curvature_rate: float = 1.0  # 1/(m s), steering-rate limit
-    max_angular_accel: float = 1.5  # rad/s^2 of the in-place turn at the start
-    spin_threshold_deg: float = 45.0  # turn in place first if the start heading is off by more
-    stop_turn_deg: float = 100.0  # stop and turn in place at a goal where the path turns more
-    rate_hz: float = 20.0  # trajectory sample rate
-    path_clearance: float = 0.2  # m extra margin of the followed global path
-    ompl_simplify: bool = True  # shorten the A* path with OMPL's PathSimplifier
-    seed: int = 0
-    # The global planner (soundmap._core.global_planners()): "astar" (grid A* + OMPL
-    # PathSimplifier, the default) or "rrt-connect" (OMPL RRTConnect + simplifyMax).
-    global_planner: str = "astar"
-    planner_time_limit: float = 1.0  # s per leg for sampling planners
+PlanningConfig = _section_from_core(
+    "PlanningConfig", ("PlanningConfig",),
+    "A* path and curvature-polynomial trajectories (paper IV-B, VI-A).")
 
 
 @dataclass
 class Config:
     """All of soundmap's parameters; ``Config()`` is the paper's set-up."""
 
-    frontend: FrontendConfig = field(default_factory=FrontendConfig)
-    pcms: PcmsConfig = field(default_factory=PcmsConfig)
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)  # type: ignore[valid-type]
+    pcms: PcmsConfig = field(default_factory=PcmsConfig)  # type: ignore[valid-type]
     health: HealthConfig = field(default_factory=HealthConfig)
-    tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)  # type: ignore[valid-type]
+    triangulation: TriangulationConfig = field(  # type: ignore[valid-type]
+        default_factory=TriangulationConfig)
     source_map: SourceMapConfig = field(default_factory=SourceMapConfig)  # type: ignore[valid-type]
-    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
-    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    localization: LocalizationConfig = field(  # type: ignore[valid-type]
+        default_factory=LocalizationConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)  # type: ignore[valid-type]
 
     # The dotted keys a file or mapping set explicitly (from_dict / load), e.g. "pcms.bands":
     # settings that must reach their stage or be refused, never silently fall back.
@@ -329,6 +306,7 @@ class Config:
         cfg = _build(cls, data, "", given)
         cfg.given_keys = frozenset(given)
         check_config(cfg, cfg.given_keys)  # sizing keys within soundmap.limits' bounds
+        check_ranges(cfg, cfg.given_keys)  # described keys within their allowed ranges
         return cfg
 
     @classmethod
@@ -425,37 +403,27 @@ def _coerce(value: Any, default: Any, name: str) -> Any:
 # ---- config dump: every parameter with its default and doc, as a valid config file ----------
 
 def _field_docs(cls: type) -> dict[str, str]:
-    """Each field's trailing comment in the dataclass source (the parameter's doc), or, for a
-    section generated from a C++ params struct, the header's /// comments when the source tree
-    is at hand."""
+    """Each key's doc: for a key described in C++, its doc with unit and allowed range; for a
+    Python field, its trailing comment in the dataclass source."""
     import inspect
     import re
 
     docs: dict[str, str] = {}
-    try:
-        src = inspect.getsource(cls)
-    except (OSError, TypeError):
-        src = ""
-    for line in src.splitlines():
-        m = re.match(r"\s+(\w+): [^=]+=.*?#\s*(.+)$", line)
-        if m:
-            docs[m.group(1)] = m.group(2).strip()
-    if not docs and cls.__name__ == "SourceMapConfig":
-        header = Path(__file__).resolve().parents[2] / "cpp/include/soundmap/source_map.hpp"
-        if header.is_file():
-            text = header.read_text()
-            start = text.index("struct SourceMapParams")
-            body = text[start:text.index("};", start)]
-            pending: list[str] = []
-            for line in body.splitlines():
-                s = line.strip()
-                if s.startswith("///"):
-                    pending.append(s[3:].strip())
-                    continue
-                m = re.match(r"(?:double|int|bool)\s+(\w+)\s*=\s*[^;]+;\s*(?:///<\s*(.*))?", s)
-                if m:
-                    docs[m.group(1)] = (m.group(2) or " ".join(pending)).strip()
-                pending = [] if m or not s.startswith("///") else pending
+    for source in (cls, getattr(cls, "_extra", None)):
+        try:
+            src = inspect.getsource(source) if source is not None else ""
+        except (OSError, TypeError):
+            src = ""
+        for line in src.splitlines():
+            m = re.match(r"\s+(\w+): [^=]+=.*?#\s*(.+)$", line)
+            if m:
+                docs[m.group(1)] = m.group(2).strip()
+    for f in dataclasses.fields(cls):
+        p = f.metadata.get("param")
+        if p is not None:
+            rng = _range_text(p)
+            tag = rng if rng != "any" else p.unit
+            docs[f.name] = f"{p.doc} [{tag}]" if tag else p.doc
     return docs
 
 
