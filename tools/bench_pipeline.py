@@ -33,39 +33,9 @@ def hwm_mb():
             return int(line.split()[1]) / 1024
 """
 
-SOUNDMAP_CHILD = HWM + r"""
-import json, os, sys, time
-os.sched_setaffinity(0, {0})
-import numpy as np, soundfile as sf
-from soundmap import Config
-from soundmap.io import ArrayGeometry, read_poses
-from soundmap.pipeline import GivenPoses, Pipeline
-from soundmap.runner import load_models
-d = sys.argv[1]
-cfg = Config()
-geo = ArrayGeometry.load("soundmap32")
-pipe = Pipeline(geo, load_models(None, cfg), GivenPoses(read_poses(d + "/poses.csv")), cfg)
-base = hwm_mb()
-hop = cfg.frontend.hop_length
-t0 = time.perf_counter(); frames = 0
-with sf.SoundFile(d + "/audio.wav") as f:
-    duration = f.frames / f.samplerate
-    while True:
-        x = f.read(hop, dtype="float32", always_2d=True)
-        if len(x) < hop:
-            break
-        if pipe.push(np.ascontiguousarray(x.T)) is not None:
-            frames += 1
-wall = time.perf_counter() - t0
-pipe.finish()
-print(json.dumps({"wall": wall, "frames": frames, "duration": duration,
-                  "sources": len(pipe.record.final_map["sources"]),
-                  "rss_mb": hwm_mb(), "rss_before_mb": base}))
-"""
-
-# The same chain with each stage timed (wrappers on the pipeline's own objects): where the time
-# goes, and the front-end's own share, the ceiling of any faster wiring around it.
-STAGES_CHILD = r"""
+# The online pipeline on the recording, poses given, pinned to one core: set-up, then every hop
+# pushed as it is read (the part timed).
+SETUP = r"""
 import json, os, sys, time
 os.sched_setaffinity(0, {0})
 import numpy as np, soundfile as sf
@@ -77,6 +47,31 @@ d = sys.argv[1]
 cfg = Config()
 pipe = Pipeline(ArrayGeometry.load("soundmap32"), load_models(None, cfg),
                 GivenPoses(read_poses(d + "/poses.csv")), cfg)
+"""
+PUSH = r"""
+hop = cfg.frontend.hop_length
+t0 = time.perf_counter(); frames = 0
+with sf.SoundFile(d + "/audio.wav") as f:
+    duration = f.frames / f.samplerate
+    while True:
+        x = f.read(hop, dtype="float32", always_2d=True)
+        if len(x) < hop:
+            break
+        if pipe.push(np.ascontiguousarray(x.T)) is not None:
+            frames += 1
+wall = time.perf_counter() - t0
+"""
+
+SOUNDMAP_CHILD = HWM + SETUP + "base = hwm_mb()\n" + PUSH + r"""
+pipe.finish()
+print(json.dumps({"wall": wall, "frames": frames, "duration": duration,
+                  "sources": len(pipe.record.final_map["sources"]),
+                  "rss_mb": hwm_mb(), "rss_before_mb": base}))
+"""
+
+# The same chain with each stage timed (wrappers on the pipeline's own objects): where the time
+# goes, and the front-end's own share, the ceiling of any faster wiring around it.
+STAGES_CHILD = SETUP + r"""
 spent = {}
 def timed(name, fn):
     def run(*a, **k):
@@ -92,17 +87,8 @@ pipe.models.distances = timed("PCMs", pipe.models.distances)
 pipe.mapper.update = timed("streams, triangulation, source map", pipe.mapper.update)
 if pipe.health is not None:
     pipe.health.update = timed("channel health", pipe.health.update)
-hop = cfg.frontend.hop_length
-frames = 0
-t0 = time.perf_counter()
-with sf.SoundFile(d + "/audio.wav") as f:
-    while True:
-        x = f.read(hop, dtype="float32", always_2d=True)
-        if len(x) < hop:
-            break
-        if pipe.push(np.ascontiguousarray(x.T)) is not None:
-            frames += 1
-print(json.dumps({"wall": time.perf_counter() - t0, "frames": frames, "stages": spent}))
+""" + PUSH + r"""
+print(json.dumps({"wall": wall, "frames": frames, "stages": spent}))
 """
 
 PEER_CHILD = HWM + r"""
