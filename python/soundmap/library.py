@@ -17,14 +17,16 @@ Layout: ``<root>/<class>/<train|test>/<clip>.wav`` and ``<root>/manifest.json``,
 
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import hashlib
 import json
 import os
 import struct
 import subprocess
+import tempfile
 import zlib
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -475,18 +477,71 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
     """Build the library (idempotent: returns the manifest at once when already prepared)."""
     import shutil
 
-    import soundfile as sf
-
     from soundmap import benchmark
     from soundmap.errors import warn
-    from soundmap.progress import progress
 
     root = root or library_root()
     if not force and is_prepared(root):
         return json.loads((root / "manifest.json").read_text())
-    for label in CLASSES:
-        shutil.rmtree(root / label, ignore_errors=True)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    # One builder at a time (test workers, a second `data prepare`): the others wait, then find
+    # it prepared. The build goes to a temporary sibling, swapped into place at the end.
+    with _build_lock(root):
+        if not force and is_prepared(root):
+            return json.loads((root / "manifest.json").read_text())
+        tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}-build-"))
+        try:
+            m = _build(tmp, verbose)
+            _swap_in(tmp, root)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    for v in benchmark.versions():  # another package version makes other clips: say so now
+        diff = benchmark.differences(benchmark.load(v), root)
+        if diff:
+            warn(f"this library does not match benchmark {v}: {diff[0]}"
+                 f"{f' (and {len(diff) - 1} more)' if len(diff) > 1 else ''}; `soundmap pcms "
+                 f"evaluate --benchmark {v}` will refuse it (docs/benchmark.md)")
+    return m
+
+
+@contextlib.contextmanager
+def _build_lock(root: Path) -> Iterator[None]:
+    import fcntl
+
+    with open(root.parent / f".{root.name}.lock", "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _swap_in(tmp: Path, root: Path) -> None:
+    """Move the built library (tmp: class folders + manifest.json) into root, replacing only the
+    library's own entries there. The old manifest goes first, the new one comes last: a crash in
+    between leaves a library that is_prepared refuses (rebuilt on the next call)."""
+    import shutil
+
     root.mkdir(parents=True, exist_ok=True)
+    (root / "manifest.json").unlink(missing_ok=True)
+    old = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}-old-"))
+    try:
+        for label in CLASSES:
+            if (root / label).exists():
+                (root / label).rename(old / label)
+            (tmp / label).rename(root / label)
+        (tmp / "manifest.json").rename(root / "manifest.json")
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _build(root: Path, verbose: bool) -> dict:
+    """Decode, split and write the library into the empty folder root; returns its manifest."""
+    import soundfile as sf
+
+    from soundmap import benchmark
+    from soundmap.progress import progress
+
     jobs: list[tuple[str, str, dict, Callable[[], np.ndarray]]] = []
     for src in real_sources():
         meta = {"package": src.package, "package_version": _package_version(src.package),
@@ -537,10 +592,4 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
          "benchmarks": {p.stem: _sha256(p) for p in benchmark.manifest_paths()},
          "clips": out_clips}
     (root / "manifest.json").write_text(json.dumps(m, indent=1))
-    for v in benchmark.versions():  # another package version makes other clips: say so now
-        diff = benchmark.differences(benchmark.load(v), root)
-        if diff:
-            warn(f"this library does not match benchmark {v}: {diff[0]}"
-                 f"{f' (and {len(diff) - 1} more)' if len(diff) > 1 else ''}; `soundmap pcms "
-                 f"evaluate --benchmark {v}` will refuse it (docs/benchmark.md)")
     return m
