@@ -486,7 +486,7 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
     root.parent.mkdir(parents=True, exist_ok=True)
     # One builder at a time (test workers, a second `data prepare`): the others wait, then find
     # it prepared. The build goes to a temporary sibling, swapped into place at the end.
-    with _build_lock(root):
+    with build_lock(root):
         if not force and is_prepared(root):
             return json.loads((root / "manifest.json").read_text())
         tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}-build-"))
@@ -505,10 +505,12 @@ def prepare(root: Path | None = None, *, force: bool = False, verbose: bool = Tr
 
 
 @contextlib.contextmanager
-def _build_lock(root: Path) -> Iterator[None]:
+def build_lock(path: Path) -> Iterator[None]:
+    """Hold the exclusive lock of what is built at ``path`` (a file ``.<name>.lock`` beside it):
+    one builder at a time across processes; the others wait, then find it built."""
     import fcntl
 
-    with open(root.parent / f".{root.name}.lock", "a") as f:
+    with open(path.parent / f".{path.name}.lock", "a") as f:
         fcntl.flock(f, fcntl.LOCK_EX)
         try:
             yield

@@ -17,6 +17,7 @@ import copy
 import dataclasses
 import hashlib
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -34,21 +35,20 @@ def split_root() -> Path:
     return library.library_root().with_name(library.library_root().name + "-paper")
 
 
-def _stamp() -> str:
-    m = library.manifest()
-    key = json.dumps({"version": VERSION, "recipe": m.get("recipe"),
-                      "clips": [c["sha256"] for c in m["clips"]]})
+def _stamp(manifest: dict) -> str:
+    key = json.dumps({"version": VERSION, "recipe": manifest.get("recipe"),
+                      "clips": [c["sha256"] for c in manifest["clips"]]})
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
-def _recordings(label: str) -> list[tuple[str, np.ndarray]]:
+def _recordings(label: str, manifest: dict) -> list[tuple[str, np.ndarray]]:
     """(source key, samples) of every source recording of a class: its clips (train and test
     splits) joined in file order, i.e. the recording as the library cut it."""
     import soundfile as sf
 
     root = library.library_root()
     by_source: dict[str, list[Path]] = {}
-    for c in library.manifest()["clips"]:
+    for c in manifest["clips"]:
         if c["class"] == label:
             by_source.setdefault(c["source"], []).append(root / c["file"])
     out = []
@@ -68,38 +68,60 @@ def _recordings(label: str) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+def _is_current(root: Path, stamp: str) -> bool:
+    try:
+        return json.loads((root / "split.json").read_text()).get("stamp") == stamp
+    except (OSError, ValueError):
+        return False  # missing or unreadable: (re)built
+
+
 def paper_split(root: Path | None = None) -> Path:
     """Build (or reuse) the split: ROOT/<class>/train/NN.wav (first halves, one per recording),
     ROOT/<class>/play.wav (the second halves, GAP_S apart) and ROOT/split.json (per recording:
-    class, source, seconds of each half). Returns ROOT."""
-    import soundfile as sf
+    class, source, seconds of each half). Returns ROOT. Built in a temporary sibling under the
+    library's build lock and swapped in whole (ROOT is only ever this split's own folder)."""
+    import shutil
 
     root = root or split_root()
-    stamp = _stamp()
-    meta_path = root / "split.json"
-    if meta_path.is_file():
+    manifest = library.manifest()
+    stamp = _stamp(manifest)
+    if _is_current(root, stamp):
+        return root
+    if root.exists() and not (root / "split.json").is_file():
+        raise InputError(f"{root} exists but is not a paper-protocol split (no split.json): "
+                         "move it away")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with library.build_lock(root):
+        if _is_current(root, stamp):  # another process built it while we waited
+            return root
+        tmp = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}-build-"))
+        old = Path(tempfile.mkdtemp(dir=root.parent, prefix=f".{root.name}-old-"))
         try:
-            if json.loads(meta_path.read_text()).get("stamp") == stamp:
-                return root
-        except (OSError, ValueError):
-            pass  # unreadable: rebuilt below
-    tmp = root.with_name(root.name + ".partial")
-    if tmp.exists():
-        import shutil
+            _write_split(tmp / "split", manifest, stamp)
+            if root.exists():
+                root.rename(old / "split")
+            (tmp / "split").rename(root)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.rmtree(old, ignore_errors=True)
+    return root
 
-        shutil.rmtree(tmp)
+
+def _write_split(out: Path, manifest: dict, stamp: str) -> None:
+    import soundfile as sf
+
     fs = library.SAMPLE_RATE
     rows = []
     for label in library.classes():
         plays = []
-        for k, (key, x) in enumerate(_recordings(label)):
+        for k, (key, x) in enumerate(_recordings(label, manifest)):
             half = len(x) // 2
             if half < int(MIN_HALF_S * fs):
                 first, second = x, x[:0]
             else:
                 first, second = x[:half], x[half:]
-            (tmp / label / "train").mkdir(parents=True, exist_ok=True)
-            sf.write(str(tmp / label / "train" / f"{k:02d}.wav"), first, fs, subtype="PCM_16")
+            (out / label / "train").mkdir(parents=True, exist_ok=True)
+            sf.write(str(out / label / "train" / f"{k:02d}.wav"), first, fs, subtype="PCM_16")
             if len(second):
                 plays.append(second)
             rows.append({"class": label, "source": key, "train_s": round(len(first) / fs, 3),
@@ -109,25 +131,10 @@ def paper_split(root: Path | None = None) -> Path:
                              f"(>= {2 * MIN_HALF_S} s)")
         gap = np.zeros(int(GAP_S * fs), np.float32)
         sound = np.concatenate([p for s in plays for p in (s, gap)][:-1])
-        sf.write(str(tmp / label / "play.wav"), sound, fs, subtype="PCM_16")
-    (tmp / "split.json").write_text(json.dumps(
+        sf.write(str(out / label / "play.wav"), sound, fs, subtype="PCM_16")
+    (out / "split.json").write_text(json.dumps(
         {"stamp": stamp, "version": VERSION, "protocol": "paper VI-C: first half of each "
          "recording trains, second half plays", "recordings": rows}, indent=1))
-    if root.exists():  # only ever our own folder (split.json says so): replaced whole
-        if not meta_path.is_file():
-            raise InputError(f"{root} exists but is not a paper-protocol split (no split.json): "
-                             "move it away")
-        import shutil
-
-        old = root.with_name(root.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
-        root.rename(old)
-        tmp.rename(root)
-        shutil.rmtree(old)
-    else:
-        tmp.rename(root)
-    return root
 
 
 def training_clips(root: Path) -> tuple[dict[str, list[np.ndarray]], dict[str, list[str]]]:
@@ -158,22 +165,32 @@ def paper_models(config, root: Path | None = None, path: Path | None = None):
     stamp = json.loads((root / "split.json").read_text())["stamp"]
     want = {"split": stamp, "recipe": dataclasses.asdict(config)}
     tag = path.with_suffix(".json")
-    if path.is_file() and tag.is_file():
-        try:
-            if json.loads(tag.read_text()) == json.loads(json.dumps(want)):
-                return PcmsModelSet.load(path)
-        except (OSError, ValueError, InputError):
-            pass  # retrained below
-    clips, groups = training_clips(root)
-    if config.room_scenes > 0:
-        print(f"training {path.name} on the first halves: simulating {config.room_scenes} + "
-              f"{config.room_validation_scenes} rooms of separated frames (a few minutes, once)",
-              flush=True)
-    models = PcmsModelSet.train(clips, config, groups=groups)
-    part = path.with_name(path.name + ".partial")
-    models.save(part)
-    part.replace(path)
-    tag.write_text(json.dumps(want, indent=1))
+
+    def cached():
+        if path.is_file() and tag.is_file():
+            try:
+                if json.loads(tag.read_text()) == json.loads(json.dumps(want)):
+                    return PcmsModelSet.load(path)
+            except (OSError, ValueError, InputError):
+                pass  # retrained
+        return None
+
+    if (models := cached()) is not None:
+        return models
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with library.build_lock(path):  # one trainer at a time; the others load its models
+        if (models := cached()) is not None:
+            return models
+        clips, groups = training_clips(root)
+        if config.room_scenes > 0:
+            print(f"training {path.name} on the first halves: simulating {config.room_scenes} "
+                  f"+ {config.room_validation_scenes} rooms of separated frames (a few minutes, "
+                  "once)", flush=True)
+        models = PcmsModelSet.train(clips, config, groups=groups)
+        part = path.with_name(path.name + ".partial")
+        models.save(part)
+        part.replace(path)
+        tag.write_text(json.dumps(want, indent=1))
     return models
 
 

@@ -35,7 +35,7 @@ def test_every_recording_is_cut_once_at_its_middle(split):
     assert {r["class"] for r in rows} == set(library.classes())
     fs = library.SAMPLE_RATE
     for label in ("dog", "female_voice", "clock"):
-        recs = _recordings(label)
+        recs = _recordings(label, library.manifest())
         mine = [r for r in rows if r["class"] == label]
         assert [r["source"] for r in mine] == [k for k, _ in recs]
         clips, groups = training_clips(split)
