@@ -25,6 +25,7 @@ policy could reach if positioning needs an approach within R; the target is <= 0
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -53,10 +54,10 @@ def tour_approach(scene: str, summary: dict) -> list[float]:
     return out
 
 
-def shortest_visit(scene: str, speakers: list[tuple[float, float]], radius: float,
-                   spacing: float) -> tuple[float, int]:
-    """(length of the shortest open path from the start that enters every speaker's disc of
-    the radius, number of speakers that needed a visit) on the explorer's grid."""
+@functools.cache
+def scene_grid(scene: str):
+    """(the explorer's grid of the scene, the start position, grid distances from it), built
+    once per scene for all radii."""
     from scipy.sparse.csgraph import dijkstra
 
     from soundmap.config import Config
@@ -67,11 +68,19 @@ def shortest_visit(scene: str, speakers: list[tuple[float, float]], radius: floa
 
     cfg = Config().planning
     scn = Scenario.load(scene)
-    occ = OccupancyMap.load(scn.map or "paper_room")
-    g = GridPaths(occ, cfg.robot_radius + cfg.path_clearance)
+    g = GridPaths(OccupancyMap.load(scn.map or "paper_room"),
+                  cfg.robot_radius + cfg.path_clearance)
     start_xy = build_trajectory(scn.with_duration(10.0)).at(np.array([0.0]))[0, :2]
-    start = g.nearest_node(*start_xy)
-    d0 = dijkstra(g.graph, indices=start)
+    return g, start_xy, dijkstra(g.graph, indices=g.nearest_node(*start_xy))
+
+
+def shortest_visit(scene: str, speakers: list[tuple[float, float]], radius: float,
+                   spacing: float) -> tuple[float, int]:
+    """(length of the shortest open path from the start that enters every speaker's disc of
+    the radius, number of speakers that needed a visit) on the explorer's grid."""
+    from scipy.sparse.csgraph import dijkstra
+
+    g, start_xy, d0 = scene_grid(scene)
     groups: list[np.ndarray] = []
     for sx, sy in speakers:
         if math.hypot(start_xy[0] - sx, start_xy[1] - sy) <= radius:
