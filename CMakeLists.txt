@@ -28,6 +28,7 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(FFTW3F REQUIRED IMPORTED_TARGET fftw3f)
 pkg_check_modules(SNDFILE REQUIRED IMPORTED_TARGET sndfile)
 find_package(nlohmann_json 3 REQUIRED)
+find_package(ZLIB REQUIRED)  # the .pcms model files are numpy .npz (deflated zip) archives
 find_package(mrpt-slam REQUIRED)
 find_package(mrpt-maps REQUIRED)
 find_package(mrpt-obs REQUIRED)
@@ -50,7 +51,7 @@ target_include_directories(soundmap_core SYSTEM PUBLIC ${OMPL_INCLUDE_DIRS})
 target_link_libraries(soundmap_core PUBLIC
   Eigen3::Eigen PkgConfig::FFTW3F nlohmann_json::nlohmann_json
   mrpt::slam mrpt::maps mrpt::obs mrpt::poses mrpt::bayes
-  Boost::headers ${OMPL_CORE_LIBRARY} PkgConfig::SNDFILE)
+  Boost::headers ${OMPL_CORE_LIBRARY} PkgConfig::SNDFILE ZLIB::ZLIB)
 target_compile_options(soundmap_core PRIVATE ${SOUNDMAP_WARNINGS})
 
 if(SOUNDMAP_BUILD_PYTHON)

@@ -70,7 +70,8 @@ print(json.dumps({"wall": wall, "frames": frames, "duration": duration,
 """
 
 # The same chain with each stage timed (wrappers on the pipeline's own objects): where the time
-# goes, and the front-end's own share, the ceiling of any faster wiring around it.
+# goes; then the front-end alone on every 4th frame of the recording, the ceiling of any faster
+# wiring around it.
 STAGES_CHILD = SETUP + r"""
 spent = {}
 def timed(name, fn):
@@ -81,14 +82,23 @@ def timed(name, fn):
         finally:
             spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
     return run
-pipe.frontend.process = timed("front-end (DSBF, MLF, FBS)", pipe.frontend.process)
-pipe.models.identify_batch = timed("PCMs", pipe.models.identify_batch)
-pipe.models.distances = timed("PCMs", pipe.models.distances)
-pipe.mapper.update = timed("streams, triangulation, source map", pipe.mapper.update)
+pipe._push = timed("audition chain (C++: front-end, PCMs, map)", pipe._push)
 if pipe.health is not None:
     pipe.health.update = timed("channel health", pipe.health.update)
 """ + PUSH + r"""
-print(json.dumps({"wall": wall, "frames": frames, "stages": spent}))
+from soundmap.frontend import Frontend
+fe = Frontend(pipe.geometry, cfg.frontend)
+n, fe_wall, fe_frames = cfg.frontend.frame_length, 0.0, 0
+with sf.SoundFile(d + "/audio.wav") as f:
+    for i in range(0, frames, 4):
+        f.seek(i * hop)
+        x = np.ascontiguousarray(f.read(n, dtype="float32", always_2d=True).T)
+        t = time.perf_counter()
+        fe._core.process(x)
+        fe_wall += time.perf_counter() - t
+        fe_frames += 1
+print(json.dumps({"wall": wall, "frames": frames, "stages": spent,
+                  "frontend": fe_wall / fe_frames}))
 """
 
 PEER_CHILD = HWM + r"""
@@ -142,8 +152,10 @@ print(json.dumps({"per_frame": per_frame, "frames": int(total), "evaluated": len
 
 
 def child(code: str, *args: str) -> dict:
-    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                       env={**os.environ}, check=False)
+    # -S carries over (a worktree run with PYTHONPATH: the children import the same soundmap)
+    flags = ["-S"] if sys.flags.no_site else []
+    r = subprocess.run([sys.executable, *flags, "-c", code, *args], capture_output=True,
+                       text=True, env={**os.environ}, check=False)
     if r.returncode != 0:
         sys.exit(f"benchmark child failed:\n{r.stderr}")
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -181,9 +193,9 @@ def main() -> int:
                                                rest)]:
         ms = 1000 * sec / st["frames"]
         print(f"    {name:<44} {ms:6.3f} ms/frame ({100 * sec / st['wall']:4.1f} %)")
-    fe = st["stages"]["front-end (DSBF, MLF, FBS)"] / st["frames"]
-    print(f"  the front-end alone runs {hop_s / fe:.0f}x real time: no wiring of the chain "
-          "around it can be faster")
+    fe = st["frontend"]
+    print(f"  the front-end (DSBF, MLF, FBS) alone: {1000 * fe:.3f} ms/frame = {hop_s / fe:.0f}x "
+          "real time: no wiring of the chain around it can be faster")
     p_rt = 0.032 / p["per_frame"]
     print(f"peer (pra STFT + SRP-PHAT + MFCC/k-NN): {1000 * p['per_frame']:.1f} ms/frame "
           f"(timed on {p['evaluated']} frames), {p_rt:.2f}x real time; peak RSS "

@@ -19,23 +19,9 @@ void bind_frontend(py::module_& m) {
   m.def("spatial_spectrum_methods", &spatial_spectrum_methods,
         "names of the registered spatial-spectrum methods (frontend.spatial_spectrum), default first");
 
-  py::class_<SpatialSpectrum>(m, "SpatialSpectrum")
-      .def_readonly("azimuths_deg", &SpatialSpectrum::azimuths_deg)
-      .def_readonly("band_power", &SpatialSpectrum::band_power)
-      .def_readonly("power", &SpatialSpectrum::power);
-
-  py::class_<Detection>(m, "Detection")
-      .def_readonly("azimuth_deg", &Detection::azimuth_deg)
-      .def_readonly("peak", &Detection::peak)
-      .def_readonly("power", &Detection::power)
-      .def_readonly("fit_residual", &Detection::fit_residual)
-      .def_readonly("background", &Detection::background);
-
-  py::class_<FrameResult>(m, "FrameResult")
-      .def_readonly("t", &FrameResult::t)
-      .def_readonly("detections", &FrameResult::detections)
-      .def_readonly("separated", &FrameResult::separated)
-      .def_readonly("spectrum", &FrameResult::spectrum);
+  bind_fields<SpatialSpectrum>(m, "SpatialSpectrum");
+  bind_fields<Detection>(m, "Detection");
+  bind_fields<FrameResult>(m, "FrameResult");
 
   py::class_<Dsbf>(m, "Dsbf")
       .def(py::init<const ArrayGeometry&, const DsbfParams&>(), py::arg("geometry"),

@@ -43,21 +43,8 @@ void bind_mapping(py::module_& m) {
 
   bind_params<SourceMapParams>(m, "SourceMapParams");
 
-  py::class_<MapSourceEntry>(m, "MapSourceEntry")
-      .def_readonly("id", &MapSourceEntry::id)
-      .def_readonly("positioned", &MapSourceEntry::positioned)
-      .def_readonly("position", &MapSourceEntry::position)
-      .def_readonly("covariance", &MapSourceEntry::covariance)
-      .def_readonly("bearing", &MapSourceEntry::bearing)
-      .def_readonly("origin", &MapSourceEntry::from)
-      .def_readonly("label", &MapSourceEntry::label)
-      .def_readonly("probabilities", &MapSourceEntry::probabilities)
-      .def_readonly("first_seen", &MapSourceEntry::first_seen)
-      .def_readonly("last_seen", &MapSourceEntry::last_seen)
-      .def_readonly("observations", &MapSourceEntry::observations)
-      .def_readonly("residual", &MapSourceEntry::residual)
-      .def_readonly("streams", &MapSourceEntry::streams)
-      .def_readonly("spans", &MapSourceEntry::spans);
+  bind_fields<MapSourceEntry>(m, "MapSourceEntry")
+      .def_readonly("origin", &MapSourceEntry::from);  // Python's name of the vantage point
 
   py::class_<SourceMap>(m, "SourceMap")
       .def(py::init<const SourceMapParams&, std::vector<std::string>>(),
@@ -91,19 +78,8 @@ void bind_mapping(py::module_& m) {
       .def_property_readonly("sources", &SourceMap::sources)
       .def("__len__", &SourceMap::size);
 
-  py::class_<SourceEstimate>(m, "SourceEstimate")
-      .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); })
-      .def_readonly("reason", &SourceEstimate::reason)
-      .def_readonly("position", &SourceEstimate::position)
-      .def_readonly("covariance", &SourceEstimate::covariance)
-      .def_readonly("cross_point_mean", &SourceEstimate::cross_point_mean)
-      .def_readonly("bearing", &SourceEstimate::bearing)
-      .def_readonly("bearing_spread", &SourceEstimate::bearing_spread)
-      .def_readonly("bearing_noise", &SourceEstimate::bearing_noise)
-      .def_readonly("bearings_used", &SourceEstimate::bearings_used)
-      .def_readonly("inlier_bearings", &SourceEstimate::inlier_bearings)
-      .def_readonly("cross_points", &SourceEstimate::cross_points)
-      .def_readonly("inlier_cross_points", &SourceEstimate::inlier_cross_points);
+  bind_fields<SourceEstimate>(m, "SourceEstimate")
+      .def_property_readonly("kind", [](const SourceEstimate& e) { return kind_name(e.kind); });
 
   py::class_<RansacTriangulator>(m, "RansacTriangulator")
       .def(py::init<const TriangulationParams&>(), py::arg("params") = TriangulationParams{})
@@ -114,21 +90,7 @@ void bind_mapping(py::module_& m) {
       .def("cross_points", &RansacTriangulator::cross_points, py::arg("x"), py::arg("y"),
            py::arg("bearing"), "2 x K valid pair cross points");
 
-  py::class_<MappedSource>(m, "MappedSource")
-      .def_readonly("id", &MappedSource::id)
-      .def_readonly("label", &MappedSource::label)
-      .def_readonly("votes", &MappedSource::votes)
-      .def_readonly("estimate", &MappedSource::estimate)
-      .def_readonly("origin", &MappedSource::origin)
-      .def_readonly("first_seen", &MappedSource::first_seen)
-      .def_readonly("last_seen", &MappedSource::last_seen)
-      .def_readonly("observations", &MappedSource::observations)
-      .def_readonly("has_fused", &MappedSource::has_fused)
-      .def_readonly("fused_position", &MappedSource::fused_position)
-      .def_readonly("fused_covariance", &MappedSource::fused_covariance)
-      .def_readonly("fused_count", &MappedSource::fused_count)
-      .def_readonly("source_id", &MappedSource::source_id)
-      .def_readonly("map_label", &MappedSource::map_label);
+  bind_fields<MappedSource>(m, "MappedSource");
 
   py::class_<SoundMap>(m, "SoundMap")
       .def(py::init<const TrackingParams&, const TriangulationParams&, const FusionParams&,

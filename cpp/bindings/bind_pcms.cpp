@@ -4,6 +4,7 @@
 
 #include "bindings.hpp"
 #include "soundmap/pcms.hpp"
+#include "soundmap/pcms_io.hpp"
 
 namespace py = pybind11;
 
@@ -20,11 +21,7 @@ void bind_pcms(py::module_& m) {
       .def("binarize", &SpectrumBinarizer::binarize, py::arg("magnitudes"),
            "(n, 513) float32 magnitudes -> (n, dims) float32 0/1");
 
-  py::class_<KMeansResult>(m, "KMeansResult")
-      .def_readonly("centroids", &KMeansResult::centroids)
-      .def_readonly("assignment", &KMeansResult::assignment)
-      .def_readonly("distortion", &KMeansResult::distortion)
-      .def_readonly("iterations", &KMeansResult::iterations);
+  bind_fields<KMeansResult>(m, "KMeansResult");
   m.def("kmeans", &kmeans, py::arg("data"), py::arg("k"), py::arg("seed"),
         py::arg("max_iterations") = 50, "k-means++ seeded Lloyd k-means (fixed seed)");
 
@@ -83,6 +80,8 @@ void bind_pcms(py::module_& m) {
            "mean seconds per identify() call, timed in C++")
       .def("distances", &PcmsModelSet::distances, py::arg("magnitudes"),
            py::call_guard<py::gil_scoped_release>());
+  m.def("load_pcms_models", &load_pcms_models, py::arg("path"),
+        "the PcmsModelSet of a .pcms file, read in C++ (as map_recording --models reads it)");
 }
 
 }  // namespace soundmap::bindings

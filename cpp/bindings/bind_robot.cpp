@@ -41,20 +41,8 @@ void bind_robot(py::module_& m) {
   bind_params<LaserConfig>(m, "LaserConfig");
   bind_params<LocalizationConfig>(m, "LocalizationConfig");
 
-  py::class_<PoseEstimate>(m, "PoseEstimate")
-      .def_readonly("t", &PoseEstimate::t)
-      .def_readonly("mean", &PoseEstimate::mean)
-      .def_readonly("cov", &PoseEstimate::cov)
-      .def_readonly("pf_mean", &PoseEstimate::pf_mean)
-      .def_readonly("particles", &PoseEstimate::particles)
-      .def_readonly("refined", &PoseEstimate::refined)
-      .def_property_readonly("health", [](const PoseEstimate& e) { return std::string(to_string(e.health)); })
-      .def_readonly("likelihood", &PoseEstimate::likelihood)
-      .def_readonly("w_fast", &PoseEstimate::w_fast)
-      .def_readonly("w_slow", &PoseEstimate::w_slow)
-      .def_readonly("agreement", &PoseEstimate::agreement)
-      .def_readonly("injected", &PoseEstimate::injected)
-      .def_readonly("modes", &PoseEstimate::modes);
+  bind_fields<PoseEstimate>(m, "PoseEstimate")
+      .def_property_readonly("health", [](const PoseEstimate& e) { return std::string(to_string(e.health)); });
 
   py::class_<ParticleFilterLocalizer>(m, "ParticleFilterLocalizer")
       .def(py::init<const OccupancyMap&, LocalizationConfig>(), py::arg("map"), py::arg("config") = LocalizationConfig{})
@@ -79,20 +67,7 @@ void bind_robot(py::module_& m) {
 
   bind_params<PlanningConfig>(m, "PlanningConfig");
 
-  py::class_<Trajectory>(m, "Trajectory")
-      .def_readonly("t", &Trajectory::t)
-      .def_readonly("x", &Trajectory::x)
-      .def_readonly("y", &Trajectory::y)
-      .def_readonly("theta", &Trajectory::theta)
-      .def_readonly("v", &Trajectory::v)
-      .def_readonly("omega", &Trajectory::omega)
-      .def_readonly("kappa", &Trajectory::kappa)
-      .def_readonly("grid_path", &Trajectory::grid_path)
-      .def_readonly("path", &Trajectory::path)
-      .def_readonly("subgoals", &Trajectory::subgoals)
-      .def_readonly("grid_path_length", &Trajectory::grid_path_length)
-      .def_readonly("length", &Trajectory::length)
-      .def_readonly("spin_duration", &Trajectory::spin_duration);
+  bind_fields<Trajectory>(m, "Trajectory");
 
   m.def("plan_trajectory", &plan_trajectory, py::arg("map"), py::arg("start"), py::arg("goals"),
         py::arg("config") = PlanningConfig{}, py::call_guard<py::gil_scoped_release>());

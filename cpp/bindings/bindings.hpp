@@ -6,6 +6,8 @@
 
 #include <cmath>
 #include <string>
+#include <type_traits>
+#include <utility>
 
 #include "soundmap/params.hpp"
 
@@ -15,6 +17,20 @@ void bind_pcms(pybind11::module_& m);      // PCMs identification
 void bind_robot(pybind11::module_& m);     // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
 void bind_mapping(pybind11::module_& m);   // SoundStream tracking, RansacTriangulator, SoundMap
 void bind_frontend(pybind11::module_& m);  // Dsbf, MainLobeFitter, FBS, FrontEnd
+void bind_chain(pybind11::module_& m);     // AuditionChain (after the stages it holds)
+
+/// A result struct (SOUNDMAP_FIELDS) from its description: a read-only attribute per field
+/// (doc = the field's doc). Field types must be bound (or convertible) already; an enum field
+/// is left to the caller (bound as its name, a string).
+template <class T>
+pybind11::class_<T> bind_fields(pybind11::module_& m, const char* name) {
+  pybind11::class_<T> cls(m, name);
+  T::fields([&](const char* member, auto field, const char* doc) {
+    using F = std::remove_reference_t<decltype(std::declval<const T&>().*field)>;
+    if constexpr (!std::is_enum_v<F>) cls.def_readonly(member, field, doc);
+  });
+  return cls;
+}
 
 /// A params struct (SOUNDMAP_PARAMS) from its description: a default constructor, a read-write
 /// attribute per field (doc = the field's doc) and the class attribute `schema`, a tuple of one

@@ -8,4 +8,5 @@ PYBIND11_MODULE(_core, m) {
   soundmap::bindings::bind_robot(m);
   soundmap::bindings::bind_mapping(m);
   soundmap::bindings::bind_frontend(m);
+  soundmap::bindings::bind_chain(m);
 }

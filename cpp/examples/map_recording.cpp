@@ -1,11 +1,14 @@
 // map_recording: the whole audition chain of soundmap in C++, no Python - the labelled sound map
-// of a recording made by a moving robot (paper Fig. 1 and IV-C):
+// of a recording made by a moving robot (paper Fig. 1 and IV-C). The chain is
+// soundmap::AuditionChain (chain.hpp), the object the Python pipeline pushes hops through:
 //
-//   audio frame -> STFT -> DSBF -> MLF -> FBS (FrontEnd) -> PCMs identification of each
-//   separated spectrum -> sound streams (eq. 1-3) + RANSAC triangulation (Table I) -> map
+//   audio hop -> STFT -> DSBF -> MLF -> FBS -> PCMs identification of each separated spectrum
+//   -> sound streams (eq. 1-3) + RANSAC triangulation (Table I) -> source map
 //
-//   map_recording --audio REC.wav --array ARRAY.json --poses POSES.csv --library DIR
-//                 --out OUTDIR [--seconds S]
+// This file only parses arguments, reads and writes files:
+//
+//   map_recording --audio REC.wav --array ARRAY.json --poses POSES.csv
+//                 (--models MODELS.pcms | --library DIR) --out OUTDIR [--seconds S]
 //   map_recording --synthetic --array ARRAY.json --out OUTDIR     (built-in test scene)
 //
 // Inputs (the formats of `soundmap run`):
@@ -13,12 +16,16 @@
 //   ARRAY.json  {"name": ..., "mics": [[x, y, z], ...]}, metres, robot frame (x forward, y left)
 //   POSES.csv   header t,x,y,theta: s from the first audio sample, m and rad in the map frame,
 //               strictly increasing, covering every frame centre t = (512 i + 512) / 16000
-//   DIR         sound library: DIR/<class>/train/*.wav (the layout `soundmap data prepare`
-//               writes, class order from DIR/manifest.json) or DIR/<class>/*.wav (sorted)
+//   MODELS.pcms a PCMs model file (`soundmap pcms train`, `soundmap data prepare`): with the
+//               model file `soundmap run` uses, the four outputs are byte-identical to its
+//   DIR         sound library to train PCMs models from, in C++, on its clean clips:
+//               DIR/<class>/train/*.wav (the layout `soundmap data prepare` writes, class order
+//               from DIR/manifest.json) or DIR/<class>/*.wav (sorted)
 // Outputs in OUTDIR (the formats of python/soundmap/results.py, so `soundmap evaluate OUTDIR
 // --truth truth.json` scores them): map.json, estimates.csv, observations.csv, poses.csv. They
 // are written to a scratch folder and renamed into place, so a failed run leaves nothing
-// half-done. A per-stage timing summary and the real-time factor go to stdout.
+// half-done. The timing and the real-time factor go to stdout. Every stage runs at the
+// defaults of `soundmap config dump`; channel health (a Python stage) is not run here.
 #include <algorithm>
 #include <cctype>
 #include <chrono>
@@ -41,9 +48,9 @@
 #include <vector>
 
 #include "soundmap/array_io.hpp"
-#include "soundmap/frontend.hpp"
+#include "soundmap/chain.hpp"
 #include "soundmap/pcms.hpp"
-#include "soundmap/sound_map.hpp"
+#include "soundmap/pcms_io.hpp"
 
 using namespace soundmap;
 namespace fs = std::filesystem;
@@ -67,20 +74,21 @@ struct InputError : std::runtime_error {
 // ------------------------------------------------------------------------------------ options
 
 struct Options {
-  std::string audio, array, poses, library, out;
+  std::string audio, array, poses, models, library, out;
   std::optional<double> seconds;
   bool synthetic = false;
 };
 
 const char* kUsage =
-    "usage: map_recording --audio REC.wav --array ARRAY.json --poses POSES.csv --library DIR\n"
-    "                     --out OUTDIR [--seconds S]\n"
+    "usage: map_recording --audio REC.wav --array ARRAY.json --poses POSES.csv\n"
+    "                     (--models MODELS.pcms | --library DIR) --out OUTDIR [--seconds S]\n"
     "       map_recording --synthetic --array ARRAY.json --out OUTDIR [--seconds S]\n"
     "Runs DSBF -> MLF -> FBS -> PCMs -> streams -> RANSAC triangulation on a recording and\n"
     "writes OUTDIR/{map.json,estimates.csv,observations.csv,poses.csv} (soundmap run formats).\n"
     "  --audio     multichannel 16 kHz WAV/FLAC, channel i = mic i of the array file\n"
     "  --array     {\"name\": ..., \"mics\": [[x, y, z], ...]} (m, robot frame)\n"
     "  --poses     CSV header t,x,y,theta (s from the first sample; m, rad, map frame)\n"
+    "  --models    a PCMs model file (the one `soundmap run` uses: the same outputs)\n"
     "  --library   DIR/<class>/train/*.wav or DIR/<class>/*.wav: PCMs training clips\n"
     "  --seconds   only the first S seconds of the audio\n"
     "  --synthetic a built-in 6-s scene (two harmonic sources, straight robot path, two\n"
@@ -98,6 +106,7 @@ Options parse_options(int argc, char** argv) {
     if (a == "--audio") o.audio = value();
     else if (a == "--array") o.array = value();
     else if (a == "--poses") o.poses = value();
+    else if (a == "--models") o.models = value();
     else if (a == "--library") o.library = value();
     else if (a == "--out") o.out = value();
     else if (a == "--synthetic") o.synthetic = true;
@@ -114,11 +123,12 @@ Options parse_options(int argc, char** argv) {
   }
   if (o.array.empty() || o.out.empty()) throw InputError(std::string("--array and --out are required\n") + kUsage);
   if (o.synthetic) {
-    if (!o.audio.empty() || !o.poses.empty() || !o.library.empty())
+    if (!o.audio.empty() || !o.poses.empty() || !o.library.empty() || !o.models.empty())
       throw InputError("--synthetic makes its own audio, poses and library: drop --audio, "
-                       "--poses and --library");
-  } else if (o.audio.empty() || o.poses.empty() || o.library.empty()) {
-    throw InputError(std::string("give --audio, --poses and --library (or --synthetic)\n") + kUsage);
+                       "--poses, --models and --library");
+  } else if (o.audio.empty() || o.poses.empty() || o.library.empty() == o.models.empty()) {
+    throw InputError(std::string("give --audio, --poses and one of --models and --library (or "
+                                 "--synthetic)\n") + kUsage);
   }
   return o;
 }
@@ -435,90 +445,7 @@ SyntheticScene synthetic(const ArrayGeometry& g, double seconds) {
 
 // ------------------------------------------------------------------------------------ outputs
 
-struct EstimateRow {
-  double t;
-  int stream_id;
-  std::string label, kind;
-  double x, y;
-  std::optional<double> bearing;  ///< direction rows only
-  int source_id = -1;             ///< the source-map entry of the stream (-1: none yet)
-};
-
-struct ObservationRow {
-  double t, azimuth_deg, power, fit_residual;
-  std::string label;
-  double distance;
-  int stream_id;
-};
-
-using Json = nlohmann::ordered_json;  // keys in soundmap.pipeline._source_json's order
-
-/// One source-map entry (soundmap.pipeline.map_source_json's keys).
-Json map_source_json(const MapSourceEntry& s) {
-  Json j;
-  j["id"] = s.id;
-  j["label"] = s.label;
-  j["kind"] = s.positioned ? "position" : "direction";
-  if (s.positioned) {
-    j["x"] = s.position.x();
-    j["y"] = s.position.y();
-    const Eigen::Matrix2d& c = s.covariance;
-    j["covariance"] = Json::array({Json::array({c(0, 0), c(0, 1)}), Json::array({c(1, 0), c(1, 1)})});
-  } else {
-    j["bearing"] = s.bearing;
-    j["from"] = Json::array({s.from.x(), s.from.y()});
-  }
-  Json p = Json::object();
-  for (const auto& [label, prob] : s.probabilities) p[label] = prob;
-  j["probabilities"] = p;
-  j["first_seen"] = s.first_seen;
-  j["last_seen"] = s.last_seen;
-  j["observations"] = s.observations;
-  j["residual"] = s.residual;
-  j["streams"] = s.streams;
-  Json spans = Json::array();
-  for (const auto& [a, b] : s.spans) spans.push_back(Json::array({a, b}));
-  j["spans"] = spans;
-  return j;
-}
-
-Json source_json(const MappedSource& s) {
-  Json j;
-  j["id"] = s.id;
-  j["label"] = s.label;
-  const bool position = s.estimate.kind == EstimateKind::Position;
-  j["kind"] = position ? "position" : "direction";
-  Json votes = Json::object();
-  for (const auto& [label, n] : s.votes) votes[label] = n;
-  j["votes"] = votes;
-  j["first_seen"] = s.first_seen;
-  j["last_seen"] = s.last_seen;
-  if (position) {
-    j["x"] = s.estimate.position.x();
-    j["y"] = s.estimate.position.y();
-    const Eigen::Matrix2d& c = s.estimate.covariance;
-    j["covariance"] = Json::array({Json::array({c(0, 0), c(0, 1)}), Json::array({c(1, 0), c(1, 1)})});
-  } else {
-    if (s.estimate.kind == EstimateKind::None) j["bearing"] = nullptr;
-    else j["bearing"] = s.estimate.bearing;
-    j["reason"] = s.estimate.reason;
-  }
-  return j;
-}
-
-struct Outputs {
-  std::vector<EstimateRow> estimates;
-  std::vector<ObservationRow> observations;
-  std::vector<double> frame_t;
-  std::vector<Pose2D> frame_pose;
-  Json final_map;
-};
-
-void write_text(const fs::path& p, const std::string& text) {
-  std::ofstream f(p);
-  f << text;
-  if (!f) throw std::runtime_error("cannot write " + p.string());
-}
+using Json = nlohmann::ordered_json;  // keys in soundmap.pipeline's order
 
 std::string format(const char* fmt, ...) __attribute__((format(printf, 1, 2)));
 std::string format(const char* fmt, ...) {
@@ -530,7 +457,128 @@ std::string format(const char* fmt, ...) {
   return std::string(buf, static_cast<size_t>(std::clamp(n, 0, static_cast<int>(sizeof buf) - 1)));
 }
 
-/// The number formats of python/soundmap/results.py RunRecord.write.
+/// Python's round(x, digits): the nearest double to x correctly rounded to `digits` decimals
+/// (printf rounds the exact binary value, as Python's dtoa does).
+double py_round(double x, int digits) { return std::strtod(format("%.*f", digits, x).c_str(), nullptr); }
+
+Json matrix2(const Eigen::Matrix2d& c) {
+  return Json::array({Json::array({c(0, 0), c(0, 1)}), Json::array({c(1, 0), c(1, 1)})});
+}
+
+/// One source-map entry (soundmap.pipeline.map_source_json).
+Json map_source_json(const MapSourceEntry& s) {
+  Json j;
+  j["id"] = s.id;
+  j["label"] = s.label;
+  j["kind"] = s.positioned ? "position" : "direction";
+  if (s.positioned) {
+    j["x"] = s.position.x();
+    j["y"] = s.position.y();
+    j["covariance"] = matrix2(s.covariance);
+  } else {
+    j["bearing"] = s.bearing;
+    j["from"] = Json::array({s.from.x(), s.from.y()});
+  }
+  Json p = Json::object();
+  for (const auto& [label, prob] : s.probabilities) p[label] = py_round(prob, 6);
+  j["probabilities"] = p;
+  j["first_seen"] = s.first_seen;
+  j["last_seen"] = s.last_seen;
+  j["observations"] = s.observations;
+  j["residual"] = py_round(s.residual, 4);
+  j["streams"] = s.streams;
+  Json spans = Json::array();
+  for (const auto& [a, b] : s.spans) spans.push_back(Json::array({a, b}));
+  j["spans"] = spans;
+  return j;
+}
+
+/// A stream's entry of map.json's history / streams (soundmap.pipeline._source_json): a
+/// position is the stream's fused one when it has one.
+Json source_json(const MappedSource& s) {
+  Json j;
+  j["id"] = s.id;
+  j["label"] = s.label;
+  const bool position = s.estimate.kind == EstimateKind::Position;
+  j["kind"] = position ? "position" : "direction";
+  Json votes = Json::object();
+  for (const auto& [label, n] : s.votes) votes[label] = n;
+  j["votes"] = votes;
+  j["first_seen"] = s.first_seen;
+  j["last_seen"] = s.last_seen;
+  j["source_id"] = s.source_id;
+  if (position) {
+    const Eigen::Vector2d& p = s.has_fused ? s.fused_position : s.estimate.position;
+    j["x"] = p.x();
+    j["y"] = p.y();
+    j["covariance"] = matrix2(s.has_fused ? s.fused_covariance : s.estimate.covariance);
+  } else {
+    j["bearing"] = s.estimate.bearing;
+    j["reason"] = s.estimate.reason;
+  }
+  return j;
+}
+
+/// The four files of a run, in the number formats of python/soundmap/results.py (CSV rows end
+/// in \r\n: Python's csv module writes them so).
+struct Outputs {
+  std::string estimates = "t,stream_id,label,kind,x,y,bearing,source_id\r\n";
+  std::string observations = "t,azimuth_deg,power,fit_residual,label,distance,stream_id,pose_health\r\n";
+  std::string poses = "t,x,y,theta,health\r\n";
+  Json final_map;
+  std::map<int, int> per_stream;  ///< observations that joined each stream
+  int frames = 0, detections = 0, identified = 0, dropped = 0, estimate_rows = 0, position_rows = 0;
+
+  /// One frame's rows. Given poses: every frame's localization health is `tracking`.
+  void add(const ChainFrame& f, const Pose2D& pose) {
+    ++frames;
+    poses += format("%.4f,%.5f,%.5f,%.6f,tracking\r\n", f.t, pose.x, pose.y, pose.theta);
+    for (size_t k = 0; k < f.detections.size(); ++k) {
+      const Detection& d = f.detections[k];
+      const int sid = f.stream_ids[k];
+      observations += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d,tracking\r\n", f.t, d.azimuth_deg, d.power,
+                             d.fit_residual, f.labels[k].c_str(),
+                             static_cast<double>(f.identifications[k].distance), sid);
+      identified += f.identifications[k].model >= 0;
+      dropped += sid < 0;
+      if (sid >= 0) ++per_stream[sid];
+    }
+    detections += static_cast<int>(f.detections.size());
+    for (const ChainEstimate& e : f.estimates) {
+      estimates += format("%.4f,%d,%s,%s,%.4f,%.4f,", f.t, e.stream_id, e.label.c_str(),
+                          e.position ? "position" : "direction", e.x, e.y);
+      if (!std::isnan(e.bearing)) estimates += format("%.5f", e.bearing);
+      estimates += format(",%d\r\n", e.source_id);
+      position_rows += e.position;
+    }
+    estimate_rows += static_cast<int>(f.estimates.size());
+  }
+
+  /// map.json (soundmap.pipeline.final_map_json): the source map with each entry's pose
+  /// health, the ended streams and the streams live at the end.
+  void finish(const SoundMap& map) {
+    Json sources = Json::array(), history = Json::array(), streams = Json::array();
+    for (const MapSourceEntry& s : map.source_map().sources()) {
+      Json j = map_source_json(s);
+      int n = 0;
+      for (const int sid : s.streams) n += per_stream.count(sid) ? per_stream.at(sid) : 0;
+      j["pose_health"] = n ? Json{{"tracking", n}} : Json::object();
+      sources.push_back(j);
+    }
+    for (const MappedSource& s : map.history()) history.push_back(source_json(s));
+    for (const MappedSource& s : map.sources()) streams.push_back(source_json(s));
+    final_map["sources"] = sources;
+    final_map["history"] = history;
+    final_map["streams"] = streams;
+  }
+};
+
+void write_text(const fs::path& p, const std::string& text) {
+  std::ofstream f(p);
+  f << text;
+  if (!f) throw std::runtime_error("cannot write " + p.string());
+}
+
 void write_outputs(const Outputs& o, const fs::path& out) {
   const fs::path parent = out.has_parent_path() ? out.parent_path() : fs::path(".");
   fs::create_directories(parent);
@@ -538,131 +586,30 @@ void write_outputs(const Outputs& o, const fs::path& out) {
   fs::remove_all(tmp);
   fs::create_directories(tmp);
   write_text(tmp / "map.json", o.final_map.dump(1) + "\n");
-  std::string csv = "t,stream_id,label,kind,x,y,bearing,source_id\n";
-  for (const EstimateRow& e : o.estimates) {
-    csv += format("%.4f,%d,%s,%s,%.4f,%.4f,", e.t, e.stream_id, e.label.c_str(), e.kind.c_str(), e.x, e.y);
-    if (e.bearing) csv += format("%.5f", *e.bearing);
-    csv += format(",%d\n", e.source_id);
-  }
-  write_text(tmp / "estimates.csv", csv);
-  // Given poses: every frame's localization health is `tracking` (the last columns).
-  csv = "t,azimuth_deg,power,fit_residual,label,distance,stream_id,pose_health\n";
-  for (const ObservationRow& r : o.observations) {
-    csv += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d,tracking\n", r.t, r.azimuth_deg, r.power, r.fit_residual,
-                  r.label.c_str(), r.distance, r.stream_id);
-  }
-  write_text(tmp / "observations.csv", csv);
-  csv = "t,x,y,theta,health\n";
-  for (size_t i = 0; i < o.frame_t.size(); ++i) {
-    const Pose2D& p = o.frame_pose[i];
-    csv += format("%.4f,%.5f,%.5f,%.6f,tracking\n", o.frame_t[i], p.x, p.y, p.theta);
-  }
-  write_text(tmp / "poses.csv", csv);
+  write_text(tmp / "estimates.csv", o.estimates);
+  write_text(tmp / "observations.csv", o.observations);
+  write_text(tmp / "poses.csv", o.poses);
   fs::remove_all(out);
   fs::rename(tmp, out);
 }
 
 // ------------------------------------------------------------------------------------ the chain
 
-struct Timing {
-  double load = 0, train = 0, stft = 0, frontend = 0, pcms = 0, mapping = 0, write = 0;
-};
-
-struct ChainStats {
-  int frames = 0, detections = 0, identified = 0, dropped = 0, position_rows = 0;
-};
-
-/// Frame by frame, as soundmap.pipeline.Pipeline._process: pose(t) -> FrontEnd -> PCMs ->
-/// SoundMap::update -> rows. FrontEnd::process(frame) is process_spectra(stft.forward(frame));
-/// the two halves are called apart here only to time the STFT on its own.
+/// Every hop through the chain, as soundmap.pipeline.Pipeline.run: the pose at each frame's
+/// time, then one push. Every stage at its defaults (= `soundmap config dump`'s).
 Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const PoseTrack& poses,
-                  const PcmsModelSet& models, Timing& timing, ChainStats& st) {
-  const FrontEnd fe(g);
-  const Eigen::Index frames = (samples.cols() - kFrame) / kHop + 1;
-  // Every params struct at its defaults = config.py's (the source-map section is made from the
-  // C++ struct itself); the model names index each detection's distances.
-  std::vector<std::string> names;
-  for (const PitchClusterMap& m : models.models()) names.push_back(m.label);
-  SoundMap map({}, {}, {}, {}, {}, names);
+                  const PcmsModelSet& models, double& chain_ms) {
+  AuditionChain chain(g, ChainParams{}, models);
   Outputs out;
-  Spectra x;
-  std::vector<Observation> obs;
-  for (Eigen::Index i = 0; i < frames; ++i) {
-    const double t = static_cast<double>(kHop * i + kFrame / 2) / kRate;
-    const Pose2D pose = poses.at(t);
-    auto t0 = Clock::now();
-    fe.stft().forward(samples.middleCols(i * kHop, kFrame), x);
-    timing.stft += ms_since(t0);
-    t0 = Clock::now();
-    const FrameResult fr = fe.process_spectra(x, t);
-    timing.frontend += ms_since(t0);
-
-    t0 = Clock::now();
-    std::vector<Identification> ids;
-    Eigen::MatrixXf dist;
-    if (!fr.detections.empty()) {
-      const SpectrumRows mags = fr.separated.cwiseAbs();
-      ids = models.identify_batch(mags);
-      dist = models.distances(mags);  // the source map's label evidence (every frame)
-    }
-    timing.pcms += ms_since(t0);
-
-    obs.clear();
-    for (size_t k = 0; k < fr.detections.size(); ++k) {
-      const Identification& id = ids[k];
-      const std::string& label = id.model >= 0 ? models.models()[static_cast<size_t>(id.model)].label : kUnknown;
-      std::vector<float> d(static_cast<size_t>(dist.cols()));
-      for (Eigen::Index c = 0; c < dist.cols(); ++c) {
-        d[static_cast<size_t>(c)] = dist(static_cast<Eigen::Index>(k), c);
-      }
-      obs.push_back({fr.detections[k].azimuth_deg * (kPi / 180.0), label, fr.detections[k].power,
-                     std::move(d)});
-    }
-    t0 = Clock::now();
-    const std::vector<int> stream = map.update(t, pose, obs);
-    timing.mapping += ms_since(t0);
-
-    out.frame_t.push_back(t);
-    out.frame_pose.push_back(pose);
-    for (size_t k = 0; k < fr.detections.size(); ++k) {
-      const Detection& d = fr.detections[k];
-      out.observations.push_back({t, d.azimuth_deg, d.power, d.fit_residual, obs[k].label,
-                                  static_cast<double>(ids[k].distance), stream[k]});
-      st.identified += obs[k].label != kUnknown;
-      st.dropped += stream[k] < 0;
-    }
-    st.detections += static_cast<int>(fr.detections.size());
-    for (const MappedSource& s : map.sources()) {
-      if (s.estimate.kind == EstimateKind::Position) {
-        out.estimates.push_back({t, s.id, s.source_id >= 0 ? s.map_label : s.label, "position",
-                                 s.estimate.position.x(), s.estimate.position.y(), std::nullopt,
-                                 s.source_id});
-        ++st.position_rows;
-      } else {
-        // A direction is drawn from the robot position of the stream's newest observation.
-        out.estimates.push_back({t, s.id, s.source_id >= 0 ? s.map_label : s.label, "direction",
-                                 s.origin.x(), s.origin.y(), s.estimate.bearing, s.source_id});
-      }
-    }
+  for (Eigen::Index k = 0; k < samples.cols() / kHop; ++k) {
+    const double t = chain.next_time();
+    const Pose2D pose = std::isnan(t) ? Pose2D{} : poses.at(t);
+    const auto t0 = Clock::now();
+    const std::optional<ChainFrame> f = chain.push(samples.middleCols(k * kHop, kHop), pose);
+    chain_ms += ms_since(t0);
+    if (f) out.add(*f, pose);
   }
-  st.frames = static_cast<int>(frames);
-  Json sources = Json::array(), history = Json::array(), streams = Json::array();
-  // pose_health: the pose quality of each source's evidence (soundmap.pipeline.final_map_json).
-  std::map<int, int> per_stream;
-  for (const ObservationRow& r : out.observations)
-    if (r.stream_id >= 0) ++per_stream[r.stream_id];
-  for (const MapSourceEntry& s : map.source_map().sources()) {
-    Json j = map_source_json(s);
-    int n = 0;
-    for (const int sid : s.streams) n += per_stream.count(sid) ? per_stream.at(sid) : 0;
-    j["pose_health"] = n ? Json{{"tracking", n}} : Json::object();
-    sources.push_back(j);
-  }
-  for (const MappedSource& s : map.history()) history.push_back(source_json(s));
-  for (const MappedSource& s : map.sources()) streams.push_back(source_json(s));
-  out.final_map["sources"] = sources;   // the source map: one entry per sound
-  out.final_map["history"] = history;   // the raw ended streams
-  out.final_map["streams"] = streams;   // the streams live at the end
+  out.finish(chain.map());
   return out;
 }
 
@@ -698,6 +645,10 @@ void print_map(const Json& m) {
     }
   }
 }
+
+struct Timing {
+  double load = 0, train = 0, write = 0;
+};
 
 int run(const Options& o) {
   Timing timing;
@@ -742,43 +693,46 @@ int run(const Options& o) {
   timing.load = ms_since(t0);
 
   t0 = Clock::now();
-  library = o.synthetic ? scene->library : read_library(o.library);
-  const PcmsModelSet models = train_models(library, PcmsSettings{});
-  timing.train = ms_since(t0);
   int clips = 0;
-  for (const LabelledClips& c : library) clips += static_cast<int>(c.signals.size());
+  std::optional<PcmsModelSet> models;
+  if (!o.models.empty()) {
+    models = load_pcms_models(o.models);
+  } else {
+    library = o.synthetic ? scene->library : read_library(o.library);
+    models = train_models(library, PcmsSettings{});
+    for (const LabelledClips& c : library) clips += static_cast<int>(c.signals.size());
+  }
+  timing.train = ms_since(t0);
 
-  ChainStats st;
-  const Outputs out = run_chain(g, rec.samples.leftCols(n), poses, models, timing, st);
+  double chain_ms = 0.0;
+  const Outputs out = run_chain(g, rec.samples.leftCols(n), poses, *models, chain_ms);
   t0 = Clock::now();
   write_outputs(out, o.out);
   timing.write = ms_since(t0);
 
   const double audio_s = static_cast<double>(n) / kRate;
   std::printf("map_recording: %d frames (%.2f s of %d-channel audio), %d detections (%d identified, "
-              "%d dropped as duplicates), %zu estimate rows (%d with a position)\n",
-              st.frames, audio_s, g.size(), st.detections, st.identified, st.dropped,
-              out.estimates.size(), st.position_rows);
+              "%d dropped as duplicates), %d estimate rows (%d with a position)\n",
+              out.frames, audio_s, g.size(), out.detections, out.identified, out.dropped,
+              out.estimate_rows, out.position_rows);
   std::printf("final map (%zu sources; streams: %zu live, %zu ended):\n", out.final_map["sources"].size(),
               out.final_map["streams"].size(), out.final_map["history"].size());
   print_map(out.final_map);
-  const double chain = timing.stft + timing.frontend + timing.pcms + timing.mapping;
   std::printf("timing (wall, one thread):\n");
   std::printf("  load (or synthesize) input  %9.1f ms\n", timing.load);
-  std::printf("  train PCMs (%2zu classes, %3d clean clips) %9.1f ms\n", models.models().size(), clips, timing.train);
-  const double f = std::max(st.frames, 1);
-  std::printf("  STFT                        %9.1f ms  %7.3f ms/frame\n", timing.stft, timing.stft / f);
-  std::printf("  DSBF + MLF + FBS            %9.1f ms  %7.3f ms/frame\n", timing.frontend, timing.frontend / f);
-  std::printf("  PCMs identification         %9.1f ms  %7.3f ms/frame\n", timing.pcms, timing.pcms / f);
-  std::printf("  streams + triangulation     %9.1f ms  %7.3f ms/frame\n", timing.mapping, timing.mapping / f);
+  if (o.models.empty())
+    std::printf("  train PCMs (%2zu classes, %3d clean clips) %9.1f ms\n", models->models().size(), clips, timing.train);
+  else
+    std::printf("  load PCMs models (%2zu classes) %9.1f ms\n", models->models().size(), timing.train);
+  const double f = std::max(out.frames, 1);
   std::printf("  write outputs               %9.1f ms\n", timing.write);
   std::printf("  audition chain              %9.1f ms  %7.3f ms/frame = %.1fx real time (%.2f s audio)\n",
-              chain, chain / f, audio_s * 1e3 / std::max(chain, 1e-9), audio_s);
+              chain_ms, chain_ms / f, audio_s * 1e3 / std::max(chain_ms, 1e-9), audio_s);
   std::printf("wrote %s/{map.json,estimates.csv,observations.csv,poses.csv}\n", o.out.c_str());
 
   if (o.synthetic) {
     // The smoke check: the chain must have put a source on the map with a position.
-    if (st.position_rows == 0) {
+    if (out.position_rows == 0) {
       std::fprintf(stderr, "map_recording: error: the synthetic scene produced no position estimate\n");
       return 1;
     }

@@ -135,7 +135,7 @@ def run_with_snapshots(geometry: ArrayGeometry, models, poses: PoseProvider, aud
     samples = np.asarray(audio.samples, np.float32)
 
     def snapshot(t: float) -> MapSnapshot:
-        return MapSnapshot(t, [map_source_json(s) for s in pipe.mapper.map_sources()],
+        return MapSnapshot(t, [map_source_json(s) for s in pipe.map_sources()],
                            np.array(pipe.record.frame_poses, float).reshape(-1, 3))
 
     try:

@@ -229,6 +229,41 @@ def _convert(s: _core.MappedSource) -> MappedSource:
     )
 
 
+def map_params(
+    tracking: TrackingConfig,  # type: ignore[valid-type]
+    triangulation: TriangulationConfig,  # type: ignore[valid-type]
+    source_map: SourceMapConfig,  # type: ignore[valid-type]
+) -> tuple:
+    """The C++ structs of the sound map (TrackingParams, TriangulationParams, FusionParams,
+    LabelVoteParams, SourceMapParams) from its config sections, checked."""
+    tri = triangulation
+    if int(tri.label_min_votes) != tri.label_min_votes or tri.label_min_votes < 1:
+        raise InputError("triangulation.label_min_votes must be a whole number >= 1 "
+                         f"(got {tri.label_min_votes})")
+    if not tri.label_vote_ratio >= 1.0:
+        raise InputError(f"triangulation.label_vote_ratio must be >= 1 (got "
+                         f"{tri.label_vote_ratio}); 1 lets the plain majority win")
+    t = core_structs(tri)
+    return (core_params(tracking), t["TriangulationParams"], t["FusionParams"],
+            t["LabelVoteParams"], core_params(source_map))
+
+
+def convert_sources(core_map) -> list[MappedSource]:
+    """The live streams of a _core.SoundMap (or an AuditionChain's map), by id."""
+    return [_convert(s) for s in core_map.sources]
+
+
+def convert_history(core_map, history: list[MappedSource]) -> None:
+    """Append the streams that ended since ``history`` was last brought up to date (the core's
+    history only grows): each ended stream is converted once."""
+    history.extend(_convert(s) for s in core_map.history_since(len(history)))
+
+
+def convert_map_sources(core_map) -> list[MapSource]:
+    """The source map of a _core.SoundMap: every sound heard so far, by id."""
+    return [_convert_map_source(e) for e in core_map.map_sources]
+
+
 class SoundMapper:
     """Streams (eq. 2-3) + RANSAC triangulation (Table I) + reliability, every time step, and
     the source map above them (one entry per physical sound; ``map_sources()``).
@@ -246,20 +281,9 @@ class SoundMapper:
         self.triangulation = triangulation or TriangulationConfig()
         self.source_map = source_map or SourceMapConfig()
         self.models = list(models)
-        tri = self.triangulation
-        if int(tri.label_min_votes) != tri.label_min_votes or tri.label_min_votes < 1:
-            raise InputError("triangulation.label_min_votes must be a whole number >= 1 "
-                             f"(got {tri.label_min_votes})")
-        if not tri.label_vote_ratio >= 1.0:
-            raise InputError(f"triangulation.label_vote_ratio must be >= 1 (got "
-                             f"{tri.label_vote_ratio}); 1 lets the plain majority win")
-        tri_core = core_structs(self.triangulation)
         try:
-            self._map = _core.SoundMap(
-                core_params(self.tracking), tri_core["TriangulationParams"],
-                tri_core["FusionParams"], tri_core["LabelVoteParams"],
-                core_params(self.source_map), self.models,
-            )
+            self._map = _core.SoundMap(*map_params(self.tracking, self.triangulation,
+                                                   self.source_map), self.models)
         except ValueError as e:
             raise InputError(f"mapping config: {e}") from e
         self._history: list[MappedSource] = []
@@ -294,10 +318,10 @@ class SoundMapper:
         self._t = t
         ids = self._map.update(t, float(pose[0]), float(pose[1]), float(pose[2]), az, labels,
                                power, dist)
-        self._history.extend(_convert(s) for s in self._map.history_since(len(self._history)))
+        convert_history(self._map, self._history)
         return MapSnapshot(
             t=t,
-            sources=[_convert(s) for s in self._map.sources],
+            sources=convert_sources(self._map),
             history=HistoryPrefix(self._history),
             assignments=list(ids),
         )
@@ -330,18 +354,17 @@ class SoundMapper:
         ids = self._map.run(t, poses, frame, az, list(labels), power)
         if len(t):
             self._t = float(t[-1])
-        self._history.extend(_convert(s) for s in self._map.history_since(len(self._history)))
+        convert_history(self._map, self._history)
         return np.asarray(ids)
 
     def snapshot(self) -> MapSnapshot:
         """The current map (after the last update or run)."""
         return MapSnapshot(t=self._t if self._t is not None else 0.0,
-                           sources=[_convert(s) for s in self._map.sources],
-                           history=list(self._history))
+                           sources=convert_sources(self._map), history=list(self._history))
 
     def map_sources(self) -> list[MapSource]:
         """The source map now: every sound heard so far (with enough bearings), by id."""
-        return [_convert_map_source(e) for e in self._map.map_sources]
+        return convert_map_sources(self._map)
 
     @property
     def merges(self) -> list[tuple[int, int]]:

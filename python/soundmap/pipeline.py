@@ -16,13 +16,26 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from sys import intern  # a long run's rows share a few labels: one string each
 
 import numpy as np
 
+from soundmap import _core
 from soundmap.config import Config
 from soundmap.errors import InputError
+from soundmap.frontend import core_params as frontend_params
+from soundmap.health import ChannelHealth
 from soundmap.io.arrays import ArrayGeometry
 from soundmap.io.poses import HEALTH_STATES, UNTRUSTED, Poses
+from soundmap.mapping import (
+    MapSnapshot,
+    Observation,
+    SoundMapper,
+    convert_history,
+    convert_map_sources,
+    convert_sources,
+    map_params,
+)
 from soundmap.results import EstimateRow, ObservationRow, RunRecord
 
 
@@ -135,20 +148,31 @@ class LocalizedPoses(PoseProvider):
 
 @dataclass
 class FrameOutput:
-    """What one frame produced (online callers get this from ``push``)."""
+    """What one frame produced (online callers get this from ``push``; the map at that time
+    is ``Pipeline.snapshot()``)."""
 
     t: float
     pose: tuple[float, float, float]
     observations: list[ObservationRow]
-    snapshot: object  # soundmap.mapping.MapSnapshot
     estimates: list[EstimateRow] = field(default_factory=list)  # estimates.csv rows of t
     spectrum: np.ndarray | None = None  # the frame's spatial spectrum (power per azimuth)
     pose_health: str = "tracking"
 
 
+def chain_params(config: Config):  # -> soundmap._core.ChainParams
+    """The C++ parameters of the whole chain from a config (checked, errors naming the key)."""
+    p = _core.ChainParams()
+    p.frontend = frontend_params(config.frontend)
+    (p.tracking, p.triangulation, p.fusion, p.labels,
+     p.source_map) = map_params(config.tracking, config.triangulation, config.source_map)
+    return p
+
+
 @dataclass
 class Pipeline:
-    """Runs the chain on one array's audio; see the module docstring."""
+    """Runs the chain on one array's audio; see the module docstring. The chain itself
+    (front-end, PCMs, sound map) is one C++ object, soundmap._core.AuditionChain, pushed once
+    per hop; this class keeps the pose provider, channel health and the run record."""
 
     geometry: ArrayGeometry
     models: object  # soundmap.pcms.PcmsModelSet
@@ -156,32 +180,24 @@ class Pipeline:
     config: Config = field(default_factory=Config)
 
     def __post_init__(self) -> None:
-        from soundmap.frontend import Frontend
-        from soundmap.mapping import SoundMapper
-
         fe = self.config.frontend
-        self.frontend = Frontend(self.geometry, fe)
-        # Channel health (soundmap.health): bad mics are left out of a rebuilt front-end.
+        try:
+            self.chain = _core.AuditionChain(self.geometry.to_core(), chain_params(self.config),
+                                             self.models._impl)
+        except ValueError as e:
+            raise InputError(f"chain config: {e}") from e
+        # Channel health (soundmap.health): bad mics are left out of the chain's front-end.
         self.health = None
         if self.config.health.enabled:
-            from soundmap.health import ChannelHealth
-
             self.health = ChannelHealth(self.geometry, fe.sample_rate, fe.hop_length,
                                         self.config.health)
-        self._keep: np.ndarray | None = None  # the mics the front-end uses (None: all)
         self.on_health: Callable[[object], None] | None = None  # called with each event
         # Called with every frame's output (e.g. soundmap.view.LiveRecording: run --view).
         self.on_frame: Callable[[FrameOutput], None] | None = None
-        self.mapper = SoundMapper(self.config.tracking, self.config.triangulation,
-                                  self.config.source_map, list(self.models.labels))
         self._n = fe.frame_length
         self._hop = fe.hop_length
-        self._fs = fe.sample_rate
-        self._buf = np.zeros((self.geometry.size, self._n), np.float32)
-        self._filled = 0
-        self._frames = 0
         self.record = RunRecord()
-        self.last_snapshot = None
+        self._history: list = []  # the chain's ended streams, converted (soundmap.mapping)
         # Observations per stream and pose health: the pose quality of each map source's evidence.
         self._stream_pose_health: dict[int, dict[str, int]] = {}
 
@@ -191,75 +207,76 @@ class Pipeline:
         if hop.shape != (self.geometry.size, self._hop):
             raise InputError(f"push expects {self.geometry.size} x {self._hop} samples, got "
                              f"{hop.shape[0]} x {hop.shape[1] if hop.ndim > 1 else 1}")
-        if not np.all(np.isfinite(hop)):
-            raise InputError("audio hop contains NaN or Inf")
-        self._buf[:, :-self._hop] = self._buf[:, self._hop:]
-        self._buf[:, -self._hop:] = hop
-        self._filled = min(self._filled + self._hop, self._n)
-        if self._filled < self._n:
-            return None
-        # Frame i covers samples [hop*i, hop*i + n): its centre is the time stamp.
-        t = (self._hop * self._frames + self._n / 2) / self._fs
-        self._frames += 1
-        return self._process(self._buf, t)
-
-    def _process(self, frame: np.ndarray, t: float) -> FrameOutput:
-        from soundmap.mapping import Observation
-
+        t = self.chain.next_time
+        if math.isnan(t):
+            return self._push(hop)
+        # The frame's pose first: a pose provider is causal, it may advance the filter to t.
         pose = self.poses.pose_at(t)
         pose_health = self.poses.health_at(t)
-        fr = self.frontend.process(frame if self._keep is None else frame[self._keep])
+        # A pose that is lost or ambiguous would put the bearings anywhere: the chain keeps
+        # them in observations.csv (stream -1, marked) but out of streams and triangulation.
+        fr = self._push(hop, *pose, pose_health not in UNTRUSTED)
         if self.health is not None:
-            self._check_health(frame, t, fr)
-        ids = self.models.identify_batch(fr.separated) if fr.detections else []
-        # Every model's distance: the source map's label evidence (all frames, not only those
-        # that passed the frame decision).
-        dist = self.models.distances(fr.separated) if fr.detections else np.zeros((0, 0))
-        observations = [Observation(d.azimuth_deg, i.label, d.power, dk)
-                        for d, i, dk in zip(fr.detections, ids, dist, strict=True)]
-        # A pose that is lost or ambiguous would put the bearings anywhere: they are kept in
-        # observations.csv (stream -1, marked) but join no stream and no triangulation.
-        trusted = pose_health not in UNTRUSTED
-        snap = self.mapper.update(t, pose, observations if trusted else [])
-        stream_ids = snap.assignments if trusted else [-1] * len(observations)
-        rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, i.label, i.distance,
-                               int(sid), dk, pose_health)
-                for d, i, sid, dk in zip(fr.detections, ids, stream_ids, dist, strict=True)]
+            self._check_health(t, fr)
+        dist = np.array(fr.distances, np.float32)
+        rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, intern(lab),
+                               i.distance, sid, dk, pose_health)
+                for d, lab, i, sid, dk in zip(fr.detections, fr.labels, fr.identifications,
+                                              fr.stream_ids, dist, strict=True)]
         count_pose_health(self._stream_pose_health, rows)
-        est = _estimate_rows(t, snap)
+        # A position's bearing is math.nan itself (rows compare equal, as remap's do).
+        est = [EstimateRow(t, e.stream_id, intern(e.label), "position", e.x, e.y, math.nan,
+                           e.source_id) if e.position else
+               EstimateRow(t, e.stream_id, intern(e.label), "direction", e.x, e.y, e.bearing,
+                           e.source_id) for e in fr.estimates]
         self.record.add(t, pose, rows, est, pose_health)
-        self.last_snapshot = snap
-        out = FrameOutput(t, pose, rows, snap, est, fr.spectrum.power, pose_health)
+        out = FrameOutput(t, pose, rows, est, np.array(fr.spectrum.power), pose_health)
         if self.on_frame is not None:
             self.on_frame(out)
         return out
 
-    def _check_health(self, frame: np.ndarray, t: float, fr) -> None:
-        """Feed the channel-health monitor; when the set of bad mics changes, the front-end is
-        rebuilt for the others (DSBF steering, MLF's main-lobe model) from the next frame on."""
-        from soundmap.frontend import Frontend
+    def _push(self, hop: np.ndarray, *pose_trusted):
+        try:
+            return self.chain.push(hop, *pose_trusted)
+        except ValueError as e:  # NaN / Inf in the hop (the chain checks it)
+            raise InputError(str(e)) from e
 
+    def _check_health(self, t: float, fr) -> None:
+        """Feed the channel-health monitor; when the set of bad mics changes, the chain's
+        front-end is rebuilt for the others (DSBF steering, MLF's main-lobe model) from the next
+        frame on."""
         strongest = max(fr.detections, key=lambda d: d.power).azimuth_deg \
             if fr.detections else None
-        events = self.health.update(frame, t, strongest)
+        events = self.health.update(self.chain.frame, t, strongest)
         if not events:
             return
         self.record.health.extend(e.json() for e in events)
         for e in events:
             if self.on_health is not None:
                 self.on_health(e)
-        out = set(self.health.excluded)
-        keep = np.array([i for i in range(self.geometry.size) if i not in out], int)
-        before = np.arange(self.geometry.size) if self._keep is None else self._keep
-        if np.array_equal(keep, before):
+        out = sorted(set(self.health.excluded))
+        keep = [i for i in range(self.geometry.size) if i not in out]
+        if keep == list(self.chain.mics):
             return  # a clipping warning, or a change that leaves the same mics in use
         if len(keep) < 3:
             raise InputError(f"t = {t:.1f} s: only {len(keep)} healthy mics left (channels "
-                             f"{sorted(out)} are bad): check the array's wiring")
-        sub = ArrayGeometry(f"{self.geometry.name} without {sorted(out)}",
-                            self.geometry.mics[keep]) if out else self.geometry
-        self.frontend = Frontend(sub, self.config.frontend)
-        self._keep = keep if out else None
+                             f"{out} are bad): check the array's wiring")
+        self.chain.exclude(out)
+
+    @property
+    def mics_in_use(self) -> list[int]:
+        """The mics the chain's front-end uses now (channel health may leave some out)."""
+        return list(self.chain.mics)
+
+    def snapshot(self):  # -> soundmap.mapping.MapSnapshot
+        """The map now: live streams (by id) and ended ones (in the order they ended)."""
+        m = self.chain.map
+        convert_history(m, self._history)
+        return MapSnapshot(m.time, convert_sources(m), list(self._history))
+
+    def map_sources(self) -> list:  # -> list[soundmap.mapping.MapSource]
+        """The source map now: every sound heard so far (with enough bearings), by id."""
+        return convert_map_sources(self.chain.map)
 
     def frame_count(self, n_samples: int) -> int:
         """Full frames in a recording of n_samples (frame i covers [hop i, hop i + n))."""
@@ -292,8 +309,8 @@ class Pipeline:
 
     def finish(self) -> dict:
         """The final map (the source map, ended and live streams) as written to map.json."""
-        self.record.final_map = final_map_json(self.last_snapshot, self.mapper.map_sources(),
-                                               self._stream_pose_health)
+        snap = self.snapshot() if self.chain.frames else None
+        self.record.final_map = final_map_json(snap, self.map_sources(), self._stream_pose_health)
         return self.record.final_map
 
 
@@ -320,8 +337,6 @@ def remap(rec: RunRecord, config: Config | None = None,
     parameters can be tried without the front-end and PCMs. With the run's own config the
     result equals the run (tested). ``models``: the PCMs model names, for the per-model
     distances the run's observations carry in memory (label evidence of the source map)."""
-    from soundmap.mapping import Observation, SoundMapper
-
     cfg = config or Config()
     models = list(models or [])
     mapper = SoundMapper(cfg.tracking, cfg.triangulation, cfg.source_map, models)

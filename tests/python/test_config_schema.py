@@ -16,7 +16,7 @@ from soundmap.config import core_structs, dump_toml, params_of
 PARAMS = ("StftParams", "DsbfParams", "MlfParams", "FrontEndParams", "TrackingParams",
           "TriangulationParams", "FusionParams", "LabelVoteParams", "SourceMapParams",
           "BinarizerParams", "DecisionParams", "LaserConfig", "LocalizationConfig",
-          "PlanningConfig")
+          "PlanningConfig", "ChainParams")
 SCHEMA_KEYS = {"name", "key", "type", "nested", "default", "unit", "doc", "min", "max"}
 
 # Config keys that differ from their C++ member: the public names stay (README config docs).

@@ -5,6 +5,7 @@ what the inputs imply. The examples are installed next to the venv's python by t
 from __future__ import annotations
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +18,9 @@ ARRAY = DATA / "arrays" / "soundmap32.json"
 
 
 def _exe(name: str) -> str:
-    p = Path(sys.executable).parent / name
+    """The installed example, or the one in SOUNDMAP_EXAMPLES (a developer build's
+    build/<dir>/cpp/examples, to test a tree's own build)."""
+    p = Path(os.environ.get("SOUNDMAP_EXAMPLES", Path(sys.executable).parent)) / name
     assert p.is_file(), f"{name} not installed next to {sys.executable} (run tools/setup.sh)"
     return str(p)
 
@@ -61,3 +64,23 @@ def test_robot_drive_localizes_along_its_plan(tmp_path):
     travelled = np.sum(np.hypot(np.diff(d["true_x"]), np.diff(d["true_y"])))
     assert 6.0 <= travelled <= 8.5  # 20 s at the 0.4 m/s mean speed
     assert (tmp_path / "drive.png").stat().st_size > 10_000
+
+
+def test_map_recording_over_a_model_file_writes_what_soundmap_run_writes(tmp_path):
+    """Issue #14: map_recording and `soundmap run` are one AuditionChain: with the model file
+    run uses, the four outputs are byte-identical (4 s of paper-exp5, two talkers crossing)."""
+    from soundmap.cli import main
+    from soundmap.library import room_models_path
+    from soundmap.sim import Scenario, render
+
+    sim = render(Scenario.load("paper-exp5"), out_dir=tmp_path / "sim", duration=4.0)
+    wav, poses = sim.out_dir / "audio.wav", sim.out_dir / "poses.csv"
+    assert main(["run", "--audio", str(wav), "--array", "soundmap32", "--poses", str(poses),
+                 "--out", str(tmp_path / "py")]) == 0
+    p = _run(_exe("map_recording"), "--audio", str(wav), "--array", str(ARRAY), "--poses",
+             str(poses), "--models", str(room_models_path()), "--out", str(tmp_path / "cpp"))
+    assert "audition chain" in p.stdout
+    for name in ("map.json", "estimates.csv", "observations.csv", "poses.csv"):
+        assert (tmp_path / "cpp" / name).read_bytes() == (tmp_path / "py" / name).read_bytes(), name
+    rows = list(csv.DictReader((tmp_path / "cpp" / "estimates.csv").open()))
+    assert any(r["kind"] == "position" for r in rows)  # the comparison covers positions

@@ -133,7 +133,7 @@ def test_pipeline_rebuilds_the_front_end_without_dead_mics(geo):
     pipe.on_health = seen.append
     rec = pipe.run(x)
     assert sorted(e.channel for e in seen) == [0, 8, 16, 24]
-    assert pipe.frontend.geometry.size == 28
+    assert len(pipe.mics_in_use) == 28
     assert sorted({e["channel"] for e in rec.health}) == [0, 8, 16, 24]
     # The source is still found, at its direction, by the 28 healthy mics.
     late = [o.azimuth_deg for o in rec.observations if o.t > 3.0]

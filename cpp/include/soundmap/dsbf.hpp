@@ -42,10 +42,14 @@ struct DsbfParams {
 /// Power over an azimuth grid (paper Fig. 1, "spatial spectrum"), per sub-band and in total.
 /// Scale: per-bin average of |y|^2 with y the DSBF output (same scale as the Stft of a mono
 /// signal at the array centre) times the bin weight; whitened, a lone source peaks at 1.
+using BandPower = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+#define SOUNDMAP_SPATIAL_SPECTRUM_FIELDS(X)                                                    \
+  X(Eigen::VectorXf, azimuths_deg, {}, "n_dirs, robot frame, counter-clockwise from x")        \
+  X(BandPower, band_power, {}, "bands x n_dirs")                                               \
+  X(Eigen::VectorXf, power, {}, "n_dirs: bin-weighted mean of the bands")
+
 struct SpatialSpectrum {
-  Eigen::VectorXf azimuths_deg;  ///< n_dirs, robot frame, counter-clockwise from x
-  Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> band_power;  ///< bands x n_dirs
-  Eigen::VectorXf power;  ///< n_dirs: bin-weighted mean of the bands
+  SOUNDMAP_FIELDS(SpatialSpectrum, SOUNDMAP_SPATIAL_SPECTRUM_FIELDS)
 };
 
 /// DSBF of one geometry. Steering vectors are precomputed at construction.

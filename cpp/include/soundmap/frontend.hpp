@@ -33,11 +33,14 @@ struct FrontEndParams {
   SOUNDMAP_PARAMS(FrontEndParams, SOUNDMAP_FRONTEND_PARAMS)
 };
 
+#define SOUNDMAP_FRAME_RESULT_FIELDS(X)                                                        \
+  X(double, t, 0.0, "frame centre (s)")                                                        \
+  X(std::vector<Detection>, detections, {}, "strongest first")                                 \
+  X(Eigen::MatrixXcf, separated, {}, "n_det x bins (FBS)")                                     \
+  X(SpatialSpectrum, spectrum, {}, "the frame's spatial spectrum")
+
 struct FrameResult {
-  double t = 0.0;                    ///< frame centre (s)
-  std::vector<Detection> detections;  ///< strongest first
-  Eigen::MatrixXcf separated;         ///< n_det x bins (FBS)
-  SpatialSpectrum spectrum;
+  SOUNDMAP_FIELDS(FrameResult, SOUNDMAP_FRAME_RESULT_FIELDS)
 };
 
 class FrontEnd {

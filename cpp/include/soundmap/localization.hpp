@@ -107,22 +107,26 @@ const char* to_string(LocalizationHealth h);
 
 /// One localization output (paper IV-A): pose mean (x, y, theta) in the map frame and its 3 x 3
 /// covariance; `pf_mean` is MRPT's particle mean before refinement.
+#define SOUNDMAP_POSE_ESTIMATE_FIELDS(X)                                                          \
+  X(double, t, 0.0, "s")                                                                          \
+  X(Eigen::Vector3d, mean, Eigen::Vector3d::Zero(), "x, y, theta (m, m, rad), map frame")         \
+  X(Eigen::Matrix3d, cov, Eigen::Matrix3d::Identity(), "3 x 3 covariance of mean")                \
+  X(Eigen::Vector3d, pf_mean, Eigen::Vector3d::Zero(), "MRPT's particle mean before refinement")  \
+  X(int, particles, 0, "particles this step")                                                     \
+  X(bool, refined, false, "the mean was refined by scan matching")                                \
+  X(LocalizationHealth, health, LocalizationHealth::tracking, "health state (bound as a string)") \
+  X(double, likelihood, 0.0, "mean per-ray scan likelihood at the particles this step")           \
+  X(double, w_fast, 0.0, "short-term average of `likelihood`")                                    \
+  X(double, w_slow, 0.0, "long-term average of `likelihood`")                                     \
+  X(double, agreement, 0.0, "share of the scan's returns explained by the map at `mean`")         \
+  X(bool, injected, false, "particles were injected (recovery) after this step")                  \
+  X(Eigen::MatrixX4d, modes, {},                                                                  \
+    "candidate poses, one row per mode with >= mode_min_share of "                                \
+    "the weight: x, y, theta, share; row 0 is the mode `mean` "                                   \
+    "reports")
+
 struct PoseEstimate {
-  double t = 0.0;
-  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-  Eigen::Matrix3d cov = Eigen::Matrix3d::Identity();
-  Eigen::Vector3d pf_mean = Eigen::Vector3d::Zero();
-  int particles = 0;
-  bool refined = false;
-  LocalizationHealth health = LocalizationHealth::tracking;
-  double likelihood = 0.0;  ///< mean per-ray scan likelihood at the particles this step
-  double w_fast = 0.0;      ///< short-term average of `likelihood`
-  double w_slow = 0.0;      ///< long-term average of `likelihood`
-  double agreement = 0.0;   ///< share of the scan's returns explained by the map at `mean`
-  bool injected = false;    ///< particles were injected (recovery) after this step
-  /// Candidate poses, one row per mode with >= mode_min_share of the weight: x, y, theta, share;
-  /// row 0 is the mode `mean` reports.
-  Eigen::MatrixX4d modes;
+  SOUNDMAP_FIELDS(PoseEstimate, SOUNDMAP_POSE_ESTIMATE_FIELDS)
 };
 
 class ParticleFilterLocalizer {

@@ -67,12 +67,15 @@ struct MlfParams {
 
 /// One located point source (paper III-A): azimuth in the robot frame (deg, 0..360),
 /// the fitted peak height (SpatialSpectrum units) and the normalised fit residual.
+#define SOUNDMAP_DETECTION_FIELDS(X)                                                              \
+  X(double, azimuth_deg, 0.0, "deg, robot frame, 0..360")                                         \
+  X(double, peak, 0.0, "fitted peak height (spatial-spectrum units)")                             \
+  X(double, power, 0.0, "set by the front-end: DSBF output power toward the source")              \
+  X(double, fit_residual, 0.0, "normalised misfit of the main-lobe model")                        \
+  X(double, background, 0.0, "fitted spatial-spectrum level under the lobe (same units as peak)")
+
 struct Detection {
-  double azimuth_deg = 0.0;
-  double peak = 0.0;
-  double power = 0.0;  ///< set by the front-end: DSBF output power toward the source
-  double fit_residual = 0.0;
-  double background = 0.0;  ///< fitted spatial-spectrum level under the lobe (same units as peak)
+  SOUNDMAP_FIELDS(Detection, SOUNDMAP_DETECTION_FIELDS)
 };
 
 /// MLF: at the highest remaining peak, fit the main-lobe model band by band (amplitude and

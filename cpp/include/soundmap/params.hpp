@@ -54,3 +54,19 @@ struct is_params<T, std::void_t<decltype(T::soundmap_params)>> : std::true_type 
     using Self_ = Struct;               \
     LIST(SOUNDMAP_PARAM_INFO_)          \
   }
+
+// Result structs (plain data a stage returns) describe their fields the same way, with fewer
+// columns: C++ type, member, default, doc. SOUNDMAP_FIELDS expands the list into the members and
+// a static fields(visitor) calling visitor(member name, &Struct::member, doc) in order; the
+// binding's read-only attributes are generated from it (bind_fields<T>). A type with a comma in
+// it needs an alias first.
+#define SOUNDMAP_FIELD_MEMBER_(type, name, def, doc) type name = def;
+#define SOUNDMAP_FIELD_INFO_(type, name, def, doc) v(#name, &Self_::name, doc);
+
+#define SOUNDMAP_FIELDS(Struct, LIST)   \
+  LIST(SOUNDMAP_FIELD_MEMBER_)          \
+  template <class Visitor>              \
+  static void fields(Visitor&& v) {     \
+    using Self_ = Struct;               \
+    LIST(SOUNDMAP_FIELD_INFO_)          \
+  }

@@ -112,11 +112,14 @@ class SpectrumBinarizer {
 };
 
 /// k-means (Lloyd) with k-means++ seeding and a fixed seed; squared Euclidean distortion.
+#define SOUNDMAP_KMEANS_FIELDS(X)                                                              \
+  X(Eigen::MatrixXf, centroids, {}, "k x dims")                                                \
+  X(std::vector<int>, assignment, {}, "cluster of each row")                                   \
+  X(double, distortion, 0.0, "summed squared distance to the centroids")                       \
+  X(int, iterations, 0, "Lloyd iterations run")
+
 struct KMeansResult {
-  Eigen::MatrixXf centroids;  ///< k x dims
-  std::vector<int> assignment;
-  double distortion = 0.0;
-  int iterations = 0;
+  SOUNDMAP_FIELDS(KMeansResult, SOUNDMAP_KMEANS_FIELDS)
 };
 KMeansResult kmeans(const Eigen::Ref<const BinaryFrames>& data, int k, std::uint64_t seed,
                     int max_iterations = 50);
@@ -135,12 +138,16 @@ struct PitchClusterMap {
                                double probability_floor = 0.01);
 };
 
+/// One frame's PCMs decision.
+#define SOUNDMAP_IDENTIFICATION_FIELDS(X)                                                        \
+  X(int, model, -1, "index of the winning model, -1 = unknown")                                \
+  X(int, nearest, -1, "nearest model even when rejected")                                      \
+  X(float, distance, 0.0f, "to the nearest model (nats)")                                      \
+  X(float, second, 0.0f, "to the runner-up model")                                             \
+  X(float, margin, 0.0f, "second - distance (nats): log-likelihood ratio of the two")
+
 struct Identification {
-  int model = -1;             ///< index of the winning model, -1 = unknown
-  int nearest = -1;           ///< nearest model even when rejected
-  float distance = 0.0f;      ///< to the nearest model (nats)
-  float second = 0.0f;        ///< to the runner-up model
-  float margin = 0.0f;        ///< second - distance (nats): log-likelihood ratio of the two
+  SOUNDMAP_FIELDS(Identification, SOUNDMAP_IDENTIFICATION_FIELDS)
 };
 
 /// The identification decision; config section [pcms].

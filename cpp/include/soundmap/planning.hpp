@@ -71,14 +71,27 @@ class PlanningError : public std::runtime_error {
 };
 
 /// Timed poses along the planned motion (paper IV-B), plus the global path it follows.
+#define SOUNDMAP_TRAJECTORY_FIELDS(X)                                                          \
+  X(Eigen::VectorXd, t, {}, "s")                                                               \
+  X(Eigen::VectorXd, x, {}, "m, map frame")                                                    \
+  X(Eigen::VectorXd, y, {}, "m, map frame")                                                    \
+  X(Eigen::VectorXd, theta, {}, "rad")                                                         \
+  X(Eigen::VectorXd, v, {}, "m/s")                                                             \
+  X(Eigen::VectorXd, omega, {}, "rad/s")                                                       \
+  X(Eigen::VectorXd, kappa, {}, "curvature, 1/m")                                              \
+  X(Eigen::MatrixX2d, grid_path, {}, "A* cell-centre path (all legs)")                         \
+  X(Eigen::MatrixX2d, path, {}, "OMPL-simplified global path")                                 \
+  X(Eigen::MatrixX3d, subgoals, {}, "subgoal poses (x, y, theta) the polynomials meet")        \
+  X(double, grid_path_length, 0,                                                               \
+    "m, 8-connected A* length on the radius-inflated map "                                     \
+    "(shortest grid path)")                                                                    \
+  X(double, length, 0, "m, arc length of the trajectory")                                      \
+  X(double, spin_duration, 0,                                                                  \
+    "s of in-place turning (start, sharp goals; v = 0, kappa := "                              \
+    "0)")
+
 struct Trajectory {
-  Eigen::VectorXd t, x, y, theta, v, omega, kappa;
-  Eigen::MatrixX2d grid_path;       ///< A* cell-centre path (all legs)
-  Eigen::MatrixX2d path;            ///< OMPL-simplified global path
-  Eigen::MatrixX3d subgoals;        ///< subgoal poses (x, y, theta) the polynomials meet
-  double grid_path_length = 0;      ///< m, 8-connected A* length on the radius-inflated map (shortest grid path)
-  double length = 0;                ///< m, arc length of the trajectory
-  double spin_duration = 0;         ///< s of in-place turning (start, sharp goals; v = 0, kappa := 0)
+  SOUNDMAP_FIELDS(Trajectory, SOUNDMAP_TRAJECTORY_FIELDS)
 };
 
 /// 8-connected A* (implicit grid, binary heap, Euclidean heuristic, no corner cutting) between the

@@ -65,21 +65,25 @@ struct LabelVoteParams {
 std::string vote_label(const std::map<std::string, int>& votes, const LabelVoteParams& params);
 
 /// One sound on the map at one time step.
+using LabelVotes = std::map<std::string, int>;
+#define SOUNDMAP_MAPPED_SOURCE_FIELDS(X)                                                       \
+  X(int, id, 0, "the stream")                                                                  \
+  X(std::string, label, {}, "vote_label of the votes (Table I-3)")                             \
+  X(LabelVotes, votes, {}, "identified frames per label")                                      \
+  X(SourceEstimate, estimate, {}, "position + covariance, or direction + reason")              \
+  X(Eigen::Vector2d, origin, Eigen::Vector2d::Zero(), "robot position of the newest sample")   \
+  X(double, first_seen, 0.0, "s")                                                              \
+  X(double, last_seen, 0.0, "s")                                                               \
+  X(int, observations, 0, "samples of the stream")                                             \
+  X(bool, has_fused, false, "fused position over disjoint windows (static source)")            \
+  X(Eigen::Vector2d, fused_position, Eigen::Vector2d::Zero(), "m, map frame")                  \
+  X(Eigen::Matrix2d, fused_covariance, Eigen::Matrix2d::Zero(), "m^2")                         \
+  X(int, fused_count, 0, "window estimates fused")                                             \
+  X(int, source_id, -1, "the source-map entry this stream belongs to (-1: none yet)")          \
+  X(std::string, map_label, {}, "that source's label (all its evidence), else `label`")
+
 struct MappedSource {
-  int id = 0;
-  std::string label;                  ///< vote_label of the votes (Table I-3)
-  std::map<std::string, int> votes;
-  SourceEstimate estimate;            ///< position + covariance, or direction + reason
-  Eigen::Vector2d origin = Eigen::Vector2d::Zero();  ///< robot position of the newest sample
-  double first_seen = 0.0;
-  double last_seen = 0.0;
-  int observations = 0;
-  bool has_fused = false;             ///< fused position over disjoint windows (static source)
-  Eigen::Vector2d fused_position = Eigen::Vector2d::Zero();
-  Eigen::Matrix2d fused_covariance = Eigen::Matrix2d::Zero();
-  int fused_count = 0;
-  int source_id = -1;      ///< the source-map entry this stream belongs to (-1: none yet)
-  std::string map_label;   ///< that source's label (all its evidence), else `label`
+  SOUNDMAP_FIELDS(MappedSource, SOUNDMAP_MAPPED_SOURCE_FIELDS)
 };
 
 /// Table I at every time step for every live stream. Ended streams leave the live map and are

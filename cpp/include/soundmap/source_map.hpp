@@ -93,22 +93,26 @@ struct SourceMapInput {
 };
 
 /// One entry of the source map.
+using LabelProbabilities = std::vector<std::pair<std::string, double>>;
+using TimeSpans = std::vector<std::pair<double, double>>;
+#define SOUNDMAP_MAP_SOURCE_FIELDS(X)                                                                                                                                                                 \
+  X(int, id, 0, "the entry")                                                                                                                                                                          \
+  X(bool, positioned, false, "kind \"position\" (else \"direction\")")                                                                                                                                \
+  X(Eigen::Vector2d, position, Eigen::Vector2d::Zero(), "m, map frame")                                                                                                                               \
+  X(Eigen::Matrix2d, covariance, Eigen::Matrix2d::Zero(), "m^2")                                                                                                                                      \
+  X(double, bearing, 0.0, "rad, map frame (direction kind)")                                                                                                                                          \
+  X(Eigen::Vector2d, from, Eigen::Vector2d::Zero(), "vantage point of `bearing`")                                                                                                                     \
+  X(std::string, label, "unknown", "the posterior's decision")                                                                                                                                        \
+  X(LabelProbabilities, probabilities, {}, "classes + \"unknown\"")                                                                                                                                   \
+  X(double, first_seen, 0.0, "s")                                                                                                                                                                     \
+  X(double, last_seen, 0.0, "s")                                                                                                                                                                      \
+  X(int, observations, 0, "bearings that joined (all, not only those kept)")                                                                                                                          \
+  X(double, residual, 0.0, "median |bearing residual| / bearing sigma of the kept bearings at the estimate (a point source with the nominal noise gives 0.67; a set of unrelated bearings far more)") \
+  X(std::vector<int>, streams, {}, "stream ids, ascending")                                                                                                                                           \
+  X(TimeSpans, spans, {}, "time spans of its member chunks, merged")
+
 struct MapSourceEntry {
-  int id = 0;
-  bool positioned = false;  ///< kind "position" (else "direction")
-  Eigen::Vector2d position = Eigen::Vector2d::Zero();
-  Eigen::Matrix2d covariance = Eigen::Matrix2d::Zero();
-  double bearing = 0.0;                          ///< rad, map frame (direction kind)
-  Eigen::Vector2d from = Eigen::Vector2d::Zero();  ///< vantage point of `bearing`
-  std::string label = "unknown";
-  std::vector<std::pair<std::string, double>> probabilities;  ///< classes + "unknown"
-  double first_seen = 0.0, last_seen = 0.0;
-  int observations = 0;      ///< bearings that joined (all, not only those kept)
-  /// Median |bearing residual| / bearing sigma of the kept bearings at the estimate (a point
-  /// source with the nominal noise gives 0.67; a set of unrelated bearings far more).
-  double residual = 0.0;
-  std::vector<int> streams;  ///< stream ids, ascending
-  std::vector<std::pair<double, double>> spans;  ///< time spans of its member chunks, merged
+  SOUNDMAP_FIELDS(MapSourceEntry, SOUNDMAP_MAP_SOURCE_FIELDS)
 };
 
 /// The label evidence of a set of frames: summed log-likelihoods from PCMs distances (models...,

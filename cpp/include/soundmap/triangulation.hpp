@@ -52,19 +52,22 @@ enum class EstimateKind { None, Direction, Position };
 /// One stream's estimate at one time step (Table I). `reason` says why there is no position:
 /// "" (position), "too_few_bearings", "bearings_parallel", "too_few_cross_points",
 /// "unreliable_position", "out_of_range".
+#define SOUNDMAP_SOURCE_ESTIMATE_FIELDS(X)                                                     \
+  X(EstimateKind, kind, EstimateKind::None, "position, direction or none (bound as a string)") \
+  X(std::string, reason, {}, "why there is no position (\"\" for a position)")                 \
+  X(Eigen::Vector2d, position, Eigen::Vector2d::Zero(), "map frame, m (kind Position)")        \
+  X(Eigen::Matrix2d, covariance, Eigen::Matrix2d::Zero(), "m^2 (kind Position)")               \
+  X(Eigen::Vector2d, cross_point_mean, Eigen::Vector2d::Zero(), "paper's Table I-7 estimate")  \
+  X(double, bearing, 0.0, "circular mean global bearing of the window (rad)")                  \
+  X(double, bearing_spread, 0.0, "rad, change of bearing across the window (noise-robust)")    \
+  X(double, bearing_noise, 0.0, "rad, estimated from the inlier residuals")                    \
+  X(int, bearings_used, 0, "N")                                                                \
+  X(int, inlier_bearings, 0, "bearings consistent with the estimate")                          \
+  X(int, cross_points, 0, "K <= N(N-1)/2 after the pair filters")                              \
+  X(int, inlier_cross_points, 0, "the i of Table I-6")
+
 struct SourceEstimate {
-  EstimateKind kind = EstimateKind::None;
-  std::string reason;
-  Eigen::Vector2d position = Eigen::Vector2d::Zero();      ///< map frame, m (kind Position)
-  Eigen::Matrix2d covariance = Eigen::Matrix2d::Zero();    ///< m^2 (kind Position)
-  Eigen::Vector2d cross_point_mean = Eigen::Vector2d::Zero();  ///< paper's Table I-7 estimate
-  double bearing = 0.0;          ///< circular mean global bearing of the window (rad)
-  double bearing_spread = 0.0;   ///< rad, change of bearing across the window (noise-robust)
-  double bearing_noise = 0.0;    ///< rad, estimated from the inlier residuals
-  int bearings_used = 0;         ///< N
-  int inlier_bearings = 0;
-  int cross_points = 0;          ///< K <= N(N-1)/2 after the pair filters
-  int inlier_cross_points = 0;   ///< the i of Table I-6
+  SOUNDMAP_FIELDS(SourceEstimate, SOUNDMAP_SOURCE_ESTIMATE_FIELDS)
 };
 
 /// Table I for one stream: bearings phi_k (global, rad) measured from robot positions (x_k, y_k).

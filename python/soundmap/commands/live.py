@@ -173,7 +173,7 @@ def _live(args: argparse.Namespace, folder, preview: Path) -> None:
             the hops keep flowing."""
             from soundmap.results import RunRecord
 
-            sources = [map_source_json(s) for s in pipe.mapper.map_sources()]
+            sources = [map_source_json(s) for s in pipe.map_sources()]
             if not args.quiet:
                 table = source_table(sources, t)
                 print(("\x1b[H\x1b[J" if interactive else "") + table, flush=True)

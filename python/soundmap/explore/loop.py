@@ -222,7 +222,7 @@ def run_exploration(scenario: Scenario, settings: ExploreSettings, config: Confi
         leftover = buf[:, n_hops * hop:]
         wall["chain"] += time.perf_counter() - w
         t = t1
-        sources = pipe.mapper.map_sources()
+        sources = pipe.map_sources()
         if explorer is not None:
             explorer.visit(poses[:, :2])
         # score (truth: evaluation only)
@@ -259,7 +259,7 @@ def run_exploration(scenario: Scenario, settings: ExploreSettings, config: Confi
                                                   true_pose=last_pose)
     pipe.finish()
     audio_all = np.concatenate(audio_parts, axis=1) if audio_parts else None
-    _, positioned, err = _score(pipe.mapper.map_sources(), speakers)
+    _, positioned, err = _score(pipe.map_sources(), speakers)
     for s in speakers:
         s.positioned = s.id in positioned
         s.error_mm = round(1000 * err[s.id], 1) if s.id in err else None

@@ -1,0 +1,41 @@
+// The audition chain (chain.hpp): one call per hop. Thin glue, numpy in and out.
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "bindings.hpp"
+#include "soundmap/chain.hpp"
+
+namespace py = pybind11;
+
+namespace soundmap::bindings {
+
+void bind_chain(py::module_& m) {
+  bind_params<ChainParams>(m, "ChainParams");
+  bind_fields<Identification>(m, "Identification");
+  bind_fields<ChainEstimate>(m, "ChainEstimate");
+  bind_fields<ChainFrame>(m, "ChainFrame");
+
+  py::class_<AuditionChain>(m, "AuditionChain")
+      .def(py::init<const ArrayGeometry&, const ChainParams&, PcmsModelSet>(),
+           py::arg("geometry"), py::arg("params"), py::arg("models"))
+      .def_property_readonly("next_time", &AuditionChain::next_time,
+                             "time stamp of the frame the next hop completes (NaN: it only fills)")
+      .def(
+          "push",
+          [](AuditionChain& c, const Eigen::Ref<const RowMatrixXf>& hop, double x, double y,
+             double theta, bool trusted) { return c.push(hop, Pose2D{x, y, theta}, trusted); },
+          py::arg("hop"), py::arg("x") = 0.0, py::arg("y") = 0.0, py::arg("theta") = 0.0,
+          py::arg("trusted") = true, py::call_guard<py::gil_scoped_release>(),
+          "one hop (mics x hop_length float32) and the pose at next_time -> ChainFrame or None")
+      .def_property_readonly("frame", &AuditionChain::frame,
+                             py::return_value_policy::reference_internal,
+                             "the last full frame (mics x frame_length, all mics)")
+      .def("exclude", &AuditionChain::exclude, py::arg("mics"),
+           "leave these mics out from the next frame on (empty: use all)")
+      .def_property_readonly("mics", &AuditionChain::mics)
+      .def_property_readonly("map", &AuditionChain::map, py::return_value_policy::reference_internal)
+      .def_property_readonly("frames", &AuditionChain::frames);
+}
+
+}  // namespace soundmap::bindings
