@@ -11,13 +11,14 @@ from pathlib import Path
 from soundmap.config import Config
 from soundmap.errors import InputError
 from soundmap.io.arrays import ArrayGeometry
-from soundmap.io.audio import Audio, resample_to
+from soundmap.io.audio import Audio, StreamedAudio, resample_to
 from soundmap.io.rosbag import (
     Bag,
     BagInput,
     BagOptions,
     BagPlan,
     array_geometry,
+    audio_input,
     load_bag_input,
     plan_bag,
 )
@@ -41,35 +42,67 @@ class MountedPoses(PoseProvider):
 
 @dataclass
 class BagRun:
-    """Everything ``run --bag`` hands the pipeline, plus what it read (for the report)."""
+    """Everything ``run --bag`` hands the pipeline, plus what it read (for the report). The audio
+    is streamed from the bag as the chain reads it (a bag of any length in bounded memory), so
+    the bag stays open until close(): use it as a context manager."""
 
     plan: BagPlan
     input: BagInput
     geometry: ArrayGeometry
-    audio: Audio
+    audio: Audio | StreamedAudio
     poses: PoseProvider
     occupancy: object | None = None
+    bag: Bag | None = None
+
+    def close(self) -> None:
+        if self.bag is not None:
+            self.bag.close()
+            self.bag = None
+
+    def __enter__(self) -> BagRun:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def open_bag_run(path: Path, geo: ArrayGeometry, cfg: Config, opts: BagOptions, *,
                  resample: bool = False, start: tuple[float, float, float] | None = None,
                  poses_file: Path | None = None) -> BagRun:
-    """Validate the bag for this array and config, then read it (errors name the topic, frame
-    or field to fix). ``poses_file`` (t,x,y,theta CSV) replaces the bag's poses."""
+    """Validate the bag for this array and config, then read its poses and scan its audio
+    (errors name the topic, frame or field to fix). ``poses_file`` (t,x,y,theta CSV) replaces
+    the bag's poses. The audio is streamed, except audio of another rate (``resample``), which
+    is read whole and resampled."""
+    bag = Bag(path)
+    try:
+        return _open(bag, path, geo, cfg, opts, resample, start, poses_file)
+    except BaseException:
+        bag.close()
+        raise
+
+
+def _open(bag: Bag, path: Path, geo: ArrayGeometry, cfg: Config, opts: BagOptions,
+          resample: bool, start: tuple[float, float, float] | None,
+          poses_file: Path | None) -> BagRun:
     fe = cfg.frontend
-    with Bag(path) as bag:
-        plan = plan_bag(bag, opts, channels=geo.size, sample_rate=fe.sample_rate,
-                        resample=resample)
-        if poses_file is not None:
-            plan.poses_from = "file"
-            plan.notes.append(f"poses from {poses_file} (t from the first audio sample)")
-        binput = load_bag_input(bag, plan, opts, frame_length=fe.frame_length, start=start) \
-            if poses_file is None else _audio_only(bag, plan, opts)
-    samples = binput.samples
-    if binput.sample_rate != fe.sample_rate:
-        samples = resample_to(samples, binput.sample_rate, fe.sample_rate)
-    audio = Audio(samples, fe.sample_rate)
-    if samples.shape[1] < fe.frame_length:
+    plan = plan_bag(bag, opts, channels=geo.size, sample_rate=fe.sample_rate, resample=resample)
+    whole = plan.audio.sample_rate != fe.sample_rate  # plan_bag let it through: --resample
+    if poses_file is not None:
+        plan.poses_from = "file"
+        plan.notes.append(f"poses from {poses_file} (t from the first audio sample)")
+        binput = audio_input(bag, plan, opts, whole=whole)
+    else:
+        binput = load_bag_input(bag, plan, opts, frame_length=fe.frame_length, start=start,
+                                whole=whole)
+    audio: Audio | StreamedAudio
+    if whole:
+        assert binput.samples is not None
+        audio = Audio(resample_to(binput.samples, binput.sample_rate, fe.sample_rate),
+                      fe.sample_rate)
+    else:
+        assert binput.stream is not None
+        audio = binput.stream
+    if audio.frames < fe.frame_length:
         raise InputError(f"bag {path}: the audio is {audio.duration:.3f} s long; one frame "
                          f"needs {fe.frame_length / fe.sample_rate:.3f} s")
     occupancy = None
@@ -79,7 +112,7 @@ def open_bag_run(path: Path, geo: ArrayGeometry, cfg: Config, opts: BagOptions, 
 
         given = read_poses(poses_file)
         first = fe.frame_length / 2 / fe.sample_rate
-        last = (samples.shape[1] - fe.frame_length / 2) / fe.sample_rate
+        last = (audio.frames - fe.frame_length / 2) / fe.sample_rate
         if given.t[0] > first or given.t[-1] < last:
             raise InputError(f"{poses_file} covers t = {given.t[0]:.3f}..{given.t[-1]:.3f} s but "
                              f"the bag's audio frames need t = {first:.3f}..{last:.3f} s (t "
@@ -100,61 +133,39 @@ def open_bag_run(path: Path, geo: ArrayGeometry, cfg: Config, opts: BagOptions, 
         provider = LocalizedPoses(loc, steps)
         if any(binput.laser_to_array):
             provider = MountedPoses(provider, binput.laser_to_array)
-    return BagRun(plan, binput, array_geometry(geo, plan), audio, provider, occupancy)
+    return BagRun(plan, binput, array_geometry(geo, plan), audio, provider, occupancy, bag)
 
 
-def _audio_only(bag: Bag, plan: BagPlan, opts: BagOptions) -> BagInput:
-    samples, t0, rep = bag.read_audio(plan.audio, opts.audio_stamp)
-    if opts.strict and (rep.gaps or rep.duplicates):
-        raise InputError(f"bag {bag.path}, {plan.audio.topic}: --strict refuses the recording: "
-                         + "; ".join(rep.lines()[1:]))
-    return BagInput(plan, samples, plan.audio.sample_rate, t0, rep)
-
-
-
-def run_with_snapshots(geometry: ArrayGeometry, models, poses: PoseProvider, audio: Audio,
-                       cfg: Config, every_s: float = 1.0):
-    """The offline run of ``soundmap.runner.run_pipeline`` (same hops, same map), keeping the
-    source map every ``every_s`` seconds and at the end (soundmap.io.markers.MapSnapshot)."""
-    import time
-
-    import numpy as np
-
-    from soundmap.io.markers import MapSnapshot
+def run_with_snapshots(geometry: ArrayGeometry, models, poses: PoseProvider,
+                       audio: Audio | StreamedAudio, cfg: Config, markers, *,
+                       out: Path | None = None, every_s: float = 1.0):
+    """``soundmap.runner.run_pipeline`` (same hops, same map, same files with ``out``), with
+    the source map handed to ``markers`` (soundmap.io.markers.MarkerBagWriter) every ``every_s``
+    seconds and at the end, as the run goes: nothing accumulates with the run's length."""
+    from soundmap.io.markers import MapSnapshot, PathTrace
     from soundmap.pipeline import Pipeline, map_source_json
-    from soundmap.progress import progress_bar
+    from soundmap.runner import run_pipeline
 
     pipe = Pipeline(geometry, models, poses, cfg)
-    hop = cfg.frontend.hop_length
-    n_hops = audio.samples.shape[1] // hop
-    bar = progress_bar(desc="audition chain", total=pipe.frame_count(audio.samples.shape[1]),
-                       unit="frame")
-    snaps: list[MapSnapshot] = []
+    path = PathTrace()
     next_t = every_s
-    t0 = time.perf_counter()
-    samples = np.asarray(audio.samples, np.float32)
+    last_t: float | None = None
 
-    def snapshot(t: float) -> MapSnapshot:
-        return MapSnapshot(t, [map_source_json(s) for s in pipe.mapper.map_sources()],
-                           np.array(pipe.record.frame_poses, float).reshape(-1, 3))
+    def snapshot(t: float) -> None:
+        markers.add(MapSnapshot(t, [map_source_json(s) for s in pipe.mapper.map_sources()],
+                                path.points()))
 
-    try:
-        for k in range(n_hops):
-            fo = pipe.push(samples[:, k * hop:(k + 1) * hop])
-            if fo is None:
-                continue
-            bar.update(1)
-            if fo.t >= next_t:
-                snaps.append(snapshot(fo.t))
-                next_t += every_s
-    finally:
-        bar.close()
-    pipe.finish()
-    rec = pipe.record
-    if rec.frame_times:
-        snaps.append(snapshot(rec.frame_times[-1]))
-    wall = time.perf_counter() - t0
-    print(f"audition chain: {len(rec.frame_times)} frames, {audio.duration:.1f} s of audio in "
-          f"{wall:.1f} s ({audio.duration / max(wall, 1e-9):.1f}x real time), "
-          f"{len(snaps)} map snapshots")
-    return rec, snaps
+    def frame(fo) -> None:
+        nonlocal next_t, last_t
+        path.add(fo.pose)
+        last_t = fo.t
+        if fo.t >= next_t:
+            snapshot(fo.t)
+            next_t += every_s
+
+    rec = run_pipeline(geometry, models, poses, audio, cfg, out=out, on_frame=frame,
+                       pipeline=pipe)
+    if last_t is not None:
+        snapshot(last_t)
+    print(f"{markers.count} map snapshots")
+    return rec

@@ -107,7 +107,9 @@ MIN_SAMPLE_RATE = 4000  # Hz: resampling to 16 kHz multiplies the samples by 160
 MAX_SAMPLE_RATE = 384_000
 MAX_CHANNELS = 1024
 MAX_READ_SAMPLES = 2**28  # samples (1 GiB of float32) a whole-file read may hold: 8.7 min of
-# 32 channels at 16 kHz; `soundmap run` streams recordings of any length in blocks
+# 32 channels at 16 kHz; `soundmap run` streams recordings (and bags) of any length in blocks
+MAX_BAG_GAP_S = 3600.0  # s of silence one gap in a bag's audio stamps may be filled with: more
+# is a wrong stamp, not a recording (it would only cost the run time: silence is streamed too)
 MAX_NPZ_BYTES = 2**30  # one array of a user's .npz (scans, PCMs models), by its header
 MAX_SIM_SECONDS = 600.0  # a simulated scene (the simulator renders all of it in memory)
 MAX_ROOM_SIZE = 200.0  # m, each dimension of a simulated room

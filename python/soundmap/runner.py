@@ -7,7 +7,7 @@ from pathlib import Path
 
 from soundmap.config import Config
 from soundmap.errors import InputError
-from soundmap.io.audio import Audio, AudioLevels, AudioStream
+from soundmap.io.audio import Audio, AudioLevels, StreamedAudio
 from soundmap.pipeline import LocalizedPoses, Pipeline, PoseProvider, SensorStep
 from soundmap.progress import progress_bar
 from soundmap.results import RunRecord, read_run
@@ -172,25 +172,27 @@ def localize_simulated(scenario, true_poses, cfg: Config, glitch_t: float | None
     return provider, occ
 
 
-def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | AudioStream, cfg: Config,
-                 out: Path | None = None, on_frame=None) -> RunRecord:
-    """Offline run with a progress bar; prints the real-time factor. An AudioStream is read in
-    blocks; with ``out`` the per-frame rows go straight to out's CSV files (RecordWriter), so
-    memory does not grow with the recording's length. Audio level problems (clipping, scale)
-    are warned about; an all-zero recording is refused."""
+def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | StreamedAudio,
+                 cfg: Config, out: Path | None = None, on_frame=None,
+                 pipeline: Pipeline | None = None) -> RunRecord:
+    """Offline run with a progress bar; prints the real-time factor. A StreamedAudio (files,
+    a bag's audio topic) is read in blocks; with ``out`` the per-frame rows go straight to
+    out's CSV files (RecordWriter), so memory does not grow with the recording's length. Audio
+    level problems (clipping, scale) are warned about; an all-zero recording is refused.
+    ``pipeline``: a Pipeline of these inputs made by the caller (to read its map as it runs)."""
     from soundmap.errors import warn
     from soundmap.results import RecordWriter
 
-    pipe = Pipeline(geometry, models, poses, cfg)
+    pipe = pipeline if pipeline is not None else Pipeline(geometry, models, poses, cfg)
     pipe.on_health = lambda e: warn(e.message())
     pipe.on_frame = on_frame  # e.g. soundmap.view.LiveRecording.frame (run --view)
     if out is not None:
         pipe.record.writer = RecordWriter(out)
-    n = audio.frames if isinstance(audio, AudioStream) else audio.samples.shape[1]
+    n = audio.frames
     bar = progress_bar(desc="audition chain", total=pipe.frame_count(n), unit="frame")
     t0 = time.perf_counter()
     try:
-        if isinstance(audio, AudioStream):
+        if isinstance(audio, StreamedAudio):
             levels = audio.levels
             rec = pipe.run_blocks(audio.blocks(), pipe.frame_count(n),
                                   on_frame=lambda _done, _total: bar.update(1))

@@ -96,10 +96,17 @@ def make_bag(path: Path, *, seconds: float = 2.0, fmt: str = "S16LE", audio: str
 
 
 def _plan(path: Path, **opts):
+    """The plan and the bag input, its audio read the way a run reads it (streamed blocks)."""
     with Bag(path) as bag:
         o = BagOptions(**opts)
         plan = plan_bag(bag, o, channels=M, sample_rate=FS)
-        return plan, load_bag_input(bag, plan, o, frame_length=1024)
+        bi = load_bag_input(bag, plan, o, frame_length=1024)
+        assert bi.samples is None and bi.stream is not None  # scanned, not read
+        blocks = list(bi.stream.blocks())
+        assert all(b.shape[0] == M and 0 < b.shape[1] <= 16384 for b in blocks)
+        bi.samples = np.concatenate(blocks, axis=1)
+        assert bi.frames == bi.samples.shape[1]
+        return plan, bi
 
 
 @pytest.mark.parametrize("ros", [".bag", ""])
@@ -170,6 +177,59 @@ def test_gap_is_filled_with_silence_and_reported_strict_refuses(tmp_path, capsys
                  str(tmp_path / "strict"), "--strict"]) == 1
     assert "--strict refuses the recording" in capsys.readouterr().err
     assert not (tmp_path / "strict").exists()
+
+
+def test_a_bag_is_streamed_not_read_whole(tmp_path, monkeypatch, capsys):
+    """run --bag reads the audio in blocks as the chain goes: a bag longer than a whole read
+    may hold (MAX_READ_SAMPLES, lowered here to 1 s of audio) runs to the same files as one
+    read whole; a long gap is silence in blocks of at most 16384 samples; a gap past
+    MAX_BAG_GAP_S is refused as a wrong stamp."""
+    import soundmap.limits as limits
+
+    x = make_bag(tmp_path / "long.bag", fmt="F32LE", seconds=4.0, gap_at=1.0, gap_s=1.5,
+                 chunk=400)
+    with Bag(tmp_path / "long.bag") as bag:
+        whole, t0, rep = bag.read_audio(bag.audio_format("/audio"))
+    _, b = _plan(tmp_path / "long.bag")  # streamed (blocks <= 16384: asserted there)
+    assert np.array_equal(b.samples, whole) and b.samples.shape == x.shape and b.t0_ns == t0
+    assert b.report.gaps == rep.gaps == [(1.0, 1.5)]
+    ref = tmp_path / "ref"
+    assert main(["run", "--bag", str(tmp_path / "long.bag"), "--array", "soundmap32",
+                 "--out", str(ref)]) == 0
+    monkeypatch.setattr(limits, "MAX_READ_SAMPLES", FS * M)
+    with Bag(tmp_path / "long.bag") as bag, pytest.raises(InputError, match="read whole"):
+        bag.read_audio(bag.audio_format("/audio"))
+    out = tmp_path / "streamed"
+    assert main(["run", "--bag", str(tmp_path / "long.bag"), "--array", "soundmap32",
+                 "--out", str(out)]) == 0
+    for name in ("estimates.csv", "observations.csv", "poses.csv", "map.json", "bag.json"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+    monkeypatch.setattr(limits, "MAX_BAG_GAP_S", 1.0)
+    with pytest.raises(InputError, match=r"more than the 1 s of silence a gap may be filled "
+                       r"with \(a wrong stamp"):
+        _plan(tmp_path / "long.bag")
+    capsys.readouterr()
+
+
+def test_the_marker_path_is_thinned_on_long_runs():
+    """--bag-out's path in bounded size: every pose while short, then evenly thinned with the
+    latest pose always last."""
+    from soundmap.io.markers import PathTrace
+
+    short = PathTrace(max_points=100)
+    for k in range(80):
+        short.add((float(k), 0.0, 0.0))
+    assert np.array_equal(short.points()[:, 0], np.arange(80.0))
+    long = PathTrace(max_points=100)
+    for k in range(10_000):
+        long.add((float(k), 0.0, 0.0))
+        if k % 997 == 0:
+            pts = long.points()[:, 0]
+            assert len(pts) <= 101 and pts[0] == 0.0 and pts[-1] == k
+            assert np.all(np.diff(pts) > 0)
+            steps = np.diff(pts[:-1])
+            assert len(steps) == 0 or steps.min() == steps.max()  # evenly spaced
+    assert len(long.points()) <= 101
 
 
 def test_duplicated_chunk_is_dropped_and_reported(tmp_path):

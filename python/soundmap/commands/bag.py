@@ -108,7 +108,7 @@ def run_info(args: argparse.Namespace) -> int:
                 print(f"tf dynamic {link.parent} -> {child}: {n} stamps, {rate}, {d:.3f} s")
         try:
             plan = plan_bag(bag, opts, channels=channels)
-            _samples, _t0, rep = bag.read_audio(plan.audio, opts.audio_stamp)
+            _t0, _frames, rep = bag.scan_audio(plan.audio, opts.audio_stamp)
         except InputError as e:
             print(f"run --bag would stop: {e}")
             return 1

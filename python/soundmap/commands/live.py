@@ -132,9 +132,11 @@ def _live(args: argparse.Namespace, folder, preview: Path) -> None:
             from soundmap.bag_run import open_bag_run
             from soundmap.io.rosbag import BagOptions
 
-            br = open_bag_run(args.bag_poses, geo, cfg, BagOptions(
-                poses_from=args.poses_from, array_frame=args.array_frame))
-            poses, geo, occupancy = br.poses, br.geometry, br.occupancy
+            # Only the poses are used: the bag is closed once they are read (its audio was
+            # scanned, not read).
+            with open_bag_run(args.bag_poses, geo, cfg, BagOptions(
+                    poses_from=args.poses_from, array_frame=args.array_frame)) as br:
+                poses, geo, occupancy = br.poses, br.geometry, br.occupancy
             for line in br.plan.lines():
                 print(f"bag: {line}")
         else:

@@ -323,18 +323,23 @@ def run_bag(args: argparse.Namespace) -> int:
             cfg = Config.load(args.config) if args.config else Config()
             geo = ArrayGeometry.load(args.array)
             models = load_models(args.models, cfg)  # first, as the file route (same filter run)
-            br = open_bag_run(args.bag, geo, cfg, opts, resample=args.resample, start=start,
-                              poses_file=args.poses)
+            br = stack.enter_context(open_bag_run(args.bag, geo, cfg, opts,
+                                                  resample=args.resample, start=start,
+                                                  poses_file=args.poses))
             for line in br.plan.lines() + br.input.report.lines():
                 print(f"bag: {line}")
+            # Streamed from the bag, rows written as they are made: memory does not grow with
+            # the recording's length (as for --audio).
             if out_bag is None:
-                rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg)
+                rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg, out=tmp)
             else:
                 from soundmap.bag_run import run_with_snapshots
-                from soundmap.io.markers import write_marker_bag
+                from soundmap.io.markers import MarkerBagWriter
 
-                rec, snaps = run_with_snapshots(br.geometry, models, br.poses, br.audio, cfg)
-                n = write_marker_bag(out_bag, snaps, t0_ns=br.input.t0_ns)
+                with MarkerBagWriter(out_bag, t0_ns=br.input.t0_ns) as markers:
+                    rec = run_with_snapshots(br.geometry, models, br.poses, br.audio, cfg,
+                                             markers, out=tmp)
+                n = markers.count
             write_outputs(rec, tmp, truth=args.truth, occupancy=br.occupancy)
             (tmp / "bag.json").write_text(json.dumps(br.input.json(), indent=1) + "\n")
         print(f"wrote {args.out}/ ({', '.join(folder.written)})")

@@ -127,7 +127,27 @@ class AudioLevels:
         return out
 
 
-class AudioStream:
+class StreamedAudio:
+    """A recording read in blocks as the chain goes, so memory does not depend on its length:
+    ``frames`` samples per channel at ``sample_rate``, known before reading; ``blocks()`` yields
+    consecutive (channels, n) float32 blocks (NaN/Inf refused, naming where); ``levels`` holds
+    the statistics of what blocks() has read so far. AudioStream (files) and
+    soundmap.io.rosbag.BagAudioStream (a bag's audio topic) are the two kinds."""
+
+    frames: int
+    sample_rate: int
+    channels: int
+    levels: AudioLevels
+
+    @property
+    def duration(self) -> float:
+        return self.frames / self.sample_rate
+
+    def blocks(self, size: int = 16384) -> Iterator[np.ndarray]:
+        raise NotImplementedError
+
+
+class AudioStream(StreamedAudio):
     """A recording read in blocks, with read_audio's checks, so memory does not depend on its
     length: one file or several (channels stacked in order), at the pipeline's sample rate.
     ``levels`` holds the statistics of what blocks() has read so far."""
@@ -150,10 +170,6 @@ class AudioStream:
         self.channels = sum(counts)
         _check_channels(self.channels, channels)
         self.levels = AudioLevels()
-
-    @property
-    def duration(self) -> float:
-        return self.frames / self.sample_rate
 
     def blocks(self, size: int = 16384) -> Iterator[np.ndarray]:
         """(channels, <= size) float32 blocks in order; NaN/Inf raise InputError with the

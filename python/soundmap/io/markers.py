@@ -5,7 +5,9 @@ One MarkerArray on ``/soundmap/markers`` per snapshot (frame ``map``, stamped wi
 clock: the first audio sample's stamp + t), each starting with a DELETEALL so it replaces the
 previous one:
 
-* ``path`` LINE_STRIP: the array's path so far; ``robot`` ARROW: its pose now;
+* ``path`` LINE_STRIP: the array's path so far (every frame's pose, thinned to at most
+  PATH_POINTS evenly spaced ones on long runs, so a message's size does not grow with the
+  run); ``robot`` ARROW: its pose now;
 * per position source: ``ellipse`` CYLINDER (the 2-sigma covariance ellipse: diameters 4 sigma
   along the principal axes, 2 cm high), ``source`` SPHERE and ``label`` TEXT_VIEW_FACING
   ("label p%"; for an unknown source "unknown (likeliest class? p%)");
@@ -26,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 RAY_LENGTH = 8.0  # m
+PATH_POINTS = 4096  # at most this many path points per message (2 min of frames: the demo's
+# 60-s path is drawn whole)
 
 
 @dataclass
@@ -125,23 +129,75 @@ def marker_array(w, snap: MapSnapshot, stamp_ns: int, frame: str = "map"):
     return w.msg("visualization_msgs/msg/MarkerArray", markers=out)
 
 
+class PathTrace:
+    """The array's path so far in bounded memory: every frame's pose until there are
+    2 x max_points, then every 2nd, 4th, ... (a stride that doubles), plus the latest pose."""
+
+    def __init__(self, max_points: int = PATH_POINTS):
+        self.max_points = max_points
+        self._kept: list[tuple[float, float, float]] = []
+        self._stride = 1
+        self._count = 0
+        self._last: tuple[float, float, float] | None = None
+
+    def add(self, pose: tuple[float, float, float]) -> None:
+        if self._count % self._stride == 0:
+            self._kept.append(pose)
+            if len(self._kept) > 2 * self.max_points:
+                self._kept = self._kept[::2]
+                self._stride *= 2
+        self._count += 1
+        self._last = pose
+
+    def points(self) -> np.ndarray:
+        """(N, 3) poses, N <= max_points + 1 once thinned: the kept ones, then the latest."""
+        pts = self._kept
+        if len(pts) > self.max_points:
+            pts = pts[::2]  # between two doublings: show the next stride already
+        if self._last is not None and (not pts or pts[-1] is not self._last):
+            pts = [*pts, self._last]
+        return np.array(pts, float).reshape(-1, 3)
+
+
+class MarkerBagWriter:
+    """Snapshots written to ``out`` one by one as the run makes them (nothing kept): a single
+    ROS 2 MCAP file, moved out of the bag folder rosbags writes (as Foxglove and `ros2 bag`
+    read it) on close; a failed run leaves no file."""
+
+    def __init__(self, out: str | Path, *, t0_ns: int, topic: str = "/soundmap/markers"):
+        from soundmap.io.rosbag import MARKER_ARRAY, BagWriter
+
+        self.out, self.t0_ns, self.topic = Path(out), t0_ns, topic
+        self._work = Path(tempfile.mkdtemp(prefix=".markers-", dir=self.out.parent))
+        self._w = BagWriter(self._work / "bag", ros=2, storage="mcap")
+        self._w.add(topic, MARKER_ARRAY)
+        self.count = 0
+
+    def add(self, snap: MapSnapshot) -> None:
+        st = self.t0_ns + int(round(snap.t * 1e9))
+        self._w.write(self.topic, st, marker_array(self._w, snap, st))
+        self.count += 1
+
+    def close(self, keep: bool = True) -> None:
+        try:
+            self._w.close()
+            if keep:
+                (mcap,) = (self._work / "bag").glob("*.mcap")
+                shutil.move(str(mcap), self.out)
+        finally:
+            shutil.rmtree(self._work, ignore_errors=True)
+
+    def __enter__(self) -> MarkerBagWriter:
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(keep=exc_type is None)
+
+
 def write_marker_bag(out: str | Path, snapshots: list[MapSnapshot], *, t0_ns: int,
                      topic: str = "/soundmap/markers") -> int:
-    """Write the snapshots to ``out``: a single ROS 2 MCAP file (moved out of the bag folder
-    rosbags writes, as Foxglove and `ros2 bag` read it). Returns the message count."""
-    from soundmap.io.rosbag import MARKER_ARRAY, BagWriter
-
-    out = Path(out)
-    work = Path(tempfile.mkdtemp(prefix=".markers-", dir=out.parent))
-    try:
-        w = BagWriter(work / "bag", ros=2, storage="mcap")
-        w.add(topic, MARKER_ARRAY)
+    """Write the snapshots to ``out`` (MarkerBagWriter). Returns the message count."""
+    with MarkerBagWriter(out, t0_ns=t0_ns, topic=topic) as w:
         for snap in snapshots:
-            st = t0_ns + int(round(snap.t * 1e9))
-            w.write(topic, st, marker_array(w, snap, st))
-        w.close()
-        (mcap,) = (work / "bag").glob("*.mcap")
-        shutil.move(str(mcap), out)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+            w.add(snap)
     return len(snapshots)

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.io.audio import AudioLevels, StreamedAudio
 
 # ---- message types ------------------------------------------------------------------------------
 
@@ -521,6 +522,24 @@ class AudioReport:
                 "stamped": self.stamped}
 
 
+class BagAudioStream(StreamedAudio):
+    """A bag's audio topic as a StreamedAudio: its length and stamp report come from a scan
+    that decodes nothing; blocks() decodes chunk by chunk (gaps as silence, duplicates dropped),
+    so a bag of any length is run in bounded memory. The bag must stay open while reading."""
+
+    def __init__(self, bag: Bag, fmt: AudioFormat, audio_stamp: str = "first"):
+        self.bag, self.fmt, self.audio_stamp = bag, fmt, audio_stamp
+        self.t0_ns, self.frames, self.report = bag.scan_audio(fmt, audio_stamp)
+        self.sample_rate = fmt.sample_rate
+        self.channels = fmt.channels
+        self.levels = AudioLevels()
+
+    def blocks(self, size: int = 16384) -> Iterator[np.ndarray]:
+        for block in self.bag.audio_blocks(self.fmt, self.audio_stamp, max_block=size):
+            self.levels.add(block)
+            yield block
+
+
 @dataclass
 class LinkSeries:
     """One /tf link over time: planar poses of child in parent at stamps (ns)."""
@@ -604,21 +623,29 @@ class Bag:
         self.close()
 
     def messages(self, topic: str) -> list[tuple[int, object]]:
-        """(record time ns, message) of a topic, in record order (cached)."""
+        """(record time ns, message) of a topic, in record order (cached: for the small topics;
+        the audio goes through iter_messages)."""
         if topic not in self._cache:
-            conns = [c for c in self._reader.connections if c.topic == topic]
-            out = []
-            try:
-                for conn, t, raw in self._reader.messages(connections=conns):
-                    out.append((t, self._reader.deserialize(raw, conn.msgtype)))
-            except Exception as e:  # noqa: BLE001 - rosbags' decoders on damaged data
-                raise InputError(f"bag {self.path}, topic {topic}: cannot decode a message "
-                                 f"({type(e).__name__}: {str(e)[:200]})") from e
+            out = list(self.iter_messages(topic))
             self._cache[topic] = out
             top = self.topics[topic]
             if out:
                 top.first_ns, top.last_ns = out[0][0], out[-1][0]
         return self._cache[topic]
+
+    def iter_messages(self, topic: str) -> Iterator[tuple[int, object]]:
+        """(record time ns, message) of a topic, in record order, one at a time (nothing kept:
+        a long recording's audio is never held whole)."""
+        if topic in self._cache:
+            yield from self._cache[topic]
+            return
+        conns = [c for c in self._reader.connections if c.topic == topic]
+        try:
+            for conn, t, raw in self._reader.messages(connections=conns):
+                yield t, self._reader.deserialize(raw, conn.msgtype)
+        except Exception as e:  # noqa: BLE001 - rosbags' decoders on damaged data
+            raise InputError(f"bag {self.path}, topic {topic}: cannot decode a message "
+                             f"({type(e).__name__}: {str(e)[:200]})") from e
 
     def record_span(self, topic: str) -> None:
         """Fill a topic's first/last record times without keeping its messages."""
@@ -673,10 +700,9 @@ class Bag:
     # ---- audio ---------------------------------------------------------------------------
     def audio_format(self, topic: str) -> AudioFormat:
         top = self.topics[topic]
-        msgs = self.messages(topic)
-        if not msgs:
+        first = next((m for _t, m in self.iter_messages(topic)), None)
+        if first is None:
             raise InputError(f"bag {self.path}: audio topic {topic} has no messages")
-        first = msgs[0][1]
         if top.msgtype == AUDIO_FRAME:
             fmt = str(first.format)
             if fmt not in FRAME_FORMATS:
@@ -717,25 +743,26 @@ class Bag:
         return AudioFormat(topic, top.msgtype, int(info.channels), int(info.sample_rate), sf,
                            dtype, scale, coding, info_topic, frame_id)
 
-    def read_audio(self, fmt: AudioFormat, audio_stamp: str = "first"
-                   ) -> tuple[np.ndarray, int, AudioReport]:
-        """(M, N) float32 samples, the first sample's stamp (ns) and the stamp report."""
-        rep = AudioReport(stamped=fmt.msgtype != AUDIO_DATA)
+    def _walk_audio(self, fmt: AudioFormat, audio_stamp: str, rep: AudioReport,
+                    decode: bool) -> Iterator[tuple[int, int, np.ndarray | None]]:
+        """The audio topic laid on its sample clock, one chunk at a time: (first stamp ns,
+        samples, (M, n) float32 chunk, or None for n samples of silence filling a gap, or for
+        any chunk when not decoding). Gaps, dropped duplicates and jitter go into rep; every
+        refusal is raised here, so a scan (decode=False) refuses what a run would."""
         c = fmt.channels
         if c < 1:
             raise InputError(f"bag {self.path}: {fmt.info_topic or fmt.topic} says "
                              f"{c} channels (field channels / channel_count)")
-        from soundmap.limits import MAX_READ_SAMPLES, check_audio_header
+        from soundmap.limits import MAX_BAG_GAP_S, check_audio_header
 
         check_audio_header(f"bag {self.path}, {fmt.info_topic or fmt.topic}", fmt.sample_rate, c)
         width = np.dtype(fmt.dtype).itemsize
-        parts: list[np.ndarray] = []
         pos = 0  # samples so far (incl. silence)
         t0: int | None = None
         prev_stamp: int | None = None
         prev_raw: bytes | None = None
         tol_ns: float | None = None
-        for k, (rec_ns, m) in enumerate(self.messages(fmt.topic)):
+        for k, (rec_ns, m) in enumerate(self.iter_messages(fmt.topic)):
             if fmt.msgtype == AUDIO_FRAME:
                 raw = bytes(m.data)
                 if int(m.channel_count) != c or int(m.sampling_frequency) != fmt.sample_rate \
@@ -773,14 +800,14 @@ class Bag:
                 delta = stamp - expected
                 if delta > tol_ns:
                     gap = int(round(delta * fmt.sample_rate / 1e9))
-                    if (pos + gap + n) * c > MAX_READ_SAMPLES:
+                    if gap > MAX_BAG_GAP_S * fmt.sample_rate:
                         raise InputError(
                             f"bag {self.path}, {fmt.topic} message {k}: its stamp is "
-                            f"{delta / 1e9:.6g} s after the audio so far; filled with silence "
-                            f"the recording would pass {MAX_READ_SAMPLES} samples, the limit "
-                            "of a bag's audio (a wrong stamp?)")
+                            f"{delta / 1e9:.6g} s after the audio so far, more than the "
+                            f"{MAX_BAG_GAP_S:g} s of silence a gap may be filled with (a wrong "
+                            "stamp? --audio-stamp says which sample a stamp is of)")
                     rep.gaps.append((pos / fmt.sample_rate, gap / fmt.sample_rate))
-                    parts.append(np.zeros((c, gap), np.float32))
+                    yield t0, gap, None
                     pos += gap
                 elif delta < -tol_ns:
                     if stamp == prev_stamp or raw == prev_raw:
@@ -795,25 +822,60 @@ class Bag:
                 else:
                     rep.max_jitter_s = max(rep.max_jitter_s, abs(delta) / 1e9)
                 rep.drift_s = delta / 1e9 if abs(delta) <= tol_ns else rep.drift_s
-            if (pos + n) * c > MAX_READ_SAMPLES:
-                raise InputError(f"bag {self.path}, {fmt.topic}: more than {MAX_READ_SAMPLES} "
-                                 "samples of audio, the limit of a bag's audio (read whole)")
-            x = np.frombuffer(raw, fmt.dtype).reshape(n, c).T.astype(np.float32)
-            if fmt.scale != 1.0:
-                x *= np.float32(fmt.scale)
-            parts.append(x)
+            x = None
+            if decode:
+                x = np.frombuffer(raw, fmt.dtype).reshape(n, c).T.astype(np.float32)
+                if fmt.scale != 1.0:
+                    x *= np.float32(fmt.scale)
+                bad = ~np.isfinite(x)
+                if bad.any():
+                    ch, fr = np.argwhere(bad)[0]
+                    raise InputError(f"bag {self.path}, {fmt.topic}: NaN or Inf sample (channel "
+                                     f"{ch}, t = {(pos + fr) / fmt.sample_rate:.3f} s)")
+            yield t0, n, x
             pos += n
             rep.chunks += 1
             prev_stamp, prev_raw = stamp, raw
         if t0 is None:
             raise InputError(f"bag {self.path}: audio topic {fmt.topic} holds no samples")
-        samples = np.ascontiguousarray(np.concatenate(parts, axis=1), np.float32)
-        bad = ~np.isfinite(samples)
-        if bad.any():
-            ch, fr = np.argwhere(bad)[0]
-            raise InputError(f"bag {self.path}, {fmt.topic}: NaN or Inf sample (channel {ch}, "
-                             f"t = {fr / fmt.sample_rate:.3f} s)")
-        return samples, t0, rep
+
+    def scan_audio(self, fmt: AudioFormat, audio_stamp: str = "first"
+                   ) -> tuple[int, int, AudioReport]:
+        """(first sample's stamp ns, samples per channel incl. filled gaps, stamp report) of the
+        audio topic, without decoding or keeping its samples (NaN/Inf are found when read)."""
+        rep = AudioReport(stamped=fmt.msgtype != AUDIO_DATA)
+        t0, total = 0, 0
+        for first, n, _x in self._walk_audio(fmt, audio_stamp, rep, decode=False):
+            t0 = first
+            total += n
+        return t0, total, rep
+
+    def audio_blocks(self, fmt: AudioFormat, audio_stamp: str = "first",
+                     max_block: int = 16384) -> Iterator[np.ndarray]:
+        """The audio as consecutive (M, n) float32 blocks (gaps as silence, at most max_block
+        samples each; duplicates dropped): the samples read_audio returns, in bounded memory."""
+        rep = AudioReport(stamped=fmt.msgtype != AUDIO_DATA)
+        for _t0, n, x in self._walk_audio(fmt, audio_stamp, rep, decode=True):
+            if x is not None:
+                yield x
+                continue
+            for a in range(0, n, max_block):
+                yield np.zeros((fmt.channels, min(max_block, n - a)), np.float32)
+
+    def read_audio(self, fmt: AudioFormat, audio_stamp: str = "first"
+                   ) -> tuple[np.ndarray, int, AudioReport]:
+        """(M, N) float32 samples, the first sample's stamp (ns) and the stamp report: the
+        audio read whole (``run --bag --resample``), within MAX_READ_SAMPLES."""
+        from soundmap.limits import MAX_READ_SAMPLES
+
+        t0, total, rep = self.scan_audio(fmt, audio_stamp)
+        if total * fmt.channels > MAX_READ_SAMPLES:
+            raise InputError(f"bag {self.path}, {fmt.topic}: {total} samples x {fmt.channels} "
+                             f"channels is more than {MAX_READ_SAMPLES} samples, the limit of a "
+                             "bag's audio read whole (--resample reads it whole: resample the "
+                             "recording beforehand, or record at the array's rate)")
+        parts = list(self.audio_blocks(fmt, audio_stamp))
+        return np.ascontiguousarray(np.concatenate(parts, axis=1), np.float32), t0, rep
 
     # ---- tf ------------------------------------------------------------------------------------
     def tf_tree(self) -> TfTree:
@@ -1062,10 +1124,11 @@ def plan_bag(bag: Bag, opts: BagOptions, *, channels: int | None = None,
 
 @dataclass
 class BagInput:
-    """A bag's audio, times and pose source, ready for the pipeline."""
+    """A bag's audio, times and pose source, ready for the pipeline: the audio as a stream
+    (read as the chain goes), or as samples read whole (``samples``, for --resample)."""
 
     plan: BagPlan
-    samples: np.ndarray
+    samples: np.ndarray | None
     sample_rate: int
     t0_ns: int
     report: AudioReport
@@ -1074,6 +1137,12 @@ class BagInput:
     occupancy: object | None = None
     start: tuple[float, float, float] | None = None  # filter start, laser frame
     laser_to_array: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stream: BagAudioStream | None = None
+
+    @property
+    def frames(self) -> int:
+        """Samples per channel (filled gaps included)."""
+        return self.stream.frames if self.stream is not None else int(self.samples.shape[1])
 
     def json(self) -> dict:
         p = self.plan
@@ -1108,17 +1177,32 @@ def array_geometry(geo, plan: BagPlan):
     return ArrayGeometry(geo.name, mics)
 
 
-def load_bag_input(bag: Bag, plan: BagPlan, opts: BagOptions, *, frame_length: int,
-                   start: tuple[float, float, float] | None = None) -> BagInput:
-    """Read the audio and poses the plan names; refuse gaps/duplicates with ``opts.strict``."""
-    samples, t0, rep = bag.read_audio(plan.audio, opts.audio_stamp)
+def audio_input(bag: Bag, plan: BagPlan, opts: BagOptions, *, whole: bool = False) -> BagInput:
+    """The bag's audio alone: streamed (the default) or read whole; --strict refuses gaps and
+    duplicates before anything runs."""
+    if whole:
+        samples, t0, rep = bag.read_audio(plan.audio, opts.audio_stamp)
+        stream = None
+    else:
+        stream = BagAudioStream(bag, plan.audio, opts.audio_stamp)
+        samples, t0, rep = None, stream.t0_ns, stream.report
     if opts.strict and (rep.gaps or rep.duplicates):
         raise InputError(f"bag {bag.path}, {plan.audio.topic}: --strict refuses the recording: "
                          + "; ".join(rep.lines()[1:]))
-    out = BagInput(plan, samples, plan.audio.sample_rate, t0, rep)
+    return BagInput(plan, samples, plan.audio.sample_rate, t0, rep, stream=stream)
+
+
+def load_bag_input(bag: Bag, plan: BagPlan, opts: BagOptions, *, frame_length: int,
+                   start: tuple[float, float, float] | None = None,
+                   whole: bool = False) -> BagInput:
+    """Check the audio and read the poses the plan names; refuse gaps/duplicates with
+    ``opts.strict``. The audio is scanned (stamps, length), not read: ``stream`` reads it as the
+    chain goes, so the bag must stay open; ``whole`` reads it here instead (--resample)."""
+    out = audio_input(bag, plan, opts, whole=whole)
+    t0 = out.t0_ns
     fs = plan.audio.sample_rate
     first = frame_length / 2 / fs
-    last = (samples.shape[1] - frame_length / 2) / fs
+    last = (out.frames - frame_length / 2) / fs
     mount2d = np.array(plan.mount.pose2d()) if plan.mount is not None else np.zeros(3)
     tree = bag.tf_tree()
     if plan.poses_from == "tf":
