@@ -44,8 +44,7 @@ install_apt() {
   DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 }
 
-install_python() {
-  local with_tests="$1"
+install_build_tools() {
   if [ ! -x "$venv/bin/python" ]; then
     say "virtual environment: $venv"
     python3 -m venv "$venv"
@@ -54,6 +53,10 @@ install_python() {
   # Build requirements go in first so the package builds without isolation: a fixed build
   # directory then keeps CMake's cache and rebuilds only what changed.
   "$venv/bin/python" -m pip install -q "scikit-build-core>=0.10" "pybind11>=2.12" ninja cmake
+}
+
+install_package() {
+  local with_tests="$1"
   # The optional extras (ROS bags, live input, Dask batches, the rerun viewer) are installed too:
   # every command works after set-up.
   local extras="[ros,live,batch,view]" defines=()
@@ -65,6 +68,8 @@ install_python() {
   CMAKE_BUILD_PARALLEL_LEVEL="$jobs" "$venv/bin/python" -m pip install -q --no-build-isolation \
     -Cbuild-dir=build/py "${defines[@]}" -e ".$extras"
 }
+
+install_python() { install_build_tools; install_package "$1"; }
 
 prepare_data() {
   # Sound library and default PCMs models (deterministic; skipped when already prepared).
@@ -80,17 +85,39 @@ case "$mode" in
     say "soundmap demo $*"
     "$venv/bin/soundmap" demo "$@" ;;
   test)
-    install_apt; install_python 1; prepare_data
+    install_apt
+    install_build_tools
+    # The C++ tests and examples under ASan + UBSan (tools/sanitize.sh, docs/robustness.md) need
+    # a second build of the C++ code: it starts now, in the background at the lowest priority,
+    # and takes the cycles the steps below leave idle (downloads, serial links and decoding,
+    # the test suite's tail); its ctest runs after pytest. SOUNDMAP_SANITIZE=0 leaves it out
+    # of a quicker local run (CI runs it).
+    asan_pid="" asan_log="$here/build/asan-build.log"
+    if [ "${SOUNDMAP_SANITIZE:-1}" != "0" ]; then
+      mkdir -p "$here/build"
+      say "sanitizer build started in the background (log: $asan_log)"
+      # Its own session, so a failing step below stops the whole build (the trap), not just bash.
+      setsid nice -n 19 bash "$here/tools/sanitize.sh" build >"$asan_log" 2>&1 &
+      asan_pid=$!
+      trap '[ -n "$asan_pid" ] && kill -- "-$asan_pid" 2>/dev/null || true' EXIT
+    fi
+    install_package 1; prepare_data
     say "ctest (C++ unit tests and example smoke runs)"
     ctest --test-dir build/py --output-on-failure -j "$jobs"
     say "pytest"
     "$venv/bin/python" -m pytest -q tests/python "$@"
-    # The C++ tests and examples under ASan + UBSan (tools/sanitize.sh, docs/robustness.md):
-    # a second build of the C++ code, about 8 more minutes on 2 cores; SOUNDMAP_SANITIZE=0
-    # skips it for a quicker local run (CI runs it).
-    if [ "${SOUNDMAP_SANITIZE:-1}" != "0" ]; then
-      say "sanitizers (ASan + UBSan; SOUNDMAP_SANITIZE=0 skips)"
-      bash "$here/tools/sanitize.sh"
+    if [ -n "$asan_pid" ]; then
+      say "sanitizers (ASan + UBSan; SOUNDMAP_SANITIZE=0 skips): waiting for the build"
+      asan_status=0
+      wait "$asan_pid" || asan_status=$?
+      asan_pid=""
+      tail -n 3 "$asan_log"
+      if [ "$asan_status" -ne 0 ]; then
+        echo "sanitizer build failed (exit $asan_status); its log:" >&2
+        tail -n 80 "$asan_log" >&2
+        exit 1
+      fi
+      bash "$here/tools/sanitize.sh" test
     fi ;;
   *)
     echo "usage: bash tools/setup.sh {install|demo|test} [args...]" >&2; exit 2 ;;
