@@ -1,9 +1,11 @@
 """Benchmark of the whole audition chain (issue 7, acceptance 5): the online pipeline
 (DSBF > MLF > FBS > PCMs > streams > RANSAC triangulation, poses given) on the paper-mapping
 scene, 32 channels, one core, audio streamed from the file hop by hop; its real-time factor and
-peak memory, next to a peer measured in the same run: the "pile of pyroomacoustics scripts" a
-user would write instead (per frame: pyroomacoustics STFT + SRP-PHAT localization told the true
-source count + MFCC/k-NN identification from scikit-learn, on the reference mic).
+peak memory, then the same with the MRPT particle filter giving the poses (simulated odometry
+and laser, as `soundmap demo`; the filter's own share timed apart), next to a peer measured in
+the same run: the "pile of pyroomacoustics scripts" a user would write instead (per frame:
+pyroomacoustics STFT + SRP-PHAT localization told the true source count + MFCC/k-NN
+identification from scikit-learn, on the reference mic).
 
 Each side runs in its own process pinned to one core, so peak RSS is its own. The peer is timed
 on --peer-frames frames spread over the recording and extrapolated (it is too slow to run all).
@@ -43,10 +45,27 @@ from soundmap import Config
 from soundmap.io import ArrayGeometry, read_poses
 from soundmap.pipeline import GivenPoses, Pipeline
 from soundmap.runner import load_models
-d = sys.argv[1]
+d, mode = sys.argv[1], sys.argv[2]
 cfg = Config()
-pipe = Pipeline(ArrayGeometry.load("soundmap32"), load_models(None, cfg),
-                GivenPoses(read_poses(d + "/poses.csv")), cfg)
+poses = GivenPoses(read_poses(d + "/poses.csv"))
+if mode == "filter":  # the MRPT filter on simulated odometry + laser (as `soundmap demo`)
+    from soundmap.runner import localize_simulated
+    from soundmap.sim import Scenario
+    poses, _ = localize_simulated(Scenario.load("paper-mapping"), read_poses(d + "/poses.csv"),
+                                  cfg)
+filter_s = 0.0
+def filter_timed(fn):
+    def run(*a, **k):
+        global filter_s
+        t = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            filter_s += time.perf_counter() - t
+    return run
+poses.pose_at = filter_timed(poses.pose_at)  # the provider's own share (the filter steps)
+poses.health_at = filter_timed(poses.health_at)
+pipe = Pipeline(ArrayGeometry.load("soundmap32"), load_models(None, cfg), poses, cfg)
 """
 PUSH = r"""
 hop = cfg.frontend.hop_length
@@ -64,7 +83,7 @@ wall = time.perf_counter() - t0
 
 SOUNDMAP_CHILD = HWM + SETUP + "base = hwm_mb()\n" + PUSH + r"""
 pipe.finish()
-print(json.dumps({"wall": wall, "frames": frames, "duration": duration,
+print(json.dumps({"wall": wall, "frames": frames, "duration": duration, "poses_s": filter_s,
                   "sources": len(pipe.record.final_map["sources"]),
                   "rss_mb": hwm_mb(), "rss_before_mb": base}))
 """
@@ -82,7 +101,13 @@ def timed(name, fn):
         finally:
             spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
     return run
-pipe._push = timed("audition chain (C++: front-end, PCMs, map)", pipe._push)
+if hasattr(pipe, "chain"):  # the chain in C++ (issue #14): one call per hop
+    pipe._push = timed("audition chain (C++: front-end, PCMs, map)", pipe._push)
+else:  # a tree before issue #14 (to measure both in one sitting): the stages wired in Python
+    pipe.frontend.process = timed("front-end (DSBF, MLF, FBS)", pipe.frontend.process)
+    pipe.models.identify_batch = timed("PCMs", pipe.models.identify_batch)
+    pipe.models.distances = timed("PCMs", pipe.models.distances)
+    pipe.mapper.update = timed("streams, triangulation, source map", pipe.mapper.update)
 if pipe.health is not None:
     pipe.health.update = timed("channel health", pipe.health.update)
 """ + PUSH + r"""
@@ -97,6 +122,7 @@ with sf.SoundFile(d + "/audio.wav") as f:
         fe._core.process(x)
         fe_wall += time.perf_counter() - t
         fe_frames += 1
+spent["pose provider (poses given)"] = filter_s
 print(json.dumps({"wall": wall, "frames": frames, "stages": spent,
                   "frontend": fe_wall / fe_frames}))
 """
@@ -174,17 +200,24 @@ def main() -> int:
     print(f"scene: paper-mapping, {sim.audio.shape[1] / sim.sample_rate:.0f} s, "
           f"{sim.audio.shape[0]} channels, 11 loudspeakers ({out})")
     del sim
-    s = child(SOUNDMAP_CHILD, str(out))
-    st = child(STAGES_CHILD, str(out))
+    s = child(SOUNDMAP_CHILD, str(out), "given")
+    m = child(SOUNDMAP_CHILD, str(out), "filter")
+    st = child(STAGES_CHILD, str(out), "given")
     p = child(PEER_CHILD, str(out), str(args.peer_frames))
     s_frame = s["wall"] / s["frames"]
     rt = s["duration"] / s["wall"]
-    print(f"soundmap online pipeline : {s['frames']} frames in {s['wall']:.2f} s = "
+    print(f"soundmap online pipeline, poses given: {s['frames']} frames in {s['wall']:.2f} s = "
           f"{1000 * s_frame:.3f} ms/frame, {rt:.1f}x real time on one core "
-          f"(target >= 30x: {'PASS' if rt >= 30 else 'FAIL'})")
+          f"(target >= 100x: {'PASS' if rt >= 100 else 'FAIL'})")
     print(f"  peak RSS {s['rss_mb']:.0f} MB (after set-up, before the first hop: "
-          f"{s['rss_before_mb']:.0f} MB; target <= 200 MB: "
-          f"{'PASS' if s['rss_mb'] <= 200 else 'FAIL'})")
+          f"{s['rss_before_mb']:.0f} MB; target <= 150 MB: "
+          f"{'PASS' if s['rss_mb'] <= 150 else 'FAIL'})")
+    m_rt = m["duration"] / m["wall"]
+    print(f"soundmap online pipeline, MRPT filter in the loop: {1000 * m['wall'] / m['frames']:.3f}"
+          f" ms/frame, {m_rt:.1f}x real time (target >= 30x: {'PASS' if m_rt >= 30 else 'FAIL'});"
+          f" the filter's own share {1000 * m['poses_s'] / m['frames']:.3f} ms/frame "
+          f"({100 * m['poses_s'] / m['wall']:.1f} %), the chain without it "
+          f"{m['duration'] / (m['wall'] - m['poses_s']):.1f}x; peak RSS {m['rss_mb']:.0f} MB")
     hop_s = 0.032  # one 512-sample hop at 16 kHz: the real-time budget of a frame
     rest = st["wall"] - sum(st["stages"].values())
     print(f"  by stage (a second run, each stage timed; {1000 * st['wall'] / st['frames']:.3f} "

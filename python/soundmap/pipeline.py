@@ -28,6 +28,7 @@ from soundmap.health import ChannelHealth
 from soundmap.io.arrays import ArrayGeometry
 from soundmap.io.poses import HEALTH_STATES, UNTRUSTED, Poses
 from soundmap.mapping import (
+    HistoryPrefix,
     MapSnapshot,
     Observation,
     SoundMapper,
@@ -148,8 +149,7 @@ class LocalizedPoses(PoseProvider):
 
 @dataclass
 class FrameOutput:
-    """What one frame produced (online callers get this from ``push``; the map at that time
-    is ``Pipeline.snapshot()``)."""
+    """What one frame produced (online callers get this from ``push``)."""
 
     t: float
     pose: tuple[float, float, float]
@@ -157,6 +157,16 @@ class FrameOutput:
     estimates: list[EstimateRow] = field(default_factory=list)  # estimates.csv rows of t
     spectrum: np.ndarray | None = None  # the frame's spatial spectrum (power per azimuth)
     pose_health: str = "tracking"
+    _snapshot: Callable[[], MapSnapshot] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def snapshot(self) -> MapSnapshot:
+        """The map at t (live streams, ended ones, each observation's stream), converted from
+        the chain when asked: until the next push (an on_frame callback, the caller of push);
+        later, ``Pipeline.snapshot()`` is the map then."""
+        if self._snapshot is None:
+            raise InputError("this frame output carries no map snapshot")
+        return self._snapshot()
 
 
 def chain_params(config: Config):  # -> soundmap._core.ChainParams
@@ -230,7 +240,15 @@ class Pipeline:
                EstimateRow(t, e.stream_id, intern(e.label), "direction", e.x, e.y, e.bearing,
                            e.source_id) for e in fr.estimates]
         self.record.add(t, pose, rows, est, pose_health)
-        out = FrameOutput(t, pose, rows, est, np.array(fr.spectrum.power), pose_health)
+        frame, ids = self.chain.frames, [r.stream_id for r in rows]
+
+        def snapshot() -> MapSnapshot:
+            if self.chain.frames != frame:
+                raise InputError(f"the map snapshot of t = {t:.4f} s is gone: the chain has "
+                                 "moved on (Pipeline.snapshot() is the map now)")
+            return dataclasses.replace(self.snapshot(), assignments=ids)
+
+        out = FrameOutput(t, pose, rows, est, np.array(fr.spectrum.power), pose_health, snapshot)
         if self.on_frame is not None:
             self.on_frame(out)
         return out
@@ -272,7 +290,7 @@ class Pipeline:
         """The map now: live streams (by id) and ended ones (in the order they ended)."""
         m = self.chain.map
         convert_history(m, self._history)
-        return MapSnapshot(m.time, convert_sources(m), list(self._history))
+        return MapSnapshot(m.time, convert_sources(m), HistoryPrefix(self._history))
 
     def map_sources(self) -> list:  # -> list[soundmap.mapping.MapSource]
         """The source map now: every sound heard so far (with enough bearings), by id."""
