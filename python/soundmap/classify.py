@@ -14,7 +14,9 @@ loader from CLASSIFIER_FORMATS, as pyroomacoustics' ``doa.algorithms`` picks a D
 PCMs (paper III-B, soundmap.pcms) is the one registered today. To add a classifier: a class with
 the three members above and a ``load(path)`` classmethod, its format string in its files, an
 entry here; tests/python/test_classifier_seam.py runs every registered format through the same
-contract.
+contract. The pipeline's chain itself runs in C++ (soundmap._core.AuditionChain, issue #14) and
+identifies with the C++ PcmsModelSet a PCMs model set holds; a classifier of another format also
+needs its C++ side there before ``soundmap run`` can use it (Pipeline refuses it by name).
 """
 
 from __future__ import annotations

@@ -191,6 +191,9 @@ class Pipeline:
 
     def __post_init__(self) -> None:
         fe = self.config.frontend
+        if not isinstance(getattr(self.models, "_impl", None), _core.PcmsModelSet):
+            raise InputError(f"the audition chain identifies with PCMs models (C++); got "
+                             f"{type(self.models).__name__}")
         try:
             self.chain = _core.AuditionChain(self.geometry.to_core(), chain_params(self.config),
                                              self.models._impl)
