@@ -141,3 +141,37 @@ def test_the_model_file_reads_the_same_in_cpp(models):
     not_models = Path(soundmap.__file__).parent / "data" / "arrays" / "soundmap32.json"
     with pytest.raises(RuntimeError, match="not a soundmap PCMs model file"):
         _core.load_pcms_models(str(not_models))
+
+
+def test_a_frame_output_carries_the_map_of_its_frame_until_the_next_push(exp5, models):
+    """FrameOutput.snapshot (the map at t, each observation's stream) is made from the chain on
+    demand: in on_frame and by push's caller; once the chain has moved on it is refused."""
+    pipe = Pipeline(ArrayGeometry.load("soundmap32"), models, GivenPoses(exp5.poses), Config())
+    seen = []
+
+    def frame(out):
+        snap = out.snapshot
+        assert snap.t == out.t
+        assert snap.assignments == [r.stream_id for r in out.observations]
+        assert [s.id for s in snap.sources] == [e.stream_id for e in out.estimates]
+        seen.append(out)
+
+    pipe.on_frame = frame
+    pipe.run(exp5.audio)
+    assert len(seen) == pipe.chain.frames and any(o.observations for o in seen)
+    assert any(r.stream_id >= 0 for o in seen for r in o.observations)
+    with pytest.raises(InputError, match="moved on"):
+        _ = seen[-2].snapshot
+    last = seen[-1].snapshot
+    assert [(s.id, s.label, s.kind, s.x, s.y) for s in last.sources] == \
+        [(s.id, s.label, s.kind, s.x, s.y) for s in pipe.snapshot().sources]
+
+
+def test_a_classifier_without_a_cpp_model_set_is_refused_by_name(exp5, models):
+    class Nearest:  # the Python classifier protocol (soundmap.classify), no C++ side
+        labels = models.labels
+        identify_batch = models.identify_batch
+        distances = models.distances
+
+    with pytest.raises(InputError, match="PCMs models .* got Nearest"):
+        Pipeline(ArrayGeometry.load("soundmap32"), Nearest(), GivenPoses(exp5.poses), Config())
