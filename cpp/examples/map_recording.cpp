@@ -15,7 +15,9 @@
 //   REC.wav     one channel per mic of ARRAY.json, 16 kHz (WAV/FLAC, anything libsndfile reads)
 //   ARRAY.json  {"name": ..., "mics": [[x, y, z], ...]}, metres, robot frame (x forward, y left)
 //   POSES.csv   header t,x,y,theta: s from the first audio sample, m and rad in the map frame,
-//               strictly increasing, covering every frame centre t = (512 i + 512) / 16000
+//               strictly increasing, covering every frame centre t = (512 i + 512) / 16000;
+//               an optional column health (tracking, uncertain, lost, ambiguous): frames whose
+//               pose is lost or ambiguous are reported but not mapped, as in `soundmap run`
 //   MODELS.pcms a PCMs model file (`soundmap pcms train`, `soundmap data prepare`): with the
 //               model file `soundmap run` uses, the four outputs are byte-identical to its
 //   DIR         sound library to train PCMs models from, in C++, on its clean clips:
@@ -60,6 +62,8 @@ namespace {
 constexpr int kRate = 16000, kFrame = 1024, kHop = 512;
 constexpr double kPi = 3.14159265358979323846;
 const std::string kUnknown = "unknown";
+/// soundmap.io.poses.HEALTH_STATES, in map.json's pose_health order.
+const std::string kHealthStates[] = {"tracking", "uncertain", "lost", "ambiguous"};
 
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) {
@@ -87,7 +91,7 @@ const char* kUsage =
     "writes OUTDIR/{map.json,estimates.csv,observations.csv,poses.csv} (soundmap run formats).\n"
     "  --audio     multichannel 16 kHz WAV/FLAC, channel i = mic i of the array file\n"
     "  --array     {\"name\": ..., \"mics\": [[x, y, z], ...]} (m, robot frame)\n"
-    "  --poses     CSV header t,x,y,theta (s from the first sample; m, rad, map frame)\n"
+    "  --poses     CSV header t,x,y,theta[,health] (s from the first sample; m, rad, map frame)\n"
     "  --models    a PCMs model file (the one `soundmap run` uses: the same outputs)\n"
     "  --library   DIR/<class>/train/*.wav or DIR/<class>/*.wav: PCMs training clips\n"
     "  --seconds   only the first S seconds of the audio\n"
@@ -140,6 +144,7 @@ Options parse_options(int argc, char** argv) {
 /// arithmetic is numpy's (np.unwrap, np.interp), so the poses match the Python run bit for bit.
 struct PoseTrack {
   std::vector<double> t, x, y, theta;  ///< theta unwrapped (np.unwrap)
+  std::vector<std::string> health;     ///< the optional health column (empty: all tracking)
 
   void add(double ti, double xi, double yi, double thi) {
     if (!theta.empty()) {
@@ -177,6 +182,20 @@ struct PoseTrack {
     return {lerp(x), lerp(y), std::remainder(lerp(theta), 2 * kPi)};
   }
 
+  /// GivenPoses.health_at: the health of the latest pose at or before t; a frame between two
+  /// poses takes the worse of the two.
+  std::string health_at(double ti) const {
+    if (health.empty()) return "tracking";
+    const long k = static_cast<long>(std::upper_bound(t.begin(), t.end(), ti) - t.begin()) - 1;
+    const long last = static_cast<long>(health.size()) - 1;
+    const std::string& a = health[static_cast<size_t>(std::max(k, 0L))];
+    const std::string& b = health[static_cast<size_t>(std::min(k + 1, last))];
+    for (const char* s : {"lost", "ambiguous", "uncertain"}) {
+      if (a == s || b == s) return s;
+    }
+    return "tracking";
+  }
+
  private:
   double raw_prev_ = 0.0, correction_ = 0.0;
 };
@@ -203,6 +222,10 @@ PoseTrack read_poses_csv(const std::string& path) {
       header[3] != "theta") {
     throw InputError(path + ": header must start with t,x,y,theta, got '" + line + "'");
   }
+  // An optional health column (soundmap.io.poses.HEALTH_STATES): lost / ambiguous frames are
+  // kept out of the map, as `soundmap run` does.
+  const auto health = std::find(header.begin() + 4, header.end(), "health");
+  const size_t col = static_cast<size_t>(health - header.begin());
   PoseTrack p;
   int row = 1;
   while (std::getline(in, line)) {
@@ -225,6 +248,18 @@ PoseTrack read_poses_csv(const std::string& path) {
                        " (t = " + c[0] + ") is not after the previous row. Sort the file by t.");
     }
     p.add(v[0], v[1], v[2], v[3]);
+    if (health != header.end()) {
+      if (c.size() <= col) {
+        throw InputError(path + ": the health column is empty in some rows (row " +
+                         std::to_string(row) + ")");
+      }
+      if (std::find(std::begin(kHealthStates), std::end(kHealthStates), c[col]) ==
+          std::end(kHealthStates)) {
+        throw InputError(path + ": row " + std::to_string(row) + ": health '" + c[col] +
+                         "' is not one of tracking, uncertain, lost, ambiguous");
+      }
+      p.health.push_back(c[col]);
+    }
   }
   if (p.t.empty()) throw InputError(path + " has a header but no poses");
   return p;
@@ -526,22 +561,23 @@ struct Outputs {
   std::string observations = "t,azimuth_deg,power,fit_residual,label,distance,stream_id,pose_health\r\n";
   std::string poses = "t,x,y,theta,health\r\n";
   Json final_map;
-  std::map<int, int> per_stream;  ///< observations that joined each stream
+  std::map<int, std::map<std::string, int>> per_stream;  ///< joined observations by pose health
   int frames = 0, detections = 0, identified = 0, dropped = 0, estimate_rows = 0, position_rows = 0;
 
-  /// One frame's rows. Given poses: every frame's localization health is `tracking`.
-  void add(const ChainFrame& f, const Pose2D& pose) {
+  /// One frame's rows; `health`: the frame's pose health (the poses file's column).
+  void add(const ChainFrame& f, const Pose2D& pose, const std::string& health) {
     ++frames;
-    poses += format("%.4f,%.5f,%.5f,%.6f,tracking\r\n", f.t, pose.x, pose.y, pose.theta);
+    poses += format("%.4f,%.5f,%.5f,%.6f,%s\r\n", f.t, pose.x, pose.y, pose.theta, health.c_str());
     for (size_t k = 0; k < f.detections.size(); ++k) {
       const Detection& d = f.detections[k];
       const int sid = f.stream_ids[k];
-      observations += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d,tracking\r\n", f.t, d.azimuth_deg, d.power,
+      observations += format("%.4f,%.3f,%.6g,%.4f,%s,%.4f,%d,%s\r\n", f.t, d.azimuth_deg, d.power,
                              d.fit_residual, f.labels[k].c_str(),
-                             static_cast<double>(f.identifications[k].distance), sid);
+                             static_cast<double>(f.identifications[k].distance), sid,
+                             health.c_str());
       identified += f.identifications[k].model >= 0;
       dropped += sid < 0;
-      if (sid >= 0) ++per_stream[sid];
+      if (sid >= 0) ++per_stream[sid][health];
     }
     detections += static_cast<int>(f.detections.size());
     for (const ChainEstimate& e : f.estimates) {
@@ -560,9 +596,17 @@ struct Outputs {
     Json sources = Json::array(), history = Json::array(), streams = Json::array();
     for (const MapSourceEntry& s : map.source_map().sources()) {
       Json j = map_source_json(s);
-      int n = 0;
-      for (const int sid : s.streams) n += per_stream.count(sid) ? per_stream.at(sid) : 0;
-      j["pose_health"] = n ? Json{{"tracking", n}} : Json::object();
+      std::map<std::string, int> n;
+      for (const int sid : s.streams) {
+        if (per_stream.count(sid)) {
+          for (const auto& [h, count] : per_stream.at(sid)) n[h] += count;
+        }
+      }
+      Json counts = Json::object();
+      for (const std::string& h : kHealthStates) {
+        if (n.count(h)) counts[h] = n.at(h);
+      }
+      j["pose_health"] = counts;
       sources.push_back(j);
     }
     for (const MappedSource& s : map.history()) history.push_back(source_json(s));
@@ -604,10 +648,14 @@ Outputs run_chain(const ArrayGeometry& g, const Eigen::MatrixXf& samples, const 
   for (Eigen::Index k = 0; k < samples.cols() / kHop; ++k) {
     const double t = chain.next_time();
     const Pose2D pose = std::isnan(t) ? Pose2D{} : poses.at(t);
+    const std::string health = std::isnan(t) ? "tracking" : poses.health_at(t);
+    // A lost or ambiguous pose: the detections are reported but kept out of the map.
+    const bool trusted = health != "lost" && health != "ambiguous";
     const auto t0 = Clock::now();
-    const std::optional<ChainFrame> f = chain.push(samples.middleCols(k * kHop, kHop), pose);
+    const std::optional<ChainFrame> f =
+        chain.push(samples.middleCols(k * kHop, kHop), pose, trusted);
     chain_ms += ms_since(t0);
-    if (f) out.add(*f, pose);
+    if (f) out.add(*f, pose, health);
   }
   out.finish(chain.map());
   return out;
@@ -712,7 +760,7 @@ int run(const Options& o) {
 
   const double audio_s = static_cast<double>(n) / kRate;
   std::printf("map_recording: %d frames (%.2f s of %d-channel audio), %d detections (%d identified, "
-              "%d dropped as duplicates), %d estimate rows (%d with a position)\n",
+              "%d in no stream), %d estimate rows (%d with a position)\n",
               out.frames, audio_s, g.size(), out.detections, out.identified, out.dropped,
               out.estimate_rows, out.position_rows);
   std::printf("final map (%zu sources; streams: %zu live, %zu ended):\n", out.final_map["sources"].size(),

@@ -66,15 +66,26 @@ def test_robot_drive_localizes_along_its_plan(tmp_path):
     assert (tmp_path / "drive.png").stat().st_size > 10_000
 
 
-def test_map_recording_over_a_model_file_writes_what_soundmap_run_writes(tmp_path):
+@pytest.mark.parametrize("health", [False, True], ids=["poses", "poses-with-health"])
+def test_map_recording_over_a_model_file_writes_what_soundmap_run_writes(tmp_path, health):
     """Issue #14: map_recording and `soundmap run` are one AuditionChain: with the model file
-    run uses, the four outputs are byte-identical (4 s of paper-exp5, two talkers crossing)."""
+    run uses, the four outputs are byte-identical (4 s of paper-exp5, two talkers crossing);
+    with a health column, lost / ambiguous frames stay out of the map in both."""
     from soundmap.cli import main
+    from soundmap.io import Poses, read_poses, write_poses
     from soundmap.library import room_models_path
     from soundmap.sim import Scenario, render
 
     sim = render(Scenario.load("paper-exp5"), out_dir=tmp_path / "sim", duration=4.0)
     wav, poses = sim.out_dir / "audio.wav", sim.out_dir / "poses.csv"
+    if health:
+        p = read_poses(poses)
+        h = np.full(len(p.t), "tracking", dtype=object)
+        for state, (a, b) in {"uncertain": (0.8, 1.3), "lost": (1.6, 2.1),
+                              "ambiguous": (2.6, 2.9)}.items():
+            h[(p.t >= a) & (p.t < b)] = state
+        poses = tmp_path / "poses-health.csv"
+        write_poses(poses, Poses(p.t, p.x, p.y, p.theta, h))
     assert main(["run", "--audio", str(wav), "--array", "soundmap32", "--poses", str(poses),
                  "--out", str(tmp_path / "py")]) == 0
     p = _run(_exe("map_recording"), "--audio", str(wav), "--array", str(ARRAY), "--poses",
@@ -84,3 +95,8 @@ def test_map_recording_over_a_model_file_writes_what_soundmap_run_writes(tmp_pat
         assert (tmp_path / "cpp" / name).read_bytes() == (tmp_path / "py" / name).read_bytes(), name
     rows = list(csv.DictReader((tmp_path / "cpp" / "estimates.csv").open()))
     assert any(r["kind"] == "position" for r in rows)  # the comparison covers positions
+    obs = list(csv.DictReader((tmp_path / "cpp" / "observations.csv").open()))
+    seen = {r["pose_health"] for r in obs}
+    assert seen == ({"tracking", "uncertain", "lost", "ambiguous"} if health else {"tracking"})
+    # untrusted poses: reported, in no stream
+    assert all(r["stream_id"] == "-1" for r in obs if r["pose_health"] in ("lost", "ambiguous"))
