@@ -58,6 +58,16 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda it: rank.get(it.path.name, len(FIRST)))
 
 
+@pytest.fixture(scope="session")
+def exp5(tmp_path_factory, _own_simulation_cache):
+    """6 s of the paper's exp5 scene (two talkers, Fig. 10), rendered by the simulator once per
+    worker (the session's render cache makes the other workers' renders cheap)."""
+    from soundmap.sim import Scenario, render
+
+    return render(Scenario.load("paper-exp5"), out_dir=tmp_path_factory.mktemp("exp5"),
+                  duration=6.0)
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)

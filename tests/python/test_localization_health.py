@@ -108,14 +108,6 @@ def test_exactly_symmetric_room_never_picks_a_twin(symmetric):
 
 # ---- the audition chain and the files --------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def exp5(tmp_path_factory):
-    from soundmap.sim import Scenario, render
-
-    return render(Scenario.load("paper-exp5"), out_dir=tmp_path_factory.mktemp("exp5h"),
-                  duration=6.0)
-
-
 def test_bearings_heard_while_lost_are_kept_but_not_triangulated(exp5, tmp_path):
     from soundmap.runner import load_models
     from soundmap.sim import Scenario

@@ -12,12 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import test_pipeline
 from soundmap import Config, InputError
 from soundmap.cli import main
 from soundmap.outputs import MANIFEST, OutputFolder
-
-exp5 = test_pipeline.exp5  # the pipeline tests' 6 s recording (module fixture, cached render)
 
 RUN_OUTPUTS = {"map.json", "estimates.csv", "observations.csv", "poses.csv", "map.png",
                "tracks.png"}

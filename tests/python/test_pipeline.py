@@ -14,15 +14,6 @@ from soundmap.pipeline import GivenPoses, LocalizedPoses, Pipeline, remap
 
 
 @pytest.fixture(scope="module")
-def exp5(tmp_path_factory):
-    """6 s of the paper's exp5 scene (two talkers), rendered by the simulator."""
-    from soundmap.sim import Scenario, render
-
-    out = tmp_path_factory.mktemp("exp5")
-    return render(Scenario.load("paper-exp5"), out_dir=out, duration=6.0)
-
-
-@pytest.fixture(scope="module")
 def models():
     from soundmap.runner import load_models
 

@@ -9,14 +9,6 @@ import pytest
 from soundmap.cli import main
 
 
-@pytest.fixture(scope="module")
-def exp5(tmp_path_factory):
-    from soundmap.sim import Scenario, render
-
-    return render(Scenario.load("paper-exp5"), out_dir=tmp_path_factory.mktemp("exp5v"),
-                  duration=6.0)
-
-
 def test_run_view_records_while_running(exp5, tmp_path, capsys):
     from soundmap.view import read_recording
 
