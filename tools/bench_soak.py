@@ -10,7 +10,14 @@ its true poses repeated in step (the robot drives the tour again every minute), 
 Printed: peak RSS of both, the wall time per audio minute of the first and last 10 minutes of
 the streamed run and their ratio, and the RSS growth of hop-by-hop Pipeline.push.
 
+--bag: the same recording as a ROS 2 MCAP bag (S16LE AudioDataStamped chunks of 512 samples,
+AudioInfo, /tf map -> base_link at 10 Hz from the true poses, /tf_static base_link ->
+mic_array), run by `soundmap run --bag` against the streamed file route above on the WAV,
+each a child process reporting its own peak RSS, the same MINUTES each: the bag route streams
+too (a bag longer than 8.7 min of 32 channels was refused before, read whole).
+
     .venv/bin/python tools/bench_soak.py [--minutes 60] [--peer-minutes 10] [--work DIR]
+    .venv/bin/python tools/bench_soak.py --bag [--minutes 10]
 """
 
 from __future__ import annotations
@@ -110,6 +117,102 @@ def child(mode: str, wav: Path, poses_csv: Path, out: Path, minutes: float) -> N
                       "sources": len(rec.final_map["sources"]), "peak_rss_mb": peak_mb}))
 
 
+def make_bag(work: Path, wav: Path, poses_csv: Path) -> Path:
+    """long.mcap in work: the WAV's audio and the poses as a ROS 2 bag (written chunk by chunk)."""
+    import soundfile as sf
+
+    from soundmap.io.poses import read_poses
+    from soundmap.io.rosbag import (
+        AUDIO_DATA,
+        AUDIO_INFO,
+        AUDIO_STAMPED,
+        TF,
+        BagWriter,
+        Transform,
+        encode_pcm,
+    )
+
+    bag = work / "long.mcap"
+    if bag.is_file():
+        return bag
+    t0 = 1_700_000_000 * 1_000_000_000
+    stage = work / "bag.partial"
+    shutil.rmtree(stage, ignore_errors=True)
+    w = BagWriter(stage, ros=2, storage="mcap")
+    w.add("/tf_static", TF, latched=True)
+    w.write("/tf_static", t0, w.msg(TF, transforms=[
+        w.transform(t0, "base_link", "mic_array", Transform.planar(0.0, 0.0, 0.0), "/tf_static")]))
+    w.add("/audio_info", AUDIO_INFO, latched=True)
+    with sf.SoundFile(str(wav)) as f:
+        w.write("/audio_info", t0, w.msg(AUDIO_INFO, channels=f.channels, sample_rate=16000,
+                                         sample_format="S16LE", bitrate=0, coding_format="wave"))
+        w.add("/audio", AUDIO_STAMPED)
+        a = 0
+        for block in f.blocks(512, dtype="float32", always_2d=True):
+            st = t0 + a * 1_000_000_000 // 16000
+            data = np.frombuffer(encode_pcm(np.ascontiguousarray(block.T), "S16LE"), np.uint8)
+            w.write("/audio", st, w.msg(AUDIO_STAMPED, header=w.header(st, "mic_array", "/audio"),
+                                        audio=w.msg(AUDIO_DATA, data=data)))
+            a += len(block)
+    p = read_poses(poses_csv)
+    w.add("/tf", TF)
+    for t, x, y, th in zip(p.t, p.x, p.y, p.theta, strict=True):
+        st = t0 + int(round(t * 1e9))
+        w.write("/tf", st, w.msg(TF, transforms=[
+            w.transform(st, "map", "base_link", Transform.planar(x, y, th), "/tf")]))
+    w.close()
+    (mcap,) = stage.glob("*.mcap")
+    mcap.replace(bag)
+    shutil.rmtree(stage, ignore_errors=True)
+    return bag
+
+
+def cli_child(args: list[str]) -> None:
+    """`soundmap ARGS` in this process, then a JSON line with its wall time and peak RSS."""
+    from soundmap.cli import main
+
+    t = time.perf_counter()
+    code = main(args)
+    with open("/proc/self/status") as f:
+        peak_mb = next(int(x.split()[1]) for x in f if x.startswith("VmHWM:")) / 1024
+    print(json.dumps({"code": code, "wall_s": time.perf_counter() - t, "peak_rss_mb": peak_mb}))
+
+
+def run_cli(args: list[str]) -> dict:
+    r = subprocess.run([sys.executable, __file__, "--cli", *args], capture_output=True,
+                       text=True, check=False)
+    out = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else {"code": -1}
+    if out["code"] != 0:
+        raise SystemExit(f"soundmap {' '.join(args)} failed:\n{r.stderr[-2000:]}")
+    return out
+
+
+def bag_soak(work: Path, minutes: int) -> None:
+    """--bag: run --bag against run --audio --poses on the same MINUTES-long recording."""
+    wav, poses = make_recording(work, minutes)
+    print("writing it as a ROS 2 bag ...", flush=True)
+    bag = make_bag(work, wav, poses)
+    print(f"  {bag.stat().st_size / 2**30:.2f} GiB", flush=True)
+    # The file route as the streamed child above runs it (`soundmap run`'s path; the CLI itself
+    # refuses these poses: the robot jumps back to the start of the tour every minute).
+    f = run_child("stream", wav, poses, work / "out-file", minutes)
+    f["wall_s"] = float(sum(f["minute_walls"]))
+    b = run_cli(["run", "--bag", str(bag), "--array", "soundmap32", "--out",
+                 str(work / "out-bag"), "--force"])
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bag_roundtrip import json_difference
+
+    worst, bad = json_difference(*(json.loads((work / d / "map.json").read_text())
+                                   for d in ("out-file", "out-bag")))
+    print(f"\n{'route':34s} {'audio':>8s} {'peak RSS':>10s} {'wall':>8s}")
+    print(f"{'run --audio (streamed WAV)':34s} {minutes:6d} m {peak(f):>10s} "
+          f"{f['wall_s']:7.0f}s")
+    print(f"{'run --bag (streamed bag)':34s} {minutes:6d} m {peak(b):>10s} {b['wall_s']:7.0f}s")
+    print(f"peak RSS ratio bag / file: {b['peak_rss_mb'] / f['peak_rss_mb']:.2f}; map.json of "
+          f"the two routes: largest difference {worst:.2g}"
+          + (f", structure differs at {bad[:3]}" if bad else ", same structure"))
+
+
 def run_child(mode: str, wav: Path, poses: Path, out: Path, minutes: float) -> dict:
     r = subprocess.run([sys.executable, __file__, "--child", mode, str(wav), str(poses),
                         str(out), str(minutes)], capture_output=True, text=True, check=False)
@@ -158,6 +261,9 @@ def push_growth(wav: Path, poses_csv: Path, minutes: int) -> tuple[float, float]
 
 
 def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--cli":
+        cli_child(sys.argv[2:])
+        return 0
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         _, _, mode, wav, poses, out, minutes = sys.argv
         child(mode, Path(wav), Path(poses), Path(out), float(minutes))
@@ -168,9 +274,18 @@ def main() -> int:
     ap.add_argument("--peer-minutes", type=int, default=10)
     ap.add_argument("--work", type=Path, help="keep the recording here (default: a temp dir)")
     ap.add_argument("--skip-push", action="store_true", help="skip the push growth check")
+    ap.add_argument("--bag", action="store_true",
+                    help="run --bag against run --audio on the recording (see above)")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="soundmap-soak-"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.bag:
+        try:
+            bag_soak(work, args.minutes)
+        finally:
+            if args.work is None:
+                shutil.rmtree(work, ignore_errors=True)
+        return 0
     try:
         print(f"making a {args.minutes}-min 32-channel recording in {work} ...", flush=True)
         wav, poses = make_recording(work, args.minutes)
