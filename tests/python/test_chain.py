@@ -20,14 +20,6 @@ from soundmap.runner import load_models
 
 
 @pytest.fixture(scope="module")
-def exp5(tmp_path_factory):
-    from soundmap.sim import Scenario, render
-
-    out = tmp_path_factory.mktemp("exp5")
-    return render(Scenario.load("paper-exp5"), out_dir=out, duration=3.0)
-
-
-@pytest.fixture(scope="module")
 def models():
     return load_models(None, Config())
 
@@ -41,7 +33,7 @@ def test_the_chain_is_the_stages_wired_by_hand(exp5, models):
     fe = Frontend(geo, cfg.frontend)
     mapper = SoundMapper(cfg.tracking, cfg.triangulation, cfg.source_map, models.labels)
     poses = GivenPoses(exp5.poses)
-    hop, frames, detections = cfg.frontend.hop_length, 0, 0
+    hop, frames, detections, both = cfg.frontend.hop_length, 0, 0, 0
     for k in range(exp5.audio.shape[1] // hop):
         t = chain.next_time
         pose = poses.pose_at(t) if not math.isnan(t) else (0.0, 0.0, 0.0)
@@ -70,7 +62,10 @@ def test_the_chain_is_the_stages_wired_by_hand(exp5, models):
             [e.bearing for e in want if e.kind == "direction"]
         frames += 1
         detections += len(fr.detections)
-    assert frames == chain.frames > 80 and detections > frames  # two talkers
+        both += len(fr.detections) >= 2
+    # the comparison covers many detections, frames with both talkers, and streams
+    assert frames == chain.frames > 150 and detections > 100 and both > 10
+    assert chain.map.map_sources
 
 
 def test_an_untrusted_pose_keeps_the_detections_out_of_the_map(exp5, models):
