@@ -37,20 +37,25 @@ SCENES = ["paper-mapping"] + [f"randroom-{s}" for s in range(1, 6)]
 
 
 def run_one(scene: str, policy: str, interest: str | None, budget: float, out: Path,
-            models) -> dict:
+            models, seed: int = 0) -> dict:
     from soundmap.explore.loop import ExploreSettings, run_exploration
     from soundmap.sim import Scenario
 
-    tag = "interest" if interest else policy
+    # the explorer's files are named "explore" whatever its policy (one table per --out), with
+    # the seed of its draws when it is not 0; the tour has no draws
+    tag = "interest" if interest else ("tour" if policy == "tour" else "explore")
+    if seed and policy != "tour":
+        tag += f"-s{seed}"
     f = out / (f"{scene}.{tag}.json" if not interest else f"{scene}.{tag}-{interest}.json")
     if f.is_file():
         return json.loads(f.read_text())
     t0 = time.perf_counter()
     res = run_exploration(Scenario.load(scene),
-                          ExploreSettings(policy=policy, budget_s=budget, interest=interest),
+                          ExploreSettings(policy=policy, budget_s=budget, interest=interest,
+                                          seed=seed),
                           models=models)
     ms = sorted(d.wall_ms for d in res.decisions)
-    summary = {"scene": scene, "run": tag, "interest": interest,
+    summary = {"scene": scene, "run": tag, "policy": policy, "seed": seed, "interest": interest,
                "exploration": res.exploration_metrics(),
                "wall_s": round(time.perf_counter() - t0, 1),
                "wall_parts_s": {k: round(v, 2) for k, v in res.wall.items()},
@@ -94,6 +99,10 @@ def main() -> int:
     ap.add_argument("--scenes", nargs="*", default=SCENES)
     ap.add_argument("--out", type=Path, default=Path("out/explore_scenes"))
     ap.add_argument("--no-interest", action="store_true", help="skip the interest runs")
+    ap.add_argument("--policy", choices=("explore", "route"), default="explore",
+                    help="the explorer's policy (explore and interest runs; default explore)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the explorer's draws (files of seed s != 0 end in -sS)")
     ap.add_argument("--interest-rule", choices=("last", "first"), default="last",
                     help="which loudspeaker's label the interest run asks for (see above)")
     args = ap.parse_args()
@@ -107,17 +116,18 @@ def main() -> int:
     for scene in args.scenes:
         scn = Scenario.load(scene)
         tour = run_one(scene, "tour", None, args.budget_s, args.out, models)
-        expl = run_one(scene, "explore", None, args.budget_s, args.out, models)
+        expl = run_one(scene, args.policy, None, args.budget_s, args.out, models, args.seed)
         sid = interest_speaker(expl, args.interest_rule)
         label = next(sp.label for sp in scn.speakers if sp.id == sid)
         intr = (None if args.no_interest else
-                run_one(scene, "explore", label, args.budget_s, args.out, models))
+                run_one(scene, args.policy, label, args.budget_s, args.out, models, args.seed))
         rows.append((scene, scn, sid, label, tour, expl, intr))
 
     def fmt(v, unit=""):
         return "-" if v is None else f"{v:.1f}{unit}"
 
-    print(f"\nbudget {args.budget_s:.0f} s per run; positioned = within 200 mm with 2-sigma "
+    print(f"\nexplorer policy {args.policy}, seed {args.seed}; budget {args.budget_s:.0f} s per "
+          "run; positioned = within 200 mm with 2-sigma "
           "<= 0.3 m; L = path length until every loudspeaker the explorer heard was positioned")
     head = (f"{'scene':<14} {'spk':>3} {'tour h/p':>8} {'expl h/p':>8} {'L tour m':>8} "
             f"{'L expl m':>8} {'ratio':>6} {'only expl':>9}  {'interest (spk)':<19} "

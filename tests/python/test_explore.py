@@ -14,6 +14,7 @@ from soundmap.config import Config, PlanningConfig
 from soundmap.explore.gain import BearingModel, Target, direction_hypotheses, expected_gain
 from soundmap.explore.loop import ExploreSettings, run_exploration
 from soundmap.explore.policy import Candidate, Explorer, interest_probability
+from soundmap.explore.route import RoutePlanner, solve_route
 from soundmap.robot import OccupancyMap
 from soundmap.sim import Scenario
 
@@ -44,11 +45,15 @@ def models():
     return load_models(None, Config())
 
 
-@pytest.fixture(scope="module")
-def runs(models):
-    settings = ExploreSettings(budget_s=9.0, seed=1, keep_audio=True)
+@pytest.fixture(scope="module", params=["explore", "route"])
+def runs(request, models):
+    settings = ExploreSettings(policy=request.param, budget_s=9.0, seed=1, keep_audio=True)
     return (run_exploration(_scene(), settings, models=models),
             run_exploration(_scene(cut=True), settings, models=models))
+
+
+ROUTE_STATUSES = ("scored", "chosen", "kept", "in_obstacle", "unreachable", "served",
+                  "abandoned")
 
 
 def test_decisions_before_t_ignore_the_scenes_future(runs):
@@ -79,12 +84,20 @@ def test_decisions_before_t_ignore_the_scenes_future(runs):
 
 def test_a_sound_inside_an_obstacle_never_stalls_the_robot(runs):
     a, _ = runs
-    # the dog stands on furniture: viewpoints were drawn around it, some inside obstacles,
-    # and each skipped candidate carries its reason
     statuses = [c.status for d in a.decisions for c in d.candidates]
-    assert "in_obstacle" in statuses
-    assert all(s in ("scored", "chosen", "kept", "in_obstacle", "unreachable") or
-               s.startswith("planner: ") for s in statuses)
+    if a.settings.policy == "explore":
+        # the dog stands on furniture: viewpoints were drawn around it, some inside obstacles,
+        # and each skipped candidate carries its reason
+        assert "in_obstacle" in statuses
+        assert all(s in ("scored", "chosen", "kept", "in_obstacle", "unreachable") or
+                   s.startswith("planner: ") for s in statuses)
+    else:
+        # the route's entry points are free nodes of the travel grid, also around the dog on
+        # its table; every neighbourhood left out says why
+        assert all(s in ROUTE_STATUSES or s.startswith("planner: ") for s in statuses)
+        occ = a.occupancy.inflated(PlanningConfig().robot_radius)
+        assert all(occ.is_free(*d.goal) for d in a.decisions if d.goal is not None)
+        assert any(c.kind.startswith("route:0:") for d in a.decisions for c in d.candidates)
     # every decision planned a goal, kept the plan being driven, or says why not; the robot
     # kept driving
     assert all(d.plan is not None or d.kept or d.note for d in a.decisions)
@@ -204,3 +217,67 @@ def test_interest_weighs_the_most_label_like_sound_even_when_the_map_says_unknow
     # no evidence yet: every class alike; no class at all: nothing to weigh
     assert interest_probability({"unknown": 1.0, "dog": 0.0, "clock": 0.0}, "dog") == 0.5
     assert interest_probability({"unknown": 1.0}, "dog") == 0.0
+
+
+def test_route_order_is_the_shortest_through_every_neighbourhood():
+    # nodes on a line; groups of one or two nodes: brute force over orders and entry points
+    from itertools import permutations, product
+
+    xs = np.array([0.0, 1.0, 2.5, 4.0, 5.0, -3.0, -1.5, 7.0])
+    dist = np.abs(xs[:, None] - xs[None, :])
+    d0 = np.abs(xs - 0.2)
+    groups = [np.array([1, 5]), np.array([3]), np.array([6, 7]), np.array([2, 4])]
+
+    def length(order, picks, w):
+        ahead = sum(w[g] - 1 for g in order)
+        c, prev = 0.0, None
+        for g, n in zip(order, picks, strict=True):
+            c += (1 + ahead) * (d0[n] if prev is None else dist[prev, n])
+            ahead -= w[g] - 1
+            prev = n
+        return c
+
+    for w in (np.ones(4), np.array([1.0, 1.0, 10.0, 1.0])):
+        best = min(length(o, p, w) for o in permutations(range(4))
+                   for p in product(*[groups[g] for g in o]))
+        order, nodes, cost = solve_route(d0, dist, groups, w)
+        assert sorted(order) == [0, 1, 2, 3]
+        assert all(n in groups[g] for g, n in zip(order, nodes, strict=True))
+        assert cost == pytest.approx(length(order, nodes, w))
+        assert cost <= best * 1.05 + 1e-9  # 2-opt/or-opt: at (or near) the optimum here
+    # a heavy group is pulled to the front
+    order, _, _ = solve_route(d0, dist, groups, np.array([1.0, 1.0, 10.0, 1.0]))
+    assert order[0] == 2
+
+
+def test_route_neighbourhoods_finish_a_source_only_when_approached_and_tight():
+    cells = np.zeros((80, 120), np.int8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 100
+    occ = OccupancyMap(cells, 0.1, (0.0, 0.0))
+    rp = RoutePlanner(occ, PlanningConfig(), Config().source_map)
+    pose = (1.5, 1.5, 0.0)
+    rp.visit(np.array([pose[:2]]))
+    tight = np.linalg.inv(np.diag([0.05, 0.03]) ** 2)
+    loose = np.linalg.inv(np.diag([0.6, 0.1]) ** 2)
+    far = Target(1, True, np.array([[9.0, 6.0]]), tight[None], 1.0, 1.0, np.zeros(2))
+    near = Target(2, True, np.array([[2.5, 1.5]]), tight[None], 1.0, 1.0, np.zeros(2))
+    wide = Target(3, True, np.array([[3.0, 2.5]]), loose[None], 1.0, 1.0, np.zeros(2))
+    reach = np.ones(len(rp.coarse.fine), bool)
+    groups, _ = rp.groups([far, near, wide], pose, reach)
+    need = {g.key: g.need for g in groups}
+    # far: confident but never approached -> visit its disc; near: done; wide: approached
+    # but loose -> crossing views along its minor axis (y), so at x ~ 3 +- 1.5..3 m
+    assert need.get("source:1") == "approach" and "source:2" not in need
+    assert need.get("source:3") == "views"
+    g1 = next(g for g in groups if g.key == "source:1")
+    d1 = np.hypot(*(rp.coarse.xy[g1.nodes] - [9.0, 6.0]).T)
+    assert np.all(d1 <= 2.5 + 1e-9)
+    g3 = next(g for g in groups if g.key == "source:3")
+    v = rp.coarse.xy[g3.nodes] - [3.0, 2.5]
+    assert np.all(np.abs(v[:, 0]) <= np.hypot(v[:, 0], v[:, 1]) * math.sin(math.radians(36)))
+    # the unheard space is in the route too, the robot's own surroundings are not
+    assert any(g.need == "unheard" for g in groups)
+    assert all(np.all(np.hypot(*(rp.coarse.xy[g.nodes] - pose[:2]).T) > 0.5) for g in groups)
+    # a decision drives to the first entry point of the route
+    d = rp.decide(0.0, pose, [], "start")
+    assert d.plan is not None and d.candidates[0].status == "chosen"

@@ -53,8 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds of driving (default 120)")
     p.add_argument("--interest", metavar="LABEL",
                    help="weight up sounds whose label posterior favours LABEL")
-    p.add_argument("--policy", choices=("explore", "tour"), default="explore",
-                   help="explore (default) or tour: the scenario's fixed path, same loop")
+    p.add_argument("--policy", choices=("explore", "route", "tour"), default="explore",
+                   help="explore (default: information gain per travel time), route (a "
+                   "travelling-salesman route through the neighbourhoods of what is unfinished, "
+                   "committed to) or tour: the scenario's fixed path, same loop")
     p.add_argument("--seed", type=int, default=0, help="seed of the candidate draws (default 0)")
     p.add_argument("--replan-s", type=float, default=4.0,
                    help="a decision at least every this many seconds (default 4)")

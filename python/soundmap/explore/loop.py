@@ -7,8 +7,10 @@ the source map is read. A decision follows when the goal is reached, a new map s
 or ``replan_s`` passed; it sees only the occupancy map, the particle filter's pose and the source
 map at that time, and the motion it picks is rendered next. Nothing after t is used at t.
 
-``policy = "tour"`` drives the scenario's own fixed path (the paper's tour) through the same
-loop. The truth (loudspeaker positions) is used only to score the run, never by a decision.
+``policy = "route"`` plans and commits to a route through the neighbourhoods of what is
+unfinished (``soundmap.explore.route``). ``policy = "tour"`` drives the scenario's own fixed
+path (the paper's tour) through the same loop. The truth (loudspeaker positions) is used only
+to score the run, never by a decision.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from soundmap.config import Config
 from soundmap.errors import InputError
 from soundmap.explore.gain import TARGET_SIGMA
 from soundmap.explore.policy import Decision, Explorer
+from soundmap.explore.route import RoutePlanner
 from soundmap.pipeline import GivenPoses, LocalizedPoses, Pipeline, PoseProvider, SensorStep
 from soundmap.robot import OccupancyMap, ParticleFilterLocalizer, simulate_sensors
 from soundmap.sim import trajectory as tj
@@ -32,7 +35,7 @@ from soundmap.sim.scenario import Scenario
 
 POSITIONED_M = 0.2  # within 200 mm ...
 POSITIONED_RADIUS_M = 2 * TARGET_SIGMA  # ... with a 2-sigma radius <= 0.3 m
-POLICIES = ("explore", "tour")
+POLICIES = ("explore", "route", "tour")
 
 
 @dataclass
@@ -163,9 +166,10 @@ def run_exploration(scenario: Scenario, settings: ExploreSettings, config: Confi
     pipe = Pipeline(geo, models, provider, cfg)
     hop = cfg.frontend.hop_length
     explorer = None
-    if settings.policy == "explore":
-        explorer = Explorer(occ, cfg.planning, cfg.source_map, interest=settings.interest,
-                            seed=settings.seed)
+    if settings.policy in ("explore", "route"):
+        cls = RoutePlanner if settings.policy == "route" else Explorer
+        explorer = cls(occ, cfg.planning, cfg.source_map, interest=settings.interest,
+                       seed=settings.seed)
         explorer.visit(start[None, :2])
     speakers = [SpeakerProgress(sp.id, sp.label, float(sp.position[0]), float(sp.position[1]))
                 for sp in scenario.speakers]
