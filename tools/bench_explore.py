@@ -7,11 +7,13 @@
 2. On the source map at the end of that run, from its last pose: the decision as shipped (one
    Dijkstra search scores every candidate, the planner runs for the chosen one) against its
    peer, the same decision with every reachable candidate planned by the A*/OMPL planner
-   (travel times from real trajectories), 10 times each in the same run.
+   (travel times from real trajectories), 10 times each in the same run. With --policy route
+   the decision solves the route (``soundmap.explore.route``) and the peer plans every entry
+   point of it.
    The rendering peer is computed, not run: rendering the whole prefix at every 1-s segment
    costs sum_k k seconds of audio, (T/2 + 0.5) times the segmented render.
 
-    nice .venv/bin/python tools/bench_explore.py [--scenario S] [--budget-s 180]
+    nice .venv/bin/python tools/bench_explore.py [--scenario S] [--budget-s 180] [--policy P]
 """
 
 from __future__ import annotations
@@ -27,12 +29,15 @@ def main() -> int:
     ap.add_argument("--scenario", default="paper-mapping")
     ap.add_argument("--budget-s", type=float, default=180.0)
     ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--policy", choices=("explore", "route"), default="explore",
+                    help="the explorer's policy (default explore)")
     args = ap.parse_args()
 
     from soundmap.config import Config
     from soundmap.errors import InputError
     from soundmap.explore.loop import ExploreSettings, run_exploration
     from soundmap.explore.policy import Explorer
+    from soundmap.explore.route import RoutePlanner
     from soundmap.robot import plan_trajectory
     from soundmap.runner import load_models
     from soundmap.sim import Scenario
@@ -41,12 +46,13 @@ def main() -> int:
     models = load_models(None, cfg)
     scn = Scenario.load(args.scenario)
     t0 = time.perf_counter()
-    res = run_exploration(scn, ExploreSettings(budget_s=args.budget_s), cfg, models)
+    res = run_exploration(scn, ExploreSettings(policy=args.policy, budget_s=args.budget_s), cfg,
+                          models)
     wall = time.perf_counter() - t0
     w = res.wall
     ms = sorted(d.wall_ms for d in res.decisions)
     cpu = sorted(d.cpu_ms for d in res.decisions)
-    print(f"{args.scenario}, {args.budget_s:.0f} s exploration: wall {wall:.1f} s "
+    print(f"{args.scenario}, {args.budget_s:.0f} s exploration ({args.policy}): wall {wall:.1f} s "
           f"({wall / args.budget_s:.2f}x the driven time; target <= 1.0): render "
           f"{w['render']:.1f} s, sensors {w['sensors']:.1f} s, chain + filter {w['chain']:.1f} "
           f"s, decisions {w['decide']:.1f} s, other "
@@ -66,7 +72,8 @@ def main() -> int:
 
     # 2. the decision against its peer, on the final map
     sources = _final_sources(res)
-    ex = Explorer(res.occupancy, cfg.planning, cfg.source_map, seed=1)
+    cls = RoutePlanner if args.policy == "route" else Explorer
+    ex = cls(res.occupancy, cfg.planning, cfg.source_map, seed=1)
     p = res.true_poses
     pose = (float(p.x[-1]), float(p.y[-1]), float(p.theta[-1]))
     ours, peer, n_plans = [], [], []

@@ -30,13 +30,14 @@ neighbourhoods, through everything that is not finished yet, and drives its firs
   neighbourhoods still ahead, so a LABEL-like source comes early). Distances: the Dijkstra
   search from the robot on the inflated 8-connected grid (``GridPaths``) for the first leg, a
   coarse 8-connected graph's all-pairs distances (built once) between neighbourhoods. The order
-  comes from nearest-neighbour, 2-opt and or-opt moves on the neighbourhoods' closest-node
-  distances; the node of each neighbourhood then by an exact layered dynamic programme.
+  comes from nearest neighbour on the nodes, the entry node of each neighbourhood for an order
+  from an exact layered dynamic programme, alternating with 2-opt and or-opt moves on the
+  entry nodes (``solve_route``).
 - **commitment**: the goal is the route's first entry point. A later decision (a new source,
-  the 4-s timer) re-solves the route on the new map, and keeps the plan being driven when the
-  route still starts at the same neighbourhood (or within ``KEEP_RADIUS`` of the goal): the
-  robot is not turned around by a re-scored single goal. When nothing is left (every source
-  finished, the space heard) it decides as the information-gain explorer does.
+  the 4-s timer) re-solves the route on the new map and keeps the plan being driven while the
+  route through its goal costs at most ``KEEP_SLACK`` + ``KEEP_SLACK_M`` more than the best
+  one: the robot is not turned around by every change of the map. When nothing is left
+  (every source finished, the space heard) it decides as the information-gain explorer does.
 
 Everything here reads only the occupancy map, the robot's estimated pose, where it has driven
 and the source map.
@@ -53,7 +54,6 @@ import numpy as np
 from soundmap.explore.gain import TARGET_SIGMA, Target, expected_gain, inv2, major_std
 from soundmap.explore.policy import (
     HEAR_RADIUS,
-    KEEP_RADIUS,
     Candidate,
     Decision,
     Explorer,
@@ -71,7 +71,10 @@ PATCH_REACH_M = HEAR_RADIUS - 1.0  # m: entering this disc hears most of a block
 MAX_ARRIVALS = 2  # arrivals at a neighbourhood without finishing it before it is given up
 COARSE_M = 0.4  # m between the coarse travel graph's nodes
 GROUP_NODES = 12  # nodes kept per neighbourhood (the route's choice of entry point)
-RESTARTS = 3  # route searches, each starting at one of the nearest neighbourhoods
+RESTARTS = 3  # route searches, each starting at one of the nearest neighbourhoods (with an
+# interest one, from the heaviest: its weighted cost has no cheap 2-opt delta)
+KEEP_SLACK, KEEP_SLACK_M = 0.1, 1.5  # the goal being driven to is kept while the route through
+# it costs at most 10 % + 1.5 m more than the best: a stop, a turn and a start cost about that
 NEAR_ROBOT_M = 0.5  # m: nodes this close to the robot are no goal (served where it stands)
 
 
@@ -85,6 +88,7 @@ class Group:
     need: str
     nodes: np.ndarray
     weight: float = 1.0
+    members: np.ndarray | None = None  # every usable node of it (``nodes`` are a sample)
 
 
 class CoarseGraph:
@@ -174,14 +178,39 @@ def _local_search(order: list[int], sl: list[float], ml: list[list[float]],
                 if c < best - 1e-9:
                     order, best, improved = cand, c, True
         for i in range(k):
+            x = order[i]
+            rest = order[:i] + order[i + 1:]
+            if not weighted:
+                # plain length: taking x out joins its neighbours; putting it back between
+                # rest[j - 1] and rest[j] (j = 0: after the start; j = k - 1: at the end)
+                out = (sl[x] if i == 0 else ml[order[i - 1]][x]) + \
+                    (ml[x][order[i + 1]] if i + 1 < k else 0.0)
+                if 0 < i < k - 1:
+                    out -= ml[order[i - 1]][order[i + 1]]
+                elif i == 0 and k > 1:
+                    out -= sl[order[1]]
+                for j in range(k):
+                    if j == i:
+                        continue
+                    ins = (sl[x] if j == 0 else ml[rest[j - 1]][x]) + \
+                        (ml[x][rest[j]] if j < k - 1 else 0.0)
+                    if 0 < j < k - 1:
+                        ins -= ml[rest[j - 1]][rest[j]]
+                    elif j == 0:
+                        ins -= sl[rest[0]]
+                    if ins - out < -1e-9:
+                        cand = rest[:j] + [x] + rest[j:]
+                        order, best, improved = cand, best + ins - out, True
+                        break
+                continue
             for j in range(k):
-                if i == j:
+                if j == i:
                     continue
-                cand = order[:i] + order[i + 1:]
-                cand.insert(j, order[i])
+                cand = rest[:j] + [x] + rest[j:]
                 c = cost(cand)
                 if c < best - 1e-9:
                     order, best, improved = cand, c, True
+                    break
     return order, best
 
 
@@ -218,9 +247,9 @@ def solve_route(d0: np.ndarray, dist: np.ndarray, groups: list[np.ndarray],
     without weights the path length; a heavier group pulls forward.
 
     The order first comes from nearest neighbour on the nodes (once from each of the RESTARTS
-    nearest groups first); then, alternately, the exact entry nodes for the order and 2-opt /
-    or-opt on the distances between those nodes, while the cost falls (each step can only
-    lower it); the cheapest of the restarts wins."""
+    nearest groups first; with weights once, from the heaviest); then, alternately, the exact
+    entry nodes for the order and 2-opt / or-opt on the distances between those nodes, while
+    the cost falls (each step can only lower it); the cheapest of the restarts wins."""
     k = len(groups)
     if k == 0:
         return [], [], 0.0
@@ -233,7 +262,11 @@ def solve_route(d0: np.ndarray, dist: np.ndarray, groups: list[np.ndarray],
     extra = np.asarray(weights, float) - 1.0
     el = extra.tolist()
     best: tuple[list[int], list[int], float] | None = None
-    for first in np.argsort(from_start.min(axis=1))[:RESTARTS].tolist():
+    near = from_start.min(axis=1)
+    # with weights one search, from the heaviest group (the nearest of equals) first
+    firsts = ([int(np.lexsort((near, -extra))[0])] if np.any(extra > 0)
+              else np.argsort(near)[:RESTARTS].tolist())
+    for first in firsts:
         # nearest neighbour on the nodes: from the start into its first group (one of the
         # RESTARTS nearest), then always to the nearest node of a group not visited yet
         order = [first]
@@ -319,12 +352,12 @@ class RoutePlanner(Explorer):
                       "unreachable" if region.any() else "in_obstacle")
                 log.append(Candidate((float(at[0]), float(at[1])), f"route:{key}", st))
                 return
-            nodes = np.flatnonzero(mask)
+            nodes = members = np.flatnonzero(mask)
             if len(nodes) > GROUP_NODES:
                 ang = np.arctan2(xy[nodes, 1] - at[1], xy[nodes, 0] - at[0])
                 nodes = nodes[np.argsort(ang)][np.linspace(0, len(nodes) - 1,
                                                            GROUP_NODES).astype(int)]
-            out.append(Group(key, need, nodes, w))
+            out.append(Group(key, need, nodes, w, members))
 
         for tg in targets:
             key = f"source:{tg.id}"
@@ -362,6 +395,25 @@ class RoutePlanner(Explorer):
                 disc = np.hypot(xy[:, 0] - cen[0], xy[:, 1] - cen[1]) <= PATCH_REACH_M
                 add(f"unheard:{ub[b][0]},{ub[b][1]}", "unheard", disc, wu, cen)
         return out, log
+
+    def _keep_cost(self, goal: tuple[float, float], dist: np.ndarray, groups: list[Group],
+                   order: list[int]) -> float | None:
+        """The cost of the route when it first drives on to the goal being driven to: the
+        distance there, then the route's order through the neighbourhoods the goal does not
+        already reach, with their best entry points (an upper bound of the best such route).
+        None when the goal is no free node."""
+        fine = self.paths.node(*goal)
+        if fine < 0 or not np.isfinite(dist[fine]):
+            return None
+        cg = self.coarse
+        gn = int(np.argmin(np.hypot(cg.xy[:, 0] - goal[0], cg.xy[:, 1] - goal[1])))
+        rest = [i for i in order if not np.any(groups[i].members == gn)]
+        if not rest:
+            return float(dist[fine])
+        d0 = float(dist[fine]) + cg.dist[gn]
+        extra = np.array([gr.weight for gr in groups]) - 1.0
+        _, cost = _entry_nodes(rest, d0, cg.dist, [gr.nodes for gr in groups], extra)
+        return cost
 
     def _conversion(self, tg: Target, usable: np.ndarray) -> np.ndarray:
         """Per coarse node: the fraction of a direction-only source's hypotheses that a pass
@@ -412,15 +464,15 @@ class RoutePlanner(Explorer):
                                    f"route:{p}:{gr.key}:{gr.need}", path_m=along,
                                    score=-total if p == 0 else None))
         dec.candidates = route + log
-        first = groups[order[0]].key
-        if (driving_to is not None and (first == self.heading_for
-                                        or math.dist(route[0].xy, driving_to) <= KEEP_RADIUS)):
-            route[0].status = "kept"
-            dec.goal = (float(driving_to[0]), float(driving_to[1]))
-            dec.kept = True
-            dec.note = (f"route of {len(route)} ({total:.1f} m) starts at the neighbourhood "
-                        "being driven to: kept")
-            return self._stamp(dec, t_wall, t_cpu)
+        if driving_to is not None:
+            keep = self._keep_cost(driving_to, dist, groups, order)
+            if keep is not None and keep <= total * (1.0 + KEEP_SLACK) + KEEP_SLACK_M:
+                route[0].status = "kept"
+                dec.goal = (float(driving_to[0]), float(driving_to[1]))
+                dec.kept = True
+                dec.note = (f"route of {len(route)} ({total:.1f} m); through the goal being "
+                            f"driven to {keep:.1f} m: kept")
+                return self._stamp(dec, t_wall, t_cpu)
         chosen, tries = self.plan_first(pose, route)
         if chosen is not None:
             dec.goal, dec.plan = chosen
