@@ -68,6 +68,7 @@ PASS_S = 3.0  # s of hearing a pass through a node stands for (1.2 m at 0.4 m/s)
 PATCH_M = 5.0  # m: blocks of unheard cells
 PATCH_MIN_CELLS = 4  # 1-m cells: a smaller block holds < 0.2 sources at 1 per 20 m^2
 PATCH_REACH_M = HEAR_RADIUS - 1.0  # m: entering this disc hears most of a block
+UNHEARD_LAST = True  # the unheard space joins the route only when no source is left in it
 MAX_ARRIVALS = 2  # arrivals at a neighbourhood without finishing it before it is given up
 COARSE_M = 0.4  # m between the coarse travel graph's nodes
 GROUP_NODES = 12  # nodes kept per neighbourhood (the route's choice of entry point)
@@ -381,9 +382,10 @@ class RoutePlanner(Explorer):
             else:
                 conv = self._conversion(tg, usable)
                 add(key, "convert", conv >= 0.5, tg.weight, tg.xy[len(tg.xy) // 2])
-        # the unheard free space in blocks
+        # the unheard free space in blocks: once no source is left to serve (the sounds heard
+        # come first; most are heard from the start, from up to 15 m)
         todo = ~self.covered
-        if todo.any():
+        if todo.any() and not (UNHEARD_LAST and out):
             cells = self.cover_xy[todo]
             blk = np.floor(cells / PATCH_M).astype(np.int64)
             ub, inv, cnt = np.unique(blk, axis=0, return_inverse=True, return_counts=True)
