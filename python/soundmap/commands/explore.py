@@ -22,6 +22,12 @@ sounds into positions, and the free space it would hear for the first time. Path
 come from the A*/OMPL planner and curvature-polynomial trajectories; a candidate in an obstacle,
 unreachable or refused by the planner is skipped with its reason in explore.json.
 
+--policy route plans and commits to a whole route instead: a travelling-salesman path through
+neighbourhoods of what is unfinished (the disc of a sound not yet approached within 2.5 m, the
+crossing views of a loose position, the viewpoints that would convert a direction-only sound,
+then the space not heard yet), re-solved when the map changes and kept while the route through
+the goal being driven to costs little more than the best one (docs/explore.md).
+
 --policy tour drives the scenario's fixed tour (the paper's path, as `soundmap demo`) through
 the same loop, for comparison. --interest LABEL weights up sounds whose label posterior favours
 LABEL (1 + 9 p(LABEL)), e.g. --interest female_voice.

@@ -68,7 +68,7 @@ PASS_S = 3.0  # s of hearing a pass through a node stands for (1.2 m at 0.4 m/s)
 PATCH_M = 5.0  # m: blocks of unheard cells
 PATCH_MIN_CELLS = 4  # 1-m cells: a smaller block holds < 0.2 sources at 1 per 20 m^2
 PATCH_REACH_M = HEAR_RADIUS - 1.0  # m: entering this disc hears most of a block
-UNHEARD_LAST = True  # the unheard space joins the route only when no source is left in it
+UNHEARD_LAST = False  # the unheard space joins the route only when no source is left in it
 MAX_ARRIVALS = 2  # arrivals at a neighbourhood without finishing it before it is given up
 COARSE_M = 0.4  # m between the coarse travel graph's nodes
 GROUP_NODES = 12  # nodes kept per neighbourhood (the route's choice of entry point)
@@ -76,7 +76,9 @@ RESTARTS = 3  # route searches, each starting at one of the nearest neighbourhoo
 # interest one, from the heaviest: its weighted cost has no cheap 2-opt delta)
 KEEP_SLACK, KEEP_SLACK_M = 0.1, 1.5  # the goal being driven to is kept while the route through
 # it costs at most 10 % + 1.5 m more than the best: a stop, a turn and a start cost about that
-NEAR_ROBOT_M = 0.5  # m: nodes this close to the robot are no goal (served where it stands)
+NEAR_ROBOT_M = 2.0  # m: nodes this close to the robot are no goal (served where it stands):
+# the planner's curvature polynomials drive a 0.6-m hop in ~17 s and a 1.6-m one in ~6.5 s
+# (dev room randroom-6), against 2.5 s per metre of a long leg
 
 
 @dataclass
