@@ -14,7 +14,7 @@ from soundmap.config import Config, PlanningConfig
 from soundmap.explore.gain import BearingModel, Target, direction_hypotheses, expected_gain
 from soundmap.explore.loop import ExploreSettings, run_exploration
 from soundmap.explore.policy import Candidate, Explorer, interest_probability
-from soundmap.explore.route import RoutePlanner, solve_route
+from soundmap.explore.route import APPROACH_M, RoutePlanner, solve_route
 from soundmap.robot import OccupancyMap
 from soundmap.sim import Scenario
 
@@ -271,17 +271,13 @@ def test_route_neighbourhoods_finish_a_source_only_when_approached_and_tight():
     assert need.get("source:3") == "views"
     g1 = next(g for g in groups if g.key == "source:1")
     d1 = np.hypot(*(rp.coarse.xy[g1.nodes] - [9.0, 6.0]).T)
-    assert np.all(d1 <= 2.5 + 1e-9)
+    assert np.all(d1 <= APPROACH_M + 1e-9)
     g3 = next(g for g in groups if g.key == "source:3")
     v = rp.coarse.xy[g3.nodes] - [3.0, 2.5]
     assert np.all(np.abs(v[:, 0]) <= np.hypot(v[:, 0], v[:, 1]) * math.sin(math.radians(36)))
-    # the unheard space joins the route once no source is left in it; the robot's own
-    # surroundings are never a goal
-    assert not any(g.need == "unheard" for g in groups)
-    rest, _ = rp.groups([near], pose, reach)
-    assert rest and all(g.need == "unheard" for g in rest)
-    assert all(np.all(np.hypot(*(rp.coarse.xy[g.nodes] - pose[:2]).T) > 2.0)
-               for g in groups + rest)
+    # the unheard space is in the route too; the robot's own surroundings are never a goal
+    assert any(g.need == "unheard" for g in groups)
+    assert all(np.all(np.hypot(*(rp.coarse.xy[g.nodes] - pose[:2]).T) > 2.0) for g in groups)
     # a decision drives to the first entry point of the route
     d = rp.decide(0.0, pose, [], "start")
     assert d.plan is not None and d.candidates[0].status == "chosen"

@@ -61,14 +61,14 @@ from soundmap.explore.policy import (
 )
 from soundmap.robot.maps import OccupancyMap
 
-APPROACH_M = 2.5  # m: a source is approached once the robot came this close to its estimate
+APPROACH_M = 3.0  # m: a source is approached once the robot came this close to its estimate
 VIEW_MIN_M, VIEW_MAX_M = 1.5, 3.0  # m: the annulus of the crossing views
 VIEW_CONE_DEG = 35.0  # deg either side of the minor axis
 PASS_S = 3.0  # s of hearing a pass through a node stands for (1.2 m at 0.4 m/s)
 PATCH_M = 5.0  # m: blocks of unheard cells
 PATCH_MIN_CELLS = 4  # 1-m cells: a smaller block holds < 0.2 sources at 1 per 20 m^2
 PATCH_REACH_M = HEAR_RADIUS - 1.0  # m: entering this disc hears most of a block
-UNHEARD_LAST = True  # the unheard space joins the route only when no source is left in it
+UNHEARD_LAST = False  # the unheard space joins the route only when no source is left in it
 MAX_ARRIVALS = 2  # arrivals at a neighbourhood without finishing it before it is given up
 COARSE_M = 0.4  # m between the coarse travel graph's nodes
 GROUP_NODES = 12  # nodes kept per neighbourhood (the route's choice of entry point)
