@@ -23,10 +23,11 @@ come from the A*/OMPL planner and curvature-polynomial trajectories; a candidate
 unreachable or refused by the planner is skipped with its reason in explore.json.
 
 --policy route plans and commits to a whole route instead: a travelling-salesman path through
-neighbourhoods of what is unfinished (the disc of a sound not yet approached within 2.5 m, the
+neighbourhoods of what is unfinished (the disc of a sound not yet approached within 3 m, the
 crossing views of a loose position, the viewpoints that would convert a direction-only sound,
-then the space not heard yet), re-solved when the map changes and kept while the route through
-the goal being driven to costs little more than the best one (docs/explore.md).
+and the space not heard yet), re-solved when the map changes and kept while the route through
+the goal being driven to costs little more than the best one (docs/explore.md). On the dev
+rooms it drives longer than the default policy (docs/explore.md): it is experimental.
 
 --policy tour drives the scenario's fixed tour (the paper's path, as `soundmap demo`) through
 the same loop, for comparison. --interest LABEL weights up sounds whose label posterior favours
