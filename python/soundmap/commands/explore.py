@@ -22,6 +22,13 @@ sounds into positions, and the free space it would hear for the first time. Path
 come from the A*/OMPL planner and curvature-polynomial trajectories; a candidate in an obstacle,
 unreachable or refused by the planner is skipped with its reason in explore.json.
 
+--policy route plans and commits to a whole route instead: a travelling-salesman path through
+neighbourhoods of what is unfinished (the disc of a sound not yet approached within 3 m, the
+crossing views of a loose position, the viewpoints that would convert a direction-only sound,
+and the space not heard yet), re-solved when the map changes and kept while the route through
+the goal being driven to costs little more than the best one (docs/explore.md). On the dev
+rooms it drives longer than the default policy (docs/explore.md): it is experimental.
+
 --policy tour drives the scenario's fixed tour (the paper's path, as `soundmap demo`) through
 the same loop, for comparison. --interest LABEL weights up sounds whose label posterior favours
 LABEL (1 + 9 p(LABEL)), e.g. --interest female_voice.
@@ -53,8 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seconds of driving (default 120)")
     p.add_argument("--interest", metavar="LABEL",
                    help="weight up sounds whose label posterior favours LABEL")
-    p.add_argument("--policy", choices=("explore", "tour"), default="explore",
-                   help="explore (default) or tour: the scenario's fixed path, same loop")
+    p.add_argument("--policy", choices=("explore", "route", "tour"), default="explore",
+                   help="explore (default: information gain per travel time), route (a "
+                   "travelling-salesman route through the neighbourhoods of what is unfinished, "
+                   "committed to) or tour: the scenario's fixed path, same loop")
     p.add_argument("--seed", type=int, default=0, help="seed of the candidate draws (default 0)")
     p.add_argument("--replan-s", type=float, default=4.0,
                    help="a decision at least every this many seconds (default 4)")
