@@ -211,6 +211,18 @@ def test_a_bag_is_streamed_not_read_whole(tmp_path, monkeypatch, capsys):
     capsys.readouterr()
 
 
+def test_tf_is_read_one_message_at_a_time(tmp_path):
+    """/tf is as long as the recording: its messages are decoded one at a time and only the
+    planar poses stay (a 20-min bag held its 12,000 decoded /tf messages, about 120 MB, before:
+    tools/bench_soak.py --bag, peak 360 -> 270 MB)."""
+    make_bag(tmp_path / "b.bag", seconds=2.0)
+    with Bag(tmp_path / "b.bag") as bag:
+        tree = bag.tf_tree()
+        assert "base_link" in tree.dynamic or "odom" in tree.dynamic
+        assert not any(t in bag._cache for t in ("/tf", "/audio"))
+        assert not tree._dyn  # the per-message lists went into the LinkSeries arrays
+
+
 def test_the_marker_path_is_thinned_on_long_runs():
     """--bag-out's path in bounded size: every pose while short, then evenly thinned with the
     latest pose always last."""

@@ -633,6 +633,11 @@ class Bag:
                 top.first_ns, top.last_ns = out[0][0], out[-1][0]
         return self._cache[topic]
 
+    def first_message(self, topic: str) -> tuple[int, object] | None:
+        """The first (record time ns, message) of a topic, or None; decodes only that one (a
+        long recording's /scan or /odom is not cached whole to look at its first message)."""
+        return next(iter(self.iter_messages(topic)), None)
+
     def iter_messages(self, topic: str) -> Iterator[tuple[int, object]]:
         """(record time ns, message) of a topic, in record order, one at a time (nothing kept:
         a long recording's audio is never held whole)."""
@@ -884,7 +889,9 @@ class Bag:
         tree = TfTree()
         for name in self.of_type(TF):
             static = name.endswith("tf_static") or self.topics[name].latched
-            for _t, m in self.messages(name):
+            # One message at a time: /tf at 10-100 Hz is as long as the recording, and its
+            # decoded messages (~10 kB each) are not kept, only the planar poses.
+            for _t, m in self.iter_messages(name):
                 for ts in m.transforms:
                     tree.add(str(ts.header.frame_id).lstrip("/"),
                              str(ts.child_frame_id).lstrip("/"), _ns(ts.header.stamp),
@@ -924,6 +931,7 @@ class TfTree:
             poses = poses[keep]
             poses[:, 2] = np.unwrap(poses[:, 2])
             self.dynamic[child] = LinkSeries(parent, child, stamps[keep], poses)
+        self._dyn.clear()  # the lists are in the arrays now
 
     def frames(self) -> list[str]:
         out = set(self.static) | set(self.dynamic)
@@ -1101,15 +1109,15 @@ def plan_bag(bag: Bag, opts: BagOptions, *, channels: int | None = None,
         plan.odom_topic = bag.pick("odometry", (ODOMETRY,), opts.odom_topic, "--odom-topic")
         plan.scan_topic = bag.pick("laser scan", (LASER_SCAN,), opts.scan_topic, "--scan-topic")
         plan.map_topic = bag.pick("map", (OCCUPANCY_GRID,), opts.map_topic, "--map-topic")
-        scans = bag.messages(plan.scan_topic)  # type: ignore[arg-type]
-        if not scans:
+        scan0 = bag.first_message(plan.scan_topic)  # type: ignore[arg-type]
+        if scan0 is None:
             raise InputError(f"bag {bag.path}: {plan.scan_topic} has no messages")
-        laser = str(scans[0][1].header.frame_id).lstrip("/") or base
+        laser = str(scan0[1].header.frame_id).lstrip("/") or base
         plan.laser_frame = laser
-        odoms = bag.messages(plan.odom_topic)  # type: ignore[arg-type]
-        if not odoms:
+        odom0 = bag.first_message(plan.odom_topic)  # type: ignore[arg-type]
+        if odom0 is None:
             raise InputError(f"bag {bag.path}: {plan.odom_topic} has no messages")
-        child = str(odoms[0][1].child_frame_id).lstrip("/") or base
+        child = str(odom0[1].child_frame_id).lstrip("/") or base
         if child != base:
             raise InputError(f"bag {bag.path}: {plan.odom_topic} child_frame_id is {child}, "
                              f"not {base}; pass --base-frame {child}")
@@ -1221,14 +1229,25 @@ def load_bag_input(bag: Bag, plan: BagPlan, opts: BagOptions, *, frame_length: i
         out.poses = Poses(t, arr[:, 0], arr[:, 1], wrap(arr[:, 2]))
         return out
     # the particle filter
-    scans = bag.messages(plan.scan_topic)  # type: ignore[arg-type]
-    odoms = bag.messages(plan.odom_topic)  # type: ignore[arg-type]
-    o_ns = np.array([_ns(m.header.stamp) for _, m in odoms], np.int64)
-    o_pose = np.array([_pose_tr(m.pose.pose).pose2d() for _, m in odoms], float)
+    # Decoded one message at a time (a long bag's /odom and /scan are not held as messages):
+    # odometry as arrays, each scan as its stamp, its ranges (a copy, not a view of the message)
+    # and the fields checked below.
+    o_ns_list, o_list = [], []
+    for _t, m in bag.iter_messages(plan.odom_topic):  # type: ignore[arg-type]
+        o_ns_list.append(_ns(m.header.stamp))
+        o_list.append(_pose_tr(m.pose.pose).pose2d())
+    scans = []
+    for _t, m in bag.iter_messages(plan.scan_topic):  # type: ignore[arg-type]
+        scans.append((_ns(m.header.stamp), np.array(m.ranges), float(m.angle_increment),
+                      float(m.angle_min), float(m.angle_max), float(m.range_min),
+                      float(m.range_max)))
+    o_ns = np.array(o_ns_list, np.int64)
+    o_pose = np.array(o_list, float).reshape(-1, 3)
+    del o_ns_list, o_list
     order = np.argsort(o_ns, kind="stable")
     o_ns, o_pose = o_ns[order], o_pose[order]
     o_pose[:, 2] = np.unwrap(o_pose[:, 2])
-    s_ns = np.array([_ns(m.header.stamp) for _, m in scans], np.int64)
+    s_ns = np.array([sc[0] for sc in scans], np.int64)
     if np.any(np.diff(s_ns) <= 0):
         k = int(np.argmax(np.diff(s_ns) <= 0)) + 1
         raise InputError(f"bag {bag.path}: {plan.scan_topic} header stamps must increase "
@@ -1254,19 +1273,20 @@ def load_bag_input(bag: Bag, plan: BagPlan, opts: BagOptions, *, frame_length: i
 
     lcfg = LocalizationConfig()
     steps = []
-    for k, (_t, m) in enumerate(scans):
-        r = np.asarray(m.ranges, float)
-        if m.angle_increment < 0:
+    for k, (_ns_k, ranges, increment, angle_min, angle_max, range_min, range_max) in \
+            enumerate(scans):
+        r = np.asarray(ranges, float)
+        if increment < 0:
             r = r[::-1]
         if k == 0:
-            fov = math.degrees(abs(float(m.angle_max) - float(m.angle_min)))
+            fov = math.degrees(abs(angle_max - angle_min))
             if len(r) != lcfg.laser_rays or abs(fov - lcfg.laser_fov_deg) > 0.01:
                 raise InputError(
                     f"bag {bag.path}: {plan.scan_topic} has {len(r)} ranges over {fov:.2f} deg "
                     f"(angle_min/angle_max) but the [localization] config has laser_rays = "
                     f"{lcfg.laser_rays}, laser_fov_deg = {lcfg.laser_fov_deg}: set them to "
                     "the scanner's (--config)")
-        bad = ~np.isfinite(r) | (r < float(m.range_min)) | (r > float(m.range_max))
+        bad = ~np.isfinite(r) | (r < range_min) | (r > range_max)
         r = np.where(bad, np.nan, r)
         steps.append(((int(s_ns[k]) - t0) / 1e9, tuple(float(v) for v in inc[k]), r))
     out.steps = steps
