@@ -42,32 +42,61 @@ find_library(OMPL_CORE_LIBRARY NAMES ompl HINTS ${OMPL_LIBRARY_DIRS} REQUIRED)
 set(SOUNDMAP_WARNINGS -Wall -Wextra -Wpedantic)
 
 # One translation unit per pipeline stage (array, stft, dsbf, mlf, fbs, pcms, tracking,
-# triangulation, localization, planning); all share one static library.
+# triangulation, localization, planning), in two static libraries: the audition chain
+# (Eigen + FFTW + libsndfile + zlib) and the robot (occupancy map, MRPT particle filter,
+# A*/OMPL planning), so that a run with poses given never maps MRPT or OMPL (issue #14).
+set(SOUNDMAP_ROBOT_SOURCES
+  ${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/localization.cpp
+  ${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/occupancy_map.cpp
+  ${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/planning.cpp)
 file(GLOB SOUNDMAP_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/src/*.cpp)
-add_library(soundmap_core STATIC ${SOUNDMAP_SOURCES})
-target_include_directories(soundmap_core PUBLIC
+list(REMOVE_ITEM SOUNDMAP_SOURCES ${SOUNDMAP_ROBOT_SOURCES})
+
+add_library(soundmap_audition STATIC ${SOUNDMAP_SOURCES})
+target_include_directories(soundmap_audition PUBLIC
   ${CMAKE_CURRENT_SOURCE_DIR}/cpp/include)
-target_include_directories(soundmap_core SYSTEM PUBLIC ${OMPL_INCLUDE_DIRS})
-target_link_libraries(soundmap_core PUBLIC
+target_link_libraries(soundmap_audition PUBLIC
   Eigen3::Eigen PkgConfig::FFTW3F nlohmann_json::nlohmann_json
+  PkgConfig::SNDFILE ZLIB::ZLIB)
+target_compile_options(soundmap_audition PRIVATE ${SOUNDMAP_WARNINGS})
+
+add_library(soundmap_robot STATIC ${SOUNDMAP_ROBOT_SOURCES})
+target_include_directories(soundmap_robot SYSTEM PUBLIC ${OMPL_INCLUDE_DIRS})
+target_link_libraries(soundmap_robot PUBLIC
+  soundmap_audition
   mrpt::slam mrpt::maps mrpt::obs mrpt::poses mrpt::bayes
-  Boost::headers ${OMPL_CORE_LIBRARY} PkgConfig::SNDFILE ZLIB::ZLIB)
-target_compile_options(soundmap_core PRIVATE ${SOUNDMAP_WARNINGS})
+  Boost::headers ${OMPL_CORE_LIBRARY})
+target_compile_options(soundmap_robot PRIVATE ${SOUNDMAP_WARNINGS})
+
+# Everything, for the C++ examples and unit tests.
+add_library(soundmap_core INTERFACE)
+target_link_libraries(soundmap_core INTERFACE soundmap_audition soundmap_robot)
 
 if(SOUNDMAP_BUILD_PYTHON)
   find_package(Python REQUIRED COMPONENTS Interpreter Development.Module)
   find_package(pybind11 CONFIG REQUIRED)
+  # Two extension modules: soundmap._core (the audition chain, and the robot's params structs,
+  # which the config schema needs; header-only) and soundmap._robot (occupancy map,
+  # localization, planning), which imports _core for those structs.
+  set(SOUNDMAP_ROBOT_BINDINGS
+    ${CMAKE_CURRENT_SOURCE_DIR}/cpp/bindings/bind_robot.cpp
+    ${CMAKE_CURRENT_SOURCE_DIR}/cpp/bindings/module_robot.cpp)
   file(GLOB SOUNDMAP_BINDINGS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/bindings/*.cpp)
+  list(REMOVE_ITEM SOUNDMAP_BINDINGS ${SOUNDMAP_ROBOT_BINDINGS})
   pybind11_add_module(_core ${SOUNDMAP_BINDINGS})
-  target_link_libraries(_core PRIVATE soundmap_core)
-  target_compile_options(_core PRIVATE ${SOUNDMAP_WARNINGS})
-  if(DEFINED SKBUILD)
-    install(TARGETS _core LIBRARY DESTINATION soundmap)
-  else()
-    # Developer build: drop the module next to the Python sources so PYTHONPATH=python works.
-    set_target_properties(_core PROPERTIES
-      LIBRARY_OUTPUT_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/python/soundmap)
-  endif()
+  target_link_libraries(_core PRIVATE soundmap_audition)
+  pybind11_add_module(_robot ${SOUNDMAP_ROBOT_BINDINGS})
+  target_link_libraries(_robot PRIVATE soundmap_robot)
+  foreach(_module _core _robot)
+    target_compile_options(${_module} PRIVATE ${SOUNDMAP_WARNINGS})
+    if(DEFINED SKBUILD)
+      install(TARGETS ${_module} LIBRARY DESTINATION soundmap)
+    else()
+      # Developer build: drop the modules next to the Python sources so PYTHONPATH=python works.
+      set_target_properties(${_module} PROPERTIES
+        LIBRARY_OUTPUT_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/python/soundmap)
+    endif()
+  endforeach()
 endif()
 
 # enable_testing() must come before the examples register their smoke runs.

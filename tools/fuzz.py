@@ -107,9 +107,9 @@ def _map(yaml: str) -> Callable[[Path, Path], None]:
 
 
 def _map_cpp(d: Path, p: Path) -> None:
-    from soundmap import _core
+    from soundmap import _robot
 
-    _core.OccupancyMap.load_ros(str(d / "room.yaml"))
+    _robot.OccupancyMap.load_ros(str(d / "room.yaml"))
 
 
 def _truth(d: Path, p: Path) -> None:
@@ -711,9 +711,9 @@ def worker_main(conn: Connection, seeds: Path, work: Path, seed: int, memory_gb:
     # every reader's modules loaded before the memory limit and the first case's deadline
     import importlib
 
-    for mod in ("soundmap._core", "soundmap.io.rosbag", "soundmap.mapping", "soundmap.runner",
-                "soundmap.sim.scenario", "soundmap.sim.families", "soundmap.batch",
-                "soundmap.evaluate", "soundmap.results", "soundmap.commands.map",
+    for mod in ("soundmap._core", "soundmap._robot", "soundmap.io.rosbag", "soundmap.mapping",
+                "soundmap.runner", "soundmap.sim.scenario", "soundmap.sim.families",
+                "soundmap.batch", "soundmap.evaluate", "soundmap.results", "soundmap.commands.map",
                 "soundmap.pcms", "soundmap.robot.maps", "soundmap.robot.localization",
                 "soundmap.frontend", "soundmap.outputs", "yaml", "PIL.Image", "scipy.signal",
                 "rosbags.highlevel", "rosbags.rosbag1", "rosbags.rosbag2"):

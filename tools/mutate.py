@@ -14,9 +14,9 @@ How: `git archive HEAD` of the checkout is synced into WORK/src (only changed fi
 so the C++ build stays incremental), the built sound library and models are copied in, and the
 C++ extension is built in WORK/build with CMake + Ninja (Release, as tools/setup.sh; under
 `nice`). Tests run with PYTHONPATH=WORK/src/python, the editable install's finder switched off
-(a sitecustomize in WORK/site), a private simulator cache per mutation and the copy's own _core. A
-baseline run of every selected test on the unmutated copy must pass first, or the table means
-nothing. Exit status 0 only if every mutation was killed.
+(a sitecustomize in WORK/site), a private simulator cache per mutation and the copy's own _core
+and _robot. A baseline run of every selected test on the unmutated copy must pass first, or the
+table means nothing. Exit status 0 only if every mutation was killed.
 """
 
 from __future__ import annotations
@@ -266,10 +266,10 @@ def pytest(src: Path, work: Path, tests: list[str], cache: str) -> tuple[int, li
 
 def check_imports(src: Path, work: Path) -> None:
     env = test_env(src, work)
-    p = run([str(PY), "-c", "import soundmap, soundmap._core as c; print(soundmap.__file__); "
-             "print(c.__file__)"], env=env, cwd=work)
+    p = run([str(PY), "-c", "import soundmap, soundmap._core as c, soundmap._robot as r; "
+             "print(soundmap.__file__); print(c.__file__); print(r.__file__)"], env=env, cwd=work)
     where = p.stdout.split()
-    if p.returncode or len(where) != 2 or not all(w.startswith(str(src)) for w in where):
+    if p.returncode or len(where) != 3 or not all(w.startswith(str(src)) for w in where):
         sys.exit(f"mutate: the copy's soundmap is not the one imported: {p.stdout}{p.stderr}")
 
 

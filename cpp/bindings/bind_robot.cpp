@@ -1,5 +1,8 @@
 // The robot (paper IV-A, IV-B): occupancy maps, MRPT particle-filter localization, A*/OMPL
-// planning with curvature-polynomial trajectories. Thin glue; numpy in/out.
+// planning with curvature-polynomial trajectories. Thin glue; numpy in/out. This is the module
+// soundmap._robot (module_robot.cpp), the only one that maps MRPT and OMPL; the params structs
+// it takes (LaserConfig, LocalizationConfig, PlanningConfig) are bound in soundmap._core
+// (bind_robot_params.cpp) so that the config schema loads without them.
 #include <pybind11/eigen.h>
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
@@ -38,9 +41,6 @@ void bind_robot(py::module_& m) {
       .def("is_free_point", &OccupancyMap::is_free_point, py::arg("x"), py::arg("y"))
       .def("inflated", &OccupancyMap::inflated, py::arg("radius"));
 
-  bind_params<LaserConfig>(m, "LaserConfig");
-  bind_params<LocalizationConfig>(m, "LocalizationConfig");
-
   bind_fields<PoseEstimate>(m, "PoseEstimate")
       .def_property_readonly("health", [](const PoseEstimate& e) { return std::string(to_string(e.health)); });
 
@@ -64,8 +64,6 @@ void bind_robot(py::module_& m) {
   m.def("pose_difference", &pose_difference, py::arg("a"), py::arg("b"));
   m.def("global_planners", &global_planners,
         "names of the registered global planners (planning.global_planner), default first");
-
-  bind_params<PlanningConfig>(m, "PlanningConfig");
 
   bind_fields<Trajectory>(m, "Trajectory");
 

@@ -1,4 +1,5 @@
-// One registration function per stage group; module.cpp calls them in pipeline order.
+// One registration function per stage group; module.cpp (soundmap._core) calls them in
+// pipeline order.
 #pragma once
 
 #include <pybind11/pybind11.h>
@@ -14,6 +15,8 @@
 namespace soundmap::bindings {
 void bind_array(pybind11::module_& m);     // ArrayGeometry, Stft
 void bind_pcms(pybind11::module_& m);      // PCMs identification
+void bind_robot_params(pybind11::module_& m);  // LaserConfig, LocalizationConfig, PlanningConfig
+// soundmap._robot (module_robot.cpp):
 void bind_robot(pybind11::module_& m);     // OccupancyMap, ParticleFilterLocalizer, plan_trajectory
 void bind_mapping(pybind11::module_& m);   // SoundStream tracking, RansacTriangulator, SoundMap
 void bind_frontend(pybind11::module_& m);  // Dsbf, MainLobeFitter, FBS, FrontEnd

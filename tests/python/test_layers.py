@@ -13,9 +13,9 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # The bound C++ stages, thin wrappers, the config schema, readers and value types (the
     # occupancy grid is one: io reads it from bags, robot and outputs use it), scoring, and
     # where independent jobs run (executors: any layer may hand work to a pool).
-    ("core", ("soundmap", "soundmap._core", "soundmap.config", "soundmap.errors",
-              "soundmap.limits", "soundmap.progress", "soundmap.data", "soundmap.io",
-              "soundmap.executors",
+    ("core", ("soundmap", "soundmap._core", "soundmap._robot", "soundmap.config",
+              "soundmap.errors", "soundmap.limits", "soundmap.progress", "soundmap.data",
+              "soundmap.io", "soundmap.executors",
               "soundmap.frontend", "soundmap.health", "soundmap.mapping", "soundmap.results",
               "soundmap.evaluate", "soundmap.robot.maps")),
     # Stage drivers that need no chain: the simulator, localization and planning.

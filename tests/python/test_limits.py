@@ -157,7 +157,7 @@ def make_inputs(d: Path) -> None:
 
 CHILD = textwrap.dedent("""
     import contextlib, io, json, resource, signal, sys, time
-    import soundmap._core, soundmap.cli
+    import soundmap._robot, soundmap.cli
     from soundmap.errors import SoundmapError
     vm = next(int(l.split()[1]) * 1024 for l in open("/proc/self/status")
               if l.startswith("VmSize"))
@@ -177,7 +177,7 @@ CHILD = textwrap.dedent("""
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
                 if argv[0] == "core:load_ros":
                     try:
-                        soundmap._core.OccupancyMap.load_ros(argv[1])
+                        soundmap._robot.OccupancyMap.load_ros(argv[1])
                         code = 0
                     except (RuntimeError, ValueError) as e:
                         print(f"soundmap: error: {e}", file=sys.stderr)

@@ -35,13 +35,13 @@ def test_paper_room_matches_the_paper(room: OccupancyMap) -> None:
 
 
 def test_save_load_round_trip_and_cpp_loader_agree(room: OccupancyMap, tmp_path) -> None:
-    from soundmap import _core
+    from soundmap import _robot
 
     p = room.save(tmp_path / "m.yaml")
     again = OccupancyMap.load(p)
     np.testing.assert_array_equal(again.cells, room.cells)
     assert again.origin == pytest.approx(room.origin)
-    cpp = _core.OccupancyMap.load_ros(str(p))
+    cpp = _robot.OccupancyMap.load_ros(str(p))
     np.testing.assert_array_equal(np.asarray(cpp.cells), room.cells)
     # PNG images load too (Python side), with negate honoured.
     from PIL import Image
@@ -77,14 +77,14 @@ def test_malformed_maps_give_clear_errors(room: OccupancyMap, tmp_path, text: st
 
 
 def test_cpp_loader_errors(tmp_path) -> None:
-    from soundmap import _core
+    from soundmap import _robot
 
     (tmp_path / "x.yaml").write_text("image: gone.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n")
     with pytest.raises(RuntimeError, match="does not exist"):
-        _core.OccupancyMap.load_ros(str(tmp_path / "x.yaml"))
+        _robot.OccupancyMap.load_ros(str(tmp_path / "x.yaml"))
     (tmp_path / "y.yaml").write_text("resolution: 0.1\n")
     with pytest.raises(RuntimeError, match="missing key 'image'"):
-        _core.OccupancyMap.load_ros(str(tmp_path / "y.yaml"))
+        _robot.OccupancyMap.load_ros(str(tmp_path / "y.yaml"))
 
 
 def test_planning_errors(room: OccupancyMap) -> None:

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from soundmap import Config, InputError, _core
+from soundmap import Config, InputError, _core, _robot
 from soundmap.config import FrontendConfig, PlanningConfig
 from soundmap.frontend import Frontend
 from soundmap.io import ArrayGeometry
@@ -16,7 +16,7 @@ from soundmap.robot import OccupancyMap, plan_trajectory
 
 def test_registries_list_the_paper_method_first():
     assert _core.spatial_spectrum_methods()[:2] == ["dsbf", "srp-phat"]
-    assert _core.global_planners()[:2] == ["astar", "rrt-connect"]
+    assert _robot.global_planners()[:2] == ["astar", "rrt-connect"]
 
 
 @pytest.mark.parametrize("method", _core.spatial_spectrum_methods())
@@ -62,7 +62,7 @@ def test_unknown_names_are_refused_with_the_known_ones():
                                                                             "rrt-connect")
 
 
-@pytest.mark.parametrize("planner", _core.global_planners())
+@pytest.mark.parametrize("planner", _robot.global_planners())
 def test_global_planner_key_reaches_the_planner(planner):
     m = OccupancyMap.paper_room()
     cfg = replace(PlanningConfig(), global_planner=planner)

@@ -42,7 +42,7 @@ namespace soundmap {
   X(unsigned, seed, 0, "", "", 0.0, 4294967295.0,                                              \
     "OMPL's RNG seed (only the first seed in a process counts)")                               \
   X(std::string, global_planner, "astar", "", "", -kInf, kInf,                                 \
-    "the global planner (soundmap._core.global_planners()): \"astar\" (grid A* + OMPL "        \
+    "the global planner (soundmap._robot.global_planners()): \"astar\" (grid A* + OMPL "        \
     "PathSimplifier) or \"rrt-connect\" (OMPL RRTConnect + simplifyMax)")                      \
   X(double, planner_time_limit, 1.0, "", "s", 0.0, kInf, "per leg for sampling planners (rrt-connect)")
 

@@ -1,5 +1,5 @@
 """Particle-filter localization on a known map (paper IV-A, V-A) — MRPT's CMonteCarloLocalization2D
-behind soundmap._core, plus simulated odometry and laser scans for the built-in scenarios.
+behind soundmap._robot, plus simulated odometry and laser scans for the built-in scenarios.
 
 Tuning (the defaults in :class:`soundmap.config.LocalizationConfig`): likelihood-field sigma 0.1 m
 on a 4x supersampled copy of the map (MRPT measures to cell centres, 5 cm behind the faces a laser
@@ -64,12 +64,12 @@ class ParticleFilterLocalizer:
     (the default at construction) for a uniform prior; ``step`` per odometry + scan pair."""
 
     def __init__(self, map: OccupancyMap, config: LocalizationConfig | None = None) -> None:
-        from soundmap import _core
+        from soundmap import _robot
 
         self.config = config or LocalizationConfig()
         self.map = map
         try:
-            self._core = _core.ParticleFilterLocalizer(map.to_core(), core_config(self.config))
+            self._core = _robot.ParticleFilterLocalizer(map.to_core(), core_config(self.config))
         except ValueError as e:
             raise InputError(f"localization config: {e}") from e
 
@@ -120,7 +120,7 @@ def simulate_sensors(map: OccupancyMap, poses: Poses | np.ndarray,
     laserScanSimulator, Gaussian range noise + clutter) along true poses. ``poses`` is a
     soundmap.io.Poses (resampled to ``rate_hz``, default config.rate_hz) or an (N, 3) array taken
     as is (then t = row / rate)."""
-    from soundmap import _core
+    from soundmap import _robot
 
     cfg = config or LocalizationConfig()
     rate = rate_hz or cfg.rate_hz
@@ -136,7 +136,7 @@ def simulate_sensors(map: OccupancyMap, poses: Poses | np.ndarray,
         if not map.is_free(truth[k, 0], truth[k, 1]):
             raise InputError(f"true pose {k} ({truth[k, 0]:.2f}, {truth[k, 1]:.2f}) is not in free "
                              "space of the map")
-    odo, scans = _core.simulate_sensors(map.to_core(), truth, core_config(cfg).laser,
+    odo, scans = _robot.simulate_sensors(map.to_core(), truth, core_config(cfg).laser,
                                         cfg.odom_std_xy, cfg.odom_std_phi_deg, int(seed))
     return SensorData(t, np.asarray(odo), np.asarray(scans), truth)
 

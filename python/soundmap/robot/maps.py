@@ -81,10 +81,10 @@ class OccupancyMap:
         """Non-free space grown by a disc of ``radius`` m (a round robot's configuration space)."""
         return from_core(self.to_core().inflated(float(radius)))
 
-    def to_core(self):  # -> soundmap._core.OccupancyMap
-        from soundmap import _core
+    def to_core(self):  # -> soundmap._robot.OccupancyMap
+        from soundmap import _robot
 
-        return _core.OccupancyMap(np.ascontiguousarray(self.cells), self.resolution,
+        return _robot.OccupancyMap(np.ascontiguousarray(self.cells), self.resolution,
                                   self.origin[0], self.origin[1])
 
     # ---- files ----------------------------------------------------------------------------
@@ -106,7 +106,7 @@ class OccupancyMap:
         return load_map(data_dir() / "maps" / "paper_room.yaml")
 
 
-def from_core(m) -> OccupancyMap:  # m: soundmap._core.OccupancyMap
+def from_core(m) -> OccupancyMap:  # m: soundmap._robot.OccupancyMap
     return OccupancyMap(np.array(m.cells, dtype=np.int8), m.resolution, (m.origin_x, m.origin_y))
 
 

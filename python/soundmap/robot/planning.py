@@ -1,4 +1,4 @@
-"""Path planning and path following (paper IV-B, VI-A) behind soundmap._core: A* (implicit grid)
+"""Path planning and path following (paper IV-B, VI-A) behind soundmap._robot: A* (implicit grid)
 on the robot-radius-inflated grid, OMPL PathSimplifier, subgoals ~5 m along the path,
 fourth-order/cubic curvature polynomials between them (continuous curvature, Newton shooting on
 the end pose), and a
@@ -64,9 +64,9 @@ class Trajectory:
 
 
 def core_config(cfg: PlanningConfig):  # type: ignore[valid-type]
-    from soundmap import _core
+    from soundmap import _robot
 
-    planners = _core.global_planners()
+    planners = _robot.global_planners()
     if cfg.global_planner not in planners:
         raise InputError(f"planning.global_planner {cfg.global_planner!r} is not a planner: "
                          f"{', '.join(planners)}")
@@ -80,7 +80,7 @@ def plan_trajectory(map: OccupancyMap, start: Sequence[float], goals: Sequence[S
                     config: PlanningConfig | None = None) -> Trajectory:
     """Plan from ``start`` (x, y, theta) through ``goals`` [(x, y), ...] in order. Raises
     InputError for a start or goal in an obstacle, an unreachable goal or a bad config."""
-    from soundmap import _core
+    from soundmap import _robot
 
     cfg = config or PlanningConfig()
     s = np.asarray(start, dtype=float).reshape(-1)
@@ -108,8 +108,8 @@ def plan_trajectory(map: OccupancyMap, start: Sequence[float], goals: Sequence[S
                          f"the {map.resolution:g}-m map, more than the limit of "
                          f"{MAX_INFLATION_CELLS} cells")
     try:
-        tr = _core.plan_trajectory(map.to_core(), s, [p[:2] for p in g], core_config(cfg))
-    except _core.PlanningError as e:
+        tr = _robot.plan_trajectory(map.to_core(), s, [p[:2] for p in g], core_config(cfg))
+    except _robot.PlanningError as e:
         raise InputError(f"planning: {e}") from e
     return Trajectory(np.array(tr.t), np.array(tr.x), np.array(tr.y), np.array(tr.theta),
                       np.array(tr.v), np.array(tr.omega), np.array(tr.kappa), np.array(tr.path),
