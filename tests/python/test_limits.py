@@ -227,7 +227,9 @@ def results(tmp_path_factory) -> dict[str, dict]:
     make_inputs(d)
     cases = {name: _argv(argv, d) for name, argv in CASES.items()}
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    p = subprocess.run([sys.executable, "-c", CHILD, json.dumps(cases), str(int(DEADLINE_S))],
+    flags = ["-S"] if sys.flags.no_site else []  # a worktree run: the child imports the same tree
+    p = subprocess.run([sys.executable, *flags, "-c", CHILD, json.dumps(cases),
+                        str(int(DEADLINE_S))],
                        capture_output=True, text=True, timeout=60 + DEADLINE_S * len(cases),
                        env=env, cwd=d)
     got: dict[str, dict] = {}
