@@ -35,6 +35,9 @@ void bind_chain(py::module_& m) {
            "leave these mics out from the next frame on (empty: use all)")
       .def_property_readonly("mics", &AuditionChain::mics)
       .def_property_readonly("map", &AuditionChain::map, py::return_value_policy::reference_internal)
+      .def("set_walls", [](AuditionChain& c, const Eigen::Ref<const Eigen::MatrixXd>& w) {
+        c.set_walls(walls_from_rows(w));
+      }, py::arg("walls"), kWallsDoc)
       .def_property_readonly("frames", &AuditionChain::frames);
 }
 

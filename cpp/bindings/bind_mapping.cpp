@@ -46,6 +46,17 @@ void bind_mapping(py::module_& m) {
   bind_fields<MapSourceEntry>(m, "MapSourceEntry")
       .def_readonly("origin", &MapSourceEntry::from);  // Python's name of the vantage point
 
+  py::class_<MapReflection>(m, "MapReflection")
+      .def_readonly("id", &MapReflection::id)
+      .def_readonly("of", &MapReflection::of)
+      .def_readonly("wall", &MapReflection::wall)
+      .def_readonly("image", &MapReflection::image)
+      .def_readonly("residual", &MapReflection::residual)
+      .def_readonly("observations", &MapReflection::observations)
+      .def_readonly("first_seen", &MapReflection::first_seen)
+      .def_readonly("last_seen", &MapReflection::last_seen)
+      .def_readonly("streams", &MapReflection::streams);
+
   py::class_<SourceMap>(m, "SourceMap")
       .def(py::init<const SourceMapParams&, std::vector<std::string>>(),
            py::arg("params") = SourceMapParams{}, py::arg("models") = std::vector<std::string>{})
@@ -76,6 +87,10 @@ void bind_mapping(py::module_& m) {
           "One time step of accepted observations: stream ids, robot positions (m) and map-frame "
           "bearings (rad), labels; `ended`: streams that ended this step.")
       .def_property_readonly("sources", &SourceMap::sources)
+      .def_property_readonly("reflections", &SourceMap::reflections)
+      .def("set_walls", [](SourceMap& self, const Eigen::Ref<const Eigen::MatrixXd>& w) {
+        self.set_walls(walls_from_rows(w));
+      }, py::arg("walls"), kWallsDoc)
       .def("__len__", &SourceMap::size);
 
   bind_fields<SourceEstimate>(m, "SourceEstimate")
@@ -182,6 +197,14 @@ void bind_mapping(py::module_& m) {
           py::arg("start"), "Ended sources from index `start` on (the history only grows)")
       .def_property_readonly("map_sources",
                              [](const SoundMap& self) { return self.source_map().sources(); })
+      .def_property_readonly("map_reflections",
+                             [](const SoundMap& self) { return self.source_map().reflections(); })
+      .def("set_walls", [](SoundMap& self, const Eigen::Ref<const Eigen::MatrixXd>& w) {
+        self.set_walls(walls_from_rows(w));
+      }, py::arg("walls"), kWallsDoc)
+      .def_property_readonly("walls", [](const SoundMap& self) {
+        return walls_to_rows(self.source_map().walls());
+      }, "the walls given (n, 6): ax, ay, bx, by, nx, ny")
       .def_property_readonly("time", &SoundMap::time)
       .def_property_readonly("merges", &SoundMap::merges)
       .def_property_readonly("live_streams",

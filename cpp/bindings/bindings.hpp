@@ -4,12 +4,16 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <Eigen/Core>
 #include <cmath>
+#include <stdexcept>
 #include <string>
 #include <type_traits>
 #include <utility>
+#include <vector>
 
 #include "soundmap/params.hpp"
+#include "soundmap/source_map.hpp"
 
 namespace soundmap::bindings {
 void bind_array(pybind11::module_& m);     // ArrayGeometry, Stft
@@ -66,4 +70,32 @@ pybind11::class_<T> bind_params(pybind11::module_& m, const char* name) {
   cls.attr("schema") = py::tuple(schema);
   return cls;
 }
+/// Walls as rows (ax, ay, bx, by, nx, ny): segment a-b, normal n into the room.
+inline std::vector<Wall> walls_from_rows(const Eigen::Ref<const Eigen::MatrixXd>& w) {
+  if (w.size() > 0 && w.cols() != 6) {
+    throw std::invalid_argument("walls must be (n, 6): ax, ay, bx, by, nx, ny");
+  }
+  std::vector<Wall> out(static_cast<size_t>(w.size() > 0 ? w.rows() : 0));
+  for (size_t k = 0; k < out.size(); ++k) {
+    const auto i = static_cast<Eigen::Index>(k);
+    out[k].a = {w(i, 0), w(i, 1)};
+    out[k].b = {w(i, 2), w(i, 3)};
+    out[k].normal = {w(i, 4), w(i, 5)};
+  }
+  return out;
+}
+/// ... and back.
+inline Eigen::MatrixXd walls_to_rows(const std::vector<Wall>& walls) {
+  Eigen::MatrixXd out(static_cast<Eigen::Index>(walls.size()), 6);
+  for (size_t k = 0; k < walls.size(); ++k) {
+    const Wall& w = walls[k];
+    out.row(static_cast<Eigen::Index>(k)) << w.a.x(), w.a.y(), w.b.x(), w.b.y(), w.normal.x(),
+        w.normal.y();
+  }
+  return out;
+}
+inline constexpr const char* kWallsDoc =
+    "the room's reflectors for the reflection test: (n, 6) rows ax, ay, bx, by, nx, ny "
+    "(segment a-b, unit normal into the room); empty: no test";
+
 }  // namespace soundmap::bindings

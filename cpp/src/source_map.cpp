@@ -617,7 +617,8 @@ void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,
     }
   }
   for (int id : ready) close_open(id);
-  if (!changed_.empty()) merge_sources();
+  const bool dirty = !changed_.empty();
+  if (dirty) merge_sources();
   changed_.clear();
   // Forget sources that never reached the map and have been silent for a long time.
   sources_.erase(std::remove_if(sources_.begin(), sources_.end(),
@@ -626,6 +627,94 @@ void SourceMap::update(double t, const std::vector<SourceMapInput>& inputs,
                                          s.last_seen < t - 30.0;
                                 }),
                  sources_.end());
+  if (dirty) find_reflections();
+}
+
+void SourceMap::set_walls(std::vector<Wall> walls) {
+  for (Wall& w : walls) {
+    const double len = (w.b - w.a).norm(), nn = w.normal.norm();
+    if (!(len > 0.0) || !(nn > 0.0) || !w.a.allFinite() || !w.b.allFinite() ||
+        !w.normal.allFinite()) {
+      throw std::invalid_argument("a wall needs two distinct finite end points and a normal");
+    }
+    w.normal /= nn;
+  }
+  walls_ = std::move(walls);
+  find_reflections();
+}
+
+// A source is a reflection when its bearings are explained by the first-order image of a
+// positioned, better supported source in a wall: the median normalized residual of its
+// bearings against the image (the image covariance mirrored) within the association gate, the
+// candidate direction-only or positioned beyond that wall, the real source in front of it, and
+// the reflection point (where the path from the vantage point to the image meets the wall) on
+// the wall's segment for most of its bearings. The gates are the bearing-noise model's.
+bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
+  if (walls_.empty() || s.observations < params_.min_observations) return false;
+  if (s.positioned) {  // only a position beyond a wall can be an image
+    bool beyond = false;
+    for (const Wall& w : walls_) beyond |= (s.position - w.a).dot(w.normal) < 0.0;
+    if (!beyond) return false;
+  }
+  const double sigma = params_.bearing_sigma_deg * kDeg;
+  const std::vector<MapBearing> b = all_bearings(s);
+  if (b.empty()) return false;
+  double best = std::numeric_limits<double>::infinity();
+  for (const Source& r : sources_) {
+    if (r.id == s.id || !r.positioned || r.observations < params_.min_observations ||
+        r.observations <= s.observations) {
+      continue;
+    }
+    for (size_t w = 0; w < walls_.size(); ++w) {
+      const Wall& wall = walls_[w];
+      const Eigen::Vector2d& n = wall.normal;
+      const double dr = (r.position - wall.a).dot(n);
+      if (dr <= 0.0) continue;  // the real source must be on the room's side
+      if (s.positioned && (s.position - wall.a).dot(n) >= 0.0) continue;  // inside: a sound
+      const Eigen::Vector2d image = r.position - 2.0 * dr * n;
+      const Eigen::Matrix2d m = Eigen::Matrix2d::Identity() - 2.0 * n * n.transpose();
+      const Eigen::Matrix2d cov = m * r.covariance * m.transpose();
+      const double stat = median_residual(b, image, cov, sigma, 1e9);
+      if (!(stat <= params_.gate) || stat >= best) continue;
+      const Eigen::Vector2d ab = wall.b - wall.a;
+      size_t on = 0;
+      for (const MapBearing& q : b) {
+        const double df = (q.from - wall.a).dot(n);
+        if (df <= 0.0) continue;  // heard from behind the wall
+        const Eigen::Vector2d hit = q.from + df / (df + dr) * (image - q.from);
+        const double u = (hit - wall.a).dot(ab) / ab.squaredNorm();
+        on += u >= 0.0 && u <= 1.0;
+      }
+      if (2 * on <= b.size()) continue;
+      best = stat;
+      out.id = s.id;
+      out.of = r.id;
+      out.wall = static_cast<int>(w);
+      out.image = image;
+      out.residual = stat;
+      out.observations = s.observations;
+      out.first_seen = s.first_seen;
+      out.last_seen = s.last_seen;
+      out.streams = s.streams;
+    }
+  }
+  return std::isfinite(best);
+}
+
+void SourceMap::find_reflections() {
+  reflections_.clear();
+  for (const Source& s : sources_) {
+    MapReflection r;
+    if (reflection_of(s, r)) reflections_[s.id] = std::move(r);
+  }
+}
+
+std::vector<MapReflection> SourceMap::reflections() const {
+  std::vector<MapReflection> out;
+  for (const auto& [id, r] : reflections_) {
+    if (find(id) != nullptr) out.push_back(r);
+  }
+  return out;
 }
 
 void SourceMap::merge_streams(int from, int into) {
@@ -643,7 +732,11 @@ int SourceMap::source_of_stream(int stream) const {
   auto it = stream_source_.find(stream);
   if (it != stream_source_.end()) {
     const Source* s = find(it->second);
-    return s != nullptr && s->observations >= params_.min_observations ? s->id : -1;
+    // A reflection is no sound: its streams' estimates point at no map source.
+    return s != nullptr && s->observations >= params_.min_observations &&
+                   reflections_.count(s->id) == 0
+               ? s->id
+               : -1;
   }
   // A young stream (no chunk closed yet): the positioned source its bearings fit so far, if
   // exactly one does. This only labels its estimates; the association waits for the chunk.
@@ -652,6 +745,7 @@ int SourceMap::source_of_stream(int stream) const {
   int found = -1;
   for (const Source& s : sources_) {
     if (!s.positioned || s.observations < params_.min_observations) continue;
+    if (reflections_.count(s.id) > 0) continue;
     double stat = 0.0;
     if (!fits_position(s, open->second.bearings, stat)) continue;
     if (found >= 0) return -1;  // ambiguous
@@ -669,6 +763,7 @@ std::vector<MapSourceEntry> SourceMap::sources() const {
   std::vector<MapSourceEntry> out;
   for (const Source& s : sources_) {
     if (s.observations < params_.min_observations) continue;
+    if (reflections_.count(s.id) > 0) continue;  // reflections()
     MapSourceEntry e;
     e.id = s.id;
     e.positioned = s.positioned;

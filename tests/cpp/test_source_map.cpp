@@ -194,3 +194,81 @@ TEST(SourceMap, RefusesBadParameters) {
   p.min_probability = 2.0;
   EXPECT_THROW(SourceMap{p}, std::invalid_argument);
 }
+
+namespace {
+
+// The paper's room's top wall: y = 5 from x = -9 to 9, facing down into the room.
+std::vector<Wall> top_wall() {
+  Wall w;
+  w.a = {-9.0, 5.0};
+  w.b = {9.0, 5.0};
+  w.normal = {0.0, -1.0};
+  return {w};
+}
+
+// A real sound at (3, 2) heard along a 6-m drive (a positioned source), then its first-order
+// image in the top wall, (3, 8), heard for 3 s from one vantage point (a direction only).
+void real_and_image(SourceMap& map, std::mt19937& g) {
+  drive(map, 0, {3.0, 2.0}, {-3.0, -1.0}, {3.0, -1.0}, 0.0, 20.0, g);
+  drive(map, 1, {3.0, 8.0}, {-3.0, 0.0}, {-3.0, 0.0}, 21.0, 24.0, g);
+}
+
+}  // namespace
+
+TEST(SourceMap, AWallImageOfAPositionedSourceIsAReflection) {
+  // Without walls the image is a (false) direction-only source of its own.
+  {
+    SourceMap map({}, {"duck", "dog"});
+    std::mt19937 g(11);
+    real_and_image(map, g);
+    const auto s = map.sources();
+    ASSERT_EQ(s.size(), 2u);
+    EXPECT_TRUE(s[0].positioned);
+    EXPECT_FALSE(s[1].positioned);
+    EXPECT_TRUE(map.reflections().empty());
+  }
+  SourceMap map({}, {"duck", "dog"});
+  map.set_walls(top_wall());
+  std::mt19937 g(11);
+  real_and_image(map, g);
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 1u);  // only the sound
+  EXPECT_TRUE(s[0].positioned);
+  EXPECT_LT((s[0].position - Eigen::Vector2d(3.0, 2.0)).norm(), 0.15);
+  EXPECT_EQ(s[0].streams, std::vector<int>{0});  // not merged into the real one
+  const auto r = map.reflections();
+  ASSERT_EQ(r.size(), 1u);
+  EXPECT_EQ(r[0].of, s[0].id);
+  EXPECT_EQ(r[0].wall, 0);
+  EXPECT_EQ(r[0].streams, std::vector<int>{1});
+  EXPECT_LT((r[0].image - Eigen::Vector2d(3.0, 8.0)).norm(), 0.2);
+  EXPECT_LE(r[0].residual, map.params().gate);
+  // Its stream's estimates point at no source.
+  EXPECT_EQ(map.source_of_stream(1), -1);
+  EXPECT_EQ(map.source_of_stream(0), s[0].id);
+}
+
+TEST(SourceMap, ARealSoundInTheImagesDirectionIsKept) {
+  // A second sound at (0, 4): on the ray from (-3, 0) towards the image (3, 8), but inside the
+  // room, and heard along a drive that positions it.
+  SourceMap map({}, {"duck", "dog"});
+  map.set_walls(top_wall());
+  std::mt19937 g(12);
+  drive(map, 0, {3.0, 2.0}, {-3.0, -1.0}, {3.0, -1.0}, 0.0, 20.0, g, "duck");
+  drive(map, 1, {0.0, 4.0}, {-3.0, 0.0}, {1.0, 0.0}, 21.0, 29.0, g, "dog");
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 2u);
+  EXPECT_TRUE(s[1].positioned);
+  EXPECT_LT((s[1].position - Eigen::Vector2d(0.0, 4.0)).norm(), 0.2);
+  EXPECT_TRUE(map.reflections().empty());
+  EXPECT_EQ(map.source_of_stream(1), s[1].id);
+}
+
+TEST(SourceMap, WallsAreChecked) {
+  SourceMap map;
+  Wall w;
+  w.a = w.b = {1.0, 1.0};
+  EXPECT_THROW(map.set_walls({w}), std::invalid_argument);
+  EXPECT_NO_THROW(map.set_walls(top_wall()));
+  EXPECT_EQ(map.walls().size(), 1u);
+}

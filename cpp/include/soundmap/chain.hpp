@@ -104,6 +104,8 @@ class AuditionChain {
 
   /// The sound map now: live streams, ended ones, the source map.
   const SoundMap& map() const { return map_; }
+  /// The room's reflectors for the source map's reflection test (SourceMap::set_walls).
+  void set_walls(std::vector<Wall> walls) { map_.set_walls(std::move(walls)); }
   const PcmsModelSet& models() const { return models_; }
   const std::vector<std::string>& model_labels() const { return names_; }
   const ChainParams& params() const { return params_; }

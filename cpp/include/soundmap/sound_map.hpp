@@ -106,6 +106,8 @@ class SoundMap {
   double time() const { return t_; }
   /// One entry per physical sound over the whole run (above the streams).
   const SourceMap& source_map() const { return source_map_; }
+  /// The room's reflectors for the source map's reflection test (SourceMap::set_walls).
+  void set_walls(std::vector<Wall> walls) { source_map_.set_walls(std::move(walls)); }
   /// (from, into) of every merge so far: stream `from` continues as `into`.
   const std::vector<std::pair<int, int>>& merges() const { return merges_; }
 

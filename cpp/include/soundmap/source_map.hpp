@@ -115,6 +115,27 @@ struct MapSourceEntry {
   SOUNDMAP_FIELDS(MapSourceEntry, SOUNDMAP_MAP_SOURCE_FIELDS)
 };
 
+/// A straight reflector of the room (a wall face), from the occupancy map: the segment a-b and
+/// its unit normal pointing into the room (the free side).
+struct Wall {
+  Eigen::Vector2d a = Eigen::Vector2d::Zero();
+  Eigen::Vector2d b = Eigen::Vector2d::Zero();
+  Eigen::Vector2d normal = Eigen::Vector2d::UnitY();
+};
+
+/// A map source explained as the first-order image of another (positioned, better supported)
+/// source in a wall: a reflection, not a sound. Not in sources().
+struct MapReflection {
+  int id = 0;            ///< the reflection's own entry
+  int of = 0;            ///< the real source it mirrors
+  int wall = 0;          ///< index into the walls given
+  Eigen::Vector2d image = Eigen::Vector2d::Zero();  ///< the real source mirrored in the wall
+  double residual = 0.0;  ///< median normalized bearing residual against the image
+  int observations = 0;
+  double first_seen = 0.0, last_seen = 0.0;
+  std::vector<int> streams;
+};
+
 /// The label evidence of a set of frames: summed log-likelihoods from PCMs distances (models...,
 /// unknown), plus the votes of frames that came with a label only.
 struct LabelEvidence {
@@ -137,8 +158,14 @@ class SourceMap {
   /// Stream `from` continues as `into` (the tracker merged them).
   void merge_streams(int from, int into);
 
-  /// Every source with at least min_observations bearings, by id.
+  /// The room's reflectors (plain data; none: no reflection test). Set before the run.
+  void set_walls(std::vector<Wall> walls);
+  const std::vector<Wall>& walls() const { return walls_; }
+
+  /// Every source with at least min_observations bearings, by id; reflections left out.
   std::vector<MapSourceEntry> sources() const;
+  /// Sources explained as wall reflections of a real one (as of the last update), by id.
+  std::vector<MapReflection> reflections() const;
   /// The source a stream's bearings currently go to (-1: none yet).
   int source_of_stream(int stream) const;
   /// The map label of a source (for the per-time-step estimates); "unknown" if none.
@@ -187,6 +214,9 @@ class SourceMap {
   std::vector<std::pair<std::string, double>> posterior(const LabelEvidence& evidence) const;
   void add_frame(LabelEvidence& evidence, const SourceMapInput& in) const;
   static std::vector<MapBearing> all_bearings(const Source& s);  ///< every kept bearing
+  /// The reflection test of every confirmed source (after the map changed).
+  void find_reflections();
+  bool reflection_of(const Source& s, MapReflection& out) const;
   int resolve(int stream) const;  ///< the stream a merged-away stream continues as
   void close_open(int stream);    ///< closes the stream's open chunk, if it has one
   Source* find(int id);
@@ -200,6 +230,8 @@ class SourceMap {
   std::map<int, int> stream_source_;    ///< stream -> source of its last closed chunk
   std::map<int, int> stream_alias_;     ///< merged-away stream -> the one it continues as
   std::vector<int> changed_;            ///< sources that took or lost chunks this step
+  std::vector<Wall> walls_;
+  std::map<int, MapReflection> reflections_;  ///< source id -> why it is a reflection
   int next_id_ = 0;
   double t_ = 0.0;
 };
