@@ -29,14 +29,21 @@ def _run(job: tuple[int, Path, bool]) -> dict:
     scn = Scenario.load(f"intermittent-{seed}")
     sim = render(scn, out_dir=work / f"seed{seed}", show_progress=False)
     cfg = Config()
-    provider = GivenPoses(sim.poses) if true_poses else localize_simulated(scn, sim.poses, cfg)[0]
-    pipe = Pipeline(ArrayGeometry.load(scn.array), load_models(None, cfg), provider, cfg)
+    if true_poses:
+        from soundmap.robot import OccupancyMap
+
+        provider, occ = GivenPoses(sim.poses), OccupancyMap.load(scn.map or "paper_room")
+    else:
+        provider, occ = localize_simulated(scn, sim.poses, cfg)
+    # The scene's map: its walls are the source map's reflectors.
+    pipe = Pipeline(ArrayGeometry.load(scn.array), load_models(None, cfg), provider, cfg, occ)
     audio = Audio(sim.audio, sim.sample_rate)
     rec = pipe.run(audio.samples)
     speakers = load_truth(sim.out_dir / "truth.json")
     m = evaluate(rec, speakers)
     shutil.rmtree(sim.out_dir, ignore_errors=True)
     return {"seed": seed, "speakers": len(speakers), "sources": len(rec.final_map["sources"]),
+            "reflections": len(rec.final_map.get("reflections", [])),
             **{k: m.map_sources[k] for k in ("matched", "missed", "false", "duplicates",
                                             "mean_error_mm", "labels", "positioned")},
             "map_recognition": m.map_recognition}
@@ -65,14 +72,15 @@ def main() -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print("\nseed  speakers  sources  matched  missed  false  dup  positioned  error mm  "
-          "labels c/w/u   estimate labels c/w/u %")
+          "labels c/w/u   estimate labels c/w/u %  reflections")
     for r in rows:
         lab, mr = r["labels"], r["map_recognition"]
         err = f"{r['mean_error_mm']:8.0f}" if r["mean_error_mm"] is not None else "       -"
         print(f"{r['seed']:4d}  {r['speakers']:8d}  {r['sources']:7d}  {r['matched']:7d}  "
               f"{r['missed']:6d}  {r['false']:5d}  {r['duplicates']:3d}  {r['positioned']:10d}  "
               f"{err}  {lab['correct']:3d} {lab['wrong']:2d} {lab['unknown']:2d}     "
-              f"{100 * mr['correct']:5.1f} {100 * mr['wrong']:5.1f} {100 * mr['unknown']:5.1f}")
+              f"{100 * mr['correct']:5.1f} {100 * mr['wrong']:5.1f} {100 * mr['unknown']:5.1f}"
+              f"  {r['reflections']:11d}")
     equal = sum(r["sources"] == r["speakers"] == r["matched"] for r in rows)
     errs = [r["mean_error_mm"] for r in rows if r["mean_error_mm"] is not None]
     false = sum(r["false"] for r in rows)

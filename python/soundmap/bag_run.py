@@ -138,7 +138,7 @@ def _open(bag: Bag, path: Path, geo: ArrayGeometry, cfg: Config, opts: BagOption
 
 def run_with_snapshots(geometry: ArrayGeometry, models, poses: PoseProvider,
                        audio: Audio | StreamedAudio, cfg: Config, markers, *,
-                       out: Path | None = None, every_s: float = 1.0):
+                       out: Path | None = None, every_s: float = 1.0, occupancy=None):
     """``soundmap.runner.run_pipeline`` (same hops, same map, same files with ``out``), with
     the source map handed to ``markers`` (soundmap.io.markers.MarkerBagWriter) every ``every_s``
     seconds and at the end, as the run goes: nothing accumulates with the run's length."""
@@ -146,7 +146,7 @@ def run_with_snapshots(geometry: ArrayGeometry, models, poses: PoseProvider,
     from soundmap.pipeline import Pipeline, map_source_json
     from soundmap.runner import run_pipeline
 
-    pipe = Pipeline(geometry, models, poses, cfg)
+    pipe = Pipeline(geometry, models, poses, cfg, occupancy)
     path = PathTrace()
     next_t = every_s
     last_t: float | None = None

@@ -264,6 +264,37 @@ def convert_map_sources(core_map) -> list[MapSource]:
     return [_convert_map_source(e) for e in core_map.map_sources]
 
 
+# A reflector (wall face) must be at least this long (m) to be tested for images.
+WALL_MIN_LENGTH = 2.0
+
+
+def walls_of(occupancy, min_length: float = WALL_MIN_LENGTH) -> np.ndarray:
+    """The reflectors of an occupancy map (soundmap.robot.OccupancyMap.walls), (n, 6);
+    none (0, 6) without a map: then there is no reflection test."""
+    if occupancy is None:
+        return np.zeros((0, 6))
+    return np.asarray(occupancy.walls(min_length), float).reshape(-1, 6)
+
+
+def map_reflections_json(core_map) -> list[dict]:
+    """The map sources the source map explains as wall reflections of a real one (map.json
+    ``reflections``): {id, of (the real source's id), wall {a, b, normal}, image [x, y] (the
+    real source mirrored in that wall), residual (median normalized bearing residual against
+    the image), observations, first_seen, last_seen, streams}."""
+    walls = np.asarray(core_map.walls, float).reshape(-1, 6)
+    out = []
+    for r in core_map.map_reflections:
+        w = walls[r.wall]
+        out.append({"id": int(r.id), "of": int(r.of),
+                    "wall": {"a": [float(w[0]), float(w[1])], "b": [float(w[2]), float(w[3])],
+                             "normal": [float(w[4]), float(w[5])]},
+                    "image": [float(r.image[0]), float(r.image[1])],
+                    "residual": round(float(r.residual), 4),
+                    "observations": int(r.observations), "first_seen": float(r.first_seen),
+                    "last_seen": float(r.last_seen), "streams": [int(x) for x in r.streams]})
+    return out
+
+
 class SoundMapper:
     """Streams (eq. 2-3) + RANSAC triangulation (Table I) + reliability, every time step, and
     the source map above them (one entry per physical sound; ``map_sources()``).
@@ -276,7 +307,10 @@ class SoundMapper:
         triangulation: TriangulationConfig | None = None,
         source_map: SourceMapConfig | None = None,  # type: ignore[valid-type]
         models: Sequence[str] = (),
+        walls: np.ndarray | None = None,
     ) -> None:
+        """``walls``: the room's reflectors, (n, 6) rows ax, ay, bx, by, nx, ny (``walls_of``
+        an occupancy map); a source explained as a wall image of another is a reflection."""
         self.tracking = tracking or TrackingConfig()
         self.triangulation = triangulation or TriangulationConfig()
         self.source_map = source_map or SourceMapConfig()
@@ -284,6 +318,8 @@ class SoundMapper:
         try:
             self._map = _core.SoundMap(*map_params(self.tracking, self.triangulation,
                                                    self.source_map), self.models)
+            if walls is not None and len(walls):
+                self._map.set_walls(np.asarray(walls, float).reshape(-1, 6))
         except ValueError as e:
             raise InputError(f"mapping config: {e}") from e
         self._history: list[MappedSource] = []
@@ -365,6 +401,10 @@ class SoundMapper:
     def map_sources(self) -> list[MapSource]:
         """The source map now: every sound heard so far (with enough bearings), by id."""
         return convert_map_sources(self._map)
+
+    def map_reflections(self) -> list[dict]:
+        """The map's wall reflections now (map.json ``reflections``)."""
+        return map_reflections_json(self._map)
 
     @property
     def merges(self) -> list[tuple[int, int]]:

@@ -36,6 +36,8 @@ from soundmap.mapping import (
     convert_map_sources,
     convert_sources,
     map_params,
+    map_reflections_json,
+    walls_of,
 )
 from soundmap.results import EstimateRow, ObservationRow, RunRecord
 
@@ -188,6 +190,10 @@ class Pipeline:
     models: object  # soundmap.pcms.PcmsModelSet
     poses: PoseProvider
     config: Config = field(default_factory=Config)
+    # The run's occupancy map (soundmap.robot.OccupancyMap), if it has one: its walls are the
+    # source map's reflectors (a map source that is a wall image of another is a reflection,
+    # map.json ``reflections``). None: no reflection test.
+    occupancy: object | None = None
 
     def __post_init__(self) -> None:
         fe = self.config.frontend
@@ -197,6 +203,9 @@ class Pipeline:
         try:
             self.chain = _core.AuditionChain(self.geometry.to_core(), chain_params(self.config),
                                              self.models._impl)
+            self.walls = walls_of(self.occupancy)
+            if len(self.walls):
+                self.chain.set_walls(self.walls)
         except ValueError as e:
             raise InputError(f"chain config: {e}") from e
         # Channel health (soundmap.health): bad mics are left out of the chain's front-end.
@@ -331,7 +340,8 @@ class Pipeline:
     def finish(self) -> dict:
         """The final map (the source map, ended and live streams) as written to map.json."""
         snap = self.snapshot() if self.chain.frames else None
-        self.record.final_map = final_map_json(snap, self.map_sources(), self._stream_pose_health)
+        self.record.final_map = final_map_json(snap, self.map_sources(), self._stream_pose_health,
+                                               map_reflections_json(self.chain.map))
         return self.record.final_map
 
 
@@ -352,15 +362,16 @@ def _estimate_rows(t: float, snap) -> list[EstimateRow]:
 
 
 def remap(rec: RunRecord, config: Config | None = None,
-          models: list[str] | None = None) -> RunRecord:
+          models: list[str] | None = None, walls: np.ndarray | None = None) -> RunRecord:
     """Streams, triangulation and the map again from a run's recorded detections and labels
     (observations, frame times and poses), under another mapping config: tracking and map
     parameters can be tried without the front-end and PCMs. With the run's own config the
     result equals the run (tested). ``models``: the PCMs model names, for the per-model
-    distances the run's observations carry in memory (label evidence of the source map)."""
+    distances the run's observations carry in memory (label evidence of the source map).
+    ``walls``: the run's reflectors (Pipeline.walls), for the same reflection test."""
     cfg = config or Config()
     models = list(models or [])
-    mapper = SoundMapper(cfg.tracking, cfg.triangulation, cfg.source_map, models)
+    mapper = SoundMapper(cfg.tracking, cfg.triangulation, cfg.source_map, models, walls)
     out = RunRecord()
     by_t: dict[float, list[ObservationRow]] = {}
     for o in rec.observations:
@@ -384,7 +395,7 @@ def remap(rec: RunRecord, config: Config | None = None,
         out.observations.extend(rows)
         count_pose_health(counts, rows)
         out.estimates.extend(_estimate_rows(t, snap))
-    out.final_map = final_map_json(snap, mapper.map_sources(), counts)
+    out.final_map = final_map_json(snap, mapper.map_sources(), counts, mapper.map_reflections())
     return out
 
 
@@ -443,10 +454,13 @@ def count_pose_health(counts: dict[int, dict[str, int]], rows: list[ObservationR
 
 
 def final_map_json(snap, map_sources,
-                   stream_pose_health: dict[int, dict[str, int]] | None = None) -> dict:
-    """map.json: the source map (``sources``), the ended streams (``history``) and the streams
-    live at the end (``streams``). With ``stream_pose_health`` (observations per stream and
-    localization health) each source gets ``pose_health``: its evidence's pose quality."""
+                   stream_pose_health: dict[int, dict[str, int]] | None = None,
+                   reflections: list[dict] | None = None) -> dict:
+    """map.json: the source map (``sources``), the ended streams (``history``), the streams
+    live at the end (``streams``) and the map sources found to be wall reflections of another
+    (``reflections``, soundmap.mapping.map_reflections_json; not in ``sources``). With
+    ``stream_pose_health`` (observations per stream and localization health) each source gets
+    ``pose_health``: its evidence's pose quality."""
     streams = snapshot_to_json(snap) if snap is not None else {"sources": [], "history": []}
     sources = [map_source_json(s) for s in map_sources]
     if stream_pose_health is not None:
@@ -456,4 +470,5 @@ def final_map_json(snap, map_sources,
                 for k, v in stream_pose_health.get(int(sid), {}).items():
                     counts[k] = counts.get(k, 0) + v
             d["pose_health"] = {k: counts[k] for k in HEALTH_STATES if k in counts}
-    return {"sources": sources, "history": streams["history"], "streams": streams["sources"]}
+    return {"sources": sources, "history": streams["history"], "streams": streams["sources"],
+            "reflections": list(reflections or [])}

@@ -174,16 +174,18 @@ def localize_simulated(scenario, true_poses, cfg: Config, glitch_t: float | None
 
 def run_pipeline(geometry, models, poses: PoseProvider, audio: Audio | StreamedAudio,
                  cfg: Config, out: Path | None = None, on_frame=None,
-                 pipeline: Pipeline | None = None) -> RunRecord:
+                 pipeline: Pipeline | None = None, occupancy=None) -> RunRecord:
     """Offline run with a progress bar; prints the real-time factor. A StreamedAudio (files,
     a bag's audio topic) is read in blocks; with ``out`` the per-frame rows go straight to
     out's CSV files (RecordWriter), so memory does not grow with the recording's length. Audio
     level problems (clipping, scale) are warned about; an all-zero recording is refused.
-    ``pipeline``: a Pipeline of these inputs made by the caller (to read its map as it runs)."""
+    ``pipeline``: a Pipeline of these inputs made by the caller (to read its map as it runs).
+    ``occupancy``: the run's map, if it has one (its walls: the source map's reflection test)."""
     from soundmap.errors import warn
     from soundmap.results import RecordWriter
 
-    pipe = pipeline if pipeline is not None else Pipeline(geometry, models, poses, cfg)
+    pipe = pipeline if pipeline is not None else Pipeline(geometry, models, poses, cfg,
+                                                          occupancy)
     pipe.on_health = lambda e: warn(e.message())
     pipe.on_frame = on_frame  # e.g. soundmap.view.LiveRecording.frame (run --view)
     if out is not None:

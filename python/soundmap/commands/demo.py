@@ -129,7 +129,13 @@ def _demo(args: argparse.Namespace, scenario, out: Path):
 
         provider, occ = localize_simulated(scenario, sim.poses, cfg, args.odometry_glitch)
         occupancy = occ
-    rec = run_pipeline(geo, models, provider, Audio(sim.audio, sim.sample_rate), cfg)
+    # The scene's map: its walls are the source map's reflectors (also with --true-poses).
+    from soundmap.robot import OccupancyMap
+
+    walls_map = occupancy if occupancy is not None else \
+        OccupancyMap.load(scenario.map or "paper_room")
+    rec = run_pipeline(geo, models, provider, Audio(sim.audio, sim.sample_rate), cfg,
+                       occupancy=walls_map)
     if not args.true_poses:
         est = np.array([p for _, p in provider.estimates])
         tt = np.array([t for t, _ in provider.estimates])

@@ -260,8 +260,13 @@ def run_files(args: argparse.Namespace) -> int:
             from soundmap.view import LiveRecording
 
             live = LiveRecording(tmp / "view.rrd", list(models.labels), Path(args.out).name)
+        occupancy = None
+        if args.map:  # its walls: the source map's reflection test
+            from soundmap.robot import OccupancyMap
+
+            occupancy = OccupancyMap.load(args.map)
         rec = run_pipeline(geo, models, provider, audio, cfg, out=tmp,
-                           on_frame=live.frame if live else None)
+                           on_frame=live.frame if live else None, occupancy=occupancy)
         write_outputs(rec, tmp, truth=args.truth)
         if live is not None:
             info = live.close(rec.final_map)
@@ -331,14 +336,15 @@ def run_bag(args: argparse.Namespace) -> int:
             # Streamed from the bag, rows written as they are made: memory does not grow with
             # the recording's length (as for --audio).
             if out_bag is None:
-                rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg, out=tmp)
+                rec = run_pipeline(br.geometry, models, br.poses, br.audio, cfg, out=tmp,
+                                   occupancy=br.occupancy)
             else:
                 from soundmap.bag_run import run_with_snapshots
                 from soundmap.io.markers import MarkerBagWriter
 
                 with MarkerBagWriter(out_bag, t0_ns=br.input.t0_ns) as markers:
                     rec = run_with_snapshots(br.geometry, models, br.poses, br.audio, cfg,
-                                             markers, out=tmp)
+                                             markers, out=tmp, occupancy=br.occupancy)
                 n = markers.count
             write_outputs(rec, tmp, truth=args.truth, occupancy=br.occupancy)
             (tmp / "bag.json").write_text(json.dumps(br.input.json(), indent=1) + "\n")

@@ -163,7 +163,7 @@ def run_exploration(scenario: Scenario, settings: ExploreSettings, config: Confi
         loc = ParticleFilterLocalizer(occ, cfg.localization)
         loc.init_pose(start)
         provider = LocalizedPoses(loc, [], start=(0.0, np.asarray(start)))
-    pipe = Pipeline(geo, models, provider, cfg)
+    pipe = Pipeline(geo, models, provider, cfg, occ)
     hop = cfg.frontend.hop_length
     explorer = None
     if settings.policy in ("explore", "route"):

@@ -77,6 +77,54 @@ class OccupancyMap:
         ix, iy = self.cell_of(x, y)
         return 0 <= ix < self.width and 0 <= iy < self.height and self.cells[iy, ix] == FREE
 
+    def walls(self, min_length: float = 2.0) -> np.ndarray:
+        """The straight reflectors of the room for the source map's reflection test: every
+        axis-aligned run of occupied cells whose face borders free cells along at least
+        ``min_length`` metres in all (it spans its first to last facing cell: a wall goes on
+        behind what stands against it), as rows (ax, ay, bx, by, nx, ny): the face's segment
+        a-b and its unit normal into the free side. Diagonal or curved walls (staircase faces
+        shorter than ``min_length``) give none."""
+        occ = self.cells == OCCUPIED
+        free = self.cells == FREE
+        res, (ox, oy) = self.resolution, self.origin
+        need = max(1, int(math.ceil(min_length / res - 1e-9)))
+        rows: list[tuple[float, float, float, float, float, float]] = []
+
+        def runs(face: np.ndarray, solid: np.ndarray):
+            # (line, first, end) per run of occupied cells along axis 1 whose cells face free
+            # space along >= min_length in all: the face spans its first to last facing cell
+            # (a wall goes on behind furniture that stands against it).
+            for i in range(face.shape[0]):
+                m = np.concatenate(([False], solid[i], [False]))
+                d = np.flatnonzero(np.diff(m.astype(np.int8)))
+                for a, b in zip(d[::2], d[1::2], strict=True):
+                    k = np.flatnonzero(face[i, a:b])
+                    if k.size >= need:
+                        yield i, int(a + k[0]), int(a + k[-1] + 1)
+
+        # Faces towards +y / -y (horizontal walls), then +x / -x (vertical ones).
+        up = np.zeros_like(occ)
+        up[:-1] = occ[:-1] & free[1:]
+        down = np.zeros_like(occ)
+        down[1:] = occ[1:] & free[:-1]
+        for iy, a, b in runs(up, occ):
+            y = oy + (iy + 1) * res
+            rows.append((ox + a * res, y, ox + b * res, y, 0.0, 1.0))
+        for iy, a, b in runs(down, occ):
+            y = oy + iy * res
+            rows.append((ox + a * res, y, ox + b * res, y, 0.0, -1.0))
+        right = np.zeros_like(occ)
+        right[:, :-1] = occ[:, :-1] & free[:, 1:]
+        left = np.zeros_like(occ)
+        left[:, 1:] = occ[:, 1:] & free[:, :-1]
+        for ix, a, b in runs(right.T, occ.T):
+            x = ox + (ix + 1) * res
+            rows.append((x, oy + a * res, x, oy + b * res, 1.0, 0.0))
+        for ix, a, b in runs(left.T, occ.T):
+            x = ox + ix * res
+            rows.append((x, oy + a * res, x, oy + b * res, -1.0, 0.0))
+        return np.array(rows, np.float64).reshape(-1, 6)
+
     def inflated(self, radius: float) -> OccupancyMap:
         """Non-free space grown by a disc of ``radius`` m (a round robot's configuration space)."""
         return from_core(self.to_core().inflated(float(radius)))
