@@ -141,3 +141,49 @@ def test_intermittent_family_scenes_are_what_they_say():
             assert len(pauses) >= 3 and pauses.max() <= 5.0 + 1e-6 and pauses.min() > 0
         scn = Scenario.load(f"intermittent-{seed}")
         assert scn.name == f"intermittent-{seed}" and len(scn.speakers) == len(d["speakers"])
+
+
+def test_the_paper_rooms_walls_face_into_the_room():
+    from soundmap.mapping import walls_of
+    from soundmap.robot import OccupancyMap
+
+    walls = walls_of(OccupancyMap.load("paper_room"))
+    assert walls.shape[1] == 6 and len(walls) >= 4
+    assert np.allclose(np.linalg.norm(walls[:, 4:], axis=1), 1.0)
+    length = np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1])
+    assert np.all(length >= 2.0 - 1e-9)
+    # the long top and bottom walls (y = +-5 in the 18 x 10 m room), normals into the room
+    top = walls[(walls[:, 5] < -0.5) & (length > 8.0)]
+    bottom = walls[(walls[:, 5] > 0.5) & (length > 8.0)]
+    assert len(top) >= 1 and np.all(np.abs(top[:, 1] - 5.0) < 0.15)
+    assert len(bottom) >= 1 and np.all(np.abs(bottom[:, 1] + 5.0) < 0.15)
+    assert walls_of(None).shape == (0, 6)
+
+
+def test_a_wall_image_is_a_reflection_not_a_source():
+    # A sound at (3, 2) heard along a 6-m drive, then its image in the top wall y = 5, (3, 8),
+    # heard for 3 s from one place: without walls a false direction-only source, with them a
+    # reflection of the sound (map.json `reflections`), and the sound alone in `sources`.
+    from soundmap.pipeline import final_map_json
+
+    top = np.array([[-9.0, 5.0, 9.0, 5.0, 0.0, -1.0]])
+    got = {}
+    for walls in (None, top):
+        rng = np.random.default_rng(4)
+        m = SoundMapper(walls=walls)
+        t = _feed_pass(m, 0.0, (-3.0, -1.0), (3.0, -1.0), 20.0, (3.0, 2.0), "duck", rng)
+        _feed_pass(m, t + 1.0, (-3.0, 0.0), (-3.0, 0.0), 3.0, (3.0, 8.0), "duck", rng)
+        got[walls is None] = (m.map_sources(), m.map_reflections(),
+                              final_map_json(m.snapshot(), m.map_sources(), None,
+                                             m.map_reflections()))
+    sources, reflections, _ = got[True]
+    assert [s.kind for s in sources] == ["position", "direction"] and reflections == []
+    sources, reflections, doc = got[False]
+    assert [s.kind for s in sources] == ["position"]
+    assert math.dist((sources[0].x, sources[0].y), (3.0, 2.0)) < 0.15
+    assert len(reflections) == 1
+    r = reflections[0]
+    assert r["of"] == sources[0].id and r["wall"]["normal"] == [0.0, -1.0]
+    assert math.dist(r["image"], (3.0, 8.0)) < 0.2
+    assert doc["reflections"] == reflections and [d["id"] for d in doc["sources"]] == \
+        [sources[0].id]
