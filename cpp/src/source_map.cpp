@@ -646,9 +646,11 @@ void SourceMap::set_walls(std::vector<Wall> walls) {
 // A source is a reflection when its bearings are explained by the first-order image of a
 // positioned, better supported source in a wall: the median normalized residual of its
 // bearings against the image (the image covariance mirrored) within the association gate, the
-// candidate direction-only or positioned beyond that wall, the real source in front of it, and
-// the reflection point (where the path from the vantage point to the image meets the wall) on
-// the wall's segment for most of its bearings. The gates are the bearing-noise model's.
+// candidate direction-only or positioned beyond that wall, the real source in front of it, the
+// reflection point (where the path from the vantage point to the image meets the wall) on the
+// wall's segment for most of its bearings, most of its chunks heard while the real source was
+// (a reflection exists only while its source sounds), and no label conflict. The gates are the
+// bearing-noise model's.
 bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
   if (walls_.empty() || s.observations < params_.min_observations) return false;
   if (s.positioned) {  // only a position beyond a wall can be an image
@@ -659,12 +661,27 @@ bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
   const double sigma = params_.bearing_sigma_deg * kDeg;
   const std::vector<MapBearing> b = all_bearings(s);
   if (b.empty()) return false;
+  const std::string label = decided_label(s.evidence);
   double best = std::numeric_limits<double>::infinity();
   for (const Source& r : sources_) {
     if (r.id == s.id || !r.positioned || r.observations < params_.min_observations ||
         r.observations <= s.observations) {
       continue;
     }
+    // A reflection sounds like its source (labels must not conflict) and is heard only while
+    // the source is: most of the candidate's chunks overlap the real source's spans.
+    const std::string rl = decided_label(r.evidence);
+    if (!is_unknown(label) && !is_unknown(rl) && label != rl) continue;
+    size_t during = 0;
+    for (const Chunk& c : s.chunks) {
+      for (const auto& [r0, r1] : r.spans) {
+        if (c.t0 <= r1 && r0 <= c.t1) {
+          ++during;
+          break;
+        }
+      }
+    }
+    if (2 * during <= s.chunks.size()) continue;
     for (size_t w = 0; w < walls_.size(); ++w) {
       const Wall& wall = walls_[w];
       const Eigen::Vector2d& n = wall.normal;

@@ -206,11 +206,36 @@ std::vector<Wall> top_wall() {
   return {w};
 }
 
-// A real sound at (3, 2) heard along a 6-m drive (a positioned source), then its first-order
-// image in the top wall, (3, 8), heard for 3 s from one vantage point (a direction only).
-void real_and_image(SourceMap& map, std::mt19937& g) {
+// From one place over [t0, t1], every frame one bearing of each (stream, source).
+void hear(SourceMap& map, const std::vector<std::pair<int, Eigen::Vector2d>>& sounds,
+          const Eigen::Vector2d& from, double t0, double t1, std::mt19937& g) {
+  std::normal_distribution<double> nd(0.0, 1.0 * kDeg);
+  for (double t = t0; t <= t1 + 1e-9; t += 0.032) {
+    std::vector<SourceMapInput> in;
+    for (const auto& [stream, src] : sounds) {
+      SourceMapInput q;
+      q.stream = stream;
+      q.bearing = ray(t, from, src, nd(g));
+      q.label = "duck";
+      in.push_back(q);
+    }
+    map.update(t, in, {});
+  }
+  std::vector<int> ended;
+  for (const auto& [stream, src] : sounds) ended.push_back(stream);
+  map.update(t1 + 0.032, {}, ended);
+}
+
+// A real sound at (3, 2) heard along a 6-m drive (a positioned source), then from one vantage
+// point for 3 s, together with its first-order image in the top wall, (3, 8) (a direction
+// only) -- or, with `image_alone`, the image direction heard while the sound is silent.
+void real_and_image(SourceMap& map, std::mt19937& g, bool image_alone = false) {
   drive(map, 0, {3.0, 2.0}, {-3.0, -1.0}, {3.0, -1.0}, 0.0, 20.0, g);
-  drive(map, 1, {3.0, 8.0}, {-3.0, 0.0}, {-3.0, 0.0}, 21.0, 24.0, g);
+  if (image_alone) {
+    hear(map, {{1, {3.0, 8.0}}}, {-3.0, 0.0}, 25.0, 28.0, g);
+  } else {
+    hear(map, {{2, {3.0, 2.0}}, {1, {3.0, 8.0}}}, {-3.0, 0.0}, 21.0, 24.0, g);
+  }
 }
 
 }  // namespace
@@ -235,7 +260,7 @@ TEST(SourceMap, AWallImageOfAPositionedSourceIsAReflection) {
   ASSERT_EQ(s.size(), 1u);  // only the sound
   EXPECT_TRUE(s[0].positioned);
   EXPECT_LT((s[0].position - Eigen::Vector2d(3.0, 2.0)).norm(), 0.15);
-  EXPECT_EQ(s[0].streams, std::vector<int>{0});  // not merged into the real one
+  EXPECT_EQ(s[0].streams, (std::vector<int>{0, 2}));  // the image not merged into it
   const auto r = map.reflections();
   ASSERT_EQ(r.size(), 1u);
   EXPECT_EQ(r[0].of, s[0].id);
@@ -246,6 +271,16 @@ TEST(SourceMap, AWallImageOfAPositionedSourceIsAReflection) {
   // Its stream's estimates point at no source.
   EXPECT_EQ(map.source_of_stream(1), -1);
   EXPECT_EQ(map.source_of_stream(0), s[0].id);
+}
+
+TEST(SourceMap, TheImageDirectionHeardWhileTheSoundIsSilentIsKept) {
+  // A reflection exists only while its source sounds.
+  SourceMap map({}, {"duck", "dog"});
+  map.set_walls(top_wall());
+  std::mt19937 g(11);
+  real_and_image(map, g, true);
+  EXPECT_EQ(map.sources().size(), 2u);
+  EXPECT_TRUE(map.reflections().empty());
 }
 
 TEST(SourceMap, ARealSoundInTheImagesDirectionIsKept) {

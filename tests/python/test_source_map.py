@@ -161,8 +161,8 @@ def test_the_paper_rooms_walls_face_into_the_room():
 
 
 def test_a_wall_image_is_a_reflection_not_a_source():
-    # A sound at (3, 2) heard along a 6-m drive, then its image in the top wall y = 5, (3, 8),
-    # heard for 3 s from one place: without walls a false direction-only source, with them a
+    # A sound at (3, 2) heard along a 6-m drive, then for 3 s from one place together with its
+    # image in the top wall y = 5, (3, 8): without walls a false direction-only source, with them a
     # reflection of the sound (map.json `reflections`), and the sound alone in `sources`.
     from soundmap.pipeline import final_map_json
 
@@ -172,7 +172,10 @@ def test_a_wall_image_is_a_reflection_not_a_source():
         rng = np.random.default_rng(4)
         m = SoundMapper(walls=walls)
         t = _feed_pass(m, 0.0, (-3.0, -1.0), (3.0, -1.0), 20.0, (3.0, 2.0), "duck", rng)
-        _feed_pass(m, t + 1.0, (-3.0, 0.0), (-3.0, 0.0), 3.0, (3.0, 8.0), "duck", rng)
+        for k in range(int(3.0 / FRAME)):  # then from (-3, 0): the sound and its image
+            m.update(t + 1.0 + k * FRAME, (-3.0, 0.0, 0.0), [
+                Observation(math.degrees(math.atan2(sy - 0.0, sx + 3.0)) + rng.normal(), "duck")
+                for sx, sy in ((3.0, 2.0), (3.0, 8.0))])
         got[walls is None] = (m.map_sources(), m.map_reflections(),
                               final_map_json(m.snapshot(), m.map_sources(), None,
                                              m.map_reflections()))
