@@ -27,14 +27,16 @@ def test_online_equals_offline_with_particle_filter(exp5, models):
     cfg = Config()
     scn = Scenario.load("paper-exp5")
     geo = ArrayGeometry.load(scn.array)
-    # Offline: the whole recording and the whole sensor log at once.
-    provider, _ = localize_simulated(scn, exp5.poses, cfg)
-    offline = Pipeline(geo, models, provider, cfg).run(exp5.audio)
+    # Offline: the whole recording and the whole sensor log at once; the room's walls are the
+    # source map's reflectors (its reflection test is causal as well).
+    provider, occ = localize_simulated(scn, exp5.poses, cfg)
+    offline = Pipeline(geo, models, provider, cfg, occ).run(exp5.audio)
     # Online: sensor steps and audio hops arrive interleaved, as on the robot.
     provider2, _ = localize_simulated(scn, exp5.poses, cfg)
     steps = list(provider2._pending)
     online_loc = LocalizedPoses(provider2.localizer, [], start=provider2.estimates[0])
-    pipe = Pipeline(geo, models, online_loc, cfg)
+    pipe = Pipeline(geo, models, online_loc, cfg, occ)
+    assert len(pipe.walls) >= 4
     hop = cfg.frontend.hop_length
     for k in range(exp5.audio.shape[1] // hop):
         t_end = (k + 1) * hop / exp5.sample_rate
@@ -50,11 +52,11 @@ def test_online_equals_offline_with_particle_filter(exp5, models):
     assert any(e.kind == "position" for e in offline.estimates)
     # The recorded detections replayed through the mapper give the run back ...
     labels = list(models.labels)
-    assert remap(offline, cfg, labels) == offline
+    assert remap(offline, cfg, labels, pipe.walls) == offline
     # ... and another map-label rule changes the labels only (streams and positions stay).
     plain = Config()
     plain.triangulation.label_min_votes, plain.triangulation.label_vote_ratio = 1, 1.0
-    other = remap(offline, plain, labels)
+    other = remap(offline, plain, labels, pipe.walls)
     assert other.observations == offline.observations
     assert [(e.t, e.stream_id, e.kind, e.x, e.y) for e in other.estimates] == [
         (e.t, e.stream_id, e.kind, e.x, e.y) for e in offline.estimates]
