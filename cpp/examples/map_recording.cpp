@@ -611,9 +611,29 @@ struct Outputs {
     }
     for (const MappedSource& s : map.history()) history.push_back(source_json(s));
     for (const MappedSource& s : map.sources()) streams.push_back(source_json(s));
+    // The map sources found to be wall reflections (soundmap.mapping.map_reflections_json);
+    // this tool is given no walls, so there are none, but the key is run's.
+    Json reflections = Json::array();
+    const std::vector<Wall>& walls = map.source_map().walls();
+    for (const MapReflection& r : map.source_map().reflections()) {
+      const Wall& w = walls.at(static_cast<size_t>(r.wall));
+      Json j;
+      j["id"] = r.id;
+      j["of"] = r.of;
+      j["wall"] = {{"a", {w.a.x(), w.a.y()}}, {"b", {w.b.x(), w.b.y()}},
+                   {"normal", {w.normal.x(), w.normal.y()}}};
+      j["image"] = {r.image.x(), r.image.y()};
+      j["residual"] = py_round(r.residual, 4);
+      j["observations"] = r.observations;
+      j["first_seen"] = r.first_seen;
+      j["last_seen"] = r.last_seen;
+      j["streams"] = r.streams;
+      reflections.push_back(j);
+    }
     final_map["sources"] = sources;
     final_map["history"] = history;
     final_map["streams"] = streams;
+    final_map["reflections"] = reflections;
   }
 };
 
