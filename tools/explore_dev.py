@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from explore_scenes import first, length_to_position, run_one  # noqa: E402
+from explore_scenes import compare, first, heard_positioned, run_one  # noqa: E402
 
 DEV = [f"randroom-{s}" for s in (6, 9, 10, 11, 12)]
 
@@ -67,28 +67,14 @@ def main() -> int:
     ratios, cpu_all, wall_all, n_only = [], [], [], 0
     for scene, seed, tour, expl in rows:
         fe = first(expl)
-        heard = {i for i, s in fe.items() if s["heard_at_s"] is not None}
-        lt, le = length_to_position(tour, heard), length_to_position(expl, heard)
-        if le is not None and lt is not None:
-            ratio = le / lt
-        elif le is not None:
-            ratio = 0.0
-        else:
-            ratio = math.inf
+        lt, le, ratio, only_ids = compare(tour, expl)
+        only = len(only_ids)
         ratios.append(ratio)
-        ft = first(tour)
-        only = sum(fe[i]["positioned_at_s"] is not None and ft[i]["positioned_at_s"] is None
-                   for i in fe)
         n_only += bool(only)
         cpu, wall = expl["decision_cpu_ms"], expl["decision_ms"]
         cpu_all += cpu
         wall_all += wall
-
-        def hp(r):
-            sp = r["exploration"]["speakers"]
-            n_heard = sum(s["heard_at_s"] is not None for s in sp)
-            return f"{n_heard}/{r['exploration']['positioned']}"
-
+        hp = heard_positioned
         print(f"{scene:<12} {seed:>4} {len(fe):>3} {hp(expl):>5} {fmt(le):>8} {fmt(lt):>8} "
               f"{('inf' if math.isinf(ratio) else f'{ratio:.2f}'):>6} {hp(tour):>8} "
               f"{only:>4} {len(cpu):>4} {statistics.median(cpu):>6.1f}/{max(cpu):<7.1f} "

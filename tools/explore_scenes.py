@@ -92,6 +92,30 @@ def length_to_position(run: dict, ids: set[int]) -> float | None:
     return max(vals)
 
 
+def compare(tour: dict, expl: dict) -> tuple[float | None, float | None, float, list[int]]:
+    """The explorer against the tour on what the explorer heard: (L tour, L expl, their ratio,
+    the loudspeakers the explorer positioned and the tour never did). The ratio is 0.0 when
+    the tour never positions them all, inf when the explorer does not."""
+    ft, fe = first(tour), first(expl)
+    heard = {i for i, s in fe.items() if s["heard_at_s"] is not None}
+    lt, le = length_to_position(tour, heard), length_to_position(expl, heard)
+    if le is not None and lt is not None:
+        ratio = le / lt
+    elif le is not None:
+        ratio = 0.0
+    else:
+        ratio = math.inf
+    only = [i for i in fe if fe[i]["positioned_at_s"] is not None
+            and ft[i]["positioned_at_s"] is None]
+    return lt, le, ratio, only
+
+
+def heard_positioned(run: dict) -> str:
+    """'heard/positioned' loudspeakers of a run at its end."""
+    sp = run["exploration"]["speakers"]
+    return f"{sum(s['heard_at_s'] is not None for s in sp)}/{run['exploration']['positioned']}"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -136,17 +160,8 @@ def main() -> int:
     print("-" * len(head))
     ratios, wins, sooner_n, n_int = [], 0, 0, 0
     for scene, scn, sid, label, tour, expl, intr in rows:
-        ft, fe = first(tour), first(expl)
-        heard_e = {i for i, s in fe.items() if s["heard_at_s"] is not None}
-        lt, le = length_to_position(tour, heard_e), length_to_position(expl, heard_e)
-        only = [i for i in fe if fe[i]["positioned_at_s"] is not None
-                and ft[i]["positioned_at_s"] is None]
-        if le is not None and lt is not None:
-            ratio = le / lt
-        elif le is not None:
-            ratio = 0.0  # the tour never positions them all
-        else:
-            ratio = math.inf
+        fe = first(expl)
+        lt, le, ratio, only = compare(tour, expl)
         ratios.append(ratio)
         wins += bool(only)
         tw = fe[sid]["positioned_at_s"]
@@ -156,8 +171,7 @@ def main() -> int:
             n_int += 1
             soon = (ti is not None) and (tw is None or ti < tw)
             sooner_n += bool(soon)
-        h = lambda r: (f"{sum(s['heard_at_s'] is not None for s in r['exploration']['speakers'])}"  # noqa: E731
-                       f"/{r['exploration']['positioned']}")
+        h = heard_positioned
         print(f"{scene:<14} {len(scn.speakers):>3} {h(tour):>8} {h(expl):>8} {fmt(lt):>8} "
               f"{fmt(le):>8} {('inf' if math.isinf(ratio) else f'{ratio:.2f}'):>6} "
               f"{len(only):>9}  {f'{label} ({sid})':<19} {fmt(tw, ' s'):>9} {fmt(ti, ' s'):>7} "
