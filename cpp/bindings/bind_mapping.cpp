@@ -46,16 +46,7 @@ void bind_mapping(py::module_& m) {
   bind_fields<MapSourceEntry>(m, "MapSourceEntry")
       .def_readonly("origin", &MapSourceEntry::from);  // Python's name of the vantage point
 
-  py::class_<MapReflection>(m, "MapReflection")
-      .def_readonly("id", &MapReflection::id)
-      .def_readonly("of", &MapReflection::of)
-      .def_readonly("wall", &MapReflection::wall)
-      .def_readonly("image", &MapReflection::image)
-      .def_readonly("residual", &MapReflection::residual)
-      .def_readonly("observations", &MapReflection::observations)
-      .def_readonly("first_seen", &MapReflection::first_seen)
-      .def_readonly("last_seen", &MapReflection::last_seen)
-      .def_readonly("streams", &MapReflection::streams);
+  bind_fields<MapReflection>(m, "MapReflection");
 
   py::class_<SourceMap>(m, "SourceMap")
       .def(py::init<const SourceMapParams&, std::vector<std::string>>(),

@@ -125,15 +125,19 @@ struct Wall {
 
 /// A map source explained as the first-order image of another (positioned, better supported)
 /// source in a wall: a reflection, not a sound. Not in sources().
+#define SOUNDMAP_MAP_REFLECTION_FIELDS(X)                                                        \
+  X(int, id, 0, "the reflection's own entry")                                                  \
+  X(int, of, 0, "the real source it mirrors")                                                  \
+  X(int, wall, 0, "index into the walls given")                                                \
+  X(Eigen::Vector2d, image, Eigen::Vector2d::Zero(), "m, the real source mirrored in the wall") \
+  X(double, residual, 0.0, "median normalized bearing residual against the image")             \
+  X(int, observations, 0, "bearings that joined")                                              \
+  X(double, first_seen, 0.0, "s")                                                              \
+  X(double, last_seen, 0.0, "s")                                                               \
+  X(std::vector<int>, streams, {}, "stream ids")
+
 struct MapReflection {
-  int id = 0;            ///< the reflection's own entry
-  int of = 0;            ///< the real source it mirrors
-  int wall = 0;          ///< index into the walls given
-  Eigen::Vector2d image = Eigen::Vector2d::Zero();  ///< the real source mirrored in the wall
-  double residual = 0.0;  ///< median normalized bearing residual against the image
-  int observations = 0;
-  double first_seen = 0.0, last_seen = 0.0;
-  std::vector<int> streams;
+  SOUNDMAP_FIELDS(MapReflection, SOUNDMAP_MAP_REFLECTION_FIELDS)
 };
 
 /// The label evidence of a set of frames: summed log-likelihoods from PCMs distances (models...,
