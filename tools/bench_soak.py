@@ -136,8 +136,8 @@ def make_bag(work: Path, wav: Path, poses_csv: Path) -> Path:
     if bag.is_file():
         return bag
     t0 = 1_700_000_000 * 1_000_000_000
-    stage = work / "bag.partial"
-    shutil.rmtree(stage, ignore_errors=True)
+    own = Path(tempfile.mkdtemp(prefix="bag.partial-", dir=work))  # ours alone to remove
+    stage = own / "bag"
     w = BagWriter(stage, ros=2, storage="mcap")
     w.add("/tf_static", TF, latched=True)
     w.write("/tf_static", t0, w.msg(TF, transforms=[
@@ -163,7 +163,7 @@ def make_bag(work: Path, wav: Path, poses_csv: Path) -> Path:
     w.close()
     (mcap,) = stage.glob("*.mcap")
     mcap.replace(bag)
-    shutil.rmtree(stage, ignore_errors=True)
+    shutil.rmtree(own, ignore_errors=True)
     return bag
 
 
