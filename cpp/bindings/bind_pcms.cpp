@@ -37,6 +37,16 @@ void bind_pcms(py::module_& m) {
                   py::arg("probability_floor") = 0.01,
                   py::call_guard<py::gil_scoped_release>());
 
+  bind_params<PcmsTrainingParams>(m, "PcmsTrainingParams");
+  m.def("train_class_model", &train_class_model, py::arg("label"), py::arg("index"),
+        py::arg("magnitudes"), py::arg("binarizer"), py::arg("training"),
+        py::arg("probability_floor"), py::call_guard<py::gil_scoped_release>(),
+        "class `index` of a model set from its (n, 513) float32 magnitudes above the silence "
+        "floor: binarize, k-means with seed + 7919 index, threshold (ValueError naming the class "
+        "if it is 'unknown' or has fewer frames than clusters)");
+  m.def("spectrum_level_db", &spectrum_level_db, py::arg("power"),
+        "RMS level (dBFS) of a frame from its Hann-windowed one-sided power spectrum");
+
   bind_params<DecisionParams>(m, "DecisionParams");
 
   py::class_<PcmsModelSet>(m, "PcmsModelSet")

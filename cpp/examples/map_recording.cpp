@@ -267,69 +267,46 @@ PoseTrack read_poses_csv(const std::string& path) {
 
 // ------------------------------------------------------------------------------------ PCMs
 
-/// The defaults of python/soundmap/config.py PcmsConfig (the binarizer and decision defaults of
-/// pcms.hpp are the same numbers; spelled out here so a change on either side shows).
-struct PcmsSettings {
-  int clusters = 15;
-  std::uint64_t seed = 0;
-  double threshold_sigmas = 3.0;
-  double probability_floor = 0.01;
-  double silence_floor_db = -40.0;  ///< dBFS; quieter training frames are left out
-  BinarizerParams binarizer;        ///< f 100-8000 Hz, 32 mel bands, levels -15..15 dB, slopes
-  DecisionParams decision;          ///< unknown_scale 1, min_margin 8 nats, floor 0.01
-};
-
 struct LabelledClips {
   std::string label;
   std::vector<Eigen::VectorXf> signals;  ///< mono, 16 kHz
 };
 
-/// Frame level in dBFS from a Hann-windowed spectrum (Parseval; Hann mean power 3/8), as
-/// soundmap.pcms.spectrum_level_db.
-double spectrum_level_db(const Eigen::Ref<const Eigen::VectorXf>& power) {
-  const Eigen::Index n = power.size();
-  const double energy =
-      (power[0] + power[n - 1] + 2.0 * power.segment(1, n - 2).cast<double>().sum()) / kFrame;
-  return 10.0 * std::log10(energy / (kFrame * 0.375) + 1e-20);
-}
-
-/// One PitchClusterMap per class, exactly the steps of soundmap.pcms.PcmsModelSet.train on clean
-/// clips (the clean default.pcms settings). The room-condition models `soundmap data prepare`
-/// ships also train on front-end-separated frames of simulated rooms (soundmap.room_training,
-/// which needs the Python simulator), so this example's models are not those.
-PcmsModelSet train_models(const std::vector<LabelledClips>& classes, const PcmsSettings& s) {
+/// One PitchClusterMap per class from clean clips, at the [pcms] defaults (the structs of
+/// pcms.hpp): each class's frames above the silence floor go to train_class_model, the recipe
+/// soundmap.pcms.PcmsModelSet.train follows on clean clips. The room-condition models `soundmap
+/// data prepare` ships also train on front-end-separated frames of simulated rooms
+/// (soundmap.room_training, which needs the Python simulator), so this example's models are not
+/// those.
+PcmsModelSet train_models(const std::vector<LabelledClips>& classes) {
   if (classes.empty()) throw InputError("no classes to train");
-  const SpectrumBinarizer binz(s.binarizer);
+  const BinarizerParams binarizer;
+  const DecisionParams decision;
+  const PcmsTrainingParams training;
+  const SpectrumBinarizer binz(binarizer);
   const Stft stft(1);
   std::vector<PitchClusterMap> models;
   Spectra x;
   for (size_t i = 0; i < classes.size(); ++i) {
-    const LabelledClips& c = classes[i];
-    if (c.label == kUnknown)
-      throw InputError("'unknown' is reserved for rejected frames; rename that class");
     std::vector<Eigen::VectorXf> rows;
-    for (const Eigen::VectorXf& sig : c.signals) {
+    for (const Eigen::VectorXf& sig : classes[i].signals) {
       const Eigen::Index frames = sig.size() < kFrame ? 0 : (sig.size() - kFrame) / kHop + 1;
       for (Eigen::Index f = 0; f < frames; ++f) {
         stft.forward(sig.segment(f * kHop, kFrame).transpose(), x);
         const Eigen::VectorXf power = x.row(0).cwiseAbs2().transpose();
-        if (spectrum_level_db(power) > s.silence_floor_db) rows.push_back(power.cwiseSqrt());
+        if (spectrum_level_db(power) > training.silence_floor_db) rows.push_back(power.cwiseSqrt());
       }
-    }
-    if (static_cast<int>(rows.size()) < s.clusters) {
-      throw InputError("class '" + c.label + "' has " + std::to_string(rows.size()) +
-                       " frames above the silence floor (" + std::to_string(s.silence_floor_db) +
-                       " dBFS); at least " + std::to_string(s.clusters) +
-                       " (K) are needed - add audio or check that its files are not silent");
     }
     SpectrumRows mags(static_cast<Eigen::Index>(rows.size()), binz.bins());
     for (size_t r = 0; r < rows.size(); ++r) mags.row(static_cast<Eigen::Index>(r)) = rows[r].transpose();
-    const BinaryFrames bits = binz.binarize(mags);
-    // Seed per class as in Python: seed + 7919 * class index.
-    models.push_back(PitchClusterMap::train(c.label, bits, s.clusters, s.seed + 7919 * i,
-                                            s.threshold_sigmas, s.probability_floor));
+    try {
+      models.push_back(train_class_model(classes[i].label, static_cast<int>(i), mags, binz,
+                                         training, decision.probability_floor));
+    } catch (const std::invalid_argument& e) {
+      throw InputError(e.what());
+    }
   }
-  return PcmsModelSet(s.binarizer, std::move(models), s.decision);
+  return PcmsModelSet(binarizer, std::move(models), decision);
 }
 
 Eigen::VectorXf mono(const Recording& r, const std::string& path) {
@@ -767,7 +744,7 @@ int run(const Options& o) {
     models = load_pcms_models(o.models);
   } else {
     library = o.synthetic ? scene->library : read_library(o.library);
-    models = train_models(library, PcmsSettings{});
+    models = train_models(library);
     for (const LabelledClips& c : library) clips += static_cast<int>(c.signals.size());
   }
   timing.train = ms_since(t0);

@@ -7,13 +7,21 @@
 #include <limits>
 #include <numeric>
 #include <random>
+#include <sstream>
 #include <stdexcept>
 
 namespace soundmap {
 
 namespace {
 constexpr double kPi = 3.14159265358979323846;
+
+/// Shortest form of x, as in Python's messages ("-40", "-37.5").
+std::string short_number(double x) {
+  std::ostringstream o;
+  o << x;
+  return o.str();
 }
+}  // namespace
 
 SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(params) {
   const double df = static_cast<double>(params_.sample_rate) / params_.frame_length;
@@ -282,6 +290,35 @@ PitchClusterMap PitchClusterMap::train(const std::string& label,
   m.spread_std = std::sqrt((own.array() - m.spread_mean).square().mean());
   m.threshold = m.spread_mean + static_cast<float>(threshold_sigmas) * m.spread_std;
   return m;
+}
+
+double spectrum_level_db(const Eigen::Ref<const Eigen::VectorXf>& power) {
+  const Eigen::Index n = power.size();
+  if (n < 2) throw std::invalid_argument("spectrum_level_db: a spectrum of at least 2 bins");
+  const double frame = 2.0 * static_cast<double>(n - 1);
+  const double energy =
+      (power[0] + power[n - 1] + 2.0 * power.segment(1, n - 2).cast<double>().sum()) / frame;
+  return 10.0 * std::log10(energy / (frame * 0.375) + 1e-20);
+}
+
+PitchClusterMap train_class_model(const std::string& label, int index,
+                                  const Eigen::Ref<const SpectrumRows>& magnitudes,
+                                  const SpectrumBinarizer& binarizer,
+                                  const PcmsTrainingParams& training, double probability_floor) {
+  if (label == "unknown")
+    throw std::invalid_argument("'unknown' is reserved for rejected frames; rename that class");
+  if (magnitudes.rows() < training.clusters) {
+    throw std::invalid_argument(
+        "class '" + label + "' has " + std::to_string(magnitudes.rows()) +
+        " frames above the silence floor (" + short_number(training.silence_floor_db) +
+        " dBFS); at least " + std::to_string(training.clusters) +
+        " (K) are needed - add audio or check that its files are not silent");
+  }
+  const BinaryFrames bits = binarizer.binarize(magnitudes);
+  // One seed per class, so a model does not change when another class is added after it.
+  return PitchClusterMap::train(label, bits, training.clusters,
+                                static_cast<std::uint64_t>(training.seed) + 7919ull * index,
+                                training.threshold_sigmas, probability_floor);
 }
 
 PcmsModelSet::PcmsModelSet(const BinarizerParams& binarizer, std::vector<PitchClusterMap> models,

@@ -171,12 +171,9 @@ FrontendConfig = _section_from_core(
 
 @dataclass
 class _PcmsTraining:
-    """The training options of PCMs (Python only; see PcmsConfig)."""
+    """The Python-side training options of PCMs (multi-condition copies, simulated rooms and the
+    decision's calibration); the core's are PcmsTrainingParams (pcms.hpp)."""
 
-    clusters: int = 15  # codewords per model (paper VI-A: K = 15)
-    seed: int = 0  # k-means and multi-condition seed
-    threshold_sigmas: float = 3.0  # model threshold = mean + this * std of own distances
-    silence_floor_db: float = -40.0  # dBFS frame level below which frames are not identified
     # Multi-condition training: this many seeded copies of every training signal, convolved with
     # a random exponentially decaying room response (RT 0.15-0.4 s) plus white noise (10-25 dB
     # SNR), are added to the clean frames, so models also fit reverberant, noisy, separated
@@ -196,7 +193,7 @@ class _PcmsTraining:
 
 
 PcmsConfig = _section_from_core(
-    "PcmsConfig", ("BinarizerParams", "DecisionParams"),
+    "PcmsConfig", ("BinarizerParams", "DecisionParams", "PcmsTrainingParams"),
     """Pitch-Cluster-Maps identification (paper III-B, VI-A: K = 15 per model).
 
     Binarization (see cpp/include/soundmap/pcms.hpp): `bands` mel-spaced triangular bands on

@@ -267,11 +267,10 @@ class PcmsModelSet:
             raise InputError("no classes to train: give at least one label with audio")
         c = _core()
         binz = c.SpectrumBinarizer(_binarizer_params(cfg))
+        training = core_params(cfg, "PcmsTrainingParams")
         labels, books, thr, mu, sd = [], [], [], [], []
         rng = np.random.default_rng(cfg.seed)
         for i, (label, signals) in enumerate(clips.items()):
-            if label == UNKNOWN:
-                raise InputError(f"'{UNKNOWN}' is reserved for rejected frames; rename that class")
             signals = list(signals)
             signals += [room_noise_copy(s, rng) for s in signals for _ in range(cfg.multi_condition)
                         if np.any(s)]
@@ -280,14 +279,11 @@ class PcmsModelSet:
             if frames and label in frames and len(frames[label]):
                 spectra.append(_magnitudes(frames[label]))
             mags = np.abs(np.concatenate(spectra)) if spectra else np.zeros((0, BINS))
-            if len(mags) < cfg.clusters:
-                raise InputError(
-                    f"class '{label}' has {len(mags)} frames above the silence floor "
-                    f"({cfg.silence_floor_db} dBFS); at least {cfg.clusters} (K) are needed - "
-                    "add audio or check that its files are not silent")
-            bits = binz.binarize(np.ascontiguousarray(mags, dtype=np.float32))
-            pm = c.PitchClusterMap.train(label, bits, cfg.clusters, cfg.seed + 7919 * i,
-                                         cfg.threshold_sigmas, cfg.probability_floor)
+            try:
+                pm = c.train_class_model(label, i, np.ascontiguousarray(mags, dtype=np.float32),
+                                         binz, training, cfg.probability_floor)
+            except ValueError as e:
+                raise InputError(str(e)) from None
             labels.append(label)
             books.append(np.asarray(pm.codebook, dtype=np.float32))
             thr.append(pm.threshold)

@@ -138,6 +138,35 @@ struct PitchClusterMap {
                                double probability_floor = 0.01);
 };
 
+/// How PCMs models are trained (paper VI-A: K = 15 per model); config section [pcms], read by
+/// `soundmap pcms train` and `data prepare` (a run uses its model file's own settings).
+#define SOUNDMAP_PCMS_TRAINING_PARAMS(X)                                                         \
+  X(int, clusters, 15, "", "", 1.0, kInf, "codewords per model (paper VI-A: K = 15)")          \
+  X(int, seed, 0, "", "", 0.0, kInf,                                                           \
+    "k-means seed (class i of the set uses seed + 7919 i) and multi-condition seed")           \
+  X(double, threshold_sigmas, 3.0, "", "", 0.0, kInf,                                          \
+    "model threshold = mean + this * std of the training frames' own-model distances")         \
+  X(double, silence_floor_db, -40.0, "", "dBFS", -kInf, kInf,                                  \
+    "frame level below which frames are neither trained on nor identified")
+
+struct PcmsTrainingParams {
+  SOUNDMAP_PARAMS(PcmsTrainingParams, SOUNDMAP_PCMS_TRAINING_PARAMS)
+};
+
+/// RMS level (dBFS) of a 1024-sample frame from its Hann-windowed one-sided power spectrum
+/// (Parseval; the periodic Hann window's mean power is 3/8).
+double spectrum_level_db(const Eigen::Ref<const Eigen::VectorXf>& power);
+
+/// The training recipe of class `index` of a model set (soundmap.pcms.PcmsModelSet.train and
+/// map_recording both call it): `magnitudes` are its frames above the silence floor (n x 513);
+/// binarize, then PitchClusterMap::train with K = training.clusters and the seed
+/// training.seed + 7919 * index. Throws std::invalid_argument naming the class when the label is
+/// the reserved "unknown" or it has fewer frames than K.
+PitchClusterMap train_class_model(const std::string& label, int index,
+                                  const Eigen::Ref<const SpectrumRows>& magnitudes,
+                                  const SpectrumBinarizer& binarizer,
+                                  const PcmsTrainingParams& training, double probability_floor);
+
 /// One frame's PCMs decision.
 #define SOUNDMAP_IDENTIFICATION_FIELDS(X)                                                        \
   X(int, model, -1, "index of the winning model, -1 = unknown")                                \
