@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "bindings.hpp"
+#include "soundmap/pose_track.hpp"
 #include "soundmap/sound_map.hpp"
 #include "soundmap/source_map.hpp"
 #include "soundmap/tracking.hpp"
@@ -33,6 +34,26 @@ std::string kind_name(EstimateKind k) {
 }  // namespace
 
 void bind_mapping(py::module_& m) {
+  py::class_<PoseTrack>(m, "PoseTrack",
+                        "Given array poses interpolated to frame times (pose_track.hpp)")
+      .def(py::init<const std::vector<double>&, const std::vector<double>&,
+                    const std::vector<double>&, const std::vector<double>&,
+                    const std::vector<std::string>&>(),
+           py::arg("t"), py::arg("x"), py::arg("y"), py::arg("theta"),
+           py::arg("health") = std::vector<std::string>{})
+      .def("__len__", &PoseTrack::size)
+      .def_property_readonly("has_health", &PoseTrack::has_health)
+      .def(
+          "at",
+          [](const PoseTrack& p, double t) {
+            const Pose2D q = p.at(t);
+            return py::make_tuple(q.x, q.y, q.theta);
+          },
+          py::arg("t"), "-> (x, y, theta); IndexError outside the covered times")
+      .def("health_at", &PoseTrack::health_at, py::arg("t"))
+      .def_property_readonly_static(
+          "health_states", [](const py::object&) { return PoseTrack::health_states(); });
+
   bind_params<TrackingParams>(m, "TrackingParams");
   bind_params<TriangulationParams>(m, "TriangulationParams");
   bind_params<FusionParams>(m, "FusionParams");

@@ -53,6 +53,7 @@
 #include "soundmap/chain.hpp"
 #include "soundmap/pcms.hpp"
 #include "soundmap/pcms_io.hpp"
+#include "soundmap/pose_track.hpp"
 
 using namespace soundmap;
 namespace fs = std::filesystem;
@@ -62,8 +63,6 @@ namespace {
 constexpr int kRate = 16000, kFrame = 1024, kHop = 512;
 constexpr double kPi = 3.14159265358979323846;
 const std::string kUnknown = "unknown";
-/// soundmap.io.poses.HEALTH_STATES, in map.json's pose_health order.
-const std::string kHealthStates[] = {"tracking", "uncertain", "lost", "ambiguous"};
 
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) {
@@ -139,67 +138,6 @@ Options parse_options(int argc, char** argv) {
 
 // ------------------------------------------------------------------------------------ poses
 
-/// Timed array poses, interpolated to frame times like soundmap.pipeline.GivenPoses: x, y
-/// linearly, the heading linearly on its unwrapped (continuous) sequence, then wrapped. The
-/// arithmetic is numpy's (np.unwrap, np.interp), so the poses match the Python run bit for bit.
-struct PoseTrack {
-  std::vector<double> t, x, y, theta;  ///< theta unwrapped (np.unwrap)
-  std::vector<std::string> health;     ///< the optional health column (empty: all tracking)
-
-  void add(double ti, double xi, double yi, double thi) {
-    if (!theta.empty()) {
-      // np.unwrap: a step d of |d| >= pi gets the correction mod(d + pi, 2 pi) - pi - d.
-      const double d = thi - raw_prev_;
-      if (std::abs(d) >= kPi) {
-        double m = std::fmod(d + kPi, 2 * kPi);
-        if (m != 0.0 && m < 0.0) m += 2 * kPi;
-        m -= kPi;
-        if (m == -kPi && d > 0) m = kPi;
-        correction_ += m - d;
-      }
-    }
-    raw_prev_ = thi;
-    t.push_back(ti);
-    x.push_back(xi);
-    y.push_back(yi);
-    theta.push_back(thi + correction_);
-  }
-
-  Pose2D at(double ti) const {
-    if (ti < t.front() - 1e-9 || ti > t.back() + 1e-9) {
-      throw InputError("poses cover t = " + std::to_string(t.front()) + ".." +
-                       std::to_string(t.back()) + " s but a frame needs t = " +
-                       std::to_string(ti) + " s");
-    }
-    const auto it = std::upper_bound(t.begin(), t.end(), ti);
-    if (it == t.begin()) return {x.front(), y.front(), std::remainder(theta.front(), 2 * kPi)};
-    if (it == t.end()) return {x.back(), y.back(), std::remainder(theta.back(), 2 * kPi)};
-    const size_t k = static_cast<size_t>(it - t.begin()) - 1;
-    // np.interp: slope * (t - t_k) + v_k.
-    auto lerp = [&](const std::vector<double>& v) {
-      return (v[k + 1] - v[k]) / (t[k + 1] - t[k]) * (ti - t[k]) + v[k];
-    };
-    return {lerp(x), lerp(y), std::remainder(lerp(theta), 2 * kPi)};
-  }
-
-  /// GivenPoses.health_at: the health of the latest pose at or before t; a frame between two
-  /// poses takes the worse of the two.
-  std::string health_at(double ti) const {
-    if (health.empty()) return "tracking";
-    const long k = static_cast<long>(std::upper_bound(t.begin(), t.end(), ti) - t.begin()) - 1;
-    const long last = static_cast<long>(health.size()) - 1;
-    const std::string& a = health[static_cast<size_t>(std::max(k, 0L))];
-    const std::string& b = health[static_cast<size_t>(std::min(k + 1, last))];
-    for (const char* s : {"lost", "ambiguous", "uncertain"}) {
-      if (a == s || b == s) return s;
-    }
-    return "tracking";
-  }
-
- private:
-  double raw_prev_ = 0.0, correction_ = 0.0;
-};
-
 std::vector<std::string> split_csv(const std::string& line) {
   std::vector<std::string> out;
   std::stringstream ss(line);
@@ -243,25 +181,25 @@ PoseTrack read_poses_csv(const std::string& path) {
       if (!std::isfinite(v[k]))
         throw InputError(path + ": row " + std::to_string(row) + " has a NaN or Inf value");
     }
-    if (!p.t.empty() && !(v[0] > p.t.back())) {
+    if (p.size() && !(v[0] > p.last_time())) {
       throw InputError(path + ": times must increase strictly; row " + std::to_string(row) +
                        " (t = " + c[0] + ") is not after the previous row. Sort the file by t.");
     }
-    p.add(v[0], v[1], v[2], v[3]);
+    std::string h;
     if (health != header.end()) {
-      if (c.size() <= col) {
+      if (c.size() <= col || c[col].empty()) {
         throw InputError(path + ": the health column is empty in some rows (row " +
                          std::to_string(row) + ")");
       }
-      if (std::find(std::begin(kHealthStates), std::end(kHealthStates), c[col]) ==
-          std::end(kHealthStates)) {
-        throw InputError(path + ": row " + std::to_string(row) + ": health '" + c[col] +
-                         "' is not one of tracking, uncertain, lost, ambiguous");
-      }
-      p.health.push_back(c[col]);
+      h = c[col];
+    }
+    try {
+      p.add(v[0], v[1], v[2], v[3], h);
+    } catch (const std::invalid_argument& e) {
+      throw InputError(path + ": row " + std::to_string(row) + ": " + e.what());
     }
   }
-  if (p.t.empty()) throw InputError(path + " has a header but no poses");
+  if (!p.size()) throw InputError(path + " has a header but no poses");
   return p;
 }
 
@@ -580,7 +518,7 @@ struct Outputs {
         }
       }
       Json counts = Json::object();
-      for (const std::string& h : kHealthStates) {
+      for (const std::string& h : PoseTrack::health_states()) {
         if (n.count(h)) counts[h] = n.at(h);
       }
       j["pose_health"] = counts;
@@ -730,10 +668,10 @@ int run(const Options& o) {
   const Eigen::Index frames = (n - kFrame) / kHop + 1;
   const double first = static_cast<double>(kFrame / 2) / kRate;
   const double last = static_cast<double>(kHop * (frames - 1) + kFrame / 2) / kRate;
-  if (poses.t.front() > first + 1e-9 || poses.t.back() < last - 1e-9) {
+  if (poses.first_time() > first + 1e-9 || poses.last_time() < last - 1e-9) {
     throw InputError(format("%s covers t = %.3f..%.3f s but the audio's frames need t = %.3f..%.3f s "
                             "(t counts from the first audio sample)",
-                            o.poses.c_str(), poses.t.front(), poses.t.back(), first, last));
+                            o.poses.c_str(), poses.first_time(), poses.last_time(), first, last));
   }
   timing.load = ms_since(t0);
 

@@ -59,26 +59,21 @@ class GivenPoses(PoseProvider):
 
     def __init__(self, poses: Poses):
         self.poses = poses
-        self._theta = np.unwrap(poses.theta)  # once, not per frame
+        # The interpolation is the C++ core's (pose_track.hpp), shared with map_recording.
+        health = [] if poses.health is None else [str(h) for h in poses.health]
+        self._track = _core.PoseTrack(poses.t.tolist(), poses.x.tolist(), poses.y.tolist(),
+                                      poses.theta.tolist(), health)
 
     def health_at(self, t: float) -> str:
         """The health column of the latest pose at or before t (a file without one: tracking);
         a frame between two poses takes the worse of the two."""
-        h = self.poses.health
-        if h is None:
-            return "tracking"
-        k = int(np.searchsorted(self.poses.t, t, side="right")) - 1
-        pair = {str(h[max(k, 0)]), str(h[min(k + 1, len(h) - 1)])}
-        return next((s for s in ("lost", "ambiguous", "uncertain") if s in pair), "tracking")
+        return self._track.health_at(t)
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
-        p = self.poses
-        if not p.t[0] - 1e-9 <= t <= p.t[-1] + 1e-9:
-            raise InputError(f"poses cover t = {p.t[0]:.3f}..{p.t[-1]:.3f} s but a frame needs "
-                             f"t = {t:.3f} s")
-        th = float(np.interp(t, p.t, self._theta))
-        return (float(np.interp(t, p.t, p.x)), float(np.interp(t, p.t, p.y)),
-                math.remainder(th, 2 * math.pi))
+        try:
+            return self._track.at(t)
+        except IndexError as e:
+            raise InputError(str(e)) from None
 
 
 @dataclass
