@@ -4,7 +4,10 @@ soundmap: the C++ SourceMap fed one frame at a time (as SoundMap feeds it) from 
 a lawn-mower path through a 40 x 30 m hall with 100 static sounds on a grid; every frame the
 front-end's 6 nearest audible sounds (within 12 m) are detected with 1-deg noise, and every
 sound's stream breaks every 5 s (a new stream id), so streams keep joining existing sources.
-The 100 sources are put on the map first; then frames are timed.
+The 100 sources are put on the map first; then frames are timed (the thread's own CPU time, so
+other jobs on the machine do not move the figures). Then the same with the
+reflection test on (SourceMap.set_walls): the hall's 4 outer walls, and a stress case with 40
+walls (plus 9 interior 2-m wall pieces facing each way, as an office floor's occupancy map gives).
 Peer, measured in the same run: the whole SoundMap of today (eq. 2-3 streams + Table I +
 the source map) on the 11-loudspeaker scene of tools/bench_mapping.py, per frame.
 
@@ -73,7 +76,48 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
+    rows = []
+    for walls in (None, hall_walls(False), hall_walls(True)):
+        rows.append(run_map(args, walls))
+    for (per, call, on_map, after, warm, timed), name in zip(rows, ("no walls", "4 walls",
+                                                                    "40 walls"), strict=True):
+        print(f"source map ({name}): {on_map} sources on the map after {warm} warm-up frames "
+              f"({warm * FRAME:.0f} s), {after} after the timed {timed} frames")
+        print(f"soundmap source map ({name}), 100 sources, 6 detections/frame: "
+              f"{per * 1e3:.3f} ms/frame (of which {call * 1e3:.3f} ms is the Python call)")
+    per = rows[0][0]
+
+    scene = make_scene(SPEAKERS, RobotPath(-8.0, 0.0, 8.0, wobble=0.5), seed=args.seed,
+                       miss_rate=0.0)
+    mapper = SoundMapper()
+    t0 = time.thread_time()
+    mapper.run(scene.t, scene.poses, scene.frame, scene.azimuth_deg, scene.labels)
+    peer = (time.thread_time() - t0) / len(scene.t)
+    print(f"peer, same run: today's SoundMap (streams + Table I + source map), 11 loudspeakers: "
+          f"{peer * 1e3:.3f} ms/frame; source map / SoundMap = {per / peer:.2f} (no walls), "
+          f"{rows[1][0] / peer:.2f} (4 walls), {rows[2][0] / peer:.2f} (40 walls)")
+
+
+def hall_walls(interior: bool) -> np.ndarray:
+    """(n, 6) wall rows ax, ay, bx, by, nx, ny (normal into the free side) of the 40 x 30 m hall:
+    its 4 outer walls, and with `interior` 36 more: 9 pieces 2 m long, each with its 4 faces."""
+    w = [(-20, -15, 20, -15, 0, 1), (20, -15, 20, 15, -1, 0), (20, 15, -20, 15, 0, -1),
+         (-20, 15, -20, -15, 1, 0)]
+    if interior:
+        for cx in (-10.0, 0.0, 10.0):
+            for cy in (-8.0, 0.0, 8.0):
+                w += [(cx - 1, cy - 0.1, cx + 1, cy - 0.1, 0, -1),
+                      (cx - 1, cy + 0.1, cx + 1, cy + 0.1, 0, 1),
+                      (cx - 1, cy - 0.1, cx - 1, cy + 0.1, -1, 0),
+                      (cx + 1, cy - 0.1, cx + 1, cy + 0.1, 1, 0)]
+    return np.asarray(w, float)
+
+
+def run_map(args: argparse.Namespace, walls: np.ndarray | None):
+    """(s per frame, s per empty call, sources before, after, warm-up frames, timed frames)."""
     sm = _core.SourceMap(_core.SourceMapParams(), ["a"])
+    if walls is not None:
+        sm.set_walls(walls)
     warm = 0
     frames = hall_frames(60000, args.seed)
     it = iter(frames)
@@ -89,30 +133,17 @@ def main() -> None:
         warm += 1
     on_map = len(sm.sources)
     timed = [next(it) for _ in range(args.frames)]
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for fr in timed:
         step(fr)
-    per = (time.perf_counter() - t0) / len(timed)
+    per = (time.thread_time() - t0) / len(timed)
     # the binding's own cost of a call, to separate it from the C++ work
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     empty = np.zeros(0)
     for fr in timed[:1000]:
         sm.update(fr[0] + 1e6, np.zeros(0, np.int32), empty, empty, empty, [], [])
-    call = (time.perf_counter() - t0) / 1000
-
-    scene = make_scene(SPEAKERS, RobotPath(-8.0, 0.0, 8.0, wobble=0.5), seed=args.seed,
-                       miss_rate=0.0)
-    mapper = SoundMapper()
-    t0 = time.perf_counter()
-    mapper.run(scene.t, scene.poses, scene.frame, scene.azimuth_deg, scene.labels)
-    peer = (time.perf_counter() - t0) / len(scene.t)
-    print(f"source map: {on_map} sources on the map after {warm} warm-up frames "
-          f"({warm * FRAME:.0f} s), {len(sm.sources)} after the timed {len(timed)} frames")
-    print(f"soundmap source map, 100 sources, 6 detections/frame: {per * 1e3:.3f} ms/frame "
-          f"(of which {call * 1e3:.3f} ms is the Python call)")
-    print(f"peer, same run: today's SoundMap (streams + Table I + source map), 11 loudspeakers: "
-          f"{peer * 1e3:.3f} ms/frame; source map / SoundMap = {per / peer:.2f}")
-
+    call = (time.thread_time() - t0) / 1000
+    return per, call, on_map, len(sm.sources), warm, len(timed)
 
 if __name__ == "__main__":
     main()

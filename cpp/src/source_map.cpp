@@ -651,7 +651,8 @@ void SourceMap::set_walls(std::vector<Wall> walls) {
 // wall's segment for most of its bearings, most of its chunks heard while the real source was
 // (a reflection exists only while its source sounds), and no label conflict. The gates are the
 // bearing-noise model's.
-bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
+bool SourceMap::reflection_of(const Source& s, const std::map<int, std::string>& labels,
+                              MapReflection& out) const {
   if (walls_.empty() || s.observations < params_.min_observations) return false;
   if (s.positioned) {  // only a position beyond a wall can be an image
     bool beyond = false;
@@ -661,7 +662,7 @@ bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
   const double sigma = params_.bearing_sigma_deg * kDeg;
   const std::vector<MapBearing> b = all_bearings(s);
   if (b.empty()) return false;
-  const std::string label = decided_label(s.evidence);
+  const std::string& label = labels.at(s.id);
   double best = std::numeric_limits<double>::infinity();
   for (const Source& r : sources_) {
     if (r.id == s.id || !r.positioned || r.observations < params_.min_observations ||
@@ -670,16 +671,16 @@ bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
     }
     // A reflection sounds like its source (labels must not conflict) and is heard only while
     // the source is: most of the candidate's chunks overlap the real source's spans.
-    const std::string rl = decided_label(r.evidence);
+    const std::string& rl = labels.at(r.id);
     if (!is_unknown(label) && !is_unknown(rl) && label != rl) continue;
+    // r.spans are sorted and disjoint (merge_spans), so their ends are sorted too: the first
+    // span ending at or after the chunk's start is the only one that can overlap it first.
     size_t during = 0;
     for (const Chunk& c : s.chunks) {
-      for (const auto& [r0, r1] : r.spans) {
-        if (c.t0 <= r1 && r0 <= c.t1) {
-          ++during;
-          break;
-        }
-      }
+      const auto it = std::lower_bound(
+          r.spans.begin(), r.spans.end(), c.t0,
+          [](const std::pair<double, double>& sp, double t0) { return sp.second < t0; });
+      during += it != r.spans.end() && it->first <= c.t1;
     }
     if (2 * during <= s.chunks.size()) continue;
     for (size_t w = 0; w < walls_.size(); ++w) {
@@ -689,13 +690,14 @@ bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
       if (dr <= 0.0) continue;  // the real source must be on the room's side
       if (s.positioned && (s.position - wall.a).dot(n) >= 0.0) continue;  // inside: a sound
       const Eigen::Vector2d image = r.position - 2.0 * dr * n;
-      const Eigen::Matrix2d m = Eigen::Matrix2d::Identity() - 2.0 * n * n.transpose();
-      const Eigen::Matrix2d cov = m * r.covariance * m.transpose();
-      const double stat = median_residual(b, image, cov, sigma, 1e9);
-      if (!(stat <= params_.gate) || stat >= best) continue;
+      // The reflection point on the wall's segment for most bearings: tested first, as it is
+      // cheap and fails for most (source, wall) pairs of a room with many short walls. Stops
+      // as soon as the majority is decided either way.
       const Eigen::Vector2d ab = wall.b - wall.a;
-      size_t on = 0;
+      size_t on = 0, seen = 0;
       for (const MapBearing& q : b) {
+        if (2 * on > b.size() || 2 * (on + b.size() - seen) <= b.size()) break;
+        ++seen;
         const double df = (q.from - wall.a).dot(n);
         if (df <= 0.0) continue;  // heard from behind the wall
         const Eigen::Vector2d hit = q.from + df / (df + dr) * (image - q.from);
@@ -703,6 +705,10 @@ bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
         on += u >= 0.0 && u <= 1.0;
       }
       if (2 * on <= b.size()) continue;
+      const Eigen::Matrix2d m = Eigen::Matrix2d::Identity() - 2.0 * n * n.transpose();
+      const Eigen::Matrix2d cov = m * r.covariance * m.transpose();
+      const double stat = median_residual(b, image, cov, sigma, 1e9);
+      if (!(stat <= params_.gate) || stat >= best) continue;
       best = stat;
       out.id = s.id;
       out.of = r.id;
@@ -720,9 +726,15 @@ bool SourceMap::reflection_of(const Source& s, MapReflection& out) const {
 
 void SourceMap::find_reflections() {
   reflections_.clear();
+  if (walls_.empty()) return;
+  // Each source's decided label once (not once per pair: the posterior is not free).
+  std::map<int, std::string> labels;
+  for (const Source& s : sources_) {
+    if (s.observations >= params_.min_observations) labels[s.id] = decided_label(s.evidence);
+  }
   for (const Source& s : sources_) {
     MapReflection r;
-    if (reflection_of(s, r)) reflections_[s.id] = std::move(r);
+    if (reflection_of(s, labels, r)) reflections_[s.id] = std::move(r);
   }
 }
 

@@ -220,7 +220,9 @@ class SourceMap {
   static std::vector<MapBearing> all_bearings(const Source& s);  ///< every kept bearing
   /// The reflection test of every confirmed source (after the map changed).
   void find_reflections();
-  bool reflection_of(const Source& s, MapReflection& out) const;
+  /// labels: the decided label of every source with min_observations or more, by id.
+  bool reflection_of(const Source& s, const std::map<int, std::string>& labels,
+                     MapReflection& out) const;
   int resolve(int stream) const;  ///< the stream a merged-away stream continues as
   void close_open(int stream);    ///< closes the stream's open chunk, if it has one
   Source* find(int id);
