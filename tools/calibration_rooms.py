@@ -63,13 +63,13 @@ def run_room(job: tuple[int, int, float, dict[str, Path], Path, Path | None]):
 def held_out_models(fit: dict, groups: dict, path: Path) -> Path:
     """PCMs models trained with the shipped room recipe (soundmap data prepare's) on `fit`
     ({label: [signals]}, source keys in `groups`), saved at path (reused when it exists)."""
+    from soundmap import room_training
     from soundmap.commands.data import room_models_config
-    from soundmap.pcms import PcmsModelSet
 
     if not path.is_file():
         print(f"training the calibration models on {sum(map(len, fit.values()))} clips of the "
               "fit source files (the shipped room recipe)", flush=True)
-        PcmsModelSet.train(fit, room_models_config(), groups=groups).save(path)
+        room_training.train_models(fit, room_models_config(), groups=groups).save(path)
     return path
 
 

@@ -21,7 +21,6 @@ import contextlib
 import fnmatch
 import hashlib
 import json
-import os
 import struct
 import subprocess
 import tempfile
@@ -33,16 +32,21 @@ from pathlib import Path
 import numpy as np
 
 from soundmap.errors import InputError
+from soundmap.io.library import (  # noqa: F401  (the prepared library's readers)
+    CLASSES,
+    classes,
+    clips,
+    default_models_path,
+    library_root,
+    manifest,
+    room_models_path,
+    sources,
+)
 
 SAMPLE_RATE = 16000
 CLIP_SECONDS = 6.0
 MANIFEST_VERSION = 1
 
-CLASSES = (
-    "classical_music", "female_voice", "male_voice", "boiling_water", "pouring_water",
-    "running_water", "door", "bell", "phone_ring", "birdsong_a", "birdsong_b", "duck", "cicada",
-    "dog", "clock", "vacuum_cleaner",
-)
 
 # Debian packages the library reads (tools/setup.sh installs them).
 PACKAGES = (
@@ -140,58 +144,6 @@ SYNTH_FILES = 6  # source files per synthesized class
 SYNTH_SECONDS = 5.0
 # Classes no reachable package ships a (separable: >= 2 source files) recording of.
 SYNTHESIZED = ("boiling_water", "birdsong_a", "birdsong_b", "cicada", "clock", "vacuum_cleaner")
-
-
-def library_root() -> Path:
-    env = os.environ.get("SOUNDMAP_LIBRARY_DIR")
-    return Path(env) if env else Path(__file__).parent / "data" / "library"
-
-
-def default_models_path() -> Path:
-    """Where ``soundmap data prepare`` writes the default PCMs models."""
-    env = os.environ.get("SOUNDMAP_MODELS")
-    return Path(env) if env else Path(__file__).parent / "data" / "models" / "default.pcms"
-
-
-def room_models_path() -> Path:
-    """Where ``soundmap data prepare`` writes the room-condition PCMs models (multi-condition
-    training: for separated, reverberant input)."""
-    env = os.environ.get("SOUNDMAP_ROOM_MODELS")
-    return Path(env) if env else default_models_path().with_name("default-room.pcms")
-
-
-def classes() -> list[str]:
-    """The library's class labels, in model order."""
-    return list(CLASSES)
-
-
-def clips(label: str, split: str = "train") -> list[Path]:
-    """The prepared 16 kHz mono WAV clips of one class and split ("train" or "test")."""
-    if label not in CLASSES:
-        raise InputError(f"unknown class {label!r}; classes: {', '.join(CLASSES)}")
-    if split not in ("train", "test"):
-        raise InputError(f"split must be 'train' or 'test', got {split!r}")
-    d = library_root() / label / split
-    files = sorted(d.glob("*.wav"))
-    if not files:
-        raise InputError(f"no prepared clips in {d}; run `soundmap data prepare`")
-    return files
-
-
-def sources(label: str, split: str = "train") -> list[str]:
-    """The source-file key of each clip of clips(label, split), in the same order: clips cut from
-    one recording share it (PCMs calibration keeps them together)."""
-    files = clips(label, split)
-    by_file = {c["file"]: c["source"] for c in manifest()["clips"]}
-    root = library_root()
-    return [by_file.get(f.relative_to(root).as_posix(), f.stem) for f in files]
-
-
-def manifest() -> dict:
-    p = library_root() / "manifest.json"
-    if not p.is_file():
-        raise InputError(f"{p} is missing; run `soundmap data prepare`")
-    return json.loads(p.read_text())
 
 
 # ----------------------------------------------------------------------------------------------

@@ -28,15 +28,11 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from soundmap.config import PcmsConfig, core_params
 from soundmap.errors import InputError
-
-if TYPE_CHECKING:
-    from soundmap.executors import Executor
 
 FORMAT = "soundmap-pcms"
 VERSION = 1
@@ -191,9 +187,7 @@ class PcmsModelSet:
               config: PcmsConfig | None = None,
               groups: Mapping[str, Sequence[str]] | None = None,
               frames: Mapping[str, np.ndarray] | None = None,
-              validation_frames: Mapping[str, np.ndarray] | None = None,
-              executor: Executor | None = None,
-              room_seconds: float | None = None) -> PcmsModelSet:
+              validation_frames: Mapping[str, np.ndarray] | None = None) -> PcmsModelSet:
         """clips: {label: [mono 16 kHz float signals]}. Frames below the silence floor are left
         out. Raises InputError for an empty class or one with fewer frames than clusters.
 
@@ -207,33 +201,18 @@ class PcmsModelSet:
         the held-out source files in the same condition; when given, the decision is calibrated
         on them instead of on the held-out clean clips, and the final models train on both.
 
-        executor: where the simulated rooms of config.room_scenes run (a
-        soundmap.executors.Executor: serial, a local pool or Dask; `soundmap data prepare`
-        passes the one of its --executor); None keeps room_training.collect's fork pool of 2.
-        The rooms' frames are joined in room order, so the models are the same on any executor.
-        room_seconds: each room's length (default room_training.SCENE_SECONDS), for quick
-        trials and tests."""
+        With config.room_scenes > 0 the room frames must be given: the recipe that simulates
+        them is soundmap.room_training.train_models (datasets layer, above this one).
+        """
         cfg = config or PcmsConfig()
         calibration = None
-        room_record = None
-        room = cfg.room_scenes > 0 and frames is None
-        fit, val = (split_by_source(clips, groups) if room or cfg.calibrate_max_wrong > 0
+        if cfg.room_scenes > 0 and frames is None:
+            raise InputError(
+                f"pcms.room_scenes = {cfg.room_scenes} needs the simulated rooms' frames: train "
+                "with soundmap.room_training.train_models (as `soundmap pcms train` and `data "
+                "prepare` do), or set room_scenes = 0")
+        fit, val = (split_by_source(clips, groups) if cfg.calibrate_max_wrong > 0
                     else (dict(clips), {}))
-        if room:
-            from soundmap import room_training
-
-            where = {"executor": executor,
-                     "seconds": room_seconds or room_training.SCENE_SECONDS}
-            frames = room_training.collect(fit, cfg.room_scenes, cfg.seed,
-                                           cfg.silence_floor_db, desc="rooms (fit)", **where)
-            if cfg.room_validation_scenes > 0 and len(val) >= 2 and validation_frames is None:
-                validation_frames = room_training.collect(
-                    val, cfg.room_validation_scenes, cfg.seed + 1, cfg.silence_floor_db,
-                    desc="rooms (validation)", **where)
-            room_record = {"version": room_training.VERSION,
-                           "fit_frames": {k: len(v) for k, v in frames.items()},
-                           "validation_frames": {k: len(v)
-                                                 for k, v in (validation_frames or {}).items()}}
         frames = dict(frames or {})
         for label in [*frames, *(validation_frames or {})]:
             if label not in clips:
@@ -255,8 +234,6 @@ class PcmsModelSet:
         for label, v in (validation_frames or {}).items():
             frames[label] = np.concatenate([frames[label], v]) if label in frames else v
         models = cls._fit(clips, cfg, frames)
-        if room_record is not None:  # which room-training code made the frames, and how many
-            calibration = {**(calibration or {}), "room_training": room_record}
         models.calibration = calibration
         return models
 
@@ -678,7 +655,7 @@ def read_class_folders(data_dir: str | Path) -> dict[str, list[np.ndarray]]:
     from soundmap.io.audio import read_audio
 
     if str(data_dir) in ("library:train", "library:test"):
-        from soundmap import library
+        from soundmap.io import library
 
         split = str(data_dir).split(":")[1]
         return {c: [read_audio(f).samples.mean(axis=0) for f in library.clips(c, split)]

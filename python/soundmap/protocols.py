@@ -158,6 +158,7 @@ def paper_models(config, root: Path | None = None, path: Path | None = None):
     """PCMs models trained with ``config`` (a PcmsConfig: the recipe) on the first halves,
     cached at ``path`` (default: paper-room.pcms beside the room models) while the split and
     the recipe are unchanged. Returns the PcmsModelSet."""
+    from soundmap import room_training
     from soundmap.pcms import PcmsModelSet
 
     root = paper_split(root)
@@ -186,7 +187,7 @@ def paper_models(config, root: Path | None = None, path: Path | None = None):
             print(f"training {path.name} on the first halves: simulating {config.room_scenes} "
                   f"+ {config.room_validation_scenes} rooms of separated frames (a few minutes, "
                   "once)", flush=True)
-        models = PcmsModelSet.train(clips, config, groups=groups)
+        models = room_training.train_models(clips, config, groups=groups)
         part = path.with_name(path.name + ".partial")
         models.save(part)
         part.replace(path)

@@ -170,3 +170,35 @@ def collect(clips: Mapping[str, Sequence[np.ndarray]], scenes: int, seed: int,
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return {k: np.concatenate(v) for k, v in found.items()}
+
+
+def train_models(clips: Mapping[str, Sequence[np.ndarray]], config,
+                 groups: Mapping[str, Sequence[str]] | None = None, executor=None,
+                 seconds: float | None = None):
+    """PCMs models with room-condition training (the recipe of `data prepare`'s
+    default-room.pcms when config is its settings): config.room_scenes rooms of this module
+    play the source files soundmap.pcms.split_by_source keeps for fitting and their separated
+    frames join the clean ones; config.room_validation_scenes more rooms play the held-out
+    source files and calibrate the decision. With room_scenes = 0 it is plain
+    PcmsModelSet.train. executor: where the rooms run (a soundmap.executors.Executor; None: a
+    fork pool of 2); the rooms' frames are joined in room order, so the models are the same on
+    any executor. seconds: each room's length (default SCENE_SECONDS), for quick trials and
+    tests. The models' calibration records which room-training code made the frames."""
+    from soundmap.pcms import PcmsModelSet, split_by_source
+
+    if config.room_scenes <= 0:
+        return PcmsModelSet.train(clips, config, groups=groups)
+    fit, val = split_by_source(clips, groups)
+    where = {"executor": executor, "seconds": seconds or SCENE_SECONDS}
+    frames = collect(fit, config.room_scenes, config.seed, config.silence_floor_db,
+                     desc="rooms (fit)", **where)
+    validation = None
+    if config.room_validation_scenes > 0 and len(val) >= 2:
+        validation = collect(val, config.room_validation_scenes, config.seed + 1,
+                             config.silence_floor_db, desc="rooms (validation)", **where)
+    models = PcmsModelSet.train(clips, config, groups=groups, frames=frames,
+                                validation_frames=validation)
+    record = {"version": VERSION, "fit_frames": {k: len(v) for k, v in frames.items()},
+              "validation_frames": {k: len(v) for k, v in (validation or {}).items()}}
+    models.calibration = {**(models.calibration or {}), "room_training": record}
+    return models

@@ -66,7 +66,13 @@ def imports(path: Path, module: str) -> set[str]:
                 name = node.module or ""
             if name.split(".")[0] == "soundmap":
                 out.add(name)
+                # `from soundmap import room_training` imports the module soundmap.room_training
+                out |= {f"{name}.{a.name}" for a in node.names
+                        if f"{name}.{a.name}" in _MODULES}
     return out
+
+
+_MODULES = set(modules())
 
 
 def test_every_module_has_a_layer():
@@ -92,3 +98,6 @@ def test_the_check_sees_an_upward_import(tmp_path):
     found = imports(f, "soundmap.io.probe")
     assert "soundmap.pipeline" in found
     assert layer_of("soundmap.pipeline") > layer_of("soundmap.io.probe")
+    # ... also when the module is named in the import list.
+    f.write_text("def f():\n    from soundmap import room_training\n")
+    assert "soundmap.room_training" in imports(f, "soundmap.pcms")

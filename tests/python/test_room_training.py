@@ -144,3 +144,17 @@ def test_train_with_room_frames_and_calibration_on_them(room_frames) -> None:
     with pytest.raises(pcms.InputError, match="no training clips"):
         pcms.PcmsModelSet.train(clips, dataclasses.replace(cfg, calibrate_max_wrong=0),
                                 frames={"other": cal["low"]})
+
+
+def test_identification_layer_does_not_simulate_rooms_itself() -> None:
+    """PcmsModelSet.train (identify layer) refuses room_scenes without the rooms' frames and
+    names the recipe that simulates them (room_training.train_models, datasets layer)."""
+    from soundmap import InputError
+
+    rng = np.random.default_rng(0)
+    clips = {"a": [rng.standard_normal(16000).astype(np.float32) * 0.1]}
+    cfg = dataclasses.replace(PcmsConfig(), room_scenes=2, calibrate_max_wrong=0.0)
+    with pytest.raises(InputError, match=r"room_scenes = 2 .*room_training\.train_models"):
+        pcms.PcmsModelSet.train(clips, cfg)
+    plain = room_training.train_models(clips, dataclasses.replace(cfg, room_scenes=0))
+    assert plain.labels == ["a"] and "room_training" not in (plain.calibration or {})

@@ -157,8 +157,7 @@ def train_models(todo: list[tuple[Path, PcmsConfig]], executor: Executor | None 
     PcmsModelSet.train (tests)."""
     import soundfile as sf
 
-    from soundmap import library
-    from soundmap.pcms import PcmsModelSet
+    from soundmap import library, room_training
 
     data = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
             for c in library.classes()}
@@ -169,8 +168,8 @@ def train_models(todo: list[tuple[Path, PcmsConfig]], executor: Executor | None 
             print(f"training {out.name}: simulating {cfg.room_scenes} + "
                   f"{cfg.room_validation_scenes} rooms of separated frames on {where} (about "
                   "8 s per room and core)", flush=True)
-        PcmsModelSet.train(data, cfg, groups=groups, executor=executor,
-                           room_seconds=room_seconds).save(out)
+        room_training.train_models(data, cfg, groups=groups, executor=executor,
+                                   seconds=room_seconds).save(out)
 
 
 def train_default(force: bool = False, executor: Executor | None = None) -> bool:

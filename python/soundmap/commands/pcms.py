@@ -99,13 +99,14 @@ def _models(name: str):
 def run_train(args: argparse.Namespace) -> int:
     import time
 
+    from soundmap import room_training
     from soundmap.config import Config
-    from soundmap.pcms import PcmsModelSet, read_class_folders
+    from soundmap.pcms import read_class_folders
 
     cfg = Config.load(args.config) if args.config else Config()
     data = read_class_folders(args.data_dir)
     t0 = time.perf_counter()
-    models = PcmsModelSet.train(data, cfg.pcms)
+    models = room_training.train_models(data, cfg.pcms)
     models.save(args.output)
     print(f"trained {len(models.labels)} models (K={cfg.pcms.clusters}) in "
           f"{time.perf_counter() - t0:.1f} s -> {args.output}")

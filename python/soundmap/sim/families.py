@@ -68,7 +68,7 @@ def intermittent_scene(seed: int, classes: list[str] | None = None) -> dict:
 
 
 def _draw(seed: int, attempt: int, classes: list[str] | None) -> dict:
-    from soundmap import library
+    from soundmap.io import library
 
     rng = np.random.default_rng([seed, 9017, attempt])
     pool = sorted(c for c in (classes or library.classes()) if c != "bell")
@@ -154,7 +154,7 @@ def _lane_dist(p, lane: list[list[float]]) -> float:
 
 
 def _draw_room(seed: int, attempt: int, classes: list[str] | None) -> tuple[dict, list]:
-    from soundmap import library
+    from soundmap.io import library
 
     rng = np.random.default_rng([seed, 7731, attempt])
     w = round(float(rng.uniform(12.0, 20.0)), 1)

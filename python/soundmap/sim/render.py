@@ -78,7 +78,7 @@ def sound_files(scn: Scenario) -> list[list[Path]]:
             out.append([sp.sound])
             continue
         try:
-            from soundmap import library
+            from soundmap.io import library
         except ImportError as e:
             raise InputError(
                 f"speakers[{i}].label = {sp.label!r} needs the sound library (soundmap.library), "
