@@ -28,9 +28,9 @@ def main() -> int:
     import soundfile as sf
 
     from soundmap import library, room_training
-    from soundmap.commands.data import room_models_config
     from soundmap.executors import DaskExecutor, LocalExecutor
     from soundmap.pcms import split_by_source
+    from soundmap.room_training import room_models_config
 
     cfg = room_models_config()
     clips = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]

@@ -64,7 +64,7 @@ def held_out_models(fit: dict, groups: dict, path: Path) -> Path:
     """PCMs models trained with the shipped room recipe (soundmap data prepare's) on `fit`
     ({label: [signals]}, source keys in `groups`), saved at path (reused when it exists)."""
     from soundmap import room_training
-    from soundmap.commands.data import room_models_config
+    from soundmap.room_training import room_models_config
 
     if not path.is_file():
         print(f"training the calibration models on {sum(map(len, fit.values()))} clips of the "

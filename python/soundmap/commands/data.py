@@ -9,6 +9,10 @@ from typing import TYPE_CHECKING
 
 from soundmap.commands.executor_args import add_executor_arguments
 
+# The shipped model recipes live with room training (datasets layer); data prepare trains them.
+from soundmap.room_training import ROOM_LEVELS_DB, room_models_config  # noqa: F401
+from soundmap.room_training import shipped_model_sets as _model_sets
+
 if TYPE_CHECKING:
     from soundmap.config import PcmsConfig
     from soundmap.executors import Executor
@@ -76,38 +80,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     ls = s.add_parser("list", help="print the classes with their clip counts and sources")
     ls.set_defaults(func=run_list)
     p.set_defaults(func=lambda a: p.print_help() or 2)
-
-
-# Level planes of the peak-referenced room models: dB below the frame's strongest band (a
-# finer grid, -30..-3 dB in 8 steps, made more wrong labels after calibration).
-ROOM_LEVELS_DB = (-15.0, -10.0, -5.0)
-
-
-def room_models_config():
-    """The room-condition recipe of `data prepare` (see _model_sets), for tools that train
-    models the same way on other clips (tools/calibration_rooms.py)."""
-    return _model_sets()[1][1]
-
-
-def _model_sets():
-    """(path, config) of the models `data prepare` trains: the defaults (clean training) and the
-    room-condition set for separated, reverberant input (soundmap.room_training: 24 simulated
-    rooms of the front-end's separated frames join the clean frames, 8 more rooms playing the
-    held-out source files calibrate the decision; peak-referenced binarization, 32 bands over
-    300-5000 Hz, with FBS-emptied bands read as zero bits). README 'PCMs' says what else was
-    measured (40 bands over 200-6000 Hz: better top-1 on the validation rooms, but its
-    calibrated decision made more wrong labels on the demo and two-source scenes)."""
-    import dataclasses
-
-    from soundmap import library
-    from soundmap.config import PcmsConfig
-
-    clean = PcmsConfig()
-    return [(library.default_models_path(), clean),
-            (library.room_models_path(), dataclasses.replace(
-                clean, peak_reference=True, marginalize_missing=False, f_min=300.0, f_max=5000.0,
-                levels_db=ROOM_LEVELS_DB, room_scenes=24, room_validation_scenes=8,
-                calibrate_max_wrong=0.05))]
 
 
 def _up_to_date(loaded, want) -> bool:

@@ -110,8 +110,8 @@ def _demo(args: argparse.Namespace, scenario, out: Path):
 
     cfg = Config.load(args.config) if args.config else Config()
     if args.protocol == "paper":
-        from soundmap.commands.data import room_models_config
         from soundmap.protocols import paper_models
+        from soundmap.room_training import room_models_config
 
         models = configured_models(paper_models(room_models_config()), cfg)
     else:
