@@ -41,6 +41,9 @@ void bind_frontend(py::module_& m) {
   py::class_<FrontEnd>(m, "FrontEnd")
       .def(py::init<const ArrayGeometry&, const FrontEndParams&>(), py::arg("geometry"),
            py::arg("params") = FrontEndParams{})
+      // C-order float32 frames (numpy's default) take the row overload: no copy on the way in.
+      .def("process", &FrontEnd::process_rows, py::arg("frame"), py::arg("t") = 0.0,
+           py::call_guard<py::gil_scoped_release>())
       .def("process", &FrontEnd::process, py::arg("frame"), py::arg("t") = 0.0,
            py::call_guard<py::gil_scoped_release>())
       .def("process_spectra", &FrontEnd::process_spectra, py::arg("spectra"), py::arg("t") = 0.0,

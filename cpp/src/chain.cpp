@@ -119,13 +119,13 @@ std::optional<ChainFrame> AuditionChain::push(const Eigen::Ref<const RowMatrixXf
   out.t = t;
   FrameResult fr;
   if (keep_.size() == static_cast<size_t>(geometry_.size())) {
-    fr = frontend_->process(buffer_, t);
+    fr = frontend_->process_rows(buffer_, t);
   } else {
     subset_.resize(static_cast<Eigen::Index>(keep_.size()), length_);
     for (size_t k = 0; k < keep_.size(); ++k) {
       subset_.row(static_cast<Eigen::Index>(k)) = buffer_.row(keep_[k]);
     }
-    fr = frontend_->process(subset_, t);
+    fr = frontend_->process_rows(subset_, t);
   }
   out.detections = std::move(fr.detections);
   out.spectrum = std::move(fr.spectrum);

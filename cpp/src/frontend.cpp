@@ -67,6 +67,12 @@ FrameResult FrontEnd::process(const Eigen::Ref<const Eigen::MatrixXf>& frame, do
   return process_spectra(stft_.forward(frame), t);
 }
 
+FrameResult FrontEnd::process_rows(const Eigen::Ref<const RowMatrixXf>& frame, double t) const {
+  Spectra x;
+  stft_.forward_rows(frame, x);
+  return process_spectra(x, t);
+}
+
 std::vector<FrameResult> FrontEnd::process_recording(
     const Eigen::Ref<const Eigen::MatrixXf>& samples) const {
   const int n = params_.stft.frame_length, hop = params_.stft.hop_length;

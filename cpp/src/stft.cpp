@@ -78,13 +78,31 @@ void Stft::forward(const Eigen::Ref<const Eigen::MatrixXf>& frame, Spectra& out)
                                 std::to_string(frame.rows()) + " x " +
                                 std::to_string(frame.cols()));
   }
-  const int nb = bins();
   std::lock_guard<std::mutex> lock(plans_->exec);
   Eigen::Map<Eigen::MatrixXf> in(plans_->in, n, channels_);
   in = (frame.transpose().array().colwise() * window_.array()).matrix();
+  execute(out);
+}
+
+void Stft::forward_rows(const Eigen::Ref<const RowMatrixXf>& frame, Spectra& out) const {
+  const int n = params_.frame_length;
+  if (frame.rows() != channels_ || frame.cols() != n) {
+    throw std::invalid_argument("Stft::forward expects " + std::to_string(channels_) + " x " +
+                                std::to_string(n) + " samples, got " +
+                                std::to_string(frame.rows()) + " x " +
+                                std::to_string(frame.cols()));
+  }
+  std::lock_guard<std::mutex> lock(plans_->exec);
+  // FFTW's input is channel-contiguous, as the rows are: the same products as forward().
+  Eigen::Map<RowMatrixXf> in(plans_->in, channels_, n);
+  in = (frame.array().rowwise() * window_.array().transpose()).matrix();
+  execute(out);
+}
+
+void Stft::execute(Spectra& out) const {
   fftwf_execute(plans_->fwd);
   const Eigen::Map<const Eigen::Matrix<std::complex<float>, Eigen::Dynamic, Eigen::Dynamic>> res(
-      reinterpret_cast<const std::complex<float>*>(plans_->out), nb, channels_);
+      reinterpret_cast<const std::complex<float>*>(plans_->out), bins(), channels_);
   out = res.transpose();
 }
 

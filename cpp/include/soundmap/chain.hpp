@@ -24,9 +24,6 @@
 
 namespace soundmap {
 
-/// Audio samples, one channel per row (numpy's layout: a hop or a frame of mics x samples).
-using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
 /// Every stage's parameters, as the config sections hold them: [frontend] is FrontEndParams,
 /// [tracking] TrackingParams, [triangulation] TriangulationParams + FusionParams +
 /// LabelVoteParams, [source_map] SourceMapParams. PCMs' binarizer and decision come with the

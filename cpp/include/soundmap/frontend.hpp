@@ -49,6 +49,8 @@ class FrontEnd {
 
   /// One frame: mics x frame_length samples; t is copied into the result.
   FrameResult process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t = 0.0) const;
+  /// The same from channel-contiguous samples (the chain's frame buffer, C-order numpy).
+  FrameResult process_rows(const Eigen::Ref<const RowMatrixXf>& frame, double t = 0.0) const;
   /// From spectra (mics x bins), for callers that already hold them.
   FrameResult process_spectra(const Spectra& x, double t = 0.0) const;
   /// Every full frame of a recording (mics x samples): frame i covers samples

@@ -16,6 +16,8 @@ std::mutex& fftw_planner_mutex();
 
 /// Complex spectra of one frame: one row per channel, one column per bin (0 .. frame/2).
 using Spectra = Eigen::Matrix<std::complex<float>, Eigen::Dynamic, Eigen::Dynamic>;
+/// Audio samples, one channel per row (numpy's layout: a hop or a frame of mics x samples).
+using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 /// The frames every stage shares (config section [frontend]).
 #define SOUNDMAP_STFT_PARAMS(X)                                                                  \
@@ -50,12 +52,17 @@ class Stft {
   /// frame: channels × frame_length samples (row-major view is fine). Output: channels × bins.
   void forward(const Eigen::Ref<const Eigen::MatrixXf>& frame, Spectra& out) const;
   Spectra forward(const Eigen::Ref<const Eigen::MatrixXf>& frame) const;
+  /// The same from channel-contiguous samples (the chain's frame buffer, a C-order numpy
+  /// array): each channel is windowed straight into FFTW's input, no transposed copy.
+  void forward_rows(const Eigen::Ref<const RowMatrixXf>& frame, Spectra& out) const;
 
   /// Inverse of one channel's spectrum (bins) to a windowed time frame (frame_length), for
   /// overlap-add synthesis of separated signals (Hann at 50 % overlap sums to one).
   Eigen::VectorXf inverse(const Eigen::Ref<const Eigen::VectorXcf>& spectrum) const;
 
  private:
+  /// The planned transform of the windowed input (plans_->in; exec held): out = channels x bins.
+  void execute(Spectra& out) const;
   struct Plans;
   int channels_;
   StftParams params_;
