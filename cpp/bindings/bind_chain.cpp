@@ -5,6 +5,7 @@
 
 #include "bindings.hpp"
 #include "soundmap/chain.hpp"
+#include "soundmap/health.hpp"
 
 namespace py = pybind11;
 
@@ -15,6 +16,11 @@ void bind_chain(py::module_& m) {
   bind_fields<Identification>(m, "Identification");
   bind_fields<ChainEstimate>(m, "ChainEstimate");
   bind_fields<ChainFrame>(m, "ChainFrame");
+
+  // Channel health's per-hop levels (soundmap.health): a strided view of the frame's newest
+  // hop is read in place.
+  m.def("channel_power", &channel_power, py::arg("hop"),
+        "mics x samples float32 -> mean square of each channel (float64)");
 
   py::class_<AuditionChain>(m, "AuditionChain")
       .def(py::init<const ArrayGeometry&, const ChainParams&, PcmsModelSet>(),

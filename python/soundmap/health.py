@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import fft as sfft
 
+from soundmap import _core
 from soundmap.config import HealthConfig
 from soundmap.io.arrays import ArrayGeometry
 
@@ -104,7 +105,7 @@ class ChannelHealth:
         cfg = self.cfg
         hop = frame[:, -self.hop:]
         self._frames += 1
-        p = np.einsum("ij,ij->i", hop, hop, dtype=np.float64) / self.hop
+        p = _core.channel_power(hop)  # in C++: the one per-frame cost of the monitor
         self._power = p if self._power is None else \
             self._power + self._alpha * (p - self._power)
         if self._frames % cfg.every:
