@@ -21,6 +21,17 @@ void bind_chain(py::module_& m) {
   // hop is read in place.
   m.def("channel_power", &channel_power, py::arg("hop"),
         "mics x samples float32 -> mean square of each channel (float64)");
+  py::class_<DelayCross>(m, "DelayCross")
+      .def(py::init<const Eigen::MatrixX3d&, int, double, double, double>(), py::arg("mics"),
+           py::arg("frame_length"), py::arg("sample_rate"), py::arg("f_min"), py::arg("f_max"))
+      .def_property_readonly("bins", &DelayCross::bins, "the band's rfft bins")
+      .def("residual", &DelayCross::residual, py::arg("frame"), py::arg("azimuth_deg"),
+           py::arg("use"), py::call_guard<py::gil_scoped_release>(),
+           "frame (mics x n float32), dominant azimuth (deg), mics in use -> mics x bins "
+           "complex64 residual cross-spectra, or None (no one wavefront)")
+      .def("gcc_peaks", &DelayCross::gcc_peaks, py::arg("cross"), py::arg("max_lag") = 4)
+      .def("smooth_delays", &DelayCross::smooth_delays, py::arg("tau"), py::arg("ux"),
+           py::arg("uy"), py::arg("use"));
 
   py::class_<AuditionChain>(m, "AuditionChain")
       .def(py::init<const ArrayGeometry&, const ChainParams&, PcmsModelSet>(),

@@ -40,7 +40,6 @@ from soundmap import _core
 from soundmap.config import HealthConfig
 from soundmap.io.arrays import ArrayGeometry
 
-SPEED_OF_SOUND = 343.0  # m/s, as the front-end's steering (cpp/include/soundmap/array.hpp)
 _EPS = 1e-20
 
 
@@ -87,7 +86,7 @@ class ChannelHealth:
         self._cross = None  # (mics, bins) complex, averaged
         self._cross_frames = 0
         self._delay: np.ndarray | None = None
-        self._window: np.ndarray | None = None
+        self._xc = None  # soundmap._core.DelayCross, made for the first frame's length
         self.state = np.array(["ok"] * self.m, dtype=object)
         self._healthy_for = np.zeros(self.m, int)
         self.events: list[HealthEvent] = []
@@ -161,32 +160,26 @@ class ChannelHealth:
     def _add_cross(self, frame: np.ndarray, azimuth_deg: float) -> None:
         """This frame's PHAT cross-spectrum of every mic with the beam of the other mics steered
         at the dominant direction (delay-and-sum, DSBF's far-field model), less the frame's
-        smooth delay surface over the array (_smooth_delays), into the window's average. The
-        beam stands for the source and attenuates the others, so a mic's residual is its own
-        extra delay."""
+        smooth delay surface over the array, into the window's average (the arithmetic in C++:
+        soundmap/health.hpp DelayCross; the module docstring says why each step). The beam
+        stands for the source and attenuates the others, so a mic's residual is its own extra
+        delay; the surface (a plane and the curvature along and across the direction, fitted
+        robustly to the frame's per-mic GCC peaks, a delayed mic an outlier) is the wavefront's
+        bend, taken out of each mic; frames where fewer than half the mics fit one wavefront are
+        left out."""
         n = frame.shape[1]
-        if self._window is None or len(self._window) != n:
-            self._window = np.hanning(n).astype(np.float32)
-            f = np.fft.rfftfreq(n, 1.0 / self.fs)
-            self._band = (f >= self.cfg.delay_f_min) & (f <= self.cfg.delay_f_max)
-            self._f = f[self._band]
-            self._k = np.nonzero(self._band)[0]
+        if self._xc is None or self._n != n:
+            self._xc = _core.DelayCross(self._mics, n, self.fs, self.cfg.delay_f_min,
+                                        self.cfg.delay_f_max)
+            self._k = np.asarray(self._xc.bins)
             self._n = n
         use = np.ones(self.m, bool)  # the beam of the mics in use: a noisy or dead one would
         use[self.excluded] = False   # blur it
         if use.sum() < 3:
             return
-        spec = sfft.rfft(frame * self._window, axis=1)[:, self._band]  # float32 in, complex64
-        az = math.radians(azimuth_deg)
-        u = np.array([math.cos(az), math.sin(az), 0.0])
-        arrival = -(self._mics @ u) / SPEED_OF_SOUND  # s, earlier for mics facing the source
-        x = _leave_one_out_cross(spec * _rotation(arrival, self._f), use)
-        bend = self._smooth_delays(_gcc_peaks(x, self._k, n), u, use)
-        if bend is None:
+        x = self._xc.residual(frame, azimuth_deg, use.tolist())
+        if x is None:
             return  # no one wavefront over the array: several sources or reverb, no reference
-        # The bend is taken out of each mic's residual; the beam's own blur by it is common to
-        # all mics and goes with the median in delays().
-        x *= _rotation(bend / self.fs, self._f)
         self._cross_frames += 1
         if self._cross is None:
             self._cross = x
@@ -195,32 +188,6 @@ class ChannelHealth:
             # (a plain mean until there are that many: the first frame weighs no more)
             rate = self.cfg.delay_every * self.hop / (self.cfg.delay_window * self.fs)
             self._cross += min(max(rate, 1.0 / self._cross_frames), 1.0) * (x - self._cross)
-
-    def _smooth_delays(self, tau: np.ndarray, u: np.ndarray, use: np.ndarray
-                       ) -> np.ndarray | None:
-        """The part of this frame's per-mic residual delays tau (samples) that is smooth over
-        the array, without its constant: a plane (an azimuth error, the source's elevation) and
-        the curvature along and across the direction u (a source near the array), fitted by
-        reweighted least squares over the mics in use with a Cauchy weight of scale 0.3
-        samples (starting from the median), so that a delayed mic is an outlier of the fit, not
-        part of it. None when fewer than half the mics in use lie within 0.5 samples of the
-        fit: the frame holds no one wavefront (several sources, reverb), and its residuals are
-        noise that a fit would spread over the array's rim."""
-        if use.sum() < 10:
-            return np.zeros(self.m)  # too few mics to tell a bend from a delayed mic
-        a = self._mics[:, :2] @ u[:2]
-        b = self._mics[:, :2] @ np.array([-u[1], u[0]])
-        basis = np.stack([np.ones(self.m), a, b, a * a, b * b], axis=1)
-        r = tau - np.median(tau[use])
-        coef = np.zeros(basis.shape[1])
-        for _ in range(3):
-            w = use / (1.0 + (r / 0.3) ** 2)
-            bw = basis.T * w
-            coef = np.linalg.solve(bw @ basis + 1e-12 * np.eye(basis.shape[1]), bw @ tau)
-            r = tau - basis @ coef
-        if not np.all(np.isfinite(coef)) or np.mean(np.abs(r[use]) < 0.5) < 0.5:
-            return None
-        return basis[:, 1:] @ coef[1:]
 
     def delays(self) -> np.ndarray | None:
         """Each channel's extra delay against the beam (samples, median channel 0), or None
@@ -242,41 +209,8 @@ class ChannelHealth:
         return d - np.median(d)
 
 
-def _rotation(delay_s: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(mics, bins) complex64 e^{j 2 pi f delay}: advances each mic by its delay (s)."""
-    phase = ((2 * np.pi) * np.outer(delay_s, f)).astype(np.float32)
-    return np.cos(phase) + 1j * np.sin(phase)
-
-
-def _leave_one_out_cross(aligned: np.ndarray, use: np.ndarray) -> np.ndarray:
-    """PHAT cross-spectrum of every mic with the beam of the *other* mics in use (a mic out of
-    use: with the beam of all in use). A mic inside its own reference pulls its residual phase
-    toward 0 wherever the field is incoherent (reverb, other sources)."""
-    beam = aligned[use].sum(axis=0)[None, :] - np.where(use[:, None], aligned, 0)
-    x = aligned * np.conj(beam)
-    x /= np.abs(x) + _EPS
-    return x
-
-
 def _gcc(cross: np.ndarray, k: np.ndarray, n: int) -> np.ndarray:
     """GCC-PHAT (mics, n lags) of cross-spectra given on the rfft bins k of an n-point frame."""
     full = np.zeros((cross.shape[0], n // 2 + 1), np.complex64)
     full[:, k] = cross
     return sfft.irfft(full, n, axis=1)
-
-
-def _gcc_peaks(cross: np.ndarray, k: np.ndarray, n: int, max_lag: int = 4) -> np.ndarray:
-    """One frame's per-mic delays (samples): the GCC-PHAT peak within +-max_lag (what a bend
-    and a delayed mic can add to far-field steering; a farther peak in one frame is noise),
-    interpolated by the parabola through it and its neighbours (the band-limited peak is ~3
-    samples wide). Cheaper and, in one frame, steadier than the phase slope, which needs the
-    averaged coherence."""
-    g = _gcc(cross, k, n)[:, np.r_[n - max_lag:n, 0:max_lag + 1]]  # lags -max_lag..max_lag
-    lag = g.argmax(axis=1)
-    rows = np.arange(len(lag))
-    inner = (lag > 0) & (lag < 2 * max_lag)
-    y0 = g[rows, np.maximum(lag - 1, 0)]
-    y1 = g[rows, lag]
-    y2 = g[rows, np.minimum(lag + 1, 2 * max_lag)]
-    frac = np.where(inner, 0.5 * (y0 - y2) / (y0 - 2.0 * y1 + y2 - _EPS), 0.0)
-    return lag - max_lag + np.clip(frac, -0.5, 0.5)

@@ -138,3 +138,45 @@ def test_pipeline_rebuilds_the_front_end_without_dead_mics(geo):
     # The source is still found, at its direction, by the 28 healthy mics.
     late = [o.azimuth_deg for o in rec.observations if o.t > 3.0]
     assert late and np.median(np.abs(np.asarray(late) - 30.0)) < 1.0
+
+
+def test_delay_cross_kernels_match_their_definitions():
+    """The delay check's C++ kernels (soundmap/health.hpp DelayCross): the GCC peak is the
+    parabola through numpy's irfft at lags -4..4; the smooth surface fit recovers a plane and a
+    curvature over the array and leaves a delayed mic out as an outlier."""
+    from scipy import fft as sfft
+
+    from soundmap import _core
+
+    geo = ArrayGeometry.load("soundmap32")
+    xc = _core.DelayCross(np.asarray(geo.mics, float), N, FS, 500.0, 6000.0)
+    k = np.asarray(xc.bins)
+    assert k[0] == 32 and k[-1] == 384  # 500 and 6000 Hz at 15.625 Hz per bin
+    rng = np.random.default_rng(3)
+    cross = np.exp(2j * np.pi * rng.uniform(size=(geo.size, len(k)))).astype(np.complex64)
+    lag = rng.uniform(-3.0, 3.0, geo.size)
+    cross *= np.exp(-2j * np.pi * k[None] * lag[:, None] / N).astype(np.complex64) * 8
+    full = np.zeros((geo.size, N // 2 + 1), np.complex64)
+    full[:, k] = cross
+    g = sfft.irfft(full, N, axis=1)[:, np.r_[N - 4:N, 0:5]].astype(float)
+    j = g.argmax(axis=1)
+    rows = np.arange(geo.size)
+    y0, y1, y2 = g[rows, np.maximum(j - 1, 0)], g[rows, j], g[rows, np.minimum(j + 1, 8)]
+    inner = (j > 0) & (j < 8)
+    frac = np.where(inner, 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2 - 1e-20), 0.0)
+    expected = j - 4 + np.clip(frac, -0.5, 0.5)
+    assert np.allclose(xc.gcc_peaks(cross), expected, atol=1e-4)
+
+    u = np.array([0.6, 0.8])
+    a, b = geo.mics[:, :2] @ u, geo.mics[:, :2] @ np.array([-u[1], u[0]])
+    bend = 0.8 * a + 0.3 * b + 2.0 * a * a - 1.0 * b * b
+    tau = 0.25 + bend
+    tau[7] += 1.0  # a delayed mic: an outlier of the fit
+    use = [True] * geo.size
+    fit = np.asarray(xc.smooth_delays(tau, u[0], u[1], use))
+    # the Cauchy weight leaves the outlier a little pull (weight ~0.08 at 1 sample)
+    assert np.abs(np.delete(fit - bend, 7)).max() < 0.02
+    assert tau[7] - 0.25 - fit[7] > 0.9  # its delay stays in its residual
+    scattered = rng.uniform(-2.0, 2.0, geo.size)  # no one wavefront
+    assert xc.smooth_delays(scattered, u[0], u[1], use) is None
+    assert not np.any(xc.smooth_delays(tau, u[0], u[1], [True] * 9 + [False] * 23))  # < 10 mics
