@@ -76,8 +76,12 @@ std::vector<MainLobeFitter::Window> MainLobeFitter::windows(const BandMatrix& re
     Window& w = out[b];
     w.lo = -std::min(cap, std::max(1, model_.null_left(b, s)));
     w.hi = std::min(cap, std::max(1, model_.null_right(b, s)));
-    for (int o = w.lo - 4; o <= w.hi + 4; ++o) w.lobe.push_back(model_.at(b, s, o));
-    for (int o = w.lo; o <= w.hi; ++o) w.data.push_back(residual(b, wrap(s + o, D)));
+    // model_.at(b, s, o) read from its row in place; both sized once (no push_back growth)
+    const float* row = model_.row(b, s);
+    w.lobe.resize(static_cast<size_t>(w.hi - w.lo + 9));
+    for (int o = w.lo - 4; o <= w.hi + 4; ++o) w.lobe[static_cast<size_t>(o - w.lo + 4)] = row[wrap(o, D)];
+    w.data.resize(static_cast<size_t>(w.hi - w.lo + 1));
+    for (int o = w.lo; o <= w.hi; ++o) w.data[static_cast<size_t>(o - w.lo)] = residual(b, wrap(s + o, D));
   }
   return out;
 }

@@ -238,12 +238,13 @@ class Pipeline:
         # A pose that is lost or ambiguous would put the bearings anywhere: the chain keeps
         # them in observations.csv (stream -1, marked) but out of streams and triangulation.
         fr = self._push(hop, *pose, pose_health not in UNTRUSTED)
+        detections = fr.detections  # converted once (each read of the field converts it)
         if self.health is not None:
-            self._check_health(t, fr)
+            self._check_health(t, detections)
         dist = np.array(fr.distances, np.float32)
         rows = [ObservationRow(t, d.azimuth_deg, d.power, d.fit_residual, intern(lab),
                                i.distance, sid, dk, pose_health)
-                for d, lab, i, sid, dk in zip(fr.detections, fr.labels, fr.identifications,
+                for d, lab, i, sid, dk in zip(detections, fr.labels, fr.identifications,
                                               fr.stream_ids, dist, strict=True)]
         count_pose_health(self._stream_pose_health, rows)
         # A position's bearing is math.nan itself (rows compare equal, as remap's do).
@@ -271,12 +272,11 @@ class Pipeline:
         except ValueError as e:  # NaN / Inf in the hop (the chain checks it)
             raise InputError(str(e)) from e
 
-    def _check_health(self, t: float, fr) -> None:
-        """Feed the channel-health monitor; when the set of bad mics changes, the chain's
-        front-end is rebuilt for the others (DSBF steering, MLF's main-lobe model) from the next
-        frame on."""
-        strongest = max(fr.detections, key=lambda d: d.power).azimuth_deg \
-            if fr.detections else None
+    def _check_health(self, t: float, detections: list) -> None:
+        """Feed the channel-health monitor the frame and its detections; when the set of bad
+        mics changes, the chain's front-end is rebuilt for the others (DSBF steering, MLF's
+        main-lobe model) from the next frame on."""
+        strongest = max(detections, key=lambda d: d.power).azimuth_deg if detections else None
         events = self.health.update(self.chain.frame, t, strongest)
         if not events:
             return
