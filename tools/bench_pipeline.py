@@ -122,9 +122,15 @@ with sf.SoundFile(d + "/audio.wav") as f:
         fe._core.process(x)
         fe_wall += time.perf_counter() - t
         fe_frames += 1
+# Reading the hops alone (as PUSH reads them): the other part no wiring can avoid.
+t = time.perf_counter()
+with sf.SoundFile(d + "/audio.wav") as f:
+    while len(x := f.read(hop, dtype="float32", always_2d=True)) == hop:
+        np.ascontiguousarray(x.T)
+read_wall = time.perf_counter() - t
 spent["pose provider (poses given)"] = filter_s
 print(json.dumps({"wall": wall, "frames": frames, "stages": spent,
-                  "frontend": fe_wall / fe_frames}))
+                  "frontend": fe_wall / fe_frames, "read": read_wall / frames}))
 """
 
 PEER_CHILD = HWM + r"""
@@ -229,6 +235,14 @@ def main() -> int:
     fe = st["frontend"]
     print(f"  the front-end (DSBF, MLF, FBS) alone: {1000 * fe:.3f} ms/frame = {hop_s / fe:.0f}x "
           "real time: no wiring of the chain around it can be faster")
+    rd = st["read"]
+    print(f"  reading the hops alone (soundfile, as above): {1000 * rd:.3f} ms/frame; with the "
+          f"front-end: {1000 * (fe + rd):.3f} ms/frame = {hop_s / (fe + rd):.0f}x real time, the "
+          "ceiling of the pipeline (poses given)")
+    f_frame = m["poses_s"] / m["frames"]
+    print(f"  the MRPT filter alone (its steps at the sensor rate): {1000 * f_frame:.3f} ms/frame "
+          f"= {hop_s / f_frame:.1f}x real time, the ceiling with it in the loop; with the "
+          f"front-end and the reading: {hop_s / (f_frame + fe + rd):.1f}x")
     p_rt = 0.032 / p["per_frame"]
     print(f"peer (pra STFT + SRP-PHAT + MFCC/k-NN): {1000 * p['per_frame']:.1f} ms/frame "
           f"(timed on {p['evaluated']} frames), {p_rt:.2f}x real time; peak RSS "
