@@ -133,10 +133,9 @@ std::optional<ChainFrame> AuditionChain::push(const Eigen::Ref<const RowMatrixXf
   obs_.clear();
   if (n > 0) {
     const SpectrumRows mags = fr.separated.cwiseAbs();
-    out.identifications = models_.identify_batch(mags);
-    // Every model's distance: the source map's label evidence (all frames, not only those
+    // Every model's distance too: the source map's label evidence (all frames, not only those
     // that passed the frame decision).
-    out.distances = models_.distances(mags);
+    out.identifications = models_.identify_with_distances(mags, out.distances);
     for (size_t k = 0; k < n; ++k) {
       const int model = out.identifications[k].model;
       out.labels.push_back(model >= 0 ? names_[static_cast<size_t>(model)] : kUnknown);

@@ -419,11 +419,33 @@ Identification PcmsModelSet::identify(const float* magnitude) const {
 
 std::vector<Identification> PcmsModelSet::identify_batch(
     const Eigen::Ref<const SpectrumRows>& mags) const {
+  Eigen::MatrixXf unused;
+  return identify_with_distances(mags, unused);
+}
+
+std::vector<Identification> PcmsModelSet::identify_with_distances(
+    const Eigen::Ref<const SpectrumRows>& mags, Eigen::MatrixXf& distances) const {
   if (mags.cols() != binarizer_.bins())
     throw std::invalid_argument("identify expects " + std::to_string(binarizer_.bins()) + " bins");
   std::vector<Identification> out;
-  out.reserve(mags.rows());
-  for (Eigen::Index i = 0; i < mags.rows(); ++i) out.push_back(identify(mags.row(i).data()));
+  out.reserve(static_cast<size_t>(mags.rows()));
+  distances.resize(mags.rows(), static_cast<Eigen::Index>(models_.size()));
+  SpectrumBinarizer::FrameCode code;
+  Eigen::VectorXf d;
+  const int dims = binarizer_.dims();
+  for (Eigen::Index i = 0; i < mags.rows(); ++i) {
+    if (!binarizer_.encode(mags.row(i).data(), code)) {
+      Identification r;  // silent input: nothing to identify
+      r.distance = std::numeric_limits<float>::infinity();
+      r.second = r.distance;
+      out.push_back(r);
+      distances.row(i).setConstant(std::numeric_limits<float>::infinity());
+      continue;
+    }
+    model_distances(code, d);
+    distances.row(i) = d.transpose();
+    out.push_back(decide(d, static_cast<float>(dims - code.missing_bits) / static_cast<float>(dims)));
+  }
   return out;
 }
 
@@ -443,17 +465,8 @@ double PcmsModelSet::time_identify(const Eigen::Ref<const SpectrumRows>& mags,
 Eigen::MatrixXf PcmsModelSet::distances(const Eigen::Ref<const SpectrumRows>& mags) const {
   if (mags.cols() != binarizer_.bins())
     throw std::invalid_argument("distances expects " + std::to_string(binarizer_.bins()) + " bins");
-  Eigen::MatrixXf out(mags.rows(), static_cast<Eigen::Index>(models_.size()));
-  SpectrumBinarizer::FrameCode code;
-  Eigen::VectorXf d;
-  for (Eigen::Index i = 0; i < mags.rows(); ++i) {
-    if (!binarizer_.encode(mags.row(i).data(), code)) {
-      out.row(i).setConstant(std::numeric_limits<float>::infinity());
-      continue;
-    }
-    model_distances(code, d);
-    out.row(i) = d.transpose();
-  }
+  Eigen::MatrixXf out;
+  identify_with_distances(mags, out);
   return out;
 }
 

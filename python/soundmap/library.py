@@ -392,11 +392,14 @@ def _split(lengths: dict[str, int], held_out: Collection[str] | None = None) -> 
 
 
 def _recipe() -> str:
-    """A fingerprint of what prepare makes (the source list and this module's code, and the
-    benchmark manifests, which fix the test split)."""
+    """A fingerprint of what prepare makes (the source list and this module's code, the class
+    list and layout of soundmap.io.library, and the benchmark manifests, which fix the test
+    split)."""
     from soundmap import benchmark
+    from soundmap.io import library as reader
 
     h = hashlib.sha256(Path(__file__).read_bytes())
+    h.update(Path(reader.__file__).read_bytes())
     for p in benchmark.manifest_paths():
         h.update(p.name.encode() + b"\0" + p.read_bytes())
     return h.hexdigest()[:16]

@@ -207,6 +207,9 @@ class PcmsModelSet {
   void model_distances(const SpectrumBinarizer::FrameCode& code, Eigen::VectorXf& out) const;
   Identification identify(const float* magnitude) const;
   std::vector<Identification> identify_batch(const Eigen::Ref<const SpectrumRows>& mags) const;
+  /// identify_batch and distances in one pass (each frame binarized once): the chain's call.
+  std::vector<Identification> identify_with_distances(const Eigen::Ref<const SpectrumRows>& mags,
+                                                      Eigen::MatrixXf& distances) const;
   /// Mean wall time (seconds) of identify() per frame over `repeats` passes of `mags`
   /// (measured here, without any binding overhead).
   double time_identify(const Eigen::Ref<const SpectrumRows>& mags, int repeats) const;
