@@ -21,10 +21,13 @@ Scoring per 64-ms frame (hop 32 ms) of the front-end's detections:
   rest. peak/med: the spatial spectrum's power at the target (max within +-2 deg) over its
   median over azimuth, mean over the frames (how far the target stands out before MLF).
 Front-ends, through the config schema only: paper (700-3000 Hz, 6 subbands, the default), high
-(3000-7900 Hz, 6 subbands) and wide (700-7900 Hz, 12 subbands). Target (issue #15): the target
-found in >= 90 % of its active frames.
+(3000-7900 Hz, 6 subbands) and wide (700-7900 Hz, 12 subbands); and, as a diagnosis, high with
+the per-bin whitening halved (0.5) and off (0), which tell whether steady tone frames are lost to
+the room's reflections or to the whitening (a sustained tone fills a few of the band's ~320 bins,
+and whitening weighs every bin alike; an onset's transient spreads over many bins).
+Target (issue #15): the target found in >= 90 % of its active frames. About 1 min by default.
 
-    PYTHONPATH=python .venv/bin/python tools/bench_high_band.py [--seeds 2] [--seconds 3]
+    PYTHONPATH=python .venv/bin/python tools/bench_high_band.py [--seeds 3] [--seconds 3]
 """
 
 from __future__ import annotations
@@ -200,6 +203,12 @@ def configs():
         "paper 700-3000 Hz, 6 bands": base,
         "high 3000-7900 Hz, 6 bands": dataclasses.replace(base, f_min=3000.0, f_max=7900.0),
         "wide 700-7900 Hz, 12 bands": dataclasses.replace(base, f_max=7900.0, subbands=12),
+        # Diagnosis, not candidates: per-bin whitening gives a tone's few bins the weight of
+        # every noise bin; these rows tell that from the room's reflections.
+        "high, whitening 0.5": dataclasses.replace(base, f_min=3000.0, f_max=7900.0,
+                                                   whitening=0.5),
+        "high, whitening 0": dataclasses.replace(base, f_min=3000.0, f_max=7900.0,
+                                                 whitening=0.0),
     }
 
 
