@@ -147,3 +147,17 @@ def test_make_paper_room_map_writes_the_shipped_map(tmp_path: Path, name: str) -
     written = list(tree.rglob(name))
     assert len(written) == 1, f"{name} not written under the copy: {p.stdout}"
     assert written[0].read_bytes() == (ROOT / "python/soundmap/data/maps" / name).read_bytes()
+
+
+def test_bench_high_band_quick_mode_measures() -> None:
+    """bench_high_band.py's cheapest real run (one free-field scene, the tone alone: no library
+    clip is read). The paper band holds none of a 3.2 kHz tone's energy, so it must find it in
+    no frame; without whitening the high band must find it (a tool that mis-scored azimuths or
+    frames would fail one of the two)."""
+    p = _run([str(ROOT / "tools/bench_high_band.py"), "--seeds", "1", "--seconds", "1.5",
+              "--others", "0", "--targets", "tone", "--conditions", "free field"])
+    assert p.returncode == 0, p.stderr
+    found = {m.group(1).strip(): float(m.group(2)) for m in re.finditer(
+        r"^free field\s+(.+?)\s{2,}\d+\s+([\d.]+)\s", p.stdout, re.MULTILINE)}
+    assert found["paper 700-3000 Hz, 6 bands"] == 0.0, p.stdout
+    assert found["high, whitening 0"] >= 80.0, p.stdout
