@@ -23,7 +23,7 @@ Scoring per 64-ms frame (hop 32 ms) of the front-end's detections:
 Front-ends, through the config schema only: paper (700-3000 Hz, 6 subbands, the default), high
 (3000-7900 Hz, 6 subbands) and wide (700-7900 Hz, 12 subbands); and, as a diagnosis, high with
 the per-bin whitening halved (0.5) and off (0), which tell whether steady tone frames are lost to
-the room's reflections or to the whitening (a sustained tone fills a few of the band's ~320 bins,
+the room's reflections or to the whitening (a sustained tone fills a few of the band's ~310 bins,
 and whitening weighs every bin alike; an onset's transient spreads over many bins).
 Target (issue #15): the target found in >= 90 % of its active frames. About 1 min by default.
 
