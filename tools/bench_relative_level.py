@@ -9,6 +9,10 @@ Target (issue #15): the weaker found in >= 95 % of its frames down to -12 dB, -1
 false frames <= 5 %. Prints one row per level, then per level and separation.
 
     .venv/bin/python tools/bench_relative_level.py [--seeds 2] [--seconds 1.5] [--config C.toml]
+        [--seed-offset N]
+
+The defaults are the acceptance scenes; choose thresholds on others (--seed-offset 100: the
+development scenes), then report the defaults once.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ def score(frontend, geo, level: float, sep: float, rt60: float, seed: int,
     az = np.array([a0, (a0 + sep) % 360.0])
     scene = simulate(geo, az, [0.0, level], rng=rng, seconds=seconds, rt60=rt60, snr_db=15.0)
     out = np.zeros(4)
+    frontend.reset()  # a new scene: the background tracked over frames starts again
     for x in frames(scene, 10_000):
         est = np.array([d.azimuth_deg for d in frontend.process(x).detections])
         out[0] += 1
@@ -56,6 +61,8 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=2, help="scenes per (level, separation, RT)")
     ap.add_argument("--seconds", type=float, default=1.5, help="seconds per scene")
     ap.add_argument("--config", type=Path, help="a soundmap config ([frontend] is used)")
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="first scene seed (0 = the acceptance scenes; tune on others)")
     args = ap.parse_args()
     from soundmap.config import Config
     from soundmap.frontend import Frontend
@@ -70,13 +77,14 @@ def main() -> int:
     by_rt: dict[tuple[float, float], np.ndarray] = {}
     with progress_bar(total=len(grid), desc="scenes", unit="scene") as bar:
         for level, sep, rt60, seed in grid:
-            r = score(fe, geo, level, sep, rt60, seed, args.seconds)
+            r = score(fe, geo, level, sep, rt60, args.seed_offset + seed, args.seconds)
             rows[(level, sep)] = rows.get((level, sep), np.zeros(4)) + r
             by_rt[(level, rt60)] = by_rt.get((level, rt60), np.zeros(4)) + r
             bar.update(1)
     print(f"\nsoundmap32, {args.seeds} scene(s) per (level, separation, RT60 in "
           f"{', '.join(f'{r:g}' for r in RT60_S)} s), {args.seconds:g} s each, 15 dB SNR, "
-          f"[frontend] {'of ' + str(args.config) if args.config else 'defaults'}")
+          f"[frontend] {'of ' + str(args.config) if args.config else 'defaults'}"
+          f"{f', seeds from {args.seed_offset}' if args.seed_offset else ''}")
     print(f"{'weaker at':>10s} {'frames':>7s} {'weaker found':>13s} {'stronger found':>15s} "
           f"{'false frames':>13s}")
     for level in LEVELS_DB:

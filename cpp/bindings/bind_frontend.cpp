@@ -15,12 +15,14 @@ namespace soundmap::bindings {
 void bind_frontend(py::module_& m) {
   bind_params<DsbfParams>(m, "DsbfParams");
   bind_params<MlfParams>(m, "MlfParams");
+  bind_params<BackgroundParams>(m, "BackgroundParams");
   bind_params<FrontEndParams>(m, "FrontEndParams");
   m.def("spatial_spectrum_methods", &spatial_spectrum_methods,
         "names of the registered spatial-spectrum methods (frontend.spatial_spectrum), default first");
 
   bind_fields<SpatialSpectrum>(m, "SpatialSpectrum");
   bind_fields<Detection>(m, "Detection");
+  bind_fields<MlfCandidate>(m, "MlfCandidate");
   bind_fields<FrameResult>(m, "FrameResult");
 
   py::class_<Dsbf>(m, "Dsbf")
@@ -48,8 +50,18 @@ void bind_frontend(py::module_& m) {
       .def("process_recording", &FrontEnd::process_recording, py::arg("samples"),
            py::call_guard<py::gil_scoped_release>(),
            "mics x samples float32 -> [FrameResult] for every full frame (loops in C++)")
+      .def("reset", &FrontEnd::reset, "forget the background history: a new stream of frames")
+      .def_property_readonly("background",
+                             [](const FrontEnd& f) { return f.background().level(); },
+                             "the tracked background level per band (empty before a frame)")
       .def_property_readonly("stft", &FrontEnd::stft, py::return_value_policy::reference_internal)
       .def_property_readonly("dsbf", &FrontEnd::dsbf, py::return_value_policy::reference_internal)
+      .def("explain",
+           [](const FrontEnd& f, const SpatialSpectrum& s, const Eigen::VectorXf& floor) {
+             return f.mlf().explain(s, floor);
+           },
+           py::arg("spectrum"), py::arg("background") = Eigen::VectorXf(),
+           "MLF's examined peaks of this spatial spectrum and why each was kept or dropped")
       .def_property_readonly("spatial_spectrum",
                              [](const FrontEnd& f) { return std::string(f.spatial_spectrum().name()); });
 

@@ -66,7 +66,7 @@ int main(int argc, char** argv) {
       throw std::runtime_error("audio is at " + std::to_string(rec.sample_rate) +
                                " Hz; resample to 16000 Hz (the Python CLI does it for you)");
     }
-    const FrontEnd fe(g);
+    FrontEnd fe(g);
     const int n = fe.params().stft.frame_length, hop = fe.params().stft.hop_length;
     if (rec.samples.cols() < n) throw std::runtime_error("audio is shorter than one frame");
     FILE* out = stdout;

@@ -13,6 +13,10 @@ DsbfParams with_stft(DsbfParams d, const StftParams& s) {
   d.frame_length = s.frame_length;
   return d;
 }
+BackgroundParams with_stft(BackgroundParams b, const StftParams& s) {
+  b.frame_period = static_cast<double>(s.hop_length) / s.sample_rate;
+  return b;
+}
 }  // namespace
 
 FrontEnd::FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params)
@@ -20,15 +24,18 @@ FrontEnd::FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params)
       stft_(geometry.size(), params.stft),
       dsbf_(geometry, with_stft(params.dsbf, params.stft)),
       mlf_(dsbf_, params.mlf),
+      background_(with_stft(params.background, params.stft)),
       method_(&spatial_spectrum_method(params.spatial_spectrum)) {
   params_.dsbf = dsbf_.params();
+  params_.background = background_.params();
 }
 
-FrameResult FrontEnd::process_spectra(const Spectra& x, double t) const {
+FrameResult FrontEnd::process_spectra(const Spectra& x, double t) {
   FrameResult r;
   r.t = t;
   method_->compute(dsbf_, x, r.spectrum);
-  r.detections = mlf_.fit(r.spectrum);
+  r.background = background_.update(r.spectrum);
+  r.detections = mlf_.fit(r.spectrum, r.background);
   std::vector<double> az;
   for (const Detection& d : r.detections) az.push_back(d.azimuth_deg);
   Eigen::MatrixXcf enhanced = dsbf_.enhance(x, az);
@@ -63,12 +70,12 @@ FrameResult FrontEnd::process_spectra(const Spectra& x, double t) const {
   return r;
 }
 
-FrameResult FrontEnd::process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t) const {
+FrameResult FrontEnd::process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t) {
   return process_spectra(stft_.forward(frame), t);
 }
 
 std::vector<FrameResult> FrontEnd::process_recording(
-    const Eigen::Ref<const Eigen::MatrixXf>& samples) const {
+    const Eigen::Ref<const Eigen::MatrixXf>& samples) {
   const int n = params_.stft.frame_length, hop = params_.stft.hop_length;
   if (samples.rows() != stft_.channels()) {
     throw std::invalid_argument("recording has " + std::to_string(samples.rows()) +
@@ -81,6 +88,7 @@ std::vector<FrameResult> FrontEnd::process_recording(
   }
   if (!samples.allFinite()) throw std::invalid_argument("recording contains NaN or Inf samples");
   const Eigen::Index frames = (samples.cols() - n) / hop + 1;
+  reset();  // a recording is a stream of its own
   std::vector<FrameResult> out;
   out.reserve(static_cast<size_t>(frames));
   Spectra x;

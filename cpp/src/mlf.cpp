@@ -1,5 +1,7 @@
 #include "soundmap/mlf.hpp"
 
+#include "soundmap/background.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -136,11 +138,35 @@ struct MainLobeFitter::Candidate {
   BandMatrix lobes;  // its fitted pattern, bands x directions
 };
 
-std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) const {
+std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum,
+                                           const Eigen::VectorXf& floor) const {
+  return run(spectrum, floor, nullptr);
+}
+
+std::vector<MlfCandidate> MainLobeFitter::explain(const SpatialSpectrum& spectrum,
+                                                  const Eigen::VectorXf& floor) const {
+  std::vector<MlfCandidate> trace;
+  run(spectrum, floor, &trace);
+  return trace;
+}
+
+std::vector<Detection> MainLobeFitter::run(const SpatialSpectrum& spectrum,
+                                           const Eigen::VectorXf& floor,
+                                           std::vector<MlfCandidate>* trace) const {
   const int B = model_.bands(), D = model_.directions();
   if (spectrum.band_power.rows() != B || spectrum.band_power.cols() != D) {
     throw std::invalid_argument("MLF: spectrum does not match the model's bands x directions");
   }
+  if (floor.size() != 0 && floor.size() != B) {
+    throw std::invalid_argument("MLF: the background level has one value per band");
+  }
+  // The level a detection must stand out of: the background (diffuse field + noise) in the
+  // units of the combined spectrum, whose peaks and fitted heights are bin-weighted sums too.
+  const double background_level =
+      (floor.size() == B ? floor : BackgroundSpectrum::frame_level(spectrum, 0.5))
+          .cast<double>()
+          .dot(band_weights_.cast<double>());
+  const double floor_height = params_.min_peak_to_floor * background_level;
   BandMatrix residual = spectrum.band_power;
   std::vector<char> masked(D, 0);
   std::vector<Detection> out;
@@ -156,6 +182,16 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
   // by its neighbour's lobe until that neighbour is found and subtracted too.
   const double lenient = std::min(1.0, 2.0 * params_.max_fit_residual);
   std::vector<Candidate> found;
+  std::vector<size_t> found_trace;  // found[i]'s entry of *trace
+  auto note = [&](int index, double delta, const Fit& f, const char* outcome) {
+    if (trace == nullptr) return;
+    MlfCandidate t;
+    t.azimuth_deg = std::fmod(std::fmod((index + delta) * step_, 360.0) + 360.0, 360.0);
+    t.height = f.height;
+    t.residual = f.residual;
+    t.outcome = outcome;
+    trace->push_back(t);
+  };
 
   auto mask = [&](int centre, int half) {
     for (int o = -half; o <= half; ++o) masked[wrap(centre + o, D)] = 1;
@@ -172,12 +208,21 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
       if (best < 0 || v > combined[best]) best = i;
     }
     if (best < 0) break;
+    // Peaks are visited strongest first: once one no longer rises above the background, none
+    // will (its fitted height is at most the peak).
+    if (combined[best] < floor_height) {
+      note(best, 0.0, Fit{}, "stop_floor");
+      break;
+    }
 
     // Cheap floor test before fitting: the peak over the spectrum's median (its background).
     if (reference > 0.0) {
       scratch.assign(combined.data(), combined.data() + D);
       std::nth_element(scratch.begin(), scratch.begin() + D / 2, scratch.end());
-      if (combined[best] - scratch[D / 2] < floor_ratio * reference) break;
+      if (combined[best] - scratch[D / 2] < floor_ratio * reference) {
+        note(best, 0.0, Fit{}, "stop_floor");
+        break;
+      }
     }
 
     // Sub-grid position: coarse scan of delta in [-1.5, 1.5] steps (a neighbour's lobe can
@@ -197,19 +242,29 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     if (reference == 0.0) reference = f.height;
     if (f.height <= 0.0 || f.height < floor_ratio * reference) {
       if (f.height <= 0.0) {
+        note(best, delta, f, "zero");
         mask(best, sep);
         continue;
       }
+      note(best, delta, f, "stop_floor");
       break;  // everything left is below the power floor
+    }
+    if (f.height < floor_height) {
+      note(best, delta, f, "floor");
+      mask(best, sep);
+      continue;
     }
     if (f.residual >= lenient) {
       // A deformed peak (reflection, merged sources): not a point source; look elsewhere.
+      note(best, delta, f, "deformed");
       int half = 1;
       for (int b = 0; b < B; ++b) half = std::max(half, model_.null_right(b, best) / 3);
       mask(best, std::min(half, std::max(1, sep / 2)));
       continue;
     }
     Candidate c{best, delta, f, pattern(best, delta, f.amplitude)};
+    note(best, delta, f, "detected");
+    if (trace != nullptr) found_trace.push_back(trace->size() - 1);
     residual -= c.lobes;
     found.push_back(std::move(c));
     combined = residual.transpose() * band_weights_;
@@ -239,20 +294,43 @@ std::vector<Detection> MainLobeFitter::fit(const SpatialSpectrum& spectrum) cons
     fits.push_back(fit_at(win, delta));
     deltas.push_back(delta);
     if (fits.back().residual < params_.max_fit_residual &&
+        fits.back().height >= floor_height &&
         fits.back().height >= params_.min_peak_to_background * fits.back().background) {
       top = std::max(top, fits.back().height);
     }
   }
   for (size_t i = 0; i < found.size(); ++i) {
     const Fit& f = fits[i];
-    if (f.residual >= params_.max_fit_residual || f.height <= 0.0) continue;
+    MlfCandidate* t = trace != nullptr ? &(*trace)[found_trace[i]] : nullptr;
+    if (t != nullptr) {
+      t->refit_height = f.height;
+      t->refit_residual = f.residual;
+      t->background = f.background;
+    }
+    auto drop = [&](const char* why) {
+      if (t != nullptr) t->outcome = why;
+    };
+    if (f.residual >= params_.max_fit_residual || f.height <= 0.0) {
+      drop("misfit");
+      continue;
+    }
+    // The acceptance test against the background (issue #15): refitted alone, the lobe must
+    // still rise above the diffuse field and noise floor.
+    if (f.height < floor_height) {
+      drop("floor");
+      continue;
+    }
     // Diffuse reverberation raises the background under every lobe; a wall reflection's lobe
     // barely rises above it, a direct sound does (measured: median 7x vs 1.7x, whitened).
-    if (f.height < params_.min_peak_to_background * f.background) continue;
+    if (f.height < params_.min_peak_to_background * f.background) {
+      drop("background");
+      continue;
+    }
     // Two tiers: a peak more than power_floor_db below the strongest is kept only if its
     // shape is a clean main lobe (weak_max_fit_residual) and it is above weak_floor_db.
     if (f.height < strong_ratio * top &&
         (f.residual >= params_.weak_max_fit_residual || f.height < floor_ratio * top)) {
+      drop("weak_tier");
       continue;
     }
     const Candidate& c = found[i];

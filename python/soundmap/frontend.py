@@ -3,7 +3,8 @@ frequency band selection (FBS) of single 64-ms frames. The work is done in C++
 (soundmap._core.FrontEnd); this module validates input and returns dataclasses.
 
     fe = Frontend(ArrayGeometry.load("soundmap32"))
-    result = fe.process(frame)              # frame: (32, 1024) float32
+    result = fe.process(frame)              # frame: (32, 1024) float32, the stream's next
+    fe.reset()                              # before the frames of another recording
     for d in result.detections:             # strongest first
         print(d.azimuth_deg, d.power, d.fit_residual)
     results = fe.process_recording(samples)  # (32, N): every full frame, looped in C++
@@ -118,8 +119,15 @@ class Frontend:
             raise InputError(f"{what} contains NaN or Inf (first at channel {ch}, sample {i})")
         return np.ascontiguousarray(x, dtype=np.float32)
 
+    def reset(self) -> None:
+        """Forget the background level tracked over frames: the next frame starts a new stream
+        (a new recording or scene). process_recording does it itself."""
+        self._core.reset()
+
     def process(self, frame: np.ndarray, t: float = 0.0) -> FrameResult:
-        """One frame (M, 1024) float32 -> detections, FBS spectra, spatial spectrum."""
+        """The next frame (M, 1024) float32 of this stream -> detections, FBS spectra, spatial
+        spectrum. MLF tests peaks against the background level tracked over the stream's
+        frames (frontend.background_time_constant); reset() between unrelated frames."""
         n = self.config.frame_length
         x = self._check(frame, "frame", n)
         if x.shape[1] != n:

@@ -50,7 +50,7 @@ TEST(MainLobeModel, PeaksAtItsDirectionWithNulls) {
 }
 
 TEST(MainLobeFitter, FindsTwoSources10dBApart) {
-  const FrontEnd fe(soundmap32());
+  FrontEnd fe(soundmap32());
   std::mt19937 rng(7);
   int found = 0;
   for (int trial = 0; trial < 10; ++trial) {
@@ -66,7 +66,7 @@ TEST(MainLobeFitter, FindsTwoSources10dBApart) {
 }
 
 TEST(MainLobeFitter, SubGridAccuracyAndResidual) {
-  const FrontEnd fe(soundmap32());
+  FrontEnd fe(soundmap32());
   const Spectra x = fe.dsbf().point_source(123.37);
   const FrameResult r = fe.process_spectra(x);
   ASSERT_EQ(r.detections.size(), 1u);
@@ -78,7 +78,7 @@ TEST(MainLobeFitter, SubGridAccuracyAndResidual) {
 TEST(MainLobeFitter, RejectsMergedPeakOfCloseSources) {
   // Two equal sources 20 deg apart (1.5 x the 3 kHz main-lobe width) merge into one peak at low
   // frequencies that does not fit the main lobe at high ones: not reported as a point source.
-  const FrontEnd fe(soundmap32());
+  FrontEnd fe(soundmap32());
   std::mt19937 rng(9);
   int merged = 0;
   for (int trial = 0; trial < 10; ++trial) {
@@ -103,4 +103,57 @@ TEST(FrequencyBandSelector, EachBinGoesToTheStrongest) {
   EXPECT_EQ(s.owner[3], -1);
   EXPECT_EQ(s.separated(1, 0), std::complex<float>(0.0f));
   EXPECT_EQ(s.separated(0, 2), std::complex<float>(0, 3));
+}
+
+// Two far-field sources sounding in every bin together (not W-disjoint: whitening then keeps
+// their power ratio), the second `gain_db` below the first, in white sensor noise.
+Spectra overlapping(const Dsbf& d, double a0, double a1, double gain_db, std::mt19937& rng) {
+  std::normal_distribution<float> n(0.0f, 1.0f);
+  const Spectra p0 = d.point_source(a0), p1 = d.point_source(a1);
+  const float g = static_cast<float>(std::pow(10.0, gain_db / 20.0));
+  Spectra x = Spectra::Zero(d.mics(), d.bins());
+  for (int k = 0; k < d.bins(); ++k) {
+    x.col(k) = p0.col(k) * std::complex<float>(n(rng), n(rng)) +
+               p1.col(k) * (g * std::complex<float>(n(rng), n(rng)));
+    for (int m = 0; m < d.mics(); ++m) x(m, k) += 0.02f * std::complex<float>(n(rng), n(rng));
+  }
+  return x;
+}
+
+int weak_found(FrontEnd& fe, double gain_db, int* spurious) {
+  std::mt19937 rng(11);
+  int weak = 0;
+  for (int trial = 0; trial < 10; ++trial) {
+    fe.reset();
+    const double a0 = 36.0 * trial + 7.1, a1 = a0 + 60.0;
+    const FrameResult r = fe.process_spectra(overlapping(fe.dsbf(), a0, a1, gain_db, rng));
+    EXPECT_EQ(r.background.size(), fe.dsbf().bands());
+    for (const Detection& d : r.detections) {
+      weak += ang(d.azimuth_deg, a1) < 2.0;
+      *spurious += ang(d.azimuth_deg, a0) > 5.0 && ang(d.azimuth_deg, a1) > 5.0;
+    }
+  }
+  return weak;
+}
+
+TEST(MainLobeFitter, WeakSourceFoundAgainstTheBackgroundNotTheStrongest) {
+  // A source 12 dB below its neighbour: the power floor of before issue #15 (7 dB below the
+  // strongest detection) drops it; against the background it is a clean lobe above the floor.
+  FrontEnd fe(soundmap32());
+  int spurious = 0;
+  EXPECT_GE(weak_found(fe, -12.0, &spurious), 9);
+  EXPECT_EQ(spurious, 0);
+  FrontEndParams old;
+  old.mlf.power_floor_db = old.mlf.weak_floor_db = 7.0;
+  old.mlf.min_peak_to_floor = 0.0;
+  FrontEnd before(soundmap32(), old);
+  spurious = 0;
+  EXPECT_LE(weak_found(before, -12.0, &spurious), 2);  // measured 1 of 10
+  // The background test decides: made impossible to pass, nothing is detected.
+  FrontEndParams strict;
+  strict.mlf.min_peak_to_floor = 1e6;
+  FrontEnd none(soundmap32(), strict);
+  std::mt19937 rng(3);
+  EXPECT_TRUE(none.process_spectra(overlapping(none.dsbf(), 10.0, 70.0, -12.0, rng))
+                  .detections.empty());
 }

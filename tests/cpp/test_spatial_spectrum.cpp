@@ -80,7 +80,7 @@ TEST_P(SpatialSpectrumContract, LonePointSourcePeaksAtItsDirectionWithUnitHeight
 TEST_P(SpatialSpectrumContract, FrontEndDetectsTwoSourcesInNoise) {
   FrontEndParams p;
   p.spatial_spectrum = GetParam();
-  const FrontEnd fe(soundmap32(), p);
+  FrontEnd fe(soundmap32(), p);
   EXPECT_EQ(fe.spatial_spectrum().name(), GetParam());
   std::mt19937 rng(9);
   int found = 0, spurious = 0, frames = 0;

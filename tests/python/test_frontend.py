@@ -20,6 +20,7 @@ from soundmap.io import ArrayGeometry, read_audio, write_audio
 
 FRAMES_PER_SCENE = 4
 PAPER_ROOM = (10.0, 18.0, 3.0)
+WEAK_FOUND_MIN = 0.45  # measured 0.552 (0.344 with the acceptance tests of before issue #15)
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +39,7 @@ def run_scenes(fe, geo, rng, n_scenes, make_azimuths, powers=None, **sim):
     for _ in range(n_scenes):
         az = make_azimuths()
         sc = simulate(geo, az, powers, rng=rng, **sim)
+        fe.reset()  # a new scene: MLF's background level is tracked over one stream's frames
         for f in frames(sc, FRAMES_PER_SCENE):
             r = fe.process(f)
             out.append((az, np.array([d.azimuth_deg for d in r.detections])))
@@ -134,6 +136,7 @@ def test_reverberant_spurious(fe, geo):
                 az = spread_azimuths(rng, n_src, 40.0, 120.0)
                 sc = simulate(geo, az, rng=rng, rt60=rt, room=PAPER_ROOM,
                               distance=rng.uniform(1.5, 3.0))
+                fe.reset()
                 for f in frames(sc, FRAMES_PER_SCENE):
                     det = [d.azimuth_deg for d in fe.process(f).detections]
                     total += len(det)
@@ -145,6 +148,37 @@ def test_reverberant_spurious(fe, geo):
     assert rate <= 0.10
     # measured 0.898: a front-end returning no detections has no spurious ones either
     assert np.mean(found) >= 0.80
+
+
+def test_weak_source_in_reverberation(geo):
+    """Issue #15: a source 12 dB below its neighbour, RT 0.15 s, is found against the background
+    level (tracked over each scene's frames), not dropped for being far below the strongest;
+    frames with a detection near neither source stay rare."""
+    rng = np.random.default_rng(18)
+    fe, old = Frontend(geo), Frontend(geo, FrontendConfig(
+        power_floor_db=7.0, weak_floor_db=7.0, min_peak_to_floor=0.0, max_fit_residual=0.2,
+        min_peak_to_background=2.0))  # the acceptance tests of before issue #15
+    n = 0
+    weak = {"now": 0, "before": 0}
+    false = 0
+    for _ in range(8):
+        az = spread_azimuths(rng, 2, 45.0, 90.0)
+        sc = simulate(geo, az, [0.0, -12.0], rng=rng, seconds=1.0, rt60=0.15)
+        fe.reset()
+        old.reset()
+        for f in frames(sc, 24):
+            det = np.array([d.azimuth_deg for d in fe.process(f).detections])
+            was = np.array([d.azimuth_deg for d in old.process(f).detections])
+            n += 1
+            weak["now"] += bool(len(det)) and angle_error(det, az[1]).min() <= 5.0
+            weak["before"] += bool(len(was)) and angle_error(was, az[1]).min() <= 5.0
+            false += bool(len(det)) and bool(np.any(
+                (angle_error(det, az[0]) > 5.0) & (angle_error(det, az[1]) > 5.0)))
+    print(f"\n[6] weaker at -12 dB, RT 0.15 s, {n} frames: found {weak['now'] / n:.3f} (before "
+          f"issue #15 {weak['before'] / n:.3f}), false frames {false / n:.3f}")
+    assert weak["now"] / n >= WEAK_FOUND_MIN
+    assert weak["now"] >= weak["before"] + 0.15 * n  # the background test, not the old floor
+    assert false / n <= 0.05
 
 
 def test_fbs_sir_gain(fe, geo):
@@ -160,6 +194,7 @@ def test_fbs_sir_gain(fe, geo):
         sc = simulate(geo, az, rng=rng, seconds=0.5)
         acc = {k: np.zeros((2, 2)) for k in bands}  # [target i, component j] FBS output energy
         mic = {k: np.zeros((2, 32)) for k in bands}
+        fe.reset()
         for n in range(4):
             seg = slice(sc.onset + 512 * n, sc.onset + 512 * n + 1024)
             r = fe.process(sc.samples[:, seg])

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "soundmap/array.hpp"
+#include "soundmap/background.hpp"
 #include "soundmap/dsbf.hpp"
 #include "soundmap/fbs.hpp"
 #include "soundmap/mlf.hpp"
@@ -17,11 +18,12 @@
 
 namespace soundmap {
 
-/// DSBF, MLF and FBS (paper III-A, V-B): config section [frontend] holds the fields of all
-/// three nested structs under their own names.
+/// DSBF, the background tracker, MLF and FBS (paper III-A, V-B): config section [frontend]
+/// holds the fields of all the nested structs under their own names.
 #define SOUNDMAP_FRONTEND_PARAMS(X)                                                              \
   X(StftParams, stft, {}, "", "", -kInf, kInf, "frames")                                       \
   X(DsbfParams, dsbf, {}, "", "", -kInf, kInf, "spatial spectrum")                             \
+  X(BackgroundParams, background, {}, "", "", -kInf, kInf, "background spatial spectrum")     \
   X(MlfParams, mlf, {}, "", "", -kInf, kInf, "main-lobe fitting")                              \
   X(std::string, spatial_spectrum, "dsbf", "", "", -kInf, kInf,                                \
     "the spatial spectrum MLF fits (spatial_spectrum.hpp; soundmap._core."                     \
@@ -37,27 +39,35 @@ struct FrontEndParams {
   X(double, t, 0.0, "frame centre (s)")                                                        \
   X(std::vector<Detection>, detections, {}, "strongest first")                                 \
   X(Eigen::MatrixXcf, separated, {}, "n_det x bins (FBS)")                                     \
-  X(SpatialSpectrum, spectrum, {}, "the frame's spatial spectrum")
+  X(SpatialSpectrum, spectrum, {}, "the frame's spatial spectrum")                             \
+  X(Eigen::VectorXf, background, {}, "bands: the tracked background level MLF tested against")
 
 struct FrameResult {
   SOUNDMAP_FIELDS(FrameResult, SOUNDMAP_FRAME_RESULT_FIELDS)
 };
 
+/// State: the background tracker (BackgroundSpectrum) carries the background level from frame
+/// to frame, so a FrontEnd serves one stream of consecutive frames; reset() starts another.
+/// With background_time_constant 0 every frame stands alone.
 class FrontEnd {
  public:
   FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params = {});
 
-  /// One frame: mics x frame_length samples; t is copied into the result.
-  FrameResult process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t = 0.0) const;
+  /// One frame: mics x frame_length samples, the next of this stream; t is copied into the
+  /// result.
+  FrameResult process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t = 0.0);
   /// From spectra (mics x bins), for callers that already hold them.
-  FrameResult process_spectra(const Spectra& x, double t = 0.0) const;
-  /// Every full frame of a recording (mics x samples): frame i covers samples
-  /// [hop i, hop i + frame_length), t = (hop i + frame_length / 2) / sample_rate.
-  std::vector<FrameResult> process_recording(const Eigen::Ref<const Eigen::MatrixXf>& samples) const;
+  FrameResult process_spectra(const Spectra& x, double t = 0.0);
+  /// Every full frame of a recording (mics x samples), as a new stream (reset() first): frame i
+  /// covers samples [hop i, hop i + frame_length), t = (hop i + frame_length / 2) / sample_rate.
+  std::vector<FrameResult> process_recording(const Eigen::Ref<const Eigen::MatrixXf>& samples);
+  /// Forget the background history (the next frame starts a new stream).
+  void reset() { background_.reset(); }
 
   const Stft& stft() const { return stft_; }
   const Dsbf& dsbf() const { return dsbf_; }
   const MainLobeFitter& mlf() const { return mlf_; }
+  const BackgroundSpectrum& background() const { return background_; }
   const SpatialSpectrumMethod& spatial_spectrum() const { return *method_; }
   const FrontEndParams& params() const { return params_; }
 
@@ -66,6 +76,7 @@ class FrontEnd {
   Stft stft_;
   Dsbf dsbf_;
   MainLobeFitter mlf_;
+  BackgroundSpectrum background_;
   const SpatialSpectrumMethod* method_;
 };
 

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <string>
 #include <vector>
 
 #include "soundmap/dsbf.hpp"
@@ -42,20 +43,28 @@ class MainLobeModel {
 /// Main-lobe fitting (MLF, paper III-A); config section [frontend].
 #define SOUNDMAP_MLF_PARAMS(X)                                                                   \
   X(int, max_sources, 6, "", "", 1.0, kInf, "MLF stops after this many detections per frame")  \
-  X(double, power_floor_db, 7.0, "", "dB", 0.0, kInf,                                          \
-    "peaks below (strongest detection - this) must also ...")                                  \
+  X(double, min_peak_to_floor, 1.2, "", "", 0.0, kInf,                                         \
+    "a detection's fitted height over the background level (BackgroundSpectrum, bin-weighted " \
+    "over bands): the acceptance test against the diffuse field and noise floor, not against "  \
+    "the frame's strongest detection (issue #15); MLF stops at the first peak below it; 1.2 "  \
+    "chosen on the development scenes (1.0: 8 % false detections with 2 real sources)")       \
+  X(double, power_floor_db, 30.0, "", "dB", 0.0, kInf,                                         \
+    "peaks below (strongest detection - this) must also ... (7 before issue #15; 30 = off: "   \
+    "the background test decides)")                                                            \
   X(double, weak_max_fit_residual, 0.1, "", "", 0.0, kInf,                                     \
     "... fit the main lobe this well (a clean lobe) ...")                                      \
-  X(double, weak_floor_db, 7.0, "", "dB", 0.0, kInf,                                           \
-    "... and be above (strongest - this); 7 = tier off: in reverberant rooms wall reflections " \
-    "are clean lobes too (12 dB raised spurious to 18 %)")                                     \
+  X(double, weak_floor_db, 30.0, "", "dB", 0.0, kInf,                                          \
+    "... and be above (strongest - this); <= power_floor_db = tier off")                       \
   X(double, max_fit_residual, 0.2, "", "", 0.0, kInf,                                          \
-    "MLF rejects peaks whose normalised misfit exceeds this")                                  \
+    "MLF rejects peaks whose normalised misfit exceeds this (0.3 found more weak sources on "   \
+    "the development scenes, but the chain's streams got worse: issue #15's report)")          \
   X(double, min_separation_deg, 8.0, "", "deg", 0.0, 360.0,                                    \
     "no two detections of one frame closer than this")                                         \
-  X(double, min_peak_to_background, 2.0, "", "", 0.0, kInf,                                    \
-    "fitted lobe height over the fitted background under it: reverberant reflections sit on "  \
-    "the diffuse background (reverberant tests: spurious 11 % -> ~6 % at 2, free field same)") \
+  X(double, min_peak_to_background, 1.3, "", "", 0.0, kInf,                                    \
+    "fitted lobe height over the fitted background under it (local, within the fit window): "  \
+    "reverberant reflections sit on the diffuse background; 2 before issue #15 (it dropped "   \
+    "most weak sources in reverberation), 0 = off found more still but let reflections into "  \
+    "the chain's streams; 1.3 chosen on the development scenes")                               \
   X(double, max_window_deg, 20.0, "", "deg", 0.0, 180.0,                                       \
     "fit window half-width cap per band: the main lobe between its first nulls, capped so "    \
     "the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away")                 \
@@ -78,12 +87,32 @@ struct Detection {
   SOUNDMAP_FIELDS(Detection, SOUNDMAP_DETECTION_FIELDS)
 };
 
+/// Why MLF kept or dropped one peak it examined (MainLobeFitter::explain): diagnostics of the
+/// acceptance tests, in the order MLF applies them.
+#define SOUNDMAP_MLF_CANDIDATE_FIELDS(X)                                                        \
+  X(double, azimuth_deg, 0.0, "deg, the examined peak (pass-1 position)")                      \
+  X(double, height, 0.0, "pass-1 fitted height (spatial-spectrum units)")                      \
+  X(double, residual, 1.0, "pass-1 normalised misfit")                                         \
+  X(double, refit_height, 0.0, "pass-2 height, refitted alone (0 if pass 1 dropped it)")       \
+  X(double, refit_residual, 1.0, "pass-2 misfit")                                              \
+  X(double, background, 0.0, "pass-2 fitted level under the lobe")                             \
+  X(std::string, outcome, "",                                                                  \
+    "detected | stop_floor (below min_peak_to_floor or the power floor: MLF stopped here) | "  \
+    "zero | deformed (pass-1 misfit) | floor (fitted height below min_peak_to_floor) | misfit " \
+    "(pass-2) | background (min_peak_to_background) | weak_tier")
+
+struct MlfCandidate {
+  SOUNDMAP_FIELDS(MlfCandidate, SOUNDMAP_MLF_CANDIDATE_FIELDS)
+};
+
 /// MLF: at the highest remaining peak, fit the main-lobe model band by band (amplitude and
 /// background by least squares, position refined below the grid step); the residual is the
 /// peak-weighted mean over bands of 1 - R^2 within the fit windows. A peak that fits is a
 /// detection and its whole pattern (main lobe and side-lobes, every band) is subtracted, so
 /// weaker sources emerge; one that does not (reflections, two merged sources) is masked and
-/// not reported. Repeats up to max_sources, above the power floor.
+/// not reported. Repeats up to max_sources while peaks rise above the background level
+/// (min_peak_to_floor times BackgroundSpectrum's level): a source is sought however far below
+/// the strongest it is, as long as it stands out of the diffuse field and noise.
 ///
 /// Why per band: the main lobe is ~4x wider at 700 Hz than at 3 kHz, so one broadband model
 /// would depend on each source's spectrum; per band the model is the array's response to a
@@ -93,8 +122,13 @@ class MainLobeFitter {
   /// Builds the main-lobe model of this DSBF (its geometry, grid and sub-bands).
   explicit MainLobeFitter(const Dsbf& dsbf, const MlfParams& params = {});
 
-  /// Detections strongest first.
-  std::vector<Detection> fit(const SpatialSpectrum& spectrum) const;
+  /// Detections strongest first. `floor`: the background level per band (BackgroundSpectrum);
+  /// empty = this frame's own (BackgroundSpectrum::frame_level at the median).
+  std::vector<Detection> fit(const SpatialSpectrum& spectrum,
+                             const Eigen::VectorXf& floor = {}) const;
+  /// Every peak fit() examined and what became of it (same computation, for diagnostics).
+  std::vector<MlfCandidate> explain(const SpatialSpectrum& spectrum,
+                                    const Eigen::VectorXf& floor = {}) const;
 
   const MlfParams& params() const { return params_; }
   const MainLobeModel& model() const { return model_; }
@@ -108,6 +142,8 @@ class MainLobeFitter {
   Fit fit_at(const std::vector<Window>& w, double delta) const;
   struct Candidate;
   BandMatrix pattern(int s, double delta, const Eigen::VectorXf& amplitude) const;
+  std::vector<Detection> run(const SpatialSpectrum& spectrum, const Eigen::VectorXf& floor,
+                             std::vector<MlfCandidate>* trace) const;
 
   MainLobeModel model_;
   Eigen::VectorXf band_weights_;
