@@ -47,12 +47,14 @@ class SpatialSpectrum:
 @dataclass
 class FrameResult:
     """t: frame centre (s). separated: (n_detections, 513) complex64 FBS spectra, same scale
-    as the Stft of a mono signal at the array centre; row i belongs to detections[i]."""
+    as the Stft of a mono signal at the array centre; row i belongs to detections[i].
+    background: (n_bands,) the tracked background level MLF tested the peaks against."""
 
     t: float
     detections: list[Detection]
     separated: np.ndarray
     spectrum: SpatialSpectrum
+    background: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
 
 def core_params(config: FrontendConfig):  # type: ignore[valid-type]  # -> _core.FrontEndParams
@@ -158,6 +160,7 @@ def _convert(r) -> FrameResult:
         spectrum=SpatialSpectrum(np.asarray(spec.azimuths_deg, dtype=np.float32),
                                  np.asarray(spec.power, dtype=np.float32),
                                  np.asarray(spec.band_power, dtype=np.float32)),
+        background=np.asarray(r.background, dtype=np.float32),
     )
 
 

@@ -73,6 +73,12 @@ TEST(MainLobeFitter, SubGridAccuracyAndResidual) {
   EXPECT_NEAR(r.detections[0].azimuth_deg, 123.37, 0.05);
   EXPECT_LT(r.detections[0].fit_residual, 0.01);
   EXPECT_NEAR(r.detections[0].power, 1.0, 0.01);  // unit source: unit DSBF output power
+  // explain() is the same computation, peak by peak: the source, then nothing above the floor.
+  const std::vector<MlfCandidate> why = fe.mlf().explain(r.spectrum, r.background);
+  ASSERT_GE(why.size(), 1u);
+  EXPECT_EQ(why[0].outcome, "detected");
+  EXPECT_NEAR(why[0].azimuth_deg, 123.37, 0.6);  // pass-1 position (half-step scan)
+  for (size_t i = 1; i < why.size(); ++i) EXPECT_NE(why[i].outcome, "detected");
 }
 
 TEST(MainLobeFitter, RejectsMergedPeakOfCloseSources) {

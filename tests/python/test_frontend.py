@@ -250,6 +250,20 @@ def test_process_recording_times_and_speed_path(fe, geo):
     assert res[3].spectrum.power.shape == (360,) and res[3].spectrum.azimuths[1] == 1.0
     late = [d.azimuth_deg for r in res[5:] for d in r.detections]
     assert np.mean([angle_error(a, [10.0, 200.0]).min() <= 5 for a in late]) > 0.9
+    # A recording is a stream of its own: the same as reset() then its frames one by one, even
+    # after unrelated frames (a loud one here) raised the tracked background.
+    def azimuths(results):
+        return [[d.azimuth_deg for d in r.detections] for r in results]
+
+    # The whitened spectrum ignores scale: a reverberant three-source frame raises the level.
+    rev = simulate(geo, [0.0, 120.0, 240.0], rng=rng, seconds=0.5, rt60=0.35)
+    fe.process(rev.samples[:, rev.onset:rev.onset + 1024])
+    after = fe.process(sc.samples[:, -1024:]).background
+    assert np.all(after >= res[-1].background) and after[0] > 1.5 * res[-1].background[0]
+    assert azimuths(fe.process_recording(sc.samples)) == azimuths(res)
+    fe.reset()
+    assert azimuths([fe.process(sc.samples[:, 512 * i:512 * i + 1024]) for i in range(n)]) == \
+        azimuths(res)
 
 
 def test_near_field_focus(geo):

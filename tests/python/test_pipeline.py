@@ -65,7 +65,17 @@ def test_online_equals_offline_with_particle_filter(exp5, models):
         known = {k: v for k, v in src["votes"].items() if k != "unknown"}
         assert (src["label"] in known and known[src["label"]] == max(known.values())
                 ) if known else src["label"] == "unknown"
-    assert [e.label for e in other.estimates] != [e.label for e in offline.estimates]
+    # A rule no stream meets reads "unknown" for every stream's own vote: labels change, nothing
+    # else. (This used to compare the plain-majority labels with the run's, which differed on
+    # this scene until issue #15's weaker detections gave the streams votes enough for both
+    # rules to agree.)
+    strict = Config()
+    strict.triangulation.label_min_votes = 10**6
+    none = remap(offline, strict, labels, pipe.walls)
+    assert [e.label for e in none.estimates] != [e.label for e in offline.estimates]
+    assert none.observations == offline.observations
+    assert [(e.t, e.stream_id, e.kind, e.x, e.y) for e in none.estimates] == [
+        (e.t, e.stream_id, e.kind, e.x, e.y) for e in offline.estimates]
 
 
 def test_run_writes_the_documented_files(exp5, tmp_path, capsys):

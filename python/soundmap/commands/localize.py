@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--separate", metavar="DIR", help="write FBS-separated WAVs per track here")
     p.add_argument("--config", metavar="F",
                    help="TOML/YAML/JSON config; its [frontend] section overrides the paper's "
-                   "defaults (max_sources 6, power_floor_db 7, max_fit_residual 0.2, ...)")
+                   "defaults (max_sources 6, min_peak_to_floor 1.2, max_fit_residual 0.2, ...)")
     p.add_argument("--plot", metavar="PNG", help="spatial spectrum over time picture")
     p.set_defaults(func=run)
 
