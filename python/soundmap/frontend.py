@@ -3,7 +3,8 @@ frequency band selection (FBS) of single 64-ms frames. The work is done in C++
 (soundmap._core.FrontEnd); this module validates input and returns dataclasses.
 
     fe = Frontend(ArrayGeometry.load("soundmap32"))
-    result = fe.process(frame)              # frame: (32, 1024) float32
+    result = fe.process(frame)              # frame: (32, 1024) float32, the stream's next
+    fe.reset()                              # before the frames of another recording
     for d in result.detections:             # strongest first
         print(d.azimuth_deg, d.power, d.fit_residual)
     results = fe.process_recording(samples)  # (32, N): every full frame, looped in C++
@@ -46,12 +47,14 @@ class SpatialSpectrum:
 @dataclass
 class FrameResult:
     """t: frame centre (s). separated: (n_detections, 513) complex64 FBS spectra, same scale
-    as the Stft of a mono signal at the array centre; row i belongs to detections[i]."""
+    as the Stft of a mono signal at the array centre; row i belongs to detections[i].
+    background: (n_bands,) the tracked background level MLF tested the peaks against."""
 
     t: float
     detections: list[Detection]
     separated: np.ndarray
     spectrum: SpatialSpectrum
+    background: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
 
 def core_params(config: FrontendConfig):  # type: ignore[valid-type]  # -> _core.FrontEndParams
@@ -118,8 +121,15 @@ class Frontend:
             raise InputError(f"{what} contains NaN or Inf (first at channel {ch}, sample {i})")
         return np.ascontiguousarray(x, dtype=np.float32)
 
+    def reset(self) -> None:
+        """Forget the background level tracked over frames: the next frame starts a new stream
+        (a new recording or scene). process_recording does it itself."""
+        self._core.reset()
+
     def process(self, frame: np.ndarray, t: float = 0.0) -> FrameResult:
-        """One frame (M, 1024) float32 -> detections, FBS spectra, spatial spectrum."""
+        """The next frame (M, 1024) float32 of this stream -> detections, FBS spectra, spatial
+        spectrum. MLF tests peaks against the background level tracked over the stream's
+        frames (frontend.background_time_constant); reset() between unrelated frames."""
         n = self.config.frame_length
         x = self._check(frame, "frame", n)
         if x.shape[1] != n:
@@ -150,6 +160,7 @@ def _convert(r) -> FrameResult:
         spectrum=SpatialSpectrum(np.asarray(spec.azimuths_deg, dtype=np.float32),
                                  np.asarray(spec.power, dtype=np.float32),
                                  np.asarray(spec.band_power, dtype=np.float32)),
+        background=np.asarray(r.background, dtype=np.float32),
     )
 
 
