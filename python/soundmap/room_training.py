@@ -27,7 +27,7 @@ import numpy as np
 GATE_DEG = 8.0
 # Bump when the frames this module makes change: `soundmap data prepare` then retrains models
 # whose record (calibration["room_training"]["version"]) is older.
-VERSION = 3  # 3: the front-end tests peaks against the background (issue #15)
+VERSION = 2
 SCENE_SECONDS = 30.0
 
 

@@ -142,17 +142,23 @@ int weak_found(FrontEnd& fe, double gain_db, int* spurious) {
   return weak;
 }
 
+// The background preset (python/soundmap/data/presets/background-detection.toml).
+FrontEndParams background_preset() {
+  FrontEndParams p;
+  p.mlf.min_peak_to_floor = 1.2;
+  p.mlf.power_floor_db = p.mlf.weak_floor_db = 30.0;
+  p.mlf.min_peak_to_background = 1.3;
+  return p;
+}
+
 TEST(MainLobeFitter, WeakSourceFoundAgainstTheBackgroundNotTheStrongest) {
-  // A source 12 dB below its neighbour: the power floor of before issue #15 (7 dB below the
-  // strongest detection) drops it; against the background it is a clean lobe above the floor.
-  FrontEnd fe(soundmap32());
+  // A source 12 dB below its neighbour: the default power floor (7 dB below the strongest
+  // detection) drops it; against the background it is a clean lobe above the floor.
+  FrontEnd fe(soundmap32(), background_preset());
   int spurious = 0;
   EXPECT_GE(weak_found(fe, -12.0, &spurious), 9);
   EXPECT_EQ(spurious, 0);
-  FrontEndParams old;
-  old.mlf.power_floor_db = old.mlf.weak_floor_db = 7.0;
-  old.mlf.min_peak_to_floor = 0.0;
-  FrontEnd before(soundmap32(), old);
+  FrontEnd before(soundmap32());
   spurious = 0;
   EXPECT_LE(weak_found(before, -12.0, &spurious), 2);  // measured 1 of 10
   // The background test decides: made impossible to pass, nothing is detected.

@@ -6,6 +6,7 @@ The measured figures are printed (run with -s -n 0 to see them: -n 0 runs in one
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import pytest
 from frontend_scenes import angle_error, frames, simulate, spread_azimuths
 from soundmap import _core
 from soundmap.cli import main
-from soundmap.config import FrontendConfig
+from soundmap.config import Config, FrontendConfig
 from soundmap.errors import InputError
 from soundmap.frontend import Frontend
 from soundmap.io import ArrayGeometry, read_audio, write_audio
@@ -150,14 +151,20 @@ def test_reverberant_spurious(fe, geo):
     assert np.mean(found) >= 0.80
 
 
+PRESET = (Path(__file__).resolve().parents[2] / "python/soundmap/data/presets"
+          / "background-detection.toml")
+
+
 def test_weak_source_in_reverberation(geo):
     """Issue #15: a source 12 dB below its neighbour, RT 0.15 s, is found against the background
     level (tracked over each scene's frames), not dropped for being far below the strongest;
     frames with a detection near neither source stay rare."""
     rng = np.random.default_rng(18)
-    fe, old = Frontend(geo), Frontend(geo, FrontendConfig(
-        power_floor_db=7.0, weak_floor_db=7.0, min_peak_to_floor=0.0, max_fit_residual=0.2,
-        min_peak_to_background=2.0))  # the acceptance tests of before issue #15
+    # the background preset (python/soundmap/data/presets/background-detection.toml) against
+    # the default acceptance tests (those of before issue #15)
+    preset = Config.load(PRESET).frontend
+    assert preset != FrontendConfig()
+    fe, old = Frontend(geo, preset), Frontend(geo)
     n = 0
     weak = {"now": 0, "before": 0}
     false = 0

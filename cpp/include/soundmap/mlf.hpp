@@ -43,28 +43,30 @@ class MainLobeModel {
 /// Main-lobe fitting (MLF, paper III-A); config section [frontend].
 #define SOUNDMAP_MLF_PARAMS(X)                                                                   \
   X(int, max_sources, 6, "", "", 1.0, kInf, "MLF stops after this many detections per frame")  \
-  X(double, min_peak_to_floor, 1.2, "", "", 0.0, kInf,                                         \
+  X(double, min_peak_to_floor, 0.0, "", "", 0.0, kInf,                                         \
     "a detection's fitted height over the background level (BackgroundSpectrum, bin-weighted " \
-    "over bands): the acceptance test against the diffuse field and noise floor, not against "  \
-    "the frame's strongest detection (issue #15); MLF stops at the first peak below it; 1.2 "  \
-    "chosen on the development scenes (1.0: 8 % false detections with 2 real sources)")       \
-  X(double, power_floor_db, 30.0, "", "dB", 0.0, kInf,                                         \
-    "peaks below (strongest detection - this) must also ... (7 before issue #15; 30 = off: "   \
-    "the background test decides)")                                                            \
+    "over bands): the acceptance test against the diffuse field and noise floor (issue #15); " \
+    "MLF stops at the first peak below it; 0 = off (the default: room models trained on its "  \
+    "frames labelled worse, README 'Weak sources'); 1.2 with power_floor_db = weak_floor_db "  \
+    "= 30 and min_peak_to_background = 1.3 is the measured background preset")               \
+  X(double, power_floor_db, 7.0, "", "dB", 0.0, kInf,                                          \
+    "peaks below (strongest detection - this) must also ... (30 = off: the background test "   \
+    "decides)")                                                                                \
   X(double, weak_max_fit_residual, 0.1, "", "", 0.0, kInf,                                     \
     "... fit the main lobe this well (a clean lobe) ...")                                      \
-  X(double, weak_floor_db, 30.0, "", "dB", 0.0, kInf,                                          \
-    "... and be above (strongest - this); <= power_floor_db = tier off")                       \
+  X(double, weak_floor_db, 7.0, "", "dB", 0.0, kInf,                                           \
+    "... and be above (strongest - this); <= power_floor_db = tier off (in reverberant rooms "  \
+    "wall reflections are clean lobes too: 12 dB raised spurious to 18 %)")                    \
   X(double, max_fit_residual, 0.2, "", "", 0.0, kInf,                                          \
     "MLF rejects peaks whose normalised misfit exceeds this (0.3 found more weak sources on "   \
     "the development scenes, but the chain's streams got worse: issue #15's report)")          \
   X(double, min_separation_deg, 8.0, "", "deg", 0.0, 360.0,                                    \
     "no two detections of one frame closer than this")                                         \
-  X(double, min_peak_to_background, 1.3, "", "", 0.0, kInf,                                    \
+  X(double, min_peak_to_background, 2.0, "", "", 0.0, kInf,                                    \
     "fitted lobe height over the fitted background under it (local, within the fit window): "  \
-    "reverberant reflections sit on the diffuse background; 2 before issue #15 (it dropped "   \
-    "most weak sources in reverberation), 0 = off found more still but let reflections into "  \
-    "the chain's streams; 1.3 chosen on the development scenes")                               \
+    "reverberant reflections sit on the diffuse background (reverberant tests: spurious "      \
+    "11 % -> ~6 % at 2); it dropped most weak sources in reverberation (issue #15): 1.3 in "   \
+    "the background preset")                                                                   \
   X(double, max_window_deg, 20.0, "", "deg", 0.0, 180.0,                                       \
     "fit window half-width cap per band: the main lobe between its first nulls, capped so "    \
     "the wide 700 Hz lobe does not swallow a neighbouring source 30 deg away")                 \
