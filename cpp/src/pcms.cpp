@@ -403,15 +403,17 @@ Identification PcmsModelSet::decide(const Eigen::VectorXf& d, float counted_frac
   return r;
 }
 
+Identification PcmsModelSet::silent() {
+  Identification r;  // silent input: nothing to identify, infinitely far from every model
+  r.distance = std::numeric_limits<float>::infinity();
+  r.second = r.distance;
+  return r;
+}
+
 Identification PcmsModelSet::identify(const float* magnitude) const {
   thread_local SpectrumBinarizer::FrameCode code;
   thread_local Eigen::VectorXf d;
-  if (!binarizer_.encode(magnitude, code)) {
-    Identification r;  // silent input: nothing to identify
-    r.distance = std::numeric_limits<float>::infinity();
-    r.second = r.distance;
-    return r;
-  }
+  if (!binarizer_.encode(magnitude, code)) return silent();
   model_distances(code, d);
   const int dims = binarizer_.dims();
   return decide(d, static_cast<float>(dims - code.missing_bits) / static_cast<float>(dims));
@@ -435,10 +437,7 @@ std::vector<Identification> PcmsModelSet::identify_with_distances(
   const int dims = binarizer_.dims();
   for (Eigen::Index i = 0; i < mags.rows(); ++i) {
     if (!binarizer_.encode(mags.row(i).data(), code)) {
-      Identification r;  // silent input: nothing to identify
-      r.distance = std::numeric_limits<float>::infinity();
-      r.second = r.distance;
-      out.push_back(r);
+      out.push_back(silent());
       distances.row(i).setConstant(std::numeric_limits<float>::infinity());
       continue;
     }

@@ -222,6 +222,8 @@ class PcmsModelSet {
  private:
   void prepare();
   Identification decide(const Eigen::VectorXf& d, float counted_fraction) const;
+  /// The identification of a frame with no energy to binarize.
+  static Identification silent();
   SpectrumBinarizer binarizer_;
   std::vector<PitchClusterMap> models_;
   DecisionParams decision_;
