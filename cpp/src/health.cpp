@@ -11,7 +11,7 @@
 #include <string>
 
 #include "soundmap/array.hpp"
-#include "soundmap/stft.hpp"  // fftw_planner_mutex
+#include "multichannel_rfft.hpp"
 
 namespace soundmap {
 
@@ -85,29 +85,8 @@ Eigen::VectorXd channel_power(const ChannelRows& hop) {
   return out;
 }
 
-struct DelayCross::Plan {
-  int n = 0, channels = 0;
-  float* in = nullptr;           // channels x n, channel-contiguous
-  fftwf_complex* out = nullptr;  // channels x (n/2+1)
-  fftwf_plan fwd = nullptr;
-  std::mutex exec;  // the scratch buffers are shared by calls on one DelayCross
-  Plan(int n_, int ch) : n(n_), channels(ch) {
-    const int nb = n / 2 + 1;
-    std::lock_guard<std::mutex> lock(fftw_planner_mutex());
-    in = fftwf_alloc_real(static_cast<size_t>(n) * ch);
-    out = fftwf_alloc_complex(static_cast<size_t>(nb) * ch);
-    if (!in || !out) throw std::bad_alloc();
-    fwd = fftwf_plan_many_dft_r2c(1, &n, ch, in, nullptr, 1, n, out, nullptr, 1, nb,
-                                  FFTW_ESTIMATE);
-    if (!fwd) throw std::runtime_error("FFTW could not plan a size-" + std::to_string(n) +
-                                       " transform");
-  }
-  ~Plan() {
-    std::lock_guard<std::mutex> lock(fftw_planner_mutex());
-    fftwf_destroy_plan(fwd);
-    fftwf_free(in);
-    fftwf_free(out);
-  }
+struct DelayCross::Plan : MultiChannelRfft {
+  using MultiChannelRfft::MultiChannelRfft;
 };
 
 DelayCross::DelayCross(const Eigen::MatrixX3d& mics, int frame_length, double sample_rate,

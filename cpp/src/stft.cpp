@@ -7,6 +7,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "multichannel_rfft.hpp"
+
 namespace soundmap {
 
 std::mutex& fftw_planner_mutex() {
@@ -14,35 +16,24 @@ std::mutex& fftw_planner_mutex() {
   return m;
 }
 
-struct Stft::Plans {
-  int n = 0, channels = 0;
-  float* in = nullptr;               // channels × n, channel-contiguous
-  fftwf_complex* out = nullptr;      // channels × (n/2+1)
-  float* inv_out = nullptr;          // n
-  fftwf_complex* inv_in = nullptr;   // n/2+1
-  fftwf_plan fwd = nullptr, inv = nullptr;
-  std::mutex exec;  // the scratch buffers are shared by calls on one Stft
+// The forward transform's scratch and plan (MultiChannelRfft) plus the one-channel inverse.
+struct Stft::Plans : MultiChannelRfft {
+  float* inv_out = nullptr;         // n
+  fftwf_complex* inv_in = nullptr;  // n/2+1
+  fftwf_plan inv = nullptr;
 
-  Plans(int n_, int ch) : n(n_), channels(ch) {
-    const int nb = n / 2 + 1;
+  Plans(int n_, int ch) : MultiChannelRfft(n_, ch) {
     std::lock_guard<std::mutex> lock(fftw_planner_mutex());
-    in = fftwf_alloc_real(static_cast<size_t>(n) * ch);
-    out = fftwf_alloc_complex(static_cast<size_t>(nb) * ch);
     inv_out = fftwf_alloc_real(n);
-    inv_in = fftwf_alloc_complex(nb);
-    if (!in || !out || !inv_out || !inv_in) throw std::bad_alloc();
-    fwd = fftwf_plan_many_dft_r2c(1, &n, ch, in, nullptr, 1, n, out, nullptr, 1, nb,
-                                  FFTW_ESTIMATE);
+    inv_in = fftwf_alloc_complex(n / 2 + 1);
+    if (!inv_out || !inv_in) throw std::bad_alloc();
     inv = fftwf_plan_dft_c2r_1d(n, inv_in, inv_out, FFTW_ESTIMATE);
-    if (!fwd || !inv) throw std::runtime_error("FFTW could not plan a size-" + std::to_string(n) +
-                                               " transform");
+    if (!inv) throw std::runtime_error("FFTW could not plan a size-" + std::to_string(n) +
+                                       " transform");
   }
   ~Plans() {
     std::lock_guard<std::mutex> lock(fftw_planner_mutex());
-    fftwf_destroy_plan(fwd);
-    fftwf_destroy_plan(inv);
-    fftwf_free(in);
-    fftwf_free(out);
+    if (inv) fftwf_destroy_plan(inv);
     fftwf_free(inv_out);
     fftwf_free(inv_in);
   }
@@ -70,14 +61,17 @@ Stft::~Stft() = default;
 Stft::Stft(Stft&&) noexcept = default;
 Stft& Stft::operator=(Stft&&) noexcept = default;
 
+void Stft::check_frame(Eigen::Index rows, Eigen::Index cols) const {
+  if (rows != channels_ || cols != params_.frame_length) {
+    throw std::invalid_argument("Stft::forward expects " + std::to_string(channels_) + " x " +
+                                std::to_string(params_.frame_length) + " samples, got " +
+                                std::to_string(rows) + " x " + std::to_string(cols));
+  }
+}
+
 void Stft::forward(const Eigen::Ref<const Eigen::MatrixXf>& frame, Spectra& out) const {
   const int n = params_.frame_length;
-  if (frame.rows() != channels_ || frame.cols() != n) {
-    throw std::invalid_argument("Stft::forward expects " + std::to_string(channels_) + " x " +
-                                std::to_string(n) + " samples, got " +
-                                std::to_string(frame.rows()) + " x " +
-                                std::to_string(frame.cols()));
-  }
+  check_frame(frame.rows(), frame.cols());
   std::lock_guard<std::mutex> lock(plans_->exec);
   Eigen::Map<Eigen::MatrixXf> in(plans_->in, n, channels_);
   in = (frame.transpose().array().colwise() * window_.array()).matrix();
@@ -86,12 +80,7 @@ void Stft::forward(const Eigen::Ref<const Eigen::MatrixXf>& frame, Spectra& out)
 
 void Stft::forward_rows(const Eigen::Ref<const RowMatrixXf>& frame, Spectra& out) const {
   const int n = params_.frame_length;
-  if (frame.rows() != channels_ || frame.cols() != n) {
-    throw std::invalid_argument("Stft::forward expects " + std::to_string(channels_) + " x " +
-                                std::to_string(n) + " samples, got " +
-                                std::to_string(frame.rows()) + " x " +
-                                std::to_string(frame.cols()));
-  }
+  check_frame(frame.rows(), frame.cols());
   std::lock_guard<std::mutex> lock(plans_->exec);
   // FFTW's input is channel-contiguous, as the rows are: the same products as forward().
   Eigen::Map<RowMatrixXf> in(plans_->in, channels_, n);

@@ -63,6 +63,8 @@ class Stft {
  private:
   /// The planned transform of the windowed input (plans_->in; exec held): out = channels x bins.
   void execute(Spectra& out) const;
+  /// Throws std::invalid_argument unless the frame is channels x frame_length.
+  void check_frame(Eigen::Index rows, Eigen::Index cols) const;
   struct Plans;
   int channels_;
   StftParams params_;
