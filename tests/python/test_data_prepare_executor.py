@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from soundmap import library
+from soundmap import library, room_training
 from soundmap.commands import data
 from soundmap.executors import Executor, LocalExecutor, SerialExecutor
 
@@ -43,7 +43,8 @@ def _tiny_library(root: Path) -> None:
 
 def _train(ex: Executor, out: Path) -> bytes:
     # The room-condition recipe of `data prepare` with 2 + 2 rooms of 1 s (set-up: 24 + 8 of 30)
-    cfg = dataclasses.replace(data.room_models_config(), room_scenes=2, room_validation_scenes=2)
+    cfg = dataclasses.replace(room_training.room_models_config(), room_scenes=2,
+                              room_validation_scenes=2)
     with ex:
         data.train_models([(out, cfg)], ex, room_seconds=1.0)
     return out.read_bytes()

@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING
 from soundmap.commands.executor_args import add_executor_arguments
 
 # The shipped model recipes live with room training (datasets layer); data prepare trains them.
-from soundmap.room_training import ROOM_LEVELS_DB, room_models_config  # noqa: F401
 from soundmap.room_training import shipped_model_sets as _model_sets
 
 if TYPE_CHECKING:
