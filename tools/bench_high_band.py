@@ -25,9 +25,11 @@ Front-ends, through the config schema only: paper (700-3000 Hz, 6 subbands, the 
 the per-bin whitening halved (0.5) and off (0), which tell whether steady tone frames are lost to
 the room's reflections or to the whitening (a sustained tone fills a few of the band's ~310 bins,
 and whitening weighs every bin alike; an onset's transient spreads over many bins).
+--oracle adds, per target, a single band of the target's own +-100 Hz (whitening 1 and 0): the
+best any per-bin or per-band weighting could give it, since no other bin can drown or bias it.
 Target (issue #15): the target found in >= 90 % of its active frames. About 1 min by default.
 
-    PYTHONPATH=python .venv/bin/python tools/bench_high_band.py [--seeds 3] [--seconds 3]
+    PYTHONPATH=python .venv/bin/python tools/bench_high_band.py [--seeds 3] [--seconds 3] [--oracle]
 """
 
 from __future__ import annotations
@@ -195,11 +197,15 @@ def score(fe, scene: Scene) -> dict[str, float]:
     return c
 
 
-def configs():
+# The target's own frequencies (bell: 97 % of its energy within 100 Hz of 7809 Hz).
+TARGET_HZ = {"tone": 3200.0, "bell": 7809.0}
+
+
+def configs(target: str | None = None, oracle: bool = False):
     from soundmap.config import Config
 
     base = Config().frontend
-    return {
+    rows = {
         "paper 700-3000 Hz, 6 bands": base,
         "high 3000-7900 Hz, 6 bands": dataclasses.replace(base, f_min=3000.0, f_max=7900.0),
         "wide 700-7900 Hz, 12 bands": dataclasses.replace(base, f_max=7900.0, subbands=12),
@@ -210,6 +216,16 @@ def configs():
         "high, whitening 0": dataclasses.replace(base, f_min=3000.0, f_max=7900.0,
                                                  whitening=0.0),
     }
+    if oracle and target is not None:
+        # The ceiling of any bin weighting: only the target's own bins (+-100 Hz around its
+        # frequency, known here from the clip), so no other bin can drown or bias it. What
+        # this misses, the room and the other sources in those bins take.
+        f0 = TARGET_HZ[target]
+        lo, hi = f0 - 100.0, min(f0 + 100.0, 7950.0)
+        for w in (1.0, 0.0):
+            rows[f"oracle {lo:.0f}-{hi:.0f} Hz, w {w:g}"] = dataclasses.replace(
+                base, f_min=lo, f_max=hi, subbands=1, whitening=w)
+    return rows
 
 
 def pct(a: float, b: float) -> str:
@@ -228,12 +244,17 @@ def main() -> int:
     ap.add_argument("--targets", default="tone,bell", help="comma list of tone, bell")
     ap.add_argument("--conditions", default=",".join(CONDITIONS),
                     help=f"comma list of {', '.join(repr(k) for k in CONDITIONS)}")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also the diagnosis rows 'oracle': a single band of the target's own "
+                         "+-100 Hz (the best any per-bin weighting could give it)")
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="first scene seed (default 0; use e.g. 100 for development scenes "
+                         "that the reported seeds never see)")
     args = ap.parse_args()
     from soundmap.frontend import Frontend
     from soundmap.io import ArrayGeometry
 
     geo = ArrayGeometry.load("soundmap32")
-    fes = {name: Frontend(geo, cfg) for name, cfg in configs().items()}
     targets = [t for t in args.targets.split(",") if t]
     conds = [k for k in args.conditions.split(",") if k]
     for t in targets:
@@ -248,13 +269,14 @@ def main() -> int:
           f">= {ONSET_DB:g} dB rise; found: within {TOL_DEG:g} deg")
     names = {"tone": "3.2 kHz alarm-like tone", "bell": "demo bell (alarm clock, 7.8 kHz)"}
     for t in targets:
+        fes = {name: Frontend(geo, cfg) for name, cfg in configs(t, args.oracle).items()}
         print(f"\n{names[t]}")
         print(f"{'condition':15s} {'front-end':27s} {'active':>6s} {'found%':>6s} "
               f"{'onset':>5s} {'on%':>5s} {'steady':>6s} {'st%':>5s} {'pk/med on':>9s} "
               f"{'pk/med st':>9s} {'others%':>7s} {'false%':>6s}")
         for k in conds:
             tot = {n: dict.fromkeys(("frames",), 0.0) for n in fes}
-            for seed in range(args.seeds):
+            for seed in range(args.seed_offset, args.seed_offset + args.seeds):
                 scene = simulate(geo, t, CONDITIONS[k], seed, args.seconds, args.others)
                 for n, fe in fes.items():
                     for key, v in score(fe, scene).items():

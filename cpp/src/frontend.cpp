@@ -28,12 +28,16 @@ FrontEnd::FrontEnd(const ArrayGeometry& geometry, const FrontEndParams& params)
       method_(&spatial_spectrum_method(params.spatial_spectrum)) {
   params_.dsbf = dsbf_.params();
   params_.background = background_.params();
+  if (params_.spectrum_frames < 1) {
+    throw std::invalid_argument("frontend.spectrum_frames must be >= 1 (1 = each frame alone)");
+  }
 }
 
 FrameResult FrontEnd::process_spectra(const Spectra& x, double t) {
   FrameResult r;
   r.t = t;
   method_->compute(dsbf_, x, r.spectrum);
+  if (params_.spectrum_frames > 1) average_with_history(r.spectrum);
   r.background = background_.update(r.spectrum);
   r.detections = mlf_.fit(r.spectrum, r.background);
   std::vector<double> az;
@@ -68,6 +72,21 @@ FrameResult FrontEnd::process_spectra(const Spectra& x, double t) {
   Separation sep = FrequencyBandSelector::select(std::move(enhanced_sorted));
   r.separated = std::move(sep.separated);
   return r;
+}
+
+void FrontEnd::average_with_history(SpatialSpectrum& s) {
+  const size_t keep = static_cast<size_t>(params_.spectrum_frames - 1);
+  BandPower sum = s.band_power;
+  for (const BandPower& h : history_) sum += h;
+  const float count = static_cast<float>(history_.size() + 1);
+  if (history_.size() < keep) {
+    history_.push_back(s.band_power);
+  } else {
+    history_[next_] = s.band_power;
+    next_ = (next_ + 1) % keep;
+  }
+  s.band_power = sum / count;
+  s.power.noalias() = s.band_power.transpose() * dsbf_.band_weights();
 }
 
 FrameResult FrontEnd::process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t) {

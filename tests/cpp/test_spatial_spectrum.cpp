@@ -106,3 +106,33 @@ INSTANTIATE_TEST_SUITE_P(Registered, SpatialSpectrumContract, ::testing::ValuesI
                              if (ch == '-') ch = '_';
                            return n;
                          });
+
+// frontend.spectrum_frames: MLF fits the mean spectrum of the last N frames of the stream, a
+// stream's first frames average what there is, reset() forgets, and N = 1 is each frame alone.
+TEST(FrontEndSpectrumFrames, MeanOfTheLastFramesOfTheStream) {
+  FrontEndParams one, three;
+  three.spectrum_frames = 3;
+  FrontEnd alone(soundmap32(), one), averaged(soundmap32(), three);
+  std::mt19937 rng(21);
+  std::vector<Spectra> xs;
+  for (int i = 0; i < 6; ++i) xs.push_back(scene(alone.dsbf(), {{40.0 + 20.0 * i, 0.0}}, 0.1f, rng));
+  std::vector<BandPower> raw;
+  for (const Spectra& x : xs) raw.push_back(alone.process_spectra(x).spectrum.band_power);
+  for (int pass = 0; pass < 2; ++pass) {
+    for (int i = 0; i < 6; ++i) {
+      const FrameResult r = averaged.process_spectra(xs[i]);
+      BandPower want = BandPower::Zero(raw[i].rows(), raw[i].cols());
+      const int first = std::max(0, i - 2);
+      for (int j = first; j <= i; ++j) want += raw[j];
+      want /= static_cast<float>(i - first + 1);
+      EXPECT_LT((r.spectrum.band_power - want).cwiseAbs().maxCoeff(), 1e-5f * want.maxCoeff())
+          << "frame " << i << " pass " << pass;
+      const Eigen::VectorXf total = (averaged.dsbf().band_weights().transpose() * want).transpose();
+      EXPECT_LT((r.spectrum.power - total).cwiseAbs().maxCoeff(), 1e-5f * total.maxCoeff());
+    }
+    averaged.reset();  // the second pass must start from nothing again
+  }
+  FrontEndParams bad;
+  bad.spectrum_frames = 0;
+  EXPECT_THROW(FrontEnd(soundmap32(), bad), std::invalid_argument);
+}

@@ -5,6 +5,7 @@ The measured figures are printed (run with -s -n 0 to see them: -n 0 runs in one
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -352,3 +353,40 @@ def test_cli_localize(geo, tmp_path):
     tracks = (sep / "tracks.csv").read_text().splitlines()
     assert len(tracks) >= 3 and len(list(sep.glob("track_*.wav"))) == len(tracks) - 1
     assert png.stat().st_size > 1000
+
+
+STATIC_PRESET = PRESET.with_name("static-array.toml")
+
+
+def test_static_array_preset_averages_frames(geo):
+    """frontend.spectrum_frames (the static-array preset: 4): MLF on the mean spatial spectrum of
+    the last frames finds two equal sources in a reverberant room (RT 0.25 s) more often than
+    the same tests on each frame alone, without more false frames."""
+    static = Config.load(STATIC_PRESET).frontend
+    single = Config.load(PRESET).frontend
+    assert static.spectrum_frames == 4 and single.spectrum_frames == 1
+    assert dataclasses.replace(static, spectrum_frames=1) == single  # only the averaging differs
+    rng = np.random.default_rng(25)
+    fes = {"static": Frontend(geo, static), "single": Frontend(geo, single)}
+    found = dict.fromkeys(fes, 0)
+    false = dict.fromkeys(fes, 0)
+    n = 0
+    for _ in range(6):
+        az = spread_azimuths(rng, 2, 45.0, 90.0)
+        sc = simulate(geo, az, [0.0, 0.0], rng=rng, seconds=1.0, rt60=0.25)
+        for fe in fes.values():
+            fe.reset()
+        for f in frames(sc, 24):
+            n += 1
+            for name, fe in fes.items():
+                det = np.array([d.azimuth_deg for d in fe.process(f).detections])
+                for a in az:
+                    found[name] += bool(len(det)) and angle_error(det, a).min() <= 5.0
+                false[name] += bool(len(det)) and bool(np.any(
+                    (angle_error(det, az[0]) > 5.0) & (angle_error(det, az[1]) > 5.0)))
+    rate = {k: v / (2 * n) for k, v in found.items()}
+    print(f"\n[7] two equal sources, RT 0.25 s, {n} frames: found {rate['static']:.3f} with 4 "
+          f"frames averaged, {rate['single']:.3f} frame by frame; false frames "
+          f"{false['static'] / n:.3f} / {false['single'] / n:.3f}")
+    assert rate["static"] >= rate["single"] + 0.08
+    assert false["static"] <= false["single"] + 0.01 * n

@@ -29,7 +29,12 @@ namespace soundmap {
     "the spatial spectrum MLF fits (spatial_spectrum.hpp; soundmap._core."                     \
     "spatial_spectrum_methods() lists them): \"dsbf\" (paper III-A) or \"srp-phat\" (steered "  \
     "response power with the phase transform); FBS separates from the DSBF-enhanced spectra "  \
-    "whichever method localizes")
+    "whichever method localizes")                                                             \
+  X(int, spectrum_frames, 1, "", "", 1.0, 64.0,                                                \
+    "MLF fits the mean spatial spectrum of this many consecutive frames (this one and the "     \
+    "previous ones of the stream): the direct sound's lobe stays while the reverberant "      \
+    "field's fluctuations average out, as the snapshots of MUSIC's covariance do; 1 = each "   \
+    "frame alone (the paper)")
 
 struct FrontEndParams {
   SOUNDMAP_PARAMS(FrontEndParams, SOUNDMAP_FRONTEND_PARAMS)
@@ -63,8 +68,12 @@ class FrontEnd {
   /// Every full frame of a recording (mics x samples), as a new stream (reset() first): frame i
   /// covers samples [hop i, hop i + frame_length), t = (hop i + frame_length / 2) / sample_rate.
   std::vector<FrameResult> process_recording(const Eigen::Ref<const Eigen::MatrixXf>& samples);
-  /// Forget the background history (the next frame starts a new stream).
-  void reset() { background_.reset(); }
+  /// Forget the background and spectrum history (the next frame starts a new stream).
+  void reset() {
+    background_.reset();
+    history_.clear();
+    next_ = 0;
+  }
 
   const Stft& stft() const { return stft_; }
   const Dsbf& dsbf() const { return dsbf_; }
@@ -80,6 +89,10 @@ class FrontEnd {
   MainLobeFitter mlf_;
   BackgroundSpectrum background_;
   const SpatialSpectrumMethod* method_;
+  std::vector<BandPower> history_;  ///< the previous spectrum_frames - 1 band powers (a ring)
+  size_t next_ = 0;                 ///< the ring slot the next frame overwrites
+  /// Replaces s by the mean over the frame and its stored predecessors, then stores the frame.
+  void average_with_history(SpatialSpectrum& s);
 };
 
 }  // namespace soundmap
