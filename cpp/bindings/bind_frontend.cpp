@@ -53,7 +53,11 @@ void bind_frontend(py::module_& m) {
       .def("process_recording", &FrontEnd::process_recording, py::arg("samples"),
            py::call_guard<py::gil_scoped_release>(),
            "mics x samples float32 -> [FrameResult] for every full frame (loops in C++)")
-      .def("reset", &FrontEnd::reset, "forget the background history: a new stream of frames")
+      .def("reset", &FrontEnd::reset,
+           "forget the background and spectrum history: a new stream of frames")
+      .def("turned", &FrontEnd::turned, py::arg("radians"),
+           "the array turned by this angle (rad, counter-clockwise) since the previous frame: "
+           "the spectra kept for frontend.spectrum_frames > 1 turn with it")
       .def_property_readonly("background",
                              [](const FrontEnd& f) { return f.background().level(); },
                              "the tracked background level per band (empty before a frame)")

@@ -117,6 +117,9 @@ std::optional<ChainFrame> AuditionChain::push(const Eigen::Ref<const RowMatrixXf
 
   ChainFrame out;
   out.t = t;
+  // Averaged spectra (frontend.spectrum_frames > 1) are kept in world directions.
+  if (std::isfinite(last_theta_)) frontend_->turned(pose.theta - last_theta_);
+  last_theta_ = pose.theta;
   FrameResult fr;
   if (keep_.size() == static_cast<size_t>(geometry_.size())) {
     fr = frontend_->process_rows(buffer_, t);

@@ -89,6 +89,27 @@ void FrontEnd::average_with_history(SpatialSpectrum& s) {
   s.power.noalias() = s.band_power.transpose() * dsbf_.band_weights();
 }
 
+void FrontEnd::turned(double radians) {
+  if (history_.empty() || radians == 0.0) return;
+  // A world direction at array azimuth a before the turn is at a - turn after it:
+  // new[i] = old[i + shift] on the circular grid, linearly interpolated.
+  const int D = dsbf_.directions();
+  const double step = 360.0 / D;
+  const double shift = std::remainder(radians * 180.0 / 3.14159265358979323846, 360.0) / step;
+  const double whole = std::floor(shift);
+  const float frac = static_cast<float>(shift - whole);
+  const int k = static_cast<int>(whole);
+  BandPower rotated;
+  for (BandPower& h : history_) {
+    rotated.resize(h.rows(), h.cols());
+    for (int i = 0; i < D; ++i) {
+      const int a = ((i + k) % D + D) % D, b = (a + 1) % D;
+      rotated.col(i) = (1.0f - frac) * h.col(a) + frac * h.col(b);
+    }
+    h.swap(rotated);
+  }
+}
+
 FrameResult FrontEnd::process(const Eigen::Ref<const Eigen::MatrixXf>& frame, double t) {
   return process_spectra(stft_.forward(frame), t);
 }

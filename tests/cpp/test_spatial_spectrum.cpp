@@ -136,3 +136,34 @@ TEST(FrontEndSpectrumFrames, MeanOfTheLastFramesOfTheStream) {
   bad.spectrum_frames = 0;
   EXPECT_THROW(FrontEnd(soundmap32(), bad), std::invalid_argument);
 }
+
+// turned(): the stored spectra rotate with the array, so a world-fixed source seen while the
+// array turns averages to its current direction, not to where it was over the last frames.
+TEST(FrontEndSpectrumFrames, TurnedKeepsTheMeanInWorldDirections) {
+  FrontEndParams p;
+  p.spectrum_frames = 4;
+  FrontEnd still(soundmap32(), p), turning(soundmap32(), p);
+  std::mt19937 rng(4);
+  const double world = 100.0, rate = 3.0;  // deg per frame (about 94 deg/s at hop 32 ms)
+  double lag_still = 0.0, lag_turning = 0.0;
+  for (int i = 0; i < 8; ++i) {
+    const double az = world - rate * i;  // the source in the array's frame
+    const Spectra x = scene(still.dsbf(), {{az, 0.0}}, 0.02f, rng);
+    if (i > 0) turning.turned(rate * 3.14159265358979323846 / 180.0);
+    const FrameResult a = still.process_spectra(x), b = turning.process_spectra(x);
+    if (i < 4) continue;  // once the mean spans 4 frames
+    ASSERT_FALSE(b.detections.empty());
+    ASSERT_FALSE(a.detections.empty());
+    lag_turning = std::max(lag_turning, ang_diff(b.detections[0].azimuth_deg, az));
+    lag_still = std::max(lag_still, ang_diff(a.detections[0].azimuth_deg, az));
+  }
+  EXPECT_LT(lag_turning, 0.5);
+  EXPECT_GT(lag_still, 3.0);  // unturned, the mean trails by ~1.5 frames of the turn
+  // turned() before any frame, or with spectrum_frames 1, changes nothing.
+  FrontEnd single(soundmap32());
+  single.turned(1.0);
+  const Spectra x = scene(single.dsbf(), {{30.0, 0.0}}, 0.02f, rng);
+  const FrameResult r1 = single.process_spectra(x);
+  FrontEnd fresh(soundmap32());
+  EXPECT_EQ((r1.spectrum.band_power - fresh.process_spectra(x).spectrum.band_power).cwiseAbs().maxCoeff(), 0.0f);
+}

@@ -120,6 +120,7 @@ class AuditionChain {
   RowMatrixXf buffer_, subset_;
   int hop_ = 0, length_ = 0, filled_ = 0, frames_ = 0;
   double rate_ = 0.0;
+  double last_theta_ = std::numeric_limits<double>::quiet_NaN();  ///< previous frame's heading
   std::vector<Observation> obs_;  ///< scratch, reused per frame
 };
 

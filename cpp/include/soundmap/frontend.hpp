@@ -68,6 +68,11 @@ class FrontEnd {
   /// Every full frame of a recording (mics x samples), as a new stream (reset() first): frame i
   /// covers samples [hop i, hop i + frame_length), t = (hop i + frame_length / 2) / sample_rate.
   std::vector<FrameResult> process_recording(const Eigen::Ref<const Eigen::MatrixXf>& samples);
+  /// The array turned by this angle (rad, counter-clockwise) since the previous frame: the
+  /// stored spectra of spectrum_frames > 1 are rotated with it, so that the mean is taken over
+  /// world directions, not over the array's own (an unrotated mean trails the turn: +1.6 deg
+  /// of bias at 25 deg/s with 4 frames on the demo). A no-op for spectrum_frames 1.
+  void turned(double radians);
   /// Forget the background and spectrum history (the next frame starts a new stream).
   void reset() {
     background_.reset();
