@@ -466,7 +466,7 @@ GlobalPath plan_global_path(const OccupancyMap& map, const OccupancyMap& inflate
 // 2. Subgoals on the path's straight edges and the curvature-polynomial segments between them
 // (paper IV-B), with the in-place turns of a differential-drive robot.
 DriveCurve follow_path(const GlobalPath& gp, const Eigen::Vector3d& start, const OccupancyMap& inflated,
-                       const PlanningConfig& cfg) {
+                       const PlanningConfig& cfg, bool spin_first = false) {
   const auto& path = gp.path;
   const auto& goal_s = gp.goal_s;
   std::vector<double> cum(path.size(), 0.0);
@@ -513,7 +513,7 @@ DriveCurve follow_path(const GlobalPath& gp, const Eigen::Vector3d& start, const
   Eigen::Vector3d cur = start;
   {
     const double turn = wrap(direction_ahead(start.head<2>(), 0.0, start.z()) - start.z());
-    if (std::abs(turn) > cfg.spin_threshold_deg * kPi / 180.0) {
+    if (std::abs(turn) > (spin_first ? 1e-3 : cfg.spin_threshold_deg * kPi / 180.0)) {
       spins.push_back({0, turn, spin_time(cfg, turn)});
       cur.z() = wrap(start.z() + turn);
     }
@@ -750,9 +750,29 @@ Trajectory plan_once(const OccupancyMap& map, const Eigen::Vector3d& start,
 
 
   const GlobalPath gp = plan_global_path(map, inflated, start, goals, cfg, planner);
-  const DriveCurve curve = follow_path(gp, start, inflated, cfg);
-  const SpeedProfile speed = velocity_profile(curve, cfg);
+  DriveCurve curve = follow_path(gp, start, inflated, cfg);
+  SpeedProfile speed = velocity_profile(curve, cfg);
   Trajectory tr = sample_trajectory(curve, speed, start, cfg);
+  // Below spin_threshold_deg the start heading is taken up by the first polynomial. On a short
+  // hop that bends it hard, and the steering-rate limit (max_curvature_rate) then crawls: a
+  // 0.33-m hop 35 deg off the heading took 40 s at 5 mm/s. A differential-drive robot can turn
+  // in place first instead; keep whichever of the two is faster.
+  if (curve.spins.empty() || curve.spins.front().at != 0) {
+    try {
+      DriveCurve spun = follow_path(gp, start, inflated, cfg, true);
+      if (!spun.spins.empty() && spun.spins.front().at == 0) {
+        SpeedProfile spun_speed = velocity_profile(spun, cfg);
+        Trajectory alt = sample_trajectory(spun, spun_speed, start, cfg);
+        if (alt.t.size() > 0 && tr.t.size() > 0 && alt.t[alt.t.size() - 1] < tr.t[tr.t.size() - 1]) {
+          tr = std::move(alt);
+          curve = std::move(spun);
+          speed = std::move(spun_speed);
+        }
+      }
+    } catch (const PlanningError&) {
+      // no collision-free polynomial from the turned heading: keep the plan without the turn
+    }
+  }
   auto to_mat = [](const std::vector<Eigen::Vector2d>& v) {
     Eigen::MatrixX2d m(static_cast<Eigen::Index>(v.size()), 2);
     for (std::size_t i = 0; i < v.size(); ++i) m.row(static_cast<Eigen::Index>(i)) = v[i].transpose();

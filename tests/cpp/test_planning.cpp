@@ -102,6 +102,31 @@ TEST(Planning, StartFacingAwayTurnsInPlaceFirst) {
   EXPECT_GT(std::abs(tr.omega[5]), 0.0);
 }
 
+// Below spin_threshold_deg a short hop used to bend its first polynomial hard and crawl at the
+// steering-rate limit (the explorer's 0.33-m hop 35 deg off the heading: 40 s at 5 mm/s). The
+// planner keeps whichever is faster, turning in place first or not.
+TEST(Planning, ShortHopOffTheHeadingTurnsInPlaceInsteadOfCrawling) {
+  const auto map = room();
+  PlanningConfig cfg;
+  const Eigen::Vector3d start(1.349, 2.9006, 2.2134);  // from an exploration of paper-mapping
+  const auto hop = plan_trajectory(map, start, {{1.05, 3.0}}, cfg);
+  const double T = hop.t[hop.t.size() - 1];
+  std::printf("short hop: %.2f m in %.2f s, in-place turn %.2f s\n", hop.length, T, hop.spin_duration);
+  EXPECT_LT(T, 5.0);
+  EXPECT_GT(hop.spin_duration, 0.5);
+  EXPECT_NEAR(hop.x[1], start.x(), 1e-9);  // standing still while turning
+  Eigen::MatrixX2d xy(hop.x.size(), 2);
+  xy << hop.x, hop.y;
+  EXPECT_TRUE(path_is_free(map.inflated(cfg.robot_radius), xy));
+  // A 4-m leg from the same pose, 35 deg off: near the mean speed whichever start it takes.
+  const double a = start.z() + 35.0 * 3.14159265358979323846 / 180.0;
+  const Eigen::Vector2d far(start.x() + 4.0 * std::cos(a), start.y() + 4.0 * std::sin(a));
+  ASSERT_TRUE(map.is_free_point(far.x(), far.y()));
+  const auto leg = plan_trajectory(map, start, {far}, cfg);
+  check_trajectory(map, leg, cfg, "4-m leg 35 deg off");
+  EXPECT_GT(leg.length / leg.t[leg.t.size() - 1], 0.3);
+}
+
 TEST(Planning, ClearErrors) {
   const auto map = room();
   auto msg = [&](const Eigen::Vector3d& s, std::vector<Eigen::Vector2d> g) -> std::string {
