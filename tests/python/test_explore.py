@@ -133,6 +133,34 @@ def test_the_planner_skips_unreachable_goals_with_a_reason():
     assert any(c["status"].startswith("planner: ") for c in js["candidates"])
 
 
+def test_a_plan_far_slower_than_its_estimate_is_skipped_with_a_reason():
+    """A goal is scored on its estimated travel time (path / mean_speed + overhead); a plan that
+    takes far longer would hold the robot on a goal chosen for a time it will not keep, so it
+    is skipped with the reason and the next candidate is tried. Real plans: a robot whose speed
+    limit (0.04 m/s) is a tenth of the mean speed its goals were scored with."""
+    cells = np.zeros((60, 100), np.int8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 100
+    occ = OccupancyMap(cells, 0.1, (0.0, 0.0))
+    pose = (2.0, 3.0, 0.0)
+
+    def candidates(cfg):
+        out = [Candidate((6.0, 3.0), "uniform"), Candidate((2.0, 5.0), "uniform")]
+        for c in out:
+            c.time_s = math.dist(c.xy, pose[:2]) / cfg.mean_speed + 2.0
+        return out
+
+    crawl = PlanningConfig(max_speed=0.04)
+    order = candidates(crawl)
+    chosen, tries = Explorer(occ, crawl, Config().source_map).plan_first(pose, order)
+    assert chosen is None and tries == 2
+    for c in order:
+        assert c.status.startswith("planner: too slow"), c.status
+    order = candidates(PlanningConfig())
+    chosen, tries = Explorer(occ, PlanningConfig(), Config().source_map).plan_first(pose, order)
+    assert chosen is not None and chosen[0] == (6.0, 3.0) and tries == 1
+    assert order[0].status == "chosen"
+
+
 def test_bearing_gain_prefers_the_view_across_the_uncertainty():
     model = BearingModel.from_config(Config().source_map)
     # a source known well along x, badly along y: bearings from the side (along x) pin y

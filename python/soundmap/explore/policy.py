@@ -47,6 +47,9 @@ GOAL_OVERHEAD_S = 2.0  # s per goal (start-up, planning): keeps tiny hops from w
 PATH_STEP_NODES = 6  # grid nodes between bearing positions along a path (0.6-0.85 m)
 UNIFORM_CANDIDATES = 24
 MAX_PLAN_TRIES = 6
+# A plan that takes far longer than its candidate's estimate was scored on a time it will not
+# keep (a hop that crawls at the steering-rate limit); the next candidate is tried instead.
+SLOW_PLAN_FACTOR, SLOW_PLAN_SLACK_S = 3.0, 5.0
 VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
 KEEP_RADIUS = 0.5  # m: a winner this close to the goal being driven to keeps its plan
 INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL | a library class): a sure LABEL counts 10 times
@@ -374,6 +377,11 @@ class Explorer:
                 plan = plan_trajectory(self.occ, pose, [c.xy], self.planning)
             except InputError as e:
                 c.status = f"planner: {e}"
+                continue
+            took = float(plan.duration)
+            if c.time_s is not None and took > SLOW_PLAN_FACTOR * c.time_s + SLOW_PLAN_SLACK_S:
+                c.status = (f"planner: too slow ({took:.1f} s for {float(plan.length):.2f} m, "
+                            f"scored on {c.time_s:.1f} s)")
                 continue
             c.status = "chosen"
             return (c.xy, plan), tries
