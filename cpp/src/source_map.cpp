@@ -721,7 +721,25 @@ bool SourceMap::reflection_of(const Source& s, const std::map<int, std::string>&
       out.streams = s.streams;
     }
   }
-  return std::isfinite(best);
+  if (!std::isfinite(best)) return false;
+  if (!s.positioned && params_.reflection_needs_parallax) {
+    // A direction-only sound fits its image only as far as its bearings can tell: when a point
+    // on its ray, on the room's side of the wall, fits them too, they cannot tell a reflection
+    // from a sound standing in the room, and it stays on the map as a direction-only source (to
+    // be investigated). Without this, such a sound in an image's direction is taken for the
+    // reflection and vanishes from the map (randroom-4's female voice, 1.5 m from a wall, heard
+    // for 3.6 s from one place: the explorer never went to look).
+    const Wall& wall = walls_[static_cast<size_t>(out.wall)];
+    const Eigen::Vector2d dir(std::cos(s.bearing), std::sin(s.bearing));
+    const Eigen::Matrix2d floor =
+        params_.position_floor * params_.position_floor * Eigen::Matrix2d::Identity();
+    for (double range = 0.5; range <= params_.max_range; range += 0.25) {
+      const Eigen::Vector2d q = s.from + range * dir;
+      if ((q - wall.a).dot(wall.normal) <= 0.0) break;  // at the wall
+      if (median_residual(b, q, floor, sigma, 1e9) <= params_.gate) return false;
+    }
+  }
+  return true;
 }
 
 void SourceMap::find_reflections() {

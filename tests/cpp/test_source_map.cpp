@@ -273,6 +273,29 @@ TEST(SourceMap, AWallImageOfAPositionedSourceIsAReflection) {
   EXPECT_EQ(map.source_of_stream(0), s[0].id);
 }
 
+TEST(SourceMap, AnImageHeardFromOnePlaceNeedsParallaxWhenAsked) {
+  // reflection_needs_parallax (the explorer's setting): heard from one vantage point, the image's
+  // bearings fit a sound standing in the room on the same ray too, so it stays a direction-only
+  // source; heard again from 4 m away, the geometry decides: a reflection.
+  SourceMapParams p;
+  p.reflection_needs_parallax = true;
+  SourceMap map(p, {"duck", "dog"});
+  map.set_walls(top_wall());
+  std::mt19937 g(11);
+  real_and_image(map, g);
+  auto s = map.sources();
+  ASSERT_EQ(s.size(), 2u);
+  EXPECT_TRUE(s[0].positioned);
+  EXPECT_FALSE(s[1].positioned);
+  EXPECT_TRUE(map.reflections().empty());
+  hear(map, {{2, {3.0, 2.0}}, {1, {3.0, 8.0}}}, {1.0, 0.0}, 25.0, 28.0, g);
+  s = map.sources();
+  ASSERT_EQ(s.size(), 1u);
+  EXPECT_TRUE(s[0].positioned);
+  ASSERT_EQ(map.reflections().size(), 1u);
+  EXPECT_LT((map.reflections()[0].image - Eigen::Vector2d(3.0, 8.0)).norm(), 0.2);
+}
+
 TEST(SourceMap, TheImageDirectionHeardWhileTheSoundIsSilentIsKept) {
   // A reflection exists only while its source sounds.
   SourceMap map({}, {"duck", "dog"});

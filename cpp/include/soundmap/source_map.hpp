@@ -71,7 +71,12 @@ namespace soundmap {
   X(double, vote_nats, 10.0, "", "nats", 0.0, kInf,                                            \
     "a label-only observation (no distances) counts as this many nats for its label")          \
   X(double, min_probability, 0.9, "", "", 0.0, 1.0,                                            \
-    "the map label needs this posterior, else 'unknown'")
+    "the map label needs this posterior, else 'unknown'")                                      \
+  X(bool, reflection_needs_parallax, false, "", "", -kInf, kInf,                                \
+    "a direction-only source is taken for a wall reflection only when no point of its ray on "  \
+    "the room's side of the wall fits its bearings too; else it stays a direction-only source "  \
+    "(soundmap explore sets this: an undecided sound is worth a look, and more vantage points "  \
+    "decide it). Off: the image's direction is evidence enough")
 
 struct SourceMapParams {
   SOUNDMAP_PARAMS(SourceMapParams, SOUNDMAP_SOURCE_MAP_PARAMS)

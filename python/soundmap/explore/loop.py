@@ -15,6 +15,7 @@ to score the run, never by a decision.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -141,6 +142,11 @@ def run_exploration(scenario: Scenario, settings: ExploreSettings, config: Confi
         raise InputError(f"--budget-s must be > 1 s and at most {MAX_EXPLORE_SECONDS:g} s (the "
                          f"limit: the loop renders every second of it), got {settings.budget_s}")
     cfg = config or Config()
+    # A sound whose bearings fit a wall image only because it was heard from one place stays
+    # on the map as a direction-only source (source_map.reflection_needs_parallax): the loop's
+    # job is to go and decide it. Both policies run with it, so the comparison stays fair.
+    cfg = dataclasses.replace(cfg, source_map=dataclasses.replace(
+        cfg.source_map, reflection_needs_parallax=True))
     if models is None:
         from soundmap.runner import load_models
 
