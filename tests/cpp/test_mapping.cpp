@@ -92,8 +92,8 @@ TEST(Tracking, TwoSoundsTwoStreamsMajorityLabel) {
     const double t = 0.032 * (k + 1);
     const Pose2D pose{0.4 * t, 0.0, 0.0};
     std::vector<Observation> obs = {
-        {std::atan2(2.0, -pose.x) + nd(g), k % 4 ? "cat" : "dog", 1.0},
-        {std::atan2(-2.0, 3.0 - pose.x) + nd(g), "dog", 1.0}};
+        {std::atan2(2.0, -pose.x) + nd(g), k % 4 ? "cat" : "dog", 1.0, {}},
+        {std::atan2(-2.0, 3.0 - pose.x) + nd(g), "dog", 1.0, {}}};
     const std::vector<int> ids = tr.update(t, pose, obs);
     ASSERT_EQ(ids.size(), 2u);
     EXPECT_NE(ids[0], ids[1]);
@@ -111,11 +111,11 @@ TEST(Tracking, LabelBreaksTiesBetweenCloseStreams) {
   StreamTracker tr(p);
   const double d = 2.0 * M_PI / 180;
   for (int k = 0; k < 10; ++k) {
-    tr.update(0.032 * (k + 1), Pose2D{}, {{-d, "a", 1.0}, {d, "b", 1.0}});
+    tr.update(0.032 * (k + 1), Pose2D{}, {{-d, "a", 1.0, {}}, {d, "b", 1.0, {}}});
   }
-  const std::vector<int> ids = tr.update(0.352, Pose2D{}, {{0.2 * d, "a", 1.0}});
+  const std::vector<int> ids = tr.update(0.352, Pose2D{}, {{0.2 * d, "a", 1.0, {}}});
   EXPECT_EQ(ids[0], tr.live()[0].id);
-  const std::vector<int> ids2 = tr.update(0.384, Pose2D{}, {{-0.2 * d, "b", 1.0}});
+  const std::vector<int> ids2 = tr.update(0.384, Pose2D{}, {{-0.2 * d, "b", 1.0, {}}});
   EXPECT_EQ(ids2[0], tr.live()[1].id);
 }
 
@@ -124,7 +124,7 @@ TEST(SoundMap, StreamEndsIntoHistory) {
   double t = 0.0;
   for (int k = 0; k < 80; ++k) {
     t = 0.032 * (k + 1);
-    map.update(t, Pose2D{0.4 * t, 0.0, 0.0}, {{std::atan2(2.0, -0.4 * t), "bird", 1.0}});
+    map.update(t, Pose2D{0.4 * t, 0.0, 0.0}, {{std::atan2(2.0, -0.4 * t), "bird", 1.0, {}}});
   }
   ASSERT_EQ(map.sources().size(), 1u);
   EXPECT_EQ(map.sources()[0].estimate.kind, EstimateKind::Position);
@@ -154,7 +154,7 @@ TEST(SoundMap, MapLabelNeedsVotesAndAClearWinner) {
   for (int k = 0; k < 40; ++k) {
     const double t = 0.032 * (k + 1);
     map.update(t, Pose2D{0.4 * t, 0.0, 0.0},
-               {{std::atan2(2.0, -0.4 * t), k == 7 ? "bell" : "unknown", 1.0}});
+               {{std::atan2(2.0, -0.4 * t), k == 7 ? "bell" : "unknown", 1.0, {}}});
   }
   ASSERT_EQ(map.sources().size(), 1u);
   EXPECT_EQ(map.tracker().live()[0].label(), "bell");
