@@ -16,6 +16,7 @@ to score the run, never by a decision.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -325,8 +326,17 @@ def _decide(explorer: Explorer, t: float, pose: np.ndarray, sources, reason: str
         if goal is not None and not motion.done(t):
             driving_to = goal
     w = time.perf_counter()
-    dec = explorer.decide(t, (float(pose[0]), float(pose[1]), float(pose[2])), sources, reason,
-                          driving_to=driving_to)
+    # No garbage collection inside a decision: a full one walks everything the run holds (85 ms
+    # of this thread's CPU measured on randroom-4) and, landing in a decision, made it 50-71 ms
+    # (target 50). It runs after, while the next segment is processed.
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        dec = explorer.decide(t, (float(pose[0]), float(pose[1]), float(pose[2])), sources,
+                              reason, driving_to=driving_to)
+    finally:
+        if collecting:
+            gc.enable()
     wall["decide"] += time.perf_counter() - w
     decisions.append(dec)
     true_pose = pose if true_pose is None else true_pose
