@@ -4,6 +4,7 @@ segmented renderer is the batch renderer cut into pieces, the information model 
 from __future__ import annotations
 
 import copy
+import gc
 import json
 import math
 
@@ -58,6 +59,8 @@ ROUTE_STATUSES = ("scored", "chosen", "kept", "in_obstacle", "unreachable", "ser
 
 def test_decisions_before_t_ignore_the_scenes_future(runs):
     a, b = runs
+    # the loop holds the garbage collector off during each decision only, never after it
+    assert gc.isenabled()
     fs = 16000
     n = int(CUT * fs)
     # The audio up to the change is the same, after it differs. Not bit for bit: OMPL's path
