@@ -161,3 +161,19 @@ def test_bench_high_band_quick_mode_measures() -> None:
         r"^free field\s+(.+?)\s{2,}\d+\s+([\d.]+)\s", p.stdout, re.MULTILINE)}
     assert found["paper 700-3000 Hz, 6 bands"] == 0.0, p.stdout
     assert found["high, whitening 0"] >= 80.0, p.stdout
+
+
+def test_bench_relative_level_scores_the_spectrum_told_the_count() -> None:
+    """bench_relative_level.py's cheapest run (one 0.3-s scene per level, separation and RT):
+    the spectrum told the true count returns two peaks per frame, so it must find the weaker
+    source at 0 dB in most frames and at least as often as MLF (which also must find it at times),
+    and find the stronger one nearly always at -18 dB (a mis-scored azimuth fails these)."""
+    p = _run([str(ROOT / "tools/bench_relative_level.py"), "--seeds", "1", "--seconds", "0.3"])
+    assert p.returncode == 0, p.stderr
+    rows = {float(m.group(1)): [float(v) for v in m.groups()[1:]] for m in re.finditer(
+        r"^\s+(-?\d+) dB\s+\d+\s+([\d.]+)%\s+([\d.]+)%\s+([\d.]+)%\s+([\d.]+) /\s+([\d.]+) /"
+        r"\s+([\d.]+) %", p.stdout, re.MULTILINE)}
+    assert set(rows) == {0.0, -6.0, -12.0, -18.0}, p.stdout
+    weak, _, _, told_weak, _, _ = rows[0.0]
+    assert told_weak >= 80.0 and told_weak >= weak > 0.0, p.stdout
+    assert rows[-18.0][4] >= 90.0, p.stdout
