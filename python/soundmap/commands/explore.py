@@ -20,7 +20,10 @@ positioned sound's covariance from the bearings it would take on the way (bearin
 information with the source map's bearing noise), the expected conversion of direction-only
 sounds into positions, and the free space it would hear for the first time. Paths and travel
 come from the A*/OMPL planner and curvature-polynomial trajectories; a candidate in an obstacle,
-unreachable or refused by the planner is skipped with its reason in explore.json.
+unreachable, refused by the planner or far slower to drive than it was scored on is skipped with
+its reason in explore.json. A sound whose bearings fit a wall's image of another only because it
+was heard from one place stays on the map as a direction-only sound to investigate (the
+source_map.reflection_needs_parallax setting, which this command turns on).
 
 --policy route plans and commits to a whole route instead: a travelling-salesman path through
 neighbourhoods of what is unfinished (the disc of a sound not yet approached within 3 m, the
