@@ -72,16 +72,46 @@ double polyline_length(const std::vector<Eigen::Vector2d>& p) {
 
 }  // namespace
 
+namespace {
+// Every cell the segment a-b touches is free (a grid traversal, Amanatides & Woo 1987). Samples
+// along a chord missed the corner of a cell that a chord between two free 1-cm path samples
+// grazed, and the trajectory sampled at 20 Hz on that chord then lay in it.
+bool segment_is_free(const OccupancyMap& m, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+  int ix = m.cell_x(a.x()), iy = m.cell_y(a.y());
+  const int gx = m.cell_x(b.x()), gy = m.cell_y(b.y());
+  if (!m.is_free(ix, iy)) return false;
+  const double r = m.resolution(), dx = b.x() - a.x(), dy = b.y() - a.y();
+  const int sx = dx > 0 ? 1 : -1, sy = dy > 0 ? 1 : -1;
+  const double inf = std::numeric_limits<double>::infinity();
+  // Parameter t in [0, 1] along a-b at the next vertical / horizontal cell border, and its step.
+  const double bx = m.origin_x() + (ix + (sx > 0 ? 1 : 0)) * r, by = m.origin_y() + (iy + (sy > 0 ? 1 : 0)) * r;
+  double tx = dx != 0.0 ? (bx - a.x()) / dx : inf, ty = dy != 0.0 ? (by - a.y()) / dy : inf;
+  const double ddx = dx != 0.0 ? r / std::abs(dx) : inf, ddy = dy != 0.0 ? r / std::abs(dy) : inf;
+  for (int guard = 0; (ix != gx || iy != gy) && guard < 1000000; ++guard) {
+    if (tx > 1.0 && ty > 1.0) break;
+    if (std::abs(tx - ty) < 1e-12) {  // through a cell corner: both neighbours are touched
+      if (!m.is_free(ix + sx, iy) || !m.is_free(ix, iy + sy)) return false;
+      ix += sx;
+      iy += sy;
+      tx += ddx;
+      ty += ddy;
+    } else if (tx < ty) {
+      ix += sx;
+      tx += ddx;
+    } else {
+      iy += sy;
+      ty += ddy;
+    }
+    if (!m.is_free(ix, iy)) return false;
+  }
+  return m.is_free(gx, gy);
+}
+}  // namespace
+
 bool path_is_free(const OccupancyMap& inflated, const Eigen::Ref<const Eigen::MatrixX2d>& xy) {
   for (Eigen::Index i = 0; i < xy.rows(); ++i) {
     if (!inflated.is_free_point(xy(i, 0), xy(i, 1))) return false;
-    if (i == 0) continue;
-    const Eigen::Vector2d a = xy.row(i - 1).transpose(), b = xy.row(i).transpose();
-    const int n = static_cast<int>(std::ceil((b - a).norm() / (0.25 * inflated.resolution())));
-    for (int k = 1; k < n; ++k) {
-      const Eigen::Vector2d p = a + (b - a) * (static_cast<double>(k) / n);
-      if (!inflated.is_free_point(p.x(), p.y())) return false;
-    }
+    if (i > 0 && !segment_is_free(inflated, xy.row(i - 1).transpose(), xy.row(i).transpose())) return false;
   }
   return true;
 }

@@ -255,3 +255,20 @@ def test_global_localization_converges_within_five_metres(room: OccupancyMap, st
     assert bad[-1] + 1 < len(pos) if len(bad) else True
     assert converged_after <= 5.0
     assert np.sqrt((pos[-100:] ** 2).mean()) <= 0.03
+
+
+def test_every_trajectory_sample_is_in_free_space_of_the_inflated_grid(room: OccupancyMap) -> None:
+    """Random start poses and goals in the paper room: every 20-Hz sample of every plan lies in
+    a free cell of the robot-radius-inflated grid. The collision check used to sample the 1-cm
+    path chords at their ends only, so a chord that grazed a cell corner let a trajectory sample
+    fall in it (1 of 60 plans of one start and goal, depending on OMPL's random state)."""
+    cfg = PlanningConfig()
+    infl = room.inflated(cfg.robot_radius)
+    rng = np.random.default_rng(7)
+    free = np.argwhere(infl.cells == 0)
+    centre = lambda c: (room.origin[0] + (c[1] + 0.5) * room.resolution,  # noqa: E731
+                        room.origin[1] + (c[0] + 0.5) * room.resolution)
+    for _ in range(60):
+        s, g = centre(free[rng.integers(len(free))]), centre(free[rng.integers(len(free))])
+        tr = plan_trajectory(room, (*s, float(rng.uniform(-3, 3))), [g], cfg)
+        assert all(infl.is_free(x, y) for x, y in zip(tr.x, tr.y, strict=True)), (s, g)
