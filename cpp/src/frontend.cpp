@@ -95,7 +95,7 @@ void FrontEnd::turned(double radians) {
   // new[i] = old[i + shift] on the circular grid, linearly interpolated.
   const int D = dsbf_.directions();
   const double step = 360.0 / D;
-  const double shift = std::remainder(radians * 180.0 / 3.14159265358979323846, 360.0) / step;
+  const double shift = std::remainder(radians * 180.0 / M_PI, 360.0) / step;
   const double whole = std::floor(shift);
   const float frac = static_cast<float>(shift - whole);
   const int k = static_cast<int>(whole);

@@ -109,9 +109,10 @@ bool segment_is_free(const OccupancyMap& m, const Eigen::Vector2d& a, const Eige
 }  // namespace
 
 bool path_is_free(const OccupancyMap& inflated, const Eigen::Ref<const Eigen::MatrixX2d>& xy) {
-  for (Eigen::Index i = 0; i < xy.rows(); ++i) {
-    if (!inflated.is_free_point(xy(i, 0), xy(i, 1))) return false;
-    if (i > 0 && !segment_is_free(inflated, xy.row(i - 1).transpose(), xy.row(i).transpose())) return false;
+  if (xy.rows() == 1) return inflated.is_free_point(xy(0, 0), xy(0, 1));
+  // Each segment's walk covers its two end cells: every point is checked there.
+  for (Eigen::Index i = 1; i < xy.rows(); ++i) {
+    if (!segment_is_free(inflated, xy.row(i - 1).transpose(), xy.row(i).transpose())) return false;
   }
   return true;
 }

@@ -119,7 +119,7 @@ TEST(Planning, ShortHopOffTheHeadingTurnsInPlaceInsteadOfCrawling) {
   xy << hop.x, hop.y;
   EXPECT_TRUE(path_is_free(map.inflated(cfg.robot_radius), xy));
   // A 4-m leg from the same pose, 35 deg off: near the mean speed whichever start it takes.
-  const double a = start.z() + 35.0 * 3.14159265358979323846 / 180.0;
+  const double a = start.z() + 35.0 * M_PI / 180.0;
   const Eigen::Vector2d far(start.x() + 4.0 * std::cos(a), start.y() + 4.0 * std::sin(a));
   ASSERT_TRUE(map.is_free_point(far.x(), far.y()));
   const auto leg = plan_trajectory(map, start, {far}, cfg);

@@ -149,7 +149,7 @@ TEST(FrontEndSpectrumFrames, TurnedKeepsTheMeanInWorldDirections) {
   for (int i = 0; i < 8; ++i) {
     const double az = world - rate * i;  // the source in the array's frame
     const Spectra x = scene(still.dsbf(), {{az, 0.0}}, 0.02f, rng);
-    if (i > 0) turning.turned(rate * 3.14159265358979323846 / 180.0);
+    if (i > 0) turning.turned(rate * M_PI / 180.0);
     const FrameResult a = still.process_spectra(x), b = turning.process_spectra(x);
     if (i < 4) continue;  // once the mean spans 4 frames
     ASSERT_FALSE(b.detections.empty());
