@@ -11,6 +11,7 @@
 #include <string>
 
 #include "soundmap/array_io.hpp"
+#include "soundmap/constants.hpp"
 #include "soundmap/frontend.hpp"
 
 using namespace soundmap;
@@ -29,13 +30,13 @@ Recording synthetic(const ArrayGeometry& g) {
   std::normal_distribution<float> noise(0.0f, 0.05f);
   const double az[2] = {40.0, 160.0}, f0[2] = {180.0, 237.0};
   for (int s = 0; s < 2; ++s) {
-    const Eigen::Vector3d u(std::cos(az[s] * M_PI / 180), std::sin(az[s] * M_PI / 180), 0.0);
+    const Eigen::Vector3d u(std::cos(az[s] * kPi / 180), std::sin(az[s] * kPi / 180), 0.0);
     for (int m = 0; m < g.size(); ++m) {
       const double tau = (g.mics().col(m) - c).dot(u) / kSpeedOfSound;
       for (int i = 0; i < n; ++i) {
         const double t = i / 16000.0 + tau;
         double v = 0.0;
-        for (int h = 1; h * f0[s] < 4000.0; ++h) v += std::sin(2 * M_PI * h * f0[s] * t + h) / h;
+        for (int h = 1; h * f0[s] < 4000.0; ++h) v += std::sin(2 * kPi * h * f0[s] * t + h) / h;
         r.samples(m, i) += static_cast<float>(0.2 * v);
       }
     }

@@ -51,6 +51,7 @@
 
 #include "soundmap/array_io.hpp"
 #include "soundmap/chain.hpp"
+#include "soundmap/constants.hpp"
 #include "soundmap/pcms.hpp"
 #include "soundmap/pcms_io.hpp"
 #include "soundmap/pose_track.hpp"
@@ -61,7 +62,6 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr int kRate = 16000, kFrame = 1024, kHop = 512;
-constexpr double kPi = 3.14159265358979323846;
 const std::string kUnknown = "unknown";
 
 using Clock = std::chrono::steady_clock;

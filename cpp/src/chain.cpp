@@ -5,12 +5,13 @@
 #include <stdexcept>
 #include <utility>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 
 namespace {
 
 const std::string kUnknown = "unknown";
-constexpr double kPi = 3.14159265358979323846;
 
 std::vector<std::string> model_names(const PcmsModelSet& models) {
   std::vector<std::string> out;

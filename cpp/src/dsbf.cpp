@@ -6,10 +6,11 @@
 #include <stdexcept>
 #include <string>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 
 namespace {
-constexpr double kTwoPi = 2.0 * M_PI;
 constexpr int kBlock = 8;  // directions per register block of the symmetric kernel
 int padded(int h) { return (h + kBlock - 1) / kBlock * kBlock; }
 
@@ -187,7 +188,7 @@ int Dsbf::scan_directions(int b) const { return bands_.at(b).scan; }
 int Dsbf::bands() const { return static_cast<int>(bands_.size()); }
 
 Eigen::VectorXd Dsbf::delays(double azimuth_deg) const {
-  const Eigen::Vector3d u = horizontal_unit(azimuth_deg * M_PI / 180.0);
+  const Eigen::Vector3d u = horizontal_unit(azimuth_deg * kPi / 180.0);
   if (params_.focus_distance > 0) {
     // Near field: spherical wavefront from a source on the focus circle (paper III-A DSBF).
     const double d = params_.focus_distance;

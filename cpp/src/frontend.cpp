@@ -5,6 +5,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 
 namespace {
@@ -95,7 +97,7 @@ void FrontEnd::turned(double radians) {
   // new[i] = old[i + shift] on the circular grid, linearly interpolated.
   const int D = dsbf_.directions();
   const double step = 360.0 / D;
-  const double shift = std::remainder(radians * 180.0 / M_PI, 360.0) / step;
+  const double shift = std::remainder(radians * 180.0 / kPi, 360.0) / step;
   const double whole = std::floor(shift);
   const float frac = static_cast<float>(shift - whole);
   const int k = static_cast<int>(whole);

@@ -11,12 +11,12 @@
 #include <string>
 
 #include "soundmap/array.hpp"
+#include "soundmap/constants.hpp"
 #include "multichannel_rfft.hpp"
 
 namespace soundmap {
 
 namespace {
-constexpr double kPi = 3.14159265358979323846;
 constexpr float kEps = 1e-20f;  // health.py _EPS: a zero cross-spectrum stays zero
 
 /// e^{j 2 pi f delay} per mic and bin (health.py _rotation): advances each mic by its delay.

@@ -17,6 +17,8 @@
 #include <random>
 #include <stdexcept>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 namespace {
 
@@ -29,7 +31,6 @@ struct NormalCacheAccess : mrpt::random::CRandomGenerator {
 };
 void reset_normal_cache(mrpt::random::CRandomGenerator& g) { NormalCacheAccess::reset(g); }
 
-constexpr double kPi = 3.14159265358979323846;
 double wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
 
 // MRPT grids hold *free* probabilities: free 1, occupied 0, unknown 0.5. MRPT snaps grid limits to

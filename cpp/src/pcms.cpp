@@ -10,10 +10,11 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 
 namespace {
-constexpr double kPi = 3.14159265358979323846;
 
 /// Shortest form of x, as in Python's messages ("-40", "-37.5").
 std::string short_number(double x) {

@@ -19,12 +19,12 @@
 #include <ompl/util/RandomNumbers.h>
 #include <sstream>
 
+#include "soundmap/constants.hpp"
 #include "soundmap/registry.hpp"
 
 namespace soundmap {
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
 double wrap(double a) { return std::atan2(std::sin(a), std::cos(a)); }
 
 std::string fmt(const Eigen::Vector2d& p) {

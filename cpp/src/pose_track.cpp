@@ -5,10 +5,11 @@
 #include <cstdio>
 #include <stdexcept>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 
 namespace {
-constexpr double kPi = 3.14159265358979323846;
 
 std::string fixed3(double v) {
   char b[64];

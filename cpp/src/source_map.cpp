@@ -7,13 +7,13 @@
 #include <limits>
 #include <stdexcept>
 
+#include "soundmap/constants.hpp"
 #include "soundmap/triangulation.hpp"  // wrap_angle
 
 namespace soundmap {
 
 namespace {
 
-constexpr double kDeg = M_PI / 180.0;
 
 bool is_unknown(const std::string& label) { return label.empty() || label == "unknown"; }
 

@@ -7,13 +7,14 @@
 #include <stdexcept>
 #include <string>
 
+#include "soundmap/constants.hpp"
 #include "soundmap/triangulation.hpp"  // wrap_angle
 
 namespace soundmap {
 
 namespace {
 
-constexpr double kRadToDeg = 180.0 / M_PI;
+constexpr double kRadToDeg = 180.0 / kPi;
 
 bool is_unknown(const std::string& label) { return label.empty() || label == "unknown"; }
 

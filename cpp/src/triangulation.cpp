@@ -11,11 +11,12 @@
 #include <string>
 #include <vector>
 
+#include "soundmap/constants.hpp"
+
 namespace soundmap {
 
 namespace {
 
-constexpr double kDeg = M_PI / 180.0;
 
 double circular_mean(const Eigen::Ref<const Eigen::VectorXd>& a) {
   return std::atan2(a.array().sin().sum(), a.array().cos().sum());
@@ -64,9 +65,9 @@ bool refine_position(const Eigen::Ref<const Eigen::VectorXd>& x,
 }  // namespace
 
 double wrap_angle(double a) {
-  a = std::fmod(a + M_PI, 2.0 * M_PI);
-  if (a <= 0.0) a += 2.0 * M_PI;
-  return a - M_PI;
+  a = std::fmod(a + kPi, 2.0 * kPi);
+  if (a <= 0.0) a += 2.0 * kPi;
+  return a - kPi;
 }
 
 RansacTriangulator::RansacTriangulator(const TriangulationParams& params) : params_(params) {

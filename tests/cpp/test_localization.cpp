@@ -5,12 +5,12 @@
 #include <cmath>
 #include <cstdio>
 
+#include "soundmap/constants.hpp"
 #include "soundmap/localization.hpp"
 
 using namespace soundmap;
 
 namespace {
-constexpr double kPi = 3.14159265358979323846;
 
 OccupancyMap room() { return OccupancyMap::load_ros(SOUNDMAP_DATA_DIR "/maps/paper_room.yaml"); }
 

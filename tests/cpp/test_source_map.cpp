@@ -4,6 +4,7 @@
 #include <cmath>
 #include <random>
 
+#include "soundmap/constants.hpp"
 #include "soundmap/source_map.hpp"
 #include "soundmap/triangulation.hpp"
 
@@ -11,7 +12,6 @@ using namespace soundmap;
 
 namespace {
 
-constexpr double kDeg = M_PI / 180.0;
 
 MapBearing ray(double t, const Eigen::Vector2d& from, const Eigen::Vector2d& src, double noise) {
   MapBearing b;
