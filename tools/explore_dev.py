@@ -39,6 +39,8 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="*", type=int, default=[0, 1])
     ap.add_argument("--budget-s", type=float, default=120.0)
     ap.add_argument("--out", type=Path, default=Path("out/explore_dev"))
+    ap.add_argument("--config", type=Path, default=None,
+                    help="TOML/YAML/JSON overriding the defaults in every run")
     args = ap.parse_args()
     from soundmap.config import Config
     from soundmap.runner import load_models
@@ -49,9 +51,10 @@ def main() -> int:
     models = load_models(None, Config())
     rows = []
     for scene in args.scenes:
-        tour = run_one(scene, "tour", None, args.budget_s, tour_dir, models)
+        tour = run_one(scene, "tour", None, args.budget_s, tour_dir, models, config=args.config)
         for seed in args.seeds:
-            expl = run_one(scene, args.policy, None, args.budget_s, pol_dir, models, seed)
+            expl = run_one(scene, args.policy, None, args.budget_s, pol_dir, models, seed,
+                           args.config)
             rows.append((scene, seed, tour, expl))
 
     def fmt(v):

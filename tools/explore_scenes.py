@@ -37,7 +37,8 @@ SCENES = ["paper-mapping"] + [f"randroom-{s}" for s in range(1, 6)]
 
 
 def run_one(scene: str, policy: str, interest: str | None, budget: float, out: Path,
-            models, seed: int = 0) -> dict:
+            models, seed: int = 0, config: Path | None = None) -> dict:
+    from soundmap.config import Config
     from soundmap.explore.loop import ExploreSettings, run_exploration
     from soundmap.sim import Scenario
 
@@ -53,7 +54,7 @@ def run_one(scene: str, policy: str, interest: str | None, budget: float, out: P
     res = run_exploration(Scenario.load(scene),
                           ExploreSettings(policy=policy, budget_s=budget, interest=interest,
                                           seed=seed),
-                          models=models)
+                          Config.load(config) if config else None, models=models)
     ms = sorted(d.wall_ms for d in res.decisions)
     summary = {"scene": scene, "run": tag, "policy": policy, "seed": seed, "interest": interest,
                "exploration": res.exploration_metrics(),
@@ -123,6 +124,8 @@ def main() -> int:
     ap.add_argument("--scenes", nargs="*", default=SCENES)
     ap.add_argument("--out", type=Path, default=Path("out/explore_scenes"))
     ap.add_argument("--no-interest", action="store_true", help="skip the interest runs")
+    ap.add_argument("--config", type=Path, default=None,
+                    help="TOML/YAML/JSON overriding the defaults in every run")
     ap.add_argument("--policy", choices=("explore", "route"), default="explore",
                     help="the explorer's policy (explore and interest runs; default explore)")
     ap.add_argument("--seed", type=int, default=0,
@@ -139,12 +142,15 @@ def main() -> int:
     rows = []
     for scene in args.scenes:
         scn = Scenario.load(scene)
-        tour = run_one(scene, "tour", None, args.budget_s, args.out, models)
-        expl = run_one(scene, args.policy, None, args.budget_s, args.out, models, args.seed)
+        tour = run_one(scene, "tour", None, args.budget_s, args.out, models,
+                       config=args.config)
+        expl = run_one(scene, args.policy, None, args.budget_s, args.out, models, args.seed,
+                       args.config)
         sid = interest_speaker(expl, args.interest_rule)
         label = next(sp.label for sp in scn.speakers if sp.id == sid)
         intr = (None if args.no_interest else
-                run_one(scene, args.policy, label, args.budget_s, args.out, models, args.seed))
+                run_one(scene, args.policy, label, args.budget_s, args.out, models, args.seed,
+                        args.config))
         rows.append((scene, scn, sid, label, tour, expl, intr))
 
     def fmt(v, unit=""):

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 
-def _run(job: tuple[int, Path, bool]) -> dict:
+def _run(job: tuple[int, Path, bool, Path | None]) -> dict:
     from soundmap.config import Config
     from soundmap.evaluate import evaluate, load_truth
     from soundmap.io.arrays import ArrayGeometry
@@ -25,10 +25,10 @@ def _run(job: tuple[int, Path, bool]) -> dict:
     from soundmap.runner import load_models, localize_simulated
     from soundmap.sim import Scenario, render
 
-    seed, work, true_poses = job
+    seed, work, true_poses, config = job
     scn = Scenario.load(f"intermittent-{seed}")
     sim = render(scn, out_dir=work / f"seed{seed}", show_progress=False)
-    cfg = Config()
+    cfg = Config.load(config) if config else Config()
     if true_poses:
         from soundmap.robot import OccupancyMap
 
@@ -57,13 +57,16 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--true-poses", action="store_true",
                     help="the simulator's poses instead of the particle filter")
+    ap.add_argument("--config", type=Path, default=None,
+                    help="TOML/YAML/JSON overriding the defaults (e.g. a source_map setting)")
     args = ap.parse_args()
     from soundmap.progress import progress_bar
 
     work = Path(tempfile.mkdtemp(prefix="soundmap-intermittent-"))
     rows = []
     try:
-        jobs = [(s, work, args.true_poses) for s in range(args.first, args.first + args.seeds)]
+        jobs = [(s, work, args.true_poses, args.config)
+                for s in range(args.first, args.first + args.seeds)]
         with progress_bar(total=len(jobs), desc="seeds (simulate, localize, map)",
                           unit="seed") as bar, mp.get_context("fork").Pool(args.workers) as pool:
             for r in pool.imap(_run, jobs):
