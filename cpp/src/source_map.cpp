@@ -141,6 +141,7 @@ SourceMap::SourceMap(const SourceMapParams& params, std::vector<std::string> lab
   if (params_.chunk_keep < 2) throw std::invalid_argument("chunk_keep must be >= 2");
   if (params_.max_chunks < 4) throw std::invalid_argument("max_chunks must be >= 4");
   if (!(params_.gate > 0.0)) throw std::invalid_argument("gate must be > 0");
+  if (!(params_.concurrent_gate > 0.0)) throw std::invalid_argument("concurrent_gate must be > 0");
   if (!(params_.temperature > 0.0)) throw std::invalid_argument("temperature must be > 0");
   if (!(params_.independent_per_chunk > 0.0)) {
     throw std::invalid_argument("independent_per_chunk must be > 0");
@@ -295,6 +296,55 @@ bool SourceMap::fits_joint(const Source& s, const std::vector<MapBearing>& b,
       s.from + params_.max_range * Eigen::Vector2d(std::cos(s.bearing), std::sin(s.bearing));
   stat = median_residual(b, far, Eigen::Matrix2d::Zero(), sigma, 1e9);
   return stat <= params_.gate;
+}
+
+bool SourceMap::crossing_confirmed(const Source& a, const Source& b) const {
+  const double sigma = params_.bearing_sigma_deg * kDeg;
+  const std::vector<MapBearing> ba = all_bearings(a), bb = all_bearings(b);
+  std::vector<MapBearing> ab = ba;
+  ab.insert(ab.end(), bb.begin(), bb.end());
+  Eigen::Vector2d p = Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Matrix2d cov;
+  if (!fit_position(ab, sigma, params_.huber, params_.max_range, p, cov)) return false;
+  const Eigen::Matrix2d zero = Eigen::Matrix2d::Zero();
+  const double g = params_.concurrent_gate;
+  if (median_residual(ba, p, zero, sigma, params_.max_range) > g ||
+      median_residual(bb, p, zero, sigma, params_.max_range) > g) {
+    return false;
+  }
+  // Distinct places: the rays from any two of them cross at p at >= min_spread (and not
+  // nearly head-on, where two rays are one line and fix nothing along it).
+  const double min_sin = std::sin(params_.min_spread_deg * kDeg);
+  const auto apart = [&](const Eigen::Vector2d& u, const Eigen::Vector2d& v) {
+    const Eigen::Vector2d du = (u - p).normalized(), dv = (v - p).normalized();
+    return std::abs(du.x() * dv.y() - du.y() * dv.x()) >= min_sin;
+  };
+  // One sound is one stream at a time: pieces of it heard at overlapping times would be two
+  // sounds (several sounds play at once; an intermittent one comes back after its pauses).
+  const auto overlap = [](const Source& u, const Source& v) {
+    for (const auto& [u0, u1] : u.spans) {
+      for (const auto& [v0, v1] : v.spans) {
+        if (u0 <= v1 && v0 <= u1) return true;
+      }
+    }
+    return false;
+  };
+  if (!apart(a.from, b.from) || overlap(a, b)) return false;
+  const std::string la = decided_label(a.evidence), lb = decided_label(b.evidence);
+  for (const Source& c : sources_) {
+    if (c.id == a.id || c.id == b.id || c.positioned) continue;
+    const std::string lc = decided_label(c.evidence);
+    if (!is_unknown(lc) && ((!is_unknown(la) && la != lc) || (!is_unknown(lb) && lb != lc))) {
+      continue;
+    }
+    if (!apart(a.from, c.from) || !apart(b.from, c.from) || overlap(a, c) || overlap(b, c)) {
+      continue;
+    }
+    if (median_residual(all_bearings(c), p, zero, sigma, params_.max_range) <= g) {
+      return true;
+    }
+  }
+  return false;
 }
 
 int SourceMap::associate(const Chunk& chunk, int exclude) const {
@@ -545,6 +595,8 @@ bool SourceMap::merge_one() {
         const bool same_way =
             std::abs(wrap_angle(a.bearing - b.bearing)) < params_.gate * params_.bearing_sigma_deg * kDeg;
         same = (same_way || agree) && fits_joint(a, all_bearings(b), stat);
+        // Undecided labels (la, lb may be unknown but do not conflict): a third ray confirms.
+        if (!same && !same_way && params_.concurrent_rays) same = crossing_confirmed(a, b);
       }
       if (!same) continue;
       // Merge into the older source.

@@ -117,6 +117,46 @@ TEST(SourceMap, DirectionOnlyPassesOfDifferentLabelsStayApart) {
   EXPECT_FALSE(s[1].positioned);
 }
 
+TEST(SourceMap, ThreeUnlabelledSightingsFromThreePlacesAreOnePosition) {
+  // An intermittent sound PCMs leaves unknown, heard in three short passes, each driving
+  // straight at it (direction only). Two rays always cross; the third through the same point
+  // (concurrent_rays) makes them one sound, positioned. Without the rule they stay apart.
+  const Eigen::Vector2d src(0.0, 4.0);
+  for (const bool concurrent : {true, false}) {
+    SourceMapParams p;
+    p.concurrent_rays = concurrent;
+    SourceMap map(p, {"duck", "dog"});
+    std::mt19937 g(3);
+    drive(map, 0, src, {-2.0, 0.0}, {-1.7, 0.6}, 0.0, 2.0, g, "unknown");
+    drive(map, 5, src, {2.0, 0.0}, {1.7, 0.6}, 10.0, 12.0, g, "unknown");
+    ASSERT_EQ(map.sources().size(), 2u);  // a crossing alone is no evidence
+    drive(map, 9, src, {4.0, 4.0}, {3.4, 4.0}, 20.0, 22.0, g, "unknown");
+    const auto s = map.sources();
+    if (concurrent) {
+      ASSERT_EQ(s.size(), 1u);
+      EXPECT_TRUE(s[0].positioned);
+      EXPECT_LT((s[0].position - src).norm(), 0.3);
+      EXPECT_EQ(s[0].streams, (std::vector<int>{0, 5, 9}));
+    } else {
+      EXPECT_EQ(s.size(), 3u);
+      for (const MapSourceEntry& e : s) EXPECT_FALSE(e.positioned);
+    }
+  }
+}
+
+TEST(SourceMap, ThreeUnlabelledSoundsWhoseRaysAreNotConcurrentStayApart) {
+  // Three sounds, each heard from its own place: every pair of rays crosses, but no third ray
+  // passes through a crossing, so nothing is merged.
+  SourceMap map({}, {"duck", "dog"});
+  std::mt19937 g(12);
+  drive(map, 0, {0.0, 4.0}, {-2.0, 0.0}, {-1.7, 0.6}, 0.0, 2.0, g, "unknown");
+  drive(map, 5, {2.5, 6.0}, {2.0, 0.0}, {2.05, 0.6}, 10.0, 12.0, g, "unknown");
+  drive(map, 9, {-3.0, 5.0}, {4.0, 4.0}, {3.4, 4.0}, 20.0, 22.0, g, "unknown");
+  const auto s = map.sources();
+  ASSERT_EQ(s.size(), 3u);
+  for (const MapSourceEntry& e : s) EXPECT_FALSE(e.positioned);
+}
+
 TEST(SourceMap, TwoSoundsHeardFromOnePlaceDoNotMakeAGhostPosition) {
   // The robot drives straight at one sound (direction only), then, standing where it arrived,
   // hears another sound far to its side. The two rays cross at the robot (a ghost): with no
@@ -192,6 +232,9 @@ TEST(SourceMap, RefusesBadParameters) {
   EXPECT_THROW(SourceMap{p}, std::invalid_argument);
   p = {};
   p.min_probability = 2.0;
+  EXPECT_THROW(SourceMap{p}, std::invalid_argument);
+  p = {};
+  p.concurrent_gate = 0.0;
   EXPECT_THROW(SourceMap{p}, std::invalid_argument);
 }
 

@@ -76,7 +76,16 @@ namespace soundmap {
     "a direction-only source is taken for a wall reflection only when no point of its ray on "  \
     "the room's side of the wall fits its bearings too; else it stays a direction-only source "  \
     "(soundmap explore sets this: an undecided sound is worth a look, and more vantage points "  \
-    "decide it). Off: the image's direction is evidence enough")
+    "decide it). Off: the image's direction is evidence enough")                                \
+  X(bool, concurrent_rays, true, "", "", -kInf, kInf,                                           \
+    "two direction-only sources whose labels do not decide it (an intermittent sound whose "    \
+    "short streams PCMs leaves unknown) are one sound when a third, heard from a third place, " \
+    "passes through their crossing too: two rays always meet, three from distinct places "     \
+    "rarely do by chance. Off: a crossing needs the same decided label")                       \
+  X(double, concurrent_gate, 1.5, "", "", 0.0, kInf,                                            \
+    "concurrent_rays: each of the three sets of bearings fits the crossing with a median "      \
+    "normalized residual below this (nominal noise gives 0.67, a 6-bearing median spreads by "  \
+    "~0.3; the association gate is looser because a chunk joins a source already supported)")
 
 struct SourceMapParams {
   SOUNDMAP_PARAMS(SourceMapParams, SOUNDMAP_SOURCE_MAP_PARAMS)
@@ -218,6 +227,9 @@ class SourceMap {
   bool merge_one();  ///< the first mergeable pair, merged; false when there is none
   bool fits_position(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
   bool fits_joint(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
+  /// Two direction-only sources that cross: a third direction-only source from a distinct
+  /// place (every pair of vantage points >= min_spread_deg apart at the crossing) fits it too.
+  bool crossing_confirmed(const Source& a, const Source& b) const;
   std::string decided_label(const LabelEvidence& evidence) const;
   /// Posterior over the models (+ any label seen only in votes) and "unknown" (last).
   std::vector<std::pair<std::string, double>> posterior(const LabelEvidence& evidence) const;
