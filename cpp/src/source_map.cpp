@@ -15,6 +15,8 @@ namespace soundmap {
 namespace {
 
 
+constexpr double kMinSourceRange = 0.3;  // m from the latest vantage point: closer is a ghost
+
 bool is_unknown(const std::string& label) { return label.empty() || label == "unknown"; }
 
 double median(std::vector<double>& v) {
@@ -415,7 +417,12 @@ void SourceMap::solve(Source& s) const {
       lo = std::min(lo, a);
       hi = std::max(hi, a);
     }
-    ok = range <= params_.max_range && major <= params_.max_position_std &&
+    // Not beside the latest vantage point: bearings taken while driving straight at a sound
+    // are near parallel, and some noise draws fit a point next to the last vantage points,
+    // where the near rays' 1/r Jacobian makes the covariance tiny (a ghost at the robot). No
+    // sound is that close to the array's centre (the robot keeps its clearance from things).
+    ok = range >= kMinSourceRange && range <= params_.max_range &&
+         major <= params_.max_position_std &&
          major <= params_.max_relative_std * std::max(range, 0.5) &&
          hi - lo >= params_.min_spread_deg * kDeg;
   }

@@ -144,6 +144,21 @@ TEST(SourceMap, ThreeUnlabelledSightingsFromThreePlacesAreOnePosition) {
   }
 }
 
+TEST(SourceMap, DrivingStraightAtASoundMakesNoGhostAtTheRobot) {
+  // Near-parallel bearings of a straight approach: with these noise draws the fit converged
+  // to a point ~2 cm beside the last vantage point, with a tiny covariance, and was reported
+  // as a position (a ghost at the robot). It stays direction-only.
+  const Eigen::Vector2d src(0.0, 4.0), end(-1.7, 0.6);
+  for (const unsigned seed : {5u, 11u, 13u}) {
+    SourceMap map({}, {"duck", "dog"});
+    std::mt19937 g(seed);
+    drive(map, 0, src, {-2.0, 0.0}, end, 0.0, 2.0, g, "unknown");
+    const auto s = map.sources();
+    ASSERT_EQ(s.size(), 1u);
+    EXPECT_TRUE(!s[0].positioned || (s[0].position - end).norm() > 0.5) << "seed " << seed;
+  }
+}
+
 TEST(SourceMap, ThreeUnlabelledSoundsWhoseRaysAreNotConcurrentStayApart) {
   // Three sounds, each heard from its own place: every pair of rays crosses, but no third ray
   // passes through a crossing, so nothing is merged.
