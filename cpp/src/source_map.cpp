@@ -14,7 +14,6 @@ namespace soundmap {
 
 namespace {
 
-
 constexpr double kMinSourceRange = 0.3;  // m from the latest vantage point: closer is a ghost
 
 bool is_unknown(const std::string& label) { return label.empty() || label == "unknown"; }
@@ -65,6 +64,16 @@ bool intersect_rays(const std::vector<MapBearing>& b, Eigen::Vector2d& p) {
 
 // Chunk spans closer than this (s) are one span: a sound with short pauses is heard once.
 constexpr double kSpanGap = 1.5;
+
+// True when two sources were heard at a common time (a span of one overlaps one of the other).
+bool heard_together(const TimeSpans& u, const TimeSpans& v) {
+  for (const auto& [u0, u1] : u) {
+    for (const auto& [v0, v1] : v) {
+      if (u0 <= v1 && v0 <= u1) return true;
+    }
+  }
+  return false;
+}
 
 // Sorts the spans and joins those within kSpanGap of each other.
 void merge_spans(std::vector<std::pair<double, double>>& spans) {
@@ -300,7 +309,11 @@ bool SourceMap::fits_joint(const Source& s, const std::vector<MapBearing>& b,
   return stat <= params_.gate;
 }
 
-bool SourceMap::crossing_confirmed(const Source& a, const Source& b) const {
+bool SourceMap::crossing_confirmed(const Source& a, const Source& b, const std::string& la,
+                                   const std::string& lb) const {
+  // One sound is one stream at a time: pieces of it heard at overlapping times would be two
+  // sounds (several sounds play at once; an intermittent one comes back after its pauses).
+  if (heard_together(a.spans, b.spans)) return false;
   const double sigma = params_.bearing_sigma_deg * kDeg;
   const std::vector<MapBearing> ba = all_bearings(a), bb = all_bearings(b);
   std::vector<MapBearing> ab = ba;
@@ -321,25 +334,15 @@ bool SourceMap::crossing_confirmed(const Source& a, const Source& b) const {
     const Eigen::Vector2d du = (u - p).normalized(), dv = (v - p).normalized();
     return std::abs(du.x() * dv.y() - du.y() * dv.x()) >= min_sin;
   };
-  // One sound is one stream at a time: pieces of it heard at overlapping times would be two
-  // sounds (several sounds play at once; an intermittent one comes back after its pauses).
-  const auto overlap = [](const Source& u, const Source& v) {
-    for (const auto& [u0, u1] : u.spans) {
-      for (const auto& [v0, v1] : v.spans) {
-        if (u0 <= v1 && v0 <= u1) return true;
-      }
-    }
-    return false;
-  };
-  if (!apart(a.from, b.from) || overlap(a, b)) return false;
-  const std::string la = decided_label(a.evidence), lb = decided_label(b.evidence);
+  if (!apart(a.from, b.from)) return false;
   for (const Source& c : sources_) {
     if (c.id == a.id || c.id == b.id || c.positioned) continue;
     const std::string lc = decided_label(c.evidence);
     if (!is_unknown(lc) && ((!is_unknown(la) && la != lc) || (!is_unknown(lb) && lb != lc))) {
       continue;
     }
-    if (!apart(a.from, c.from) || !apart(b.from, c.from) || overlap(a, c) || overlap(b, c)) {
+    if (!apart(a.from, c.from) || !apart(b.from, c.from) || heard_together(a.spans, c.spans) ||
+        heard_together(b.spans, c.spans)) {
       continue;
     }
     if (median_residual(all_bearings(c), p, zero, sigma, params_.max_range) <= g) {
@@ -577,11 +580,7 @@ bool SourceMap::merge_one() {
         // Heard at different times (no common span) close to the other: the same static sound
         // heard again, one estimate biased by what it was mixed with (another sound in nearly
         // the same direction on an earlier pass).
-        bool apart_in_time = true;
-        for (const auto& [a0, a1] : a.spans) {
-          for (const auto& [b0, b1] : b.spans) apart_in_time &= a1 < b0 || b1 < a0;
-        }
-        const bool near_again = apart_in_time && d.norm() < 1.0;
+        const bool near_again = !heard_together(a.spans, b.spans) && d.norm() < 1.0;
         if (!same && (small.chunks.size() <= 4 || near_again)) {
           // ... or a young source's bearings fit the larger one's position: its own estimate
           // was pulled off by the wrong bearings it took (outliers, another sound's frames).
@@ -603,7 +602,7 @@ bool SourceMap::merge_one() {
             std::abs(wrap_angle(a.bearing - b.bearing)) < params_.gate * params_.bearing_sigma_deg * kDeg;
         same = (same_way || agree) && fits_joint(a, all_bearings(b), stat);
         // Undecided labels (la, lb may be unknown but do not conflict): a third ray confirms.
-        if (!same && !same_way && params_.concurrent_rays) same = crossing_confirmed(a, b);
+        if (!same && !same_way && params_.concurrent_rays) same = crossing_confirmed(a, b, la, lb);
       }
       if (!same) continue;
       // Merge into the older source.

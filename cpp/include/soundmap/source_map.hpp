@@ -229,7 +229,9 @@ class SourceMap {
   bool fits_joint(const Source& s, const std::vector<MapBearing>& b, double& stat) const;
   /// Two direction-only sources that cross: a third direction-only source from a distinct
   /// place (every pair of vantage points >= min_spread_deg apart at the crossing) fits it too.
-  bool crossing_confirmed(const Source& a, const Source& b) const;
+  /// `la`, `lb`: their decided labels (the caller has them).
+  bool crossing_confirmed(const Source& a, const Source& b, const std::string& la,
+                          const std::string& lb) const;
   std::string decided_label(const LabelEvidence& evidence) const;
   /// Posterior over the models (+ any label seen only in votes) and "unknown" (last).
   std::vector<std::pair<std::string, double>> posterior(const LabelEvidence& evidence) const;
