@@ -19,7 +19,8 @@ term. Acceptance 1: median ratio <= 0.6 over the scenes, or sources positioned t
 positions; acceptance 2: interest sooner in >= 5 of 6.
 
 Each run's summary is kept in --out (default out/explore_scenes/) and reused on the next call
-(delete a file to re-run it). About 2-3 min wall per run on this machine: run it with nice.
+with the same --config (a summary of other settings is run again and replaced; delete a file
+to re-run it). About 2-3 min wall per run on this machine: run it with nice.
 
     nice .venv/bin/python tools/explore_scenes.py [--budget-s 120] [--scenes paper-mapping ...]
 """
@@ -27,6 +28,7 @@ Each run's summary is kept in --out (default out/explore_scenes/) and reused on 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import statistics
@@ -48,8 +50,12 @@ def run_one(scene: str, policy: str, interest: str | None, budget: float, out: P
     if seed and policy != "tour":
         tag += f"-s{seed}"
     f = out / (f"{scene}.{tag}.json" if not interest else f"{scene}.{tag}-{interest}.json")
+    # a kept summary is reused only for the same settings (--config file's content, or none)
+    given = None if config is None else hashlib.sha256(Path(config).read_bytes()).hexdigest()[:16]
     if f.is_file():
-        return json.loads(f.read_text())
+        kept = json.loads(f.read_text())
+        if kept.get("config") == given:
+            return kept
     t0 = time.perf_counter()
     res = run_exploration(Scenario.load(scene),
                           ExploreSettings(policy=policy, budget_s=budget, interest=interest,
@@ -57,7 +63,7 @@ def run_one(scene: str, policy: str, interest: str | None, budget: float, out: P
                           Config.load(config) if config else None, models=models)
     ms = sorted(d.wall_ms for d in res.decisions)
     summary = {"scene": scene, "run": tag, "policy": policy, "seed": seed, "interest": interest,
-               "exploration": res.exploration_metrics(),
+               "config": given, "exploration": res.exploration_metrics(),
                "wall_s": round(time.perf_counter() - t0, 1),
                "wall_parts_s": {k: round(v, 2) for k, v in res.wall.items()},
                "decision_ms": ms, "decision_cpu_ms": sorted(d.cpu_ms for d in res.decisions),
