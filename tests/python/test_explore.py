@@ -7,6 +7,7 @@ import copy
 import gc
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ import pytest
 from soundmap.config import Config, PlanningConfig
 from soundmap.explore.gain import BearingModel, Target, direction_hypotheses, expected_gain
 from soundmap.explore.loop import ExploreSettings, run_exploration
-from soundmap.explore.policy import Candidate, Explorer, interest_probability
+from soundmap.explore.policy import VIEW_DISTANCE, Candidate, Explorer, interest_probability
 from soundmap.explore.route import APPROACH_M, RoutePlanner, solve_route
 from soundmap.robot import OccupancyMap
 from soundmap.sim import Scenario
@@ -89,9 +90,8 @@ def test_a_sound_inside_an_obstacle_never_stalls_the_robot(runs):
     a, _ = runs
     statuses = [c.status for d in a.decisions for c in d.candidates]
     if a.settings.policy == "explore":
-        # the dog stands on furniture: viewpoints were drawn around it, some inside obstacles,
-        # and each skipped candidate carries its reason
-        assert "in_obstacle" in statuses
+        # the dog stands on furniture: its viewpoints are moved off it into free space (a
+        # candidate left in an obstacle carries its reason: the test below)
         assert all(s in ("scored", "chosen", "kept", "in_obstacle", "unreachable") or
                    s.startswith("planner: ") for s in statuses)
     else:
@@ -134,6 +134,48 @@ def test_the_planner_skips_unreachable_goals_with_a_reason():
     d.candidates += order
     js = d.to_json()
     assert any(c["status"].startswith("planner: ") for c in js["candidates"])
+
+
+def _wall_room() -> OccupancyMap:
+    cells = np.zeros((50, 100), np.int8)  # 10 x 5 m, 0.1-m cells
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 100
+    return OccupancyMap(cells, 0.1, (0.0, 0.0))
+
+
+def _position(sid: int, xy, cov) -> Target:
+    return Target(sid, True, np.array([xy], float), np.linalg.inv(np.asarray(cov))[None], 1.0,
+                  1.0, np.array(xy, float))
+
+
+def test_a_sound_by_a_wall_gets_viewpoints_in_free_space():
+    """A loudspeaker in a 5-m wide room, uncertain along it: the straight views across its
+    uncertainty (2.5 m either side) are in the walls; the candidates move into the sector in
+    front of it, free and 1.5-3 m away. A sound deep inside a block keeps its straight views,
+    which the decision skips as in_obstacle, and the robot still drives."""
+    occ = _wall_room()
+    ex = Explorer(occ, PlanningConfig(), Config().source_map)
+    for sgn in (1.0, -1.0):
+        straight = (5.0, 2.5 + sgn * VIEW_DISTANCE)
+        assert ex.paths.node(*straight) < 0, straight
+    loose = _position(1, (5.0, 2.5), np.diag([0.5, 0.01]))  # minor axis y: views along y
+    views = [c for c in ex.candidates([loose], np.random.default_rng(0))
+             if c.kind == "view:1"]
+    assert len(views) == 2
+    assert {c.xy[1] > 2.5 for c in views} == {True, False}  # one on either side
+    for c in views:
+        assert ex.paths.node(*c.xy) >= 0, c.xy
+        assert 1.5 - 1e-9 <= math.dist(c.xy, (5.0, 2.5)) <= 3.0 + 1e-9
+    # a block 5 m deep: no free point within 3 m of a sound inside it
+    cells = occ.cells.copy()
+    cells[:, 50:] = 100
+    deep = Explorer(OccupancyMap(cells, 0.1, (0.0, 0.0)), PlanningConfig(),
+                    Config().source_map)
+    src = SimpleNamespace(id=2, kind="position", x=8.5, y=2.5, covariance=[[0.01, 0], [0, 0.5]],
+                          spans=[(0.0, 5.0)], first_seen=0.0, probabilities={}, label="dog")
+    d = deep.decide(5.0, (2.0, 2.5, 0.0), [src], "new_source 2")
+    views = [c for c in d.candidates if c.kind == "view:2"]
+    assert [c.status for c in views] == ["in_obstacle", "in_obstacle"]
+    assert d.plan is not None and d.goal is not None
 
 
 def test_a_plan_far_slower_than_its_estimate_is_skipped_with_a_reason():

@@ -51,6 +51,10 @@ MAX_PLAN_TRIES = 6
 # keep (a hop that crawls at the steering-rate limit); the next candidate is tried instead.
 SLOW_PLAN_FACTOR, SLOW_PLAN_SLACK_S = 3.0, 5.0
 VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
+# (distance m, angle deg off the across direction) tried in order for a view that is free:
+# the sector of the route policy's crossing views (1.5-3 m, within 35 deg)
+VIEW_OFFSETS = ((VIEW_DISTANCE, 0.0), (2.0, 20.0), (2.0, -20.0), (1.5, 0.0), (3.0, 0.0),
+                (2.5, 35.0), (2.5, -35.0), (1.5, 35.0), (1.5, -35.0))
 KEEP_RADIUS = 0.5  # m: a winner this close to the goal being driven to keeps its plan
 INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL | a library class): a sure LABEL counts 10 times
 
@@ -288,10 +292,25 @@ class Explorer:
                 centre = tg.xy[len(tg.xy) // 2]
                 u = centre - tg.origin
                 across = np.array([-u[1], u[0]]) / max(np.linalg.norm(u), 1e-9)
+            along = np.array([across[1], -across[0]])
             for sgn in (1.0, -1.0):
-                p = centre + sgn * VIEW_DISTANCE * across
+                p = self._free_view(centre, sgn * across, along)
                 out.append(Candidate((float(p[0]), float(p[1])), f"view:{tg.id}"))
         return out
+
+    def _free_view(self, centre: np.ndarray, across: np.ndarray, along: np.ndarray
+                   ) -> np.ndarray:
+        """The first free point of VIEW_OFFSETS (the view straight across at VIEW_DISTANCE
+        first): loudspeakers stand by walls and furniture, where the straight view fell in an
+        obstacle for 37-56 % of the view candidates of two runs (randroom-1, -3), so a source
+        by a wall had no viewpoint at all. Returns the straight view when none is free (it is
+        logged in_obstacle)."""
+        for dist, ang in VIEW_OFFSETS:
+            a = math.radians(ang)
+            p = centre + dist * (math.cos(a) * across + math.sin(a) * along)
+            if self.paths.node(float(p[0]), float(p[1])) >= 0:
+                return p
+        return centre + VIEW_DISTANCE * across
 
     # ---- the decision -------------------------------------------------------------------
     def decide(self, t: float, pose: tuple[float, float, float], sources, reason: str,
