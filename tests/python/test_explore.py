@@ -178,44 +178,6 @@ def test_a_sound_by_a_wall_gets_viewpoints_in_free_space():
     assert d.plan is not None and d.goal is not None
 
 
-def test_a_nearby_loose_sound_is_finished_before_the_robot_leaves():
-    """A loose position within FINISH_RADIUS puts the candidates that would finish it first,
-    whatever the rate score says; a sound held longer than FINISH_S, a finished one or a far
-    one leaves the score order alone."""
-    from soundmap.explore.policy import FINISH_S
-
-    ex = Explorer(_wall_room(), PlanningConfig(), Config().source_map)
-    loose = _position(1, (2.0, 2.5), np.diag([0.5, 0.01]))  # major std 0.71 m: needs it all
-    far = _position(2, (9.5, 2.5), np.diag([0.5, 0.01]))  # 7 m from the robot
-    leave, finish = Candidate((8.0, 2.5), "uniform"), Candidate((2.0, 4.0), "view:1")
-    left = np.array([[1.0, 0.0], [0.0, 1.0]])  # what each target lacks after each path
-    pose = (2.5, 2.5, 0.0)
-    order, note = ex.finish_first(10.0, pose, [loose, far], [leave, finish], left,
-                                  [leave, finish])
-    assert order == [finish, leave] and note.startswith("finishing source 1 first")
-    order, _ = ex.finish_first(10.0 + FINISH_S - 1.0, pose, [loose, far], [leave, finish],
-                               left, [leave, finish])
-    assert order == [finish, leave]
-    order, note = ex.finish_first(10.0 + FINISH_S + 1.0, pose, [loose, far], [leave, finish],
-                                  left, [leave, finish])
-    assert order == [leave, finish] and note == ""
-    tight = _position(3, (2.0, 2.5), np.diag([0.01, 0.01]))
-    order, note = ex.finish_first(0.0, pose, [tight], [leave, finish], left[:, :1],
-                                  [leave, finish])
-    assert order == [leave, finish] and note == ""
-    order, note = ex.finish_first(0.0, pose, [far], [leave, finish], left[:, 1:],
-                                  [leave, finish])
-    assert order == [leave, finish] and note == ""
-    # what expected_gain says is left: bearings along the loose axis (x, from the east) leave
-    # it loose, bearings across it (from the north) finish it
-    model = BearingModel.from_config(Config().source_map)
-    east = np.array([[[6.0, 2.5]] * 4])
-    north = np.array([[[2.0 + 0.1 * k, 4.5] for k in range(4)]])
-    _, _, left = expected_gain([loose], np.concatenate([east, north]), np.full((2, 4), 8.0),
-                               model)
-    assert left[0, 0] == 1.0 and left[1, 0] == 0.0
-
-
 def test_a_plan_far_slower_than_its_estimate_is_skipped_with_a_reason():
     """A goal is scored on its estimated travel time (path / mean_speed + overhead); a plan that
     takes far longer would hold the robot on a goal chosen for a time it will not keep, so it

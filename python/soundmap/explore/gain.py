@@ -124,17 +124,14 @@ def direction_hypotheses(origin: np.ndarray, bearing: float, ray_length: float,
 def expected_gain(targets: list[Target], views: np.ndarray, dt: np.ndarray,
                   model: BearingModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per candidate path (views (C, V, 2), dt (C, V)): the weighted log-det gain (C,), the
-    weighted expected conversions of direction-only sources (C,), and what each target would
-    still lack after the path (C, T) in [0, 1]: a position's major 1-sigma axis past the target,
-    (std / TARGET_SIGMA - 1) clipped to [0, 1]; a direction-only source's the same, averaged over
-    its hypotheses, 1 where it would stay direction-only."""
+    weighted expected conversions of direction-only sources (C,), and the unweighted gain per
+    target (C, T)."""
     c = views.shape[0]
     per = np.zeros((c, len(targets)))
-    left = np.zeros((c, len(targets)))
     conv = np.zeros(c)
     floor = TARGET_SIGMA**2 * np.eye(2)
     if not targets:
-        return np.zeros(c), conv, left
+        return np.zeros(c), conv, per
     pts = np.concatenate([t.xy for t in targets])
     dinfo = bearing_information(pts, views, dt, model)
     k = 0
@@ -147,9 +144,7 @@ def expected_gain(targets: list[Target], views: np.ndarray, dt: np.ndarray,
         post = inv2(tg.info[None] + di)  # (C, h, 2, 2)
         gain = before[None] - logdet2(post + floor)
         per[:, j] = gain.mean(axis=1)
-        if tg.positioned:
-            left[:, j] = np.clip(major_std(post[:, 0]) / TARGET_SIGMA - 1.0, 0.0, 1.0)
-        else:
+        if not tg.positioned:
             r = np.linalg.norm(tg.xy - tg.origin[None], axis=1)  # (h,)
             std_ok = major_std(post) <= np.minimum(model.max_position_std,
                                                    model.max_relative_std * r)[None]
@@ -161,9 +156,6 @@ def expected_gain(targets: list[Target], views: np.ndarray, dt: np.ndarray,
                 np.linalg.norm(a, axis=-1)[:, None] * np.linalg.norm(b, axis=-1), 1e-9)
             spread = np.where(moving[:, :, None], np.arccos(np.clip(cosang, -1, 1)), 0.0)
             spread_ok = spread.max(axis=1) >= model.min_spread
-            ok = std_ok & spread_ok
-            conv += tg.weight * np.mean(ok, axis=1)
-            short = np.clip(major_std(post) / TARGET_SIGMA - 1.0, 0.0, 1.0)
-            left[:, j] = np.mean(np.where(ok, short, 1.0), axis=1)
+            conv += tg.weight * np.mean(std_ok & spread_ok, axis=1)
     weights = np.array([t.weight for t in targets])
-    return per @ weights, conv, left
+    return per @ weights, conv, per

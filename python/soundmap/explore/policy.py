@@ -56,9 +56,6 @@ VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
 VIEW_OFFSETS = ((VIEW_DISTANCE, 0.0), (2.0, 20.0), (2.0, -20.0), (1.5, 0.0), (3.0, 0.0),
                 (2.5, 35.0), (2.5, -35.0), (1.5, 35.0), (1.5, -35.0))
 KEEP_RADIUS = 0.5  # m: a winner this close to the goal being driven to keeps its plan
-FINISH_FIRST = True  # finish a nearby sound before leaving it (Explorer.finish_first)
-FINISH_RADIUS = 5.0  # m: a sound this close to the robot is finished first
-FINISH_S = 30.0  # s: the longest one sound holds the robot in all
 INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL | a library class): a sure LABEL counts 10 times
 
 
@@ -228,7 +225,6 @@ class Explorer:
         self.seed = seed
         self.paths = GridPaths(occ, planning.robot_radius + planning.path_clearance)
         self.count = 0
-        self.finishing: dict[int, float] = {}  # source id -> when finish_first first held it
         # coverage grid: 1-m cells of the free space
         g = self.paths
         pts = g.xy(np.arange(len(g.ix)))
@@ -356,15 +352,13 @@ class Explorer:
                 spin = turn / self.planning.max_angular_speed if \
                     turn > math.radians(self.planning.spin_threshold_deg) else 0.0
                 c.time_s = c.path_m / self.planning.mean_speed + spin + GOAL_OVERHEAD_S
-            gain, conv, left = expected_gain(targets, vv, dd, self.model)
+            gain, conv, _ = expected_gain(targets, vv, dd, self.model)
             cover = self._coverage(vv, dd) * self.unheard_weight(targets)
             for i, c in enumerate(scored):
                 c.gain, c.conversions, c.coverage = float(gain[i]), float(conv[i]), \
                     float(cover[i])
                 c.score = (c.gain + c.conversions + c.coverage) / c.time_s
         order = sorted(scored, key=lambda c: -(c.score or 0.0))
-        if scored and FINISH_FIRST:
-            order, dec.note = self.finish_first(t, pose, targets, scored, left, order)
         if (driving_to is not None and order
                 and math.dist(order[0].xy, driving_to) <= KEEP_RADIUS):
             order[0].status = "kept"
@@ -411,47 +405,6 @@ class Explorer:
             c.status = "chosen"
             return (c.xy, plan), tries
         return None, tries
-
-    def finish_first(self, t: float, pose: tuple[float, float, float], targets: list[Target],
-                     scored: list[Candidate], left: np.ndarray, order: list[Candidate]
-                     ) -> tuple[list[Candidate], str]:
-        """Finish a nearby sound before leaving it. A sound within FINISH_RADIUS of the robot
-        that still lacks at least half of what a position needs (``expected_gain``'s measure)
-        puts the candidates whose path would make up at least half of it first, in their
-        score order. The rate score alone leaves it for the free space beyond, where new
-        sounds are worth more per second, and the robot drives back across the room for it
-        later (seen on randroom-1 and -3; judged on the dev rooms, docs/explore.md). Each
-        sound holds the robot for at most FINISH_S seconds in all, so one that cannot be
-        finished (its views unreachable, a biased fit) does not trap it."""
-        here = np.asarray(pose[:2], float)
-        best: tuple[float, int] | None = None
-        for j, tg in enumerate(targets):
-            need = self._need(tg)
-            held = t - self.finishing[tg.id] if tg.id in self.finishing else 0.0
-            near = float(np.min(np.linalg.norm(tg.xy - here[None], axis=1)))
-            if need < 0.5 or near > FINISH_RADIUS or held > FINISH_S:
-                continue
-            if best is None or near < best[0]:
-                best = (near, j)
-        if best is None:
-            return order, ""
-        j = best[1]
-        tg = targets[j]
-        ids = {id(c) for i, c in enumerate(scored)
-               if self._need(tg) - left[i, j] >= 0.5}
-        if not ids:
-            return order, ""
-        self.finishing.setdefault(tg.id, t)
-        first = [c for c in order if id(c) in ids]
-        rest = [c for c in order if id(c) not in ids]
-        return first + rest, f"finishing source {tg.id} first ({len(first)} candidates)"
-
-    @staticmethod
-    def _need(tg: Target) -> float:
-        """What a target lacks now, on expected_gain's scale: 1 for a direction-only source."""
-        if not tg.positioned:
-            return 1.0
-        return float(np.clip(major_std(inv2(tg.info[0])) / TARGET_SIGMA - 1.0, 0.0, 1.0))
 
     def unheard_weight(self, targets: list[Target]) -> float:
         """The interest weight of the sounds not heard yet (the coverage term): 1 + 9 times the
