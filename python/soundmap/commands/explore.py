@@ -18,9 +18,7 @@ audition chain updates the source map. At a goal, when a new sound appears on th
 expected information gain on the source map per second of travel: the log-det reduction of each
 positioned sound's covariance from the bearings it would take on the way (bearing Fisher
 information with the source map's bearing noise), the expected conversion of direction-only
-sounds into positions, and the free space it would hear for the first time. A sound within 5 m
-that still lacks half of what a position needs is finished before the robot leaves it (at most
-30 s a sound; explore.json notes "finishing source N first"). Paths and travel
+sounds into positions, and the free space it would hear for the first time. Paths and travel
 come from the A*/OMPL planner and curvature-polynomial trajectories; a candidate in an obstacle,
 unreachable, refused by the planner or far slower to drive than it was scored on is skipped with
 its reason in explore.json. A sound whose bearings fit a wall's image of another only because it
