@@ -23,6 +23,11 @@ with the same --config (a summary of other settings is run again and replaced; d
 to re-run it). About 2-3 min wall per run on this machine: run it with nice.
 
     nice .venv/bin/python tools/explore_scenes.py [--budget-s 120] [--scenes paper-mapping ...]
+        [--seed 0 1 ...]
+
+One run per scene moves a single table's median by far more than most policy changes; with
+several --seed values each seed prints its table and the acceptance-1 reading is pooled over
+every scene-seed run (median ratio, runs that positioned every loudspeaker heard).
 """
 
 from __future__ import annotations
@@ -134,35 +139,53 @@ def main() -> int:
                     help="TOML/YAML/JSON overriding the defaults in every run")
     ap.add_argument("--policy", choices=("explore", "route"), default="explore",
                     help="the explorer's policy (explore and interest runs; default explore)")
-    ap.add_argument("--seed", type=int, default=0,
-                    help="seed of the explorer's draws (files of seed s != 0 end in -sS)")
+    ap.add_argument("--seed", type=int, nargs="+", default=[0],
+                    help="seed(s) of the explorer's draws (files of seed s != 0 end in -sS); "
+                         "several seeds print a table each and the acceptance-1 reading pooled "
+                         "over every scene-seed run")
     ap.add_argument("--interest-rule", choices=("last", "first"), default="last",
                     help="which loudspeaker's label the interest run asks for (see above)")
     args = ap.parse_args()
     from soundmap.config import Config
     from soundmap.runner import load_models
-    from soundmap.sim import Scenario
 
     args.out.mkdir(parents=True, exist_ok=True)
     models = load_models(None, Config())
+    pooled: list[float] = []
+    for seed in args.seed:
+        pooled += seed_table(args, seed, models)
+    if len(args.seed) > 1:
+        med = statistics.median(pooled) if pooled else math.nan
+        done = sum(not math.isinf(r) for r in pooled)
+        print(f"\npooled over seeds {' '.join(map(str, args.seed))}: acceptance 1 median ratio "
+              f"{med:.2f} over {len(pooled)} scene-seed runs (target <= 0.60); runs that "
+              f"positioned every loudspeaker the explorer heard: {done} of {len(pooled)}")
+    return 0
+
+
+def seed_table(args, seed: int, models) -> list[float]:
+    """Run (or reuse) one seed's tour / explore / interest runs and print its table; returns
+    its acceptance-1 ratios, one per scene."""
+    from soundmap.sim import Scenario
+
     rows = []
     for scene in args.scenes:
         scn = Scenario.load(scene)
         tour = run_one(scene, "tour", None, args.budget_s, args.out, models,
                        config=args.config)
-        expl = run_one(scene, args.policy, None, args.budget_s, args.out, models, args.seed,
+        expl = run_one(scene, args.policy, None, args.budget_s, args.out, models, seed,
                        args.config)
         sid = interest_speaker(expl, args.interest_rule)
         label = next(sp.label for sp in scn.speakers if sp.id == sid)
         intr = (None if args.no_interest else
-                run_one(scene, args.policy, label, args.budget_s, args.out, models, args.seed,
+                run_one(scene, args.policy, label, args.budget_s, args.out, models, seed,
                         args.config))
         rows.append((scene, scn, sid, label, tour, expl, intr))
 
     def fmt(v, unit=""):
         return "-" if v is None else f"{v:.1f}{unit}"
 
-    print(f"\nexplorer policy {args.policy}, seed {args.seed}; budget {args.budget_s:.0f} s per "
+    print(f"\nexplorer policy {args.policy}, seed {seed}; budget {args.budget_s:.0f} s per "
           "run; positioned = within 200 mm with 2-sigma "
           "<= 0.3 m; L = path length until every loudspeaker the explorer heard was positioned")
     head = (f"{'scene':<14} {'spk':>3} {'tour h/p':>8} {'expl h/p':>8} {'L tour m':>8} "
@@ -207,7 +230,9 @@ def main() -> int:
         print(f"decision CPU (the thread's own time; other jobs on the machine do not move it):"
               f" median {cpu[len(cpu) // 2]:.1f} ms, 90th percentile "
               f"{cpu[int(0.9 * (len(cpu) - 1))]:.1f} ms, max {cpu[-1]:.1f} ms (target <= 50 ms)")
-    return 0
+    return ratios
+
+
 
 
 if __name__ == "__main__":
