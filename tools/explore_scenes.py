@@ -233,7 +233,5 @@ def seed_table(args, seed: int, models) -> list[float]:
     return ratios
 
 
-
-
 if __name__ == "__main__":
     raise SystemExit(main())

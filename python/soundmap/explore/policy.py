@@ -51,10 +51,15 @@ MAX_PLAN_TRIES = 6
 # keep (a hop that crawls at the steering-rate limit); the next candidate is tried instead.
 SLOW_PLAN_FACTOR, SLOW_PLAN_SLACK_S = 3.0, 5.0
 VIEW_DISTANCE = 2.5  # m from a source, across its largest uncertainty
-# (distance m, angle deg off the across direction) tried in order for a view that is free:
-# the sector of the route policy's crossing views (1.5-3 m, within 35 deg)
-VIEW_OFFSETS = ((VIEW_DISTANCE, 0.0), (2.0, 20.0), (2.0, -20.0), (1.5, 0.0), (3.0, 0.0),
-                (2.5, 35.0), (2.5, -35.0), (1.5, 35.0), (1.5, -35.0))
+# The sector of crossing views in front of a source (also the route policy's): this far from
+# it, within this angle of the across direction (its covariance's minor axis).
+VIEW_MIN_M, VIEW_MAX_M = 1.5, 3.0
+VIEW_CONE_DEG = 35.0
+# (distance m, angle deg off the across direction) tried in order for a view that is free
+VIEW_OFFSETS = ((VIEW_DISTANCE, 0.0), (2.0, 20.0), (2.0, -20.0), (VIEW_MIN_M, 0.0),
+                (VIEW_MAX_M, 0.0), (VIEW_DISTANCE, VIEW_CONE_DEG),
+                (VIEW_DISTANCE, -VIEW_CONE_DEG), (VIEW_MIN_M, VIEW_CONE_DEG),
+                (VIEW_MIN_M, -VIEW_CONE_DEG))
 KEEP_RADIUS = 0.5  # m: a winner this close to the goal being driven to keeps its plan
 INTEREST_WEIGHT = 9.0  # weight 1 + 9 p(LABEL | a library class): a sure LABEL counts 10 times
 

@@ -54,6 +54,9 @@ import numpy as np
 from soundmap.explore.gain import TARGET_SIGMA, Target, expected_gain, inv2, major_std
 from soundmap.explore.policy import (
     HEAR_RADIUS,
+    VIEW_CONE_DEG,
+    VIEW_MAX_M,
+    VIEW_MIN_M,
     Candidate,
     Decision,
     Explorer,
@@ -62,8 +65,6 @@ from soundmap.explore.policy import (
 from soundmap.robot.maps import OccupancyMap
 
 APPROACH_M = 3.0  # m: a source is approached once the robot came this close to its estimate
-VIEW_MIN_M, VIEW_MAX_M = 1.5, 3.0  # m: the annulus of the crossing views
-VIEW_CONE_DEG = 35.0  # deg either side of the minor axis
 PASS_S = 3.0  # s of hearing a pass through a node stands for (1.2 m at 0.4 m/s)
 PATCH_M = 5.0  # m: blocks of unheard cells
 PATCH_MIN_CELLS = 4  # 1-m cells: a smaller block holds < 0.2 sources at 1 per 20 m^2
