@@ -36,7 +36,7 @@ Recording synthetic(const ArrayGeometry& g) {
       for (int i = 0; i < n; ++i) {
         const double t = i / 16000.0 + tau;
         double v = 0.0;
-        for (int h = 1; h * f0[s] < 4000.0; ++h) v += std::sin(2 * kPi * h * f0[s] * t + h) / h;
+        for (int h = 1; h * f0[s] < 4000.0; ++h) v += std::sin(kTwoPi * h * f0[s] * t + h) / h;
         r.samples(m, i) += static_cast<float>(0.2 * v);
       }
     }

@@ -310,7 +310,7 @@ struct HarmonicSource {
 
   void prepare(std::uint32_t seed) {
     std::mt19937 rng(seed);
-    std::uniform_real_distribution<double> u(0.0, 2 * kPi);
+    std::uniform_real_distribution<double> u(0.0, kTwoPi);
     phase.clear();
     gain.clear();
     for (int h = 1; h * f0 * (1 + vibrato_depth) < f_top; ++h) {
@@ -322,7 +322,7 @@ struct HarmonicSource {
   double operator()(double t) const {
     // sum_h g_h Im(e^{j h psi} e^{j phi_h}), e^{j h psi} by recurrence (no sin per harmonic).
     const double psi =
-        2 * kPi * f0 * (t - vibrato_depth * std::cos(2 * kPi * vibrato_rate * t) / (2 * kPi * vibrato_rate));
+        kTwoPi * f0 * (t - vibrato_depth * std::cos(kTwoPi * vibrato_rate * t) / (kTwoPi * vibrato_rate));
     const std::complex<double> z = std::polar(1.0, psi);
     std::complex<double> zh = z;
     double v = 0.0;

@@ -25,8 +25,8 @@ constexpr float kEps = 1e-20f;  // health.py _EPS: a zero cross-spectrum stays z
 Eigen::MatrixXcf rotation(const Eigen::VectorXd& delay_s, double f0, double df, Eigen::Index bins) {
   Eigen::MatrixXcf out(delay_s.size(), bins);
   for (Eigen::Index m = 0; m < delay_s.size(); ++m) {
-    std::complex<double> cur = std::polar(1.0, 2.0 * kPi * delay_s[m] * f0);
-    const std::complex<double> step = std::polar(1.0, 2.0 * kPi * delay_s[m] * df);
+    std::complex<double> cur = std::polar(1.0, kTwoPi * delay_s[m] * f0);
+    const std::complex<double> step = std::polar(1.0, kTwoPi * delay_s[m] * df);
     for (Eigen::Index k = 0; k < bins; ++k) {
       out(m, k) = std::complex<float>(static_cast<float>(cur.real()), static_cast<float>(cur.imag()));
       const double re = cur.real() * step.real() - cur.imag() * step.imag();
@@ -48,7 +48,7 @@ void lag_tables(const Eigen::VectorXi& bins, int n, int max_lag, Eigen::MatrixXd
     const int k = bins[j];
     const bool edge = k == 0 || 2 * k == n;
     for (Eigen::Index l = 0; l < L; ++l) {
-      const double ph = 2.0 * kPi * k * static_cast<double>(l - max_lag) / n;
+      const double ph = kTwoPi * k * static_cast<double>(l - max_lag) / n;
       c(j, l) = (edge ? 1.0 : 2.0) * std::cos(ph) / n;
       s(j, l) = edge ? 0.0 : 2.0 * std::sin(ph) / n;
     }

@@ -240,7 +240,7 @@ struct ParticleFilterLocalizer::Impl {
     std::uniform_int_distribution<std::size_t> pick(0, free_cells.size() - 1);
     std::uniform_real_distribution<double> u(0.0, 1.0);
     const auto& c = free_cells[pick(rng)];
-    return {c.x() + cell * u(rng), c.y() + cell * u(rng), wrap(2 * kPi * u(rng))};
+    return {c.x() + cell * u(rng), c.y() + cell * u(rng), wrap(kTwoPi * u(rng))};
   }
 };
 
@@ -671,7 +671,7 @@ void ParticleFilterLocalizer::inject(const std::vector<Eigen::Vector2d>& pts, co
   cand.reserve(im.coarse.size() * kHeadings);
   for (const auto& p : im.coarse)
     for (int h = 0; h < kHeadings; ++h) {
-      const Eigen::Vector3d x(p.x(), p.y(), wrap(2 * kPi * h / kHeadings));
+      const Eigen::Vector3d x(p.x(), p.y(), wrap(kTwoPi * h / kHeadings));
       cand.emplace_back(im.score(x, dec, c.lf_sigma, c.lf_z_random), x);
     }
   const std::size_t top = std::min<std::size_t>(cand.size(), 64);

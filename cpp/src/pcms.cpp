@@ -91,7 +91,7 @@ SpectrumBinarizer::SpectrumBinarizer(const BinarizerParams& params) : params_(pa
   for (size_t i = 0; i < lags.size(); ++i)
     for (int k = 0; k < width; ++k)
       cos_(static_cast<Eigen::Index>(i), k) = static_cast<float>(
-          std::cos(2.0 * kPi * (first_bin_ + k) * lags[i] / params_.frame_length));
+          std::cos(kTwoPi * (first_bin_ + k) * lags[i] / params_.frame_length));
   dims_ = n_bands_ * static_cast<int>(params_.levels_db.size()) +
           (params_.slope_plane ? n_bands_ - 1 : 0) +
           static_cast<int>(lags.size() * params_.pitch_levels.size());

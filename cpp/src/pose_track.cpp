@@ -54,8 +54,8 @@ void PoseTrack::add(double t, double x, double y, double theta, const std::strin
     // np.unwrap: a step d with |d| >= pi gets the correction mod(d + pi, 2 pi) - pi - d.
     const double d = theta - raw_prev_;
     if (std::abs(d) >= kPi) {
-      double m = std::fmod(d + kPi, 2 * kPi);
-      if (m != 0.0 && m < 0.0) m += 2 * kPi;
+      double m = std::fmod(d + kPi, kTwoPi);
+      if (m != 0.0 && m < 0.0) m += kTwoPi;
       m -= kPi;
       if (m == -kPi && d > 0) m = kPi;
       correction_ += m - d;
@@ -75,14 +75,14 @@ Pose2D PoseTrack::at(double t) const {
                             " s but a frame needs t = " + fixed3(t) + " s");
   }
   const auto it = std::upper_bound(t_.begin(), t_.end(), t);
-  if (it == t_.begin()) return {x_.front(), y_.front(), std::remainder(theta_.front(), 2 * kPi)};
-  if (it == t_.end()) return {x_.back(), y_.back(), std::remainder(theta_.back(), 2 * kPi)};
+  if (it == t_.begin()) return {x_.front(), y_.front(), std::remainder(theta_.front(), kTwoPi)};
+  if (it == t_.end()) return {x_.back(), y_.back(), std::remainder(theta_.back(), kTwoPi)};
   const std::size_t k = static_cast<std::size_t>(it - t_.begin()) - 1;
   // np.interp: slope * (t - t_k) + v_k.
   auto lerp = [&](const std::vector<double>& v) {
     return (v[k + 1] - v[k]) / (t_[k + 1] - t_[k]) * (t - t_[k]) + v[k];
   };
-  return {lerp(x_), lerp(y_), std::remainder(lerp(theta_), 2 * kPi)};
+  return {lerp(x_), lerp(y_), std::remainder(lerp(theta_), kTwoPi)};
 }
 
 std::string PoseTrack::health_at(double t) const {

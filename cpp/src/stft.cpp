@@ -53,7 +53,7 @@ Stft::Stft(int channels, const StftParams& params) : channels_(channels), params
   if (params.sample_rate <= 0) throw std::invalid_argument("sample_rate must be positive");
   const int n = params.frame_length;
   // Periodic Hann: at hop n/2 the windows sum to exactly one (overlap-add synthesis).
-  window_ = (0.5 - 0.5 * (Eigen::ArrayXd::LinSpaced(n, 0, n - 1) * (2.0 * kPi / n)).cos())
+  window_ = (0.5 - 0.5 * (Eigen::ArrayXd::LinSpaced(n, 0, n - 1) * (kTwoPi / n)).cos())
                 .cast<float>()
                 .matrix();
   plans_ = std::make_unique<Plans>(n, channels);

@@ -17,7 +17,6 @@ namespace soundmap {
 
 namespace {
 
-
 double circular_mean(const Eigen::Ref<const Eigen::VectorXd>& a) {
   return std::atan2(a.array().sin().sum(), a.array().cos().sum());
 }
@@ -65,8 +64,8 @@ bool refine_position(const Eigen::Ref<const Eigen::VectorXd>& x,
 }  // namespace
 
 double wrap_angle(double a) {
-  a = std::fmod(a + kPi, 2.0 * kPi);
-  if (a <= 0.0) a += 2.0 * kPi;
+  a = std::fmod(a + kPi, kTwoPi);
+  if (a <= 0.0) a += kTwoPi;
   return a - kPi;
 }
 

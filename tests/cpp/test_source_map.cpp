@@ -12,7 +12,6 @@ using namespace soundmap;
 
 namespace {
 
-
 MapBearing ray(double t, const Eigen::Vector2d& from, const Eigen::Vector2d& src, double noise) {
   MapBearing b;
   b.t = t;
