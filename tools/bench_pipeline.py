@@ -22,6 +22,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -199,9 +200,16 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="seconds of paper-mapping")
     ap.add_argument("--peer-frames", type=int, default=60, help="frames the peer is timed on")
     args = ap.parse_args()
+    out = Path(tempfile.mkdtemp(prefix="soundmap-bench-pipeline-"))
+    try:
+        return measure(args, out)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)  # the scene's audio (123 MB a minute)
+
+
+def measure(args: argparse.Namespace, out: Path) -> int:
     from soundmap.sim import Scenario, render
 
-    out = Path(tempfile.mkdtemp(prefix="soundmap-bench-pipeline-"))
     sim = render(Scenario.load("paper-mapping"), out_dir=out, duration=args.seconds)
     print(f"scene: paper-mapping, {sim.audio.shape[1] / sim.sample_rate:.0f} s, "
           f"{sim.audio.shape[0]} channels, 11 loudspeakers ({out})")

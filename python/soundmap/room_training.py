@@ -82,12 +82,9 @@ def separated_frames(scenario_dict: dict, silence_floor_db: float = -40.0
 
     scn = Scenario.from_dict(scenario_dict, base_dir=".")
     sim = render(scn, cache=False, show_progress=False)  # a fresh render keeps the dry signals
-    try:
-        geo = ArrayGeometry.load(scn.array)
-        cfg = Config().frontend
-        results = Frontend(geo, cfg).process_recording(sim.audio)
-    finally:
-        shutil.rmtree(sim.out_dir, ignore_errors=True)
+    geo = ArrayGeometry.load(scn.array)
+    cfg = Config().frontend
+    results = Frontend(geo, cfg).process_recording(sim.audio)
     spk = sim.truth["speakers"]
     xy = np.array([[s["x"], s["y"]] for s in spk])
     dry = sim.sources

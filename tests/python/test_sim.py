@@ -582,3 +582,24 @@ pose_step_s = 10.0
     r = sosfilt(sos, ref[:, 2000:])
     err = float(np.linalg.norm(sosfilt(sos, y[:, 2000:]) - r) / np.linalg.norm(r))
     assert err < 0.05
+
+
+def test_a_render_leaves_nothing_in_the_temp_dir(tmp_path, monkeypatch):
+    """Neither a render kept only in memory (no cache, no out_dir) nor a cached or copied one
+    leaves its working folder behind: each used to leave the scene's audio in /tmp."""
+    write_sounds(tmp_path)
+    scn = Scenario.load(scene(tmp_path, STATIC.format(array="circular8")))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr("tempfile.tempdir", str(tmp))
+    mem = render(scn, cache=False)
+    assert mem.out_dir is None and mem.audio.shape == (8, int(1.2 * FS))
+    assert mem.poses.t.size > 0 and mem.truth["speakers"]
+    kept = render(scn, out_dir=tmp_path / "out", cache=False)
+    cached = render(scn)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["audio.wav", "poses.csv",
+                                                                     "truth.json"]
+    assert cached.out_dir is not None and (cached.out_dir / "audio.wav").is_file()
+    np.testing.assert_array_equal(mem.audio, kept.audio)
+    np.testing.assert_array_equal(mem.audio, cached.audio)
+    assert list(tmp.iterdir()) == []

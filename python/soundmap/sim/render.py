@@ -39,13 +39,14 @@ CLIP_GAP_S = 0.25  # silence between consecutive library clips
 @dataclass
 class SimResult:
     """audio (M, N) float32 at sample_rate; poses: true array poses (map frame); truth: the
-    truth.json content; out_dir: where the files are; sources: (S, N) loudspeaker signals."""
+    truth.json content; out_dir: where the files are (None when neither a cache nor an out_dir
+    kept them: the result is then in memory only); sources: (S, N) loudspeaker signals."""
 
     audio: np.ndarray
     sample_rate: int
     poses: Poses
     truth: dict
-    out_dir: Path
+    out_dir: Path | None
     sources: np.ndarray | None = None
 
 
@@ -363,11 +364,14 @@ def render(scenario: Scenario | str | Path, out_dir: str | Path | None = None,
     # poses as poses.csv holds them): the same scene gives the same numbers whether or not it
     # was in the cache.
     work = Path(tempfile.mkdtemp(prefix="soundmap-sim-"))
-    if root is None and out_dir is None:
-        res = _render(scn, files, work, show_progress)  # the temporary folder is the result
-        return _reloaded(work, res)
     try:
         res = _render(scn, files, work, show_progress)
+        if root is None and out_dir is None:
+            # Nothing asked to keep the files: read them back and remove the folder (it used to
+            # be left to the caller, and every such render leaked its audio into the temp dir).
+            kept = _reloaded(work, res)
+            kept.out_dir = None
+            return kept
         if root is not None:
             root.mkdir(parents=True, exist_ok=True)
             tmp = root / f".{key}.{os.getpid()}.{time.monotonic_ns()}"
