@@ -3,8 +3,11 @@ moving path, strict scenario errors; plus cache, determinism and noise level."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -603,3 +606,95 @@ def test_a_render_leaves_nothing_in_the_temp_dir(tmp_path, monkeypatch):
     np.testing.assert_array_equal(mem.audio, kept.audio)
     np.testing.assert_array_equal(mem.audio, cached.audio)
     assert list(tmp.iterdir()) == []
+
+
+def _tree_bytes(d: Path) -> int:
+    return sum(f.stat().st_size for f in d.rglob("*") if f.is_file())
+
+
+def seeded(d: Path, seed: int) -> Scenario:
+    return Scenario.load(scene(d, f"seed = {seed}\n" + STATIC.format(array="circular8"),
+                               f"seed{seed}.toml"))
+
+
+def test_the_cache_is_bounded_least_recently_used_first(tmp_path, monkeypatch):
+    """Storing an entry evicts the least recently used complete entries until they fit
+    $SOUNDMAP_SIM_CACHE_MAX_GB; a hit counts as a use; the entry just written, a writer's temp
+    folder and whatever the cache did not write stay (the cache used to grow without bound)."""
+    write_sounds(tmp_path)
+    root = tmp_path / "cache"
+    scns = [seeded(tmp_path, s) for s in (1, 2, 3)]
+    a = render(scns[0])
+    assert a.out_dir is not None and a.out_dir.parent == root
+    entry_a = a.out_dir
+    size = _tree_bytes(entry_a)
+    monkeypatch.setenv("SOUNDMAP_SIM_CACHE_MAX_GB", repr(2.5 * size / 1e9))  # two entries fit
+    # Not the cache's, and older than any entry: were they counted, the bound would evict
+    # every entry; were they taken for entries, they would go first.
+    notes = root / "notes.txt"
+    notes.write_bytes(b"x" * (3 * size))
+    no_truth = root / ("0" * 24)  # a key's name but no truth.json
+    no_truth.mkdir()
+    (no_truth / "audio.wav").write_bytes(b"x")
+    mine = root / "mine"  # an entry's files under a name that is no key
+    shutil.copytree(entry_a, mine)
+    writer = root / f".{'1' * 24}.123.456"  # a concurrent writer's temp folder
+    shutil.copytree(entry_a, writer)
+    for p in (notes, no_truth, mine, writer):
+        os.utime(p, (1e9, 1e9))
+    b = render(scns[1])
+    assert b.out_dir is not None and b.out_dir.parent == root and b.out_dir != entry_a
+    assert entry_a.is_dir() and b.out_dir.is_dir()
+    truth_mtime = (entry_a / "truth.json").stat().st_mtime_ns
+    hit = render(scns[0])  # a hit: A is used now, so B is the least recently used
+    assert hit.out_dir == entry_a and hit.truth == a.truth
+    assert (entry_a / "truth.json").stat().st_mtime_ns == truth_mtime  # not rendered again
+    c = render(scns[2])
+    assert c.out_dir is not None and c.out_dir.parent == root
+    assert not b.out_dir.exists()
+    assert entry_a.is_dir() and c.out_dir.is_dir()
+    assert sorted(p.name for p in root.iterdir()) == sorted(
+        [entry_a.name, c.out_dir.name, notes.name, no_truth.name, mine.name, writer.name])
+    assert notes.stat().st_size == 3 * size and (no_truth / "audio.wav").is_file()
+    assert _tree_bytes(mine) == _tree_bytes(writer) == size
+    assert _tree_bytes(entry_a) + _tree_bytes(c.out_dir) <= 2.5 * size
+    np.testing.assert_array_equal(render(scns[0]).audio, a.audio)
+
+
+@pytest.mark.parametrize("value", ["abc", "0", "-2", "nan", "inf", "4GB"])
+def test_a_bad_cache_bound_is_an_input_error(tmp_path, monkeypatch, value):
+    """SOUNDMAP_SIM_CACHE_MAX_GB must be a positive number of gigabytes; anything else is
+    refused before rendering, with the variable's name and what to set it to."""
+    write_sounds(tmp_path)
+    monkeypatch.setenv("SOUNDMAP_SIM_CACHE_MAX_GB", value)
+    with pytest.raises(InputError, match="SOUNDMAP_SIM_CACHE_MAX_GB must be a positive number "
+                                         "of gigabytes") as err:
+        render(seeded(tmp_path, 1))
+    assert f'(got "{value}")' in str(err.value) and "set it to" in str(err.value)
+    assert not (tmp_path / "cache").exists()
+
+
+def test_a_hit_evicted_before_it_loads_renders_afresh(tmp_path, monkeypatch):
+    """An entry another process evicts between render()'s check and its load is rendered
+    afresh (the load of the vanished entry used to fail)."""
+    write_sounds(tmp_path)
+    scn = seeded(tmp_path, 1)
+    first = render(scn)
+    assert first.out_dir is not None
+    mod = importlib.import_module("soundmap.sim.render")
+    real_load = mod._load
+    evicted: list[Path] = []
+
+    def load_after_eviction(d: Path):
+        if not evicted:  # the hit's load: another process evicts the entry just before
+            evicted.append(d)
+            doomed = d.parent / f".evict-{d.name}.1.1"
+            os.rename(d, doomed)
+            shutil.rmtree(doomed)
+        return real_load(d)
+
+    monkeypatch.setattr(mod, "_load", load_after_eviction)
+    again = render(scn)
+    assert evicted == [first.out_dir]
+    np.testing.assert_array_equal(again.audio, first.audio)
+    assert again.out_dir == first.out_dir and (first.out_dir / "truth.json").is_file()

@@ -1,6 +1,6 @@
 """Rendering a scenario: a moving array in a reverberant room (per-pose RIRs, block convolution
 with overlap-add crossfade), diffuse background and sensor noise; outputs audio.wav, poses.csv and
-truth.json, cached by content hash.
+truth.json, cached by content hash (bounded in size, least recently used entries evicted first).
 
 Motion: RIRs are computed at key poses (a new one when any mic has moved ``pose_step_m`` or
 ``pose_step_s`` has passed). Key k's output s * h_k is weighted by a hat function that is 1 at its
@@ -16,6 +16,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -32,6 +33,8 @@ from soundmap.sim import acoustics as ac
 from soundmap.sim import trajectory as tj
 from soundmap.sim.scenario import SAMPLE_RATE, Scenario
 
+CACHE_MAX_GB = 4.0  # default size bound of the render cache ($SOUNDMAP_SIM_CACHE_MAX_GB)
+CACHE_KEY = re.compile(r"[0-9a-f]{24}")  # a render_key (Scenario.digest: 24 lowercase hex)
 SOURCE_RMS = 0.05  # playback level of every loudspeaker signal (before gain_db)
 CLIP_GAP_S = 0.25  # silence between consecutive library clips
 
@@ -330,6 +333,106 @@ def cache_root() -> Path | None:
     return Path(v) if v else Path.home() / ".cache" / "soundmap" / "sim"
 
 
+def cache_max_bytes() -> int:
+    """The render cache's size bound in bytes: $SOUNDMAP_SIM_CACHE_MAX_GB gigabytes (10^9 bytes;
+    a positive number, fractions allowed; unset or empty: CACHE_MAX_GB)."""
+    name = "SOUNDMAP_SIM_CACHE_MAX_GB"
+    v = os.environ.get(name, "").strip()
+    if not v:
+        return int(CACHE_MAX_GB * 1e9)
+    try:
+        gb = float(v)
+    except ValueError:
+        gb = math.nan
+    if not (math.isfinite(gb) and gb > 0):
+        raise InputError(f'{name} must be a positive number of gigabytes (got "{v}"): set it '
+                         f"to e.g. 4 or 0.5, or unset it for the default {CACHE_MAX_GB:g}; to "
+                         "turn the cache off, set SOUNDMAP_SIM_CACHE=off")
+    return max(1, int(gb * 1e9))
+
+
+def _touch(entry: Path) -> None:
+    """Mark a cache entry used: its folder's mtime is its last use. The folder's mtime rather
+    than a `.used` file in it: an entry is never changed after its atomic rename, so nothing
+    else moves that mtime; a hit costs one metadata call and writes no file (an entry keeps
+    exactly audio.wav, poses.csv and truth.json, and nothing is created in a folder that a
+    concurrent eviction may be renaming away). atime is no use: noatime/relatime mounts."""
+    try:
+        os.utime(entry)
+    except OSError:  # evicted meanwhile, or a read-only shared cache: still usable
+        pass
+
+
+def _tree_size(d: Path) -> int:
+    size = 0
+    with os.scandir(d) as it:
+        for e in it:
+            if e.is_dir(follow_symlinks=False):
+                size += _tree_size(Path(e.path))
+            else:
+                size += e.stat(follow_symlinks=False).st_size
+    return size
+
+
+def _cache_entries(root: Path) -> list[tuple[int, str, int]]:
+    """(last use in ns, key, bytes) of the complete entries: folders named like a render key
+    that hold truth.json. Writers' `.<key>.<pid>.<ns>` temp folders, `.evict-...` folders and
+    anything else in the folder are not the cache's to count or delete."""
+    out = []
+    try:
+        listing = list(os.scandir(root))
+    except OSError:
+        return out
+    for e in listing:
+        if not CACHE_KEY.fullmatch(e.name) or not e.is_dir(follow_symlinks=False):
+            continue
+        d = Path(e.path)
+        try:
+            if not (d / "truth.json").is_file():
+                continue
+            out.append((e.stat(follow_symlinks=False).st_mtime_ns, e.name, _tree_size(d)))
+        except OSError:  # evicted meanwhile by another process
+            continue
+    return out
+
+
+def _evict(root: Path, keep: str, limit: int) -> None:
+    """Remove least recently used complete entries (never ``keep``, the one just written) until
+    the complete entries total at most ``limit`` bytes. Each is first renamed to a `.evict-`
+    name (atomic: a reader finds the whole entry or none; one that already opened its files
+    reads on), then removed."""
+    entries = _cache_entries(root)
+    total = sum(size for _, _, size in entries)
+    for _, name, size in sorted(entries):
+        if total <= limit:
+            break
+        if name == keep:
+            continue
+        doomed = root / f".evict-{name}.{os.getpid()}.{time.monotonic_ns()}"
+        try:
+            os.rename(root / name, doomed)
+        except FileNotFoundError:  # another process evicted it first
+            total -= size
+            continue
+        except OSError:  # in use (Windows) or not ours to move: leave it
+            continue
+        total -= size
+        shutil.rmtree(doomed, ignore_errors=True)
+
+
+def _store(root: Path, key: str, work: Path, limit: int) -> None:
+    """Put the rendered folder ``work`` into the cache as ``key``, then bound the cache."""
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".{key}.{os.getpid()}.{time.monotonic_ns()}"
+    shutil.copytree(work, tmp, dirs_exist_ok=True)
+    try:
+        os.replace(tmp, root / key)  # atomic: a reader sees the whole entry or none
+    except OSError:  # a concurrent render got there first (same content)
+        shutil.rmtree(tmp, ignore_errors=True)
+    _touch(root / key)
+    _evict(root, key, limit)
+
+
 def render_key(scn: Scenario, files: list[list[Path]]) -> str:
     h = hashlib.sha256()
     for fl in files:
@@ -354,12 +457,20 @@ def render(scenario: Scenario | str | Path, out_dir: str | Path | None = None,
     files = sound_files(scn)
     key = render_key(scn, files)
     root = cache_root() if cache else None
+    limit = cache_max_bytes() if root is not None else 0  # a bad value fails before rendering
     if root is not None and (root / key / "truth.json").is_file():
-        res = _load(root / key)
-        if out_dir is not None:
-            _copy(root / key, Path(out_dir))
-            res.out_dir = Path(out_dir)
-        return res
+        entry = root / key
+        _touch(entry)  # used now: a concurrent eviction takes the older entries first
+        try:
+            res = _load(entry)
+            if out_dir is not None:
+                _copy(entry, Path(out_dir))
+                res.out_dir = Path(out_dir)
+            return res
+        except (OSError, InputError):  # a vanished file is InputError from read_audio/poses
+            if (entry / "truth.json").is_file():
+                raise  # the entry is there: a real problem, not an eviction
+            # evicted by another process between the check and the load: render afresh
     # A fresh render is returned as read back from its files, exactly as a cached one is (the
     # poses as poses.csv holds them): the same scene gives the same numbers whether or not it
     # was in the cache.
@@ -373,15 +484,13 @@ def render(scenario: Scenario | str | Path, out_dir: str | Path | None = None,
             kept.out_dir = None
             return kept
         if root is not None:
-            root.mkdir(parents=True, exist_ok=True)
-            tmp = root / f".{key}.{os.getpid()}.{time.monotonic_ns()}"
-            shutil.copytree(work, tmp, dirs_exist_ok=True)
-            try:
-                os.replace(tmp, root / key)  # atomic: a reader sees the whole entry or none
-            except OSError:  # a concurrent render got there first (same content)
-                shutil.rmtree(tmp, ignore_errors=True)
+            _store(root, key, work, limit)
         if out_dir is None:
-            return _reloaded(root / key, res)  # type: ignore[operator]
+            # read from the working folder (the entry's very files): a concurrent render's
+            # eviction may already have taken the entry
+            kept = _reloaded(work, res)
+            kept.out_dir = root / key  # type: ignore[operator]
+            return kept
         _copy(work, Path(out_dir))
         return _reloaded(Path(out_dir), res)
     finally:
