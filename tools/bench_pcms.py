@@ -1,6 +1,7 @@
 """Benchmark: PCMs identification (soundmap, C++) vs the baselines a user would try first
-(MFCC + per-class GMM, MFCC + k-NN from scikit-learn), on the same held-out 64-ms frames of the
-built-in library, measured in the same run. Prints accuracy, per-frame identification time,
+(MFCC + per-class GMM, MFCC + k-NN from scikit-learn) and a generic learner on another
+representation (64 level-free log-mel bands + a 256-128 MLP, scikit-learn), on the same held-out
+64-ms frames of the built-in library, measured in the same run. Prints accuracy, per-frame identification time,
 training time and the ratios.
 
     PYTHONPATH=python python tools/bench_pcms.py
@@ -50,6 +51,13 @@ def mfcc(spec: np.ndarray, fb: np.ndarray) -> np.ndarray:
     return dct(np.log(np.abs(spec) ** 2 @ fb.T + 1e-10), type=2, norm="ortho", axis=1)[:, 1:14]
 
 
+def log_mel(spec: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    """Log mel energies with the frame's mean removed (level-free, as PCMs' peak-referenced
+    bits are): the generic learner's input."""
+    e = np.log(np.abs(spec).astype(np.float64) ** 2 @ fb.T + 1e-10)
+    return e - e.mean(axis=1, keepdims=True)
+
+
 def _timed(fn, repeat: int = 3) -> tuple[float, object]:
     best, out = np.inf, None
     for _ in range(repeat):
@@ -62,6 +70,7 @@ def _timed(fn, repeat: int = 3) -> tuple[float, object]:
 def main() -> None:
     from sklearn.mixture import GaussianMixture
     from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.neural_network import MLPClassifier
     from sklearn.preprocessing import StandardScaler
 
     library.prepare(verbose=False)
@@ -110,16 +119,28 @@ def main() -> None:
     t_knn_id, kp = _timed(lambda: knn.predict(fte_s), repeat=1)
     knn_acc = float(np.mean(kp == te_y))
     feat_per = t_feat / (len(tr_spec) + n)
+    # a generic learner on another representation: 64 log-mel bands, two hidden layers
+    fb64 = mel_filterbank(64)
+    t_lm, (ltr, lte) = _timed(lambda: (log_mel(tr_spec, fb64), log_mel(te_spec, fb64)), repeat=1)
+    lsc = StandardScaler().fit(ltr)
+    ltr_s, lte_s = lsc.transform(ltr), lsc.transform(lte)
+    t_mlp_train, mlp = _timed(lambda: MLPClassifier((256, 128), max_iter=200, early_stopping=True,
+                                                    random_state=0).fit(ltr_s, tr_y), repeat=1)
+    t_mlp_id, mp = _timed(lambda: mlp.predict(lte_s))
+    mlp_acc = float(np.mean(mp == te_y))
+    lm_per = t_lm / (len(tr_spec) + n)
 
     us = 1e6
     rows = [
         ("soundmap PCMs (C++, batch, clean)", pc_raw, t_id / n * us, t_train),
         ("MFCC + GMM (15 diag, sklearn)", gmm_acc, (t_gmm_id / n + feat_per) * us, t_gmm_train),
         ("MFCC + 5-NN (sklearn)", knn_acc, (t_knn_id / n + feat_per) * us, t_knn_train),
+        ("log-mel 64 + MLP 256-128 (sklearn)", mlp_acc, (t_mlp_id / n + lm_per) * us,
+         t_mlp_train),
     ]
-    print(f"\n{'method':32s} {'top-1 acc':>9s} {'us/frame':>9s} {'train s':>8s}")
+    print(f"\n{'method':36s} {'top-1 acc':>9s} {'us/frame':>9s} {'train s':>8s}")
     for name, acc, per, tr in rows:
-        print(f"{name:32s} {100 * acc:8.1f}% {per:9.2f} {tr:8.2f}")
+        print(f"{name:36s} {100 * acc:8.1f}% {per:9.2f} {tr:8.2f}")
     print(f"\nsoundmap PCMs identify(), one frame at a time, timed in C++: {t_cpp * us:.2f} "
           f"us/frame (target <= 20 us for 16 models x 15 codewords)")
     print(f"soundmap PCMs identify() called from Python per frame: {t_single * us:.2f} us/frame "
@@ -135,7 +156,7 @@ def main() -> None:
           f"{100 * ok2:.1f}%, wrong {100 * wr2:.1f}%, unknown {100 * (1 - ok2 - wr2):.1f}%")
     print("\nratios (baseline / soundmap):")
     for name, acc, per, tr in rows[1:]:
-        print(f"  {name:30s} time/frame x{per / rows[0][2]:.1f}, training time "
+        print(f"  {name:34s} time/frame x{per / rows[0][2]:.1f}, training time "
               f"x{tr / rows[0][3]:.2f}, accuracy {100 * acc:.1f}% vs {100 * pc_raw:.1f}% "
               f"({acc - pc_raw:+.3f})")
 
