@@ -190,6 +190,18 @@ class _PcmsTraining:
     # ... and, held-out frames with their own class's model struck out (open-set proxy), at
     # least this fraction must come out unknown (when both bounds can hold together).
     calibrate_min_open_unknown: float = 0.6  # open-set bound of the calibration
+    # Augmentation (soundmap.augment, issue #16): this many seeded, perturbed copies of every
+    # training signal join the clean frames, each drawing every perturbation whose range is
+    # > 0 below. All off by default: chosen on a validation split of the training files
+    # (tools/augment_pcms.py), each kept only if it helped (docs/benchmark.md 'Augmentation').
+    augment_copies: int = 0  # perturbed copies of every training signal; 0 = none
+    augment_gain_db: float = 0.0  # +- dB
+    augment_tilt_db_per_octave: float = 0.0  # +- dB per octave about 1 kHz
+    augment_eq_db: float = 0.0  # +- dB at each octave centre 125 Hz ... 8 kHz
+    augment_pitch_semitones: float = 0.0  # +- semitones, duration kept
+    augment_stretch: float = 0.0  # tempo 1 +- this, pitch kept
+    augment_noise_min_snr_db: float = 0.0  # white noise SNR range (dB) ...
+    augment_noise_max_snr_db: float = 0.0  # ... off while this is 0
 
 
 PcmsConfig = _section_from_core(

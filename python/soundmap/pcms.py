@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from soundmap.augment import AugmentSettings, augment
 from soundmap.config import PcmsConfig, core_params
 from soundmap.errors import InputError
 
@@ -115,6 +116,8 @@ def _settings(cfg: PcmsConfig, dims: int) -> dict:
             "unknown_scale": cfg.unknown_scale, "silence_floor_db": cfg.silence_floor_db,
             "clusters": cfg.clusters, "seed": cfg.seed, "dims": dims,
             "multi_condition": cfg.multi_condition, "room_scenes": cfg.room_scenes,
+            **{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+               if f.name.startswith("augment_")},
             "room_validation_scenes": cfg.room_validation_scenes,
             "calibrate_max_wrong": cfg.calibrate_max_wrong,
             "calibrate_min_open_unknown": cfg.calibrate_min_open_unknown}
@@ -247,10 +250,16 @@ class PcmsModelSet:
         training = core_params(cfg, "PcmsTrainingParams")
         labels, books, thr, mu, sd = [], [], [], [], []
         rng = np.random.default_rng(cfg.seed)
+        aug = AugmentSettings.from_config(cfg)
+        # its own stream: models trained without augmentation stay as they were
+        aug_rng = np.random.default_rng([cfg.seed, 16])
         for i, (label, signals) in enumerate(clips.items()):
             signals = list(signals)
             signals += [room_noise_copy(s, rng) for s in signals for _ in range(cfg.multi_condition)
                         if np.any(s)]
+            if cfg.augment_copies > 0 and aug.active:
+                signals += [augment(s, aug, aug_rng) for s in list(signals)
+                            for _ in range(cfg.augment_copies) if np.any(s)]
             spectra = [frame_spectra(s) for s in signals]
             spectra = [s[spectrum_level_db(s) > cfg.silence_floor_db] for s in spectra if len(s)]
             if frames and label in frames and len(frames[label]):
