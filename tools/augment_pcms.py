@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-COPIES = 2  # perturbed copies of every training signal per variant
+COPIES = 2  # perturbed copies of every training signal per variant (unless it says)
 # name -> PcmsConfig fields (besides augment_copies); the ranges of issue #16
 VARIANTS: dict[str, dict[str, float]] = {
     "none": {},
@@ -38,6 +38,13 @@ VARIANTS: dict[str, dict[str, float]] = {
     "pitch +-2 st": {"augment_pitch_semitones": 2.0},
     "stretch +-15 %": {"augment_stretch": 0.15},
     "noise 0-20 dB SNR": {"augment_noise_min_snr_db": 0.0, "augment_noise_max_snr_db": 20.0},
+    # second round, around the first round's only candidate (stretch: more correct frames)
+    "stretch +-15 %, 1 copy": {"augment_stretch": 0.15, "augment_copies": 1},
+    "stretch +-8 %": {"augment_stretch": 0.08},
+    "stretch +-15 % + gain": {"augment_stretch": 0.15, "augment_gain_db": 6.0},
+    # the room simulation that exists today (pcms.room_noise_copy: a decaying-noise reverb,
+    # RT60 0.15-0.4 s, and 10-25 dB SNR white noise), one copy of every training signal
+    "room copy (multi_condition 1)": {"multi_condition": 1, "augment_copies": 0},
 }
 
 
@@ -76,8 +83,8 @@ class Score:
 def config(name: str):
     from soundmap.config import PcmsConfig
 
-    fields = VARIANTS[name]
-    return dataclasses.replace(PcmsConfig(), augment_copies=COPIES if fields else 0, **fields)
+    fields = {"augment_copies": COPIES if VARIANTS[name] else 0, **VARIANTS[name]}
+    return dataclasses.replace(PcmsConfig(), **fields)
 
 
 def _train_clips() -> tuple[dict[str, list[tuple[str, np.ndarray]]], dict[str, dict[str, int]]]:
@@ -130,11 +137,14 @@ def select(folds: int) -> dict[str, dict]:
 
 
 def measure(versions: list[str], names: list[str]) -> dict[str, dict]:
+    import soundfile as sf
+
     from soundmap import benchmark, library
     from soundmap.pcms import PcmsModelSet, evaluate
 
-    clips, _ = _train_clips()
-    train = {c: [x for _, x in v] for c, v in clips.items()}
+    # exactly what `data prepare` trains on, in its order (so "none" is default.pcms)
+    train = {c: [sf.read(str(f), dtype="float32")[0] for f in library.clips(c, "train")]
+             for c in library.classes()}
     groups = {c: library.sources(c, "train") for c in library.classes()}
     sets = {v: benchmark.load_clips(benchmark.load(v)) for v in versions}
     out: dict[str, dict] = {}
