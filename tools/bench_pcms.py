@@ -1,8 +1,8 @@
 """Benchmark: PCMs identification (soundmap, C++) vs the baselines a user would try first
 (MFCC + per-class GMM, MFCC + k-NN from scikit-learn) and a generic learner on another
-representation (64 level-free log-mel bands + a 256-128 MLP, scikit-learn), on the same held-out
-64-ms frames of the built-in library, measured in the same run. Prints accuracy, per-frame identification time,
-training time and the ratios.
+representation (64 level-free log-mel bands + a 256-128 MLP, scikit-learn), on the same
+held-out 64-ms frames of the built-in library, measured in the same run. Prints accuracy,
+per-frame identification time, training time and the ratios.
 
     PYTHONPATH=python python tools/bench_pcms.py
 """
