@@ -8,7 +8,7 @@ Per decision:
    uncertainty (2.5 m from it, both sides); draws in an obstacle are logged and skipped;
 2. travel: one Dijkstra search on the same inflated 8-connected grid gives every candidate's
    shortest path and length (travel time = length / the planner's mean speed + the in-place
-   turn + a fixed 2 s per goal); unreachable candidates are logged and skipped;
+   turn + a fixed 12 s per goal); unreachable candidates are logged and skipped;
 3. score: (weighted log-det gain + weighted expected conversions + coverage) / travel time,
    with bearings taken along the path (``soundmap.explore.gain``); coverage values the free
    area the path brings within hearing range (4 m) for the first time, at the prior density of
@@ -43,7 +43,12 @@ from soundmap.robot.planning import Trajectory, plan_trajectory
 
 HEAR_RADIUS = 4.0  # m: a path brings the free space this close within hearing range
 SOURCE_DENSITY = 1.0 / 20.0  # prior unheard sources per m^2 (the paper room: 11 in 180 m^2)
-GOAL_OVERHEAD_S = 2.0  # s per goal (start-up, planning): keeps tiny hops from winning
+# s added to every goal's travel time. Not a physical start-up time: the rate gain / time is
+# myopic (a 0.3-m hop that gains a little in 2 s outranks a drive that gains much more), and a
+# fixed cost per goal makes it weigh what a goal brings as a whole. 2 -> 12 s on the dev rooms
+# (randroom-6, -9..-12 seeds 0, 1; -13..-17 seed 0): 14 -> 15 of 15 runs positioned all they
+# heard, shorter in 13 of the 14 both completed (296 against 369 m); 6, 20 and 30 s were worse.
+GOAL_OVERHEAD_S = 12.0
 PATH_STEP_NODES = 6  # grid nodes between bearing positions along a path (0.6-0.85 m)
 UNIFORM_CANDIDATES = 24
 MAX_PLAN_TRIES = 6
