@@ -60,18 +60,17 @@ class Score:
     clip_top1: int = 0
 
     def add(self, ev, models) -> None:
-        idx = {n: i for i, n in enumerate(models.labels)}
-        truth = np.array([idx.get(ev.classes[t], -2) for t in ev.truth])
+        truth = ev._truth_model()  # each frame's class as a model index (-2: no model)
         self.frames += len(truth)
         self.top1 += int((ev.nearest == truth).sum())
         self.correct += int((ev.predicted == truth).sum())
         self.wrong += int(((ev.predicted >= 0) & (ev.predicted != truth)).sum())
-        for k, ci in enumerate(ev.clip_class):
+        for k in range(len(ev.clip_class)):
             sel = ev.clip == k
             self.clips += 1
             if sel.any():
                 votes = np.bincount(ev.nearest[sel], minlength=len(models.labels))
-                self.clip_top1 += int(np.argmax(votes) == idx.get(ev.classes[ci], -3))
+                self.clip_top1 += int(np.argmax(votes) == truth[sel][0])
 
     def row(self) -> dict[str, float]:
         n, m = max(self.frames, 1), max(self.clips, 1)

@@ -18,17 +18,21 @@ from scipy.fft import dct
 from soundmap import library, pcms
 
 
-def _frames(split: str, floor: float) -> tuple[np.ndarray, np.ndarray, list[list[np.ndarray]]]:
-    spec, lab, sigs = [], [], []
+def _frames(split: str, floor: float
+            ) -> tuple[np.ndarray, np.ndarray, list[list[np.ndarray]], np.ndarray]:
+    """Every 64-ms frame above the silence floor of a library split: (complex spectra, class
+    index, the signals per class, clip index) per frame; also tools/ceiling_pcms.py's frames."""
+    spec, lab, sigs, clip = [], [], [], []
     for i, c in enumerate(library.classes()):
         xs = [sf.read(str(p), dtype="float32")[0] for p in library.clips(c, split)]
         sigs.append(xs)
         for x in xs:
             s = pcms.frame_spectra(x)
             s = s[pcms.spectrum_level_db(s) > floor]
+            clip.append(np.full(len(s), len(clip)))
             spec.append(s)
             lab.append(np.full(len(s), i))
-    return np.concatenate(spec), np.concatenate(lab), sigs
+    return np.concatenate(spec), np.concatenate(lab), sigs, np.concatenate(clip)
 
 
 def mel_filterbank(n_mels: int = 40, fs: int = 16000, n_fft: int = 1024) -> np.ndarray:
@@ -75,8 +79,8 @@ def main() -> None:
 
     library.prepare(verbose=False)
     cfg = pcms.PcmsConfig()
-    tr_spec, tr_y, tr_sigs = _frames("train", cfg.silence_floor_db)
-    te_spec, te_y, _ = _frames("test", cfg.silence_floor_db)
+    tr_spec, tr_y, tr_sigs, _ = _frames("train", cfg.silence_floor_db)
+    te_spec, te_y, _, _ = _frames("test", cfg.silence_floor_db)
     n = len(te_spec)
     print(f"frames: {len(tr_spec)} train, {n} held-out test (16 classes, 64 ms each)")
 

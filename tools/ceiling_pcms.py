@@ -31,7 +31,7 @@ import soundfile as sf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_pcms import log_mel, mel_filterbank, mfcc  # noqa: E402
+from bench_pcms import _frames, log_mel, mel_filterbank, mfcc  # noqa: E402
 
 
 def learners(seed: int = 0) -> dict:
@@ -57,23 +57,6 @@ def features(spec: np.ndarray, kind: str) -> np.ndarray:
     return mfcc(spec, mel_filterbank(40)) if kind == "MFCC" else log_mel(spec, mel_filterbank(64))
 
 
-def split_frames(split: str, floor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(magnitudes, class index, clip index) of every frame above the floor of a split."""
-    from soundmap import library, pcms
-
-    spec, lab, clip = [], [], []
-    k = 0
-    for i, c in enumerate(library.classes()):
-        for p in library.clips(c, split):
-            s = pcms.frame_spectra(sf.read(str(p), dtype="float32")[0])
-            s = np.abs(s[pcms.spectrum_level_db(s) > floor])
-            spec.append(s)
-            lab.append(np.full(len(s), i))
-            clip.append(np.full(len(s), k))
-            k += 1
-    return np.concatenate(spec), np.concatenate(lab), np.concatenate(clip)
-
-
 def at_five_percent_wrong(proba: np.ndarray, truth: np.ndarray) -> str:
     """Correct frames when the lowest confidence threshold that keeps wrong labels <= 5 % is
     picked on these very frames: an optimistic reading (a real decision is calibrated on
@@ -93,8 +76,9 @@ def benchmark() -> int:
     library.prepare(verbose=False)
     classes = library.classes()
     floor = pcms.PcmsConfig().silence_floor_db
-    tr, ytr, _ = split_frames("train", floor)
-    te, yte, cte = split_frames("test", floor)
+    tr, ytr, _, _ = _frames("train", floor)
+    te, yte, _, cte = _frames("test", floor)
+    tr, te = np.abs(tr), np.abs(te)
     clips = sorted(set(cte.tolist()))
     from soundmap.io.library import library_root
 
@@ -126,7 +110,7 @@ def benchmark() -> int:
 
 
 def separated(cache: Path) -> int:
-    from soundmap import library, pcms, room_training
+    from soundmap import library, room_training
     from soundmap.data import data_dir
     from soundmap.io.library import default_models_path, room_models_path
     from soundmap.pcms import PcmsModelSet
@@ -142,12 +126,7 @@ def separated(cache: Path) -> int:
         room = room_training.collect(clips, cfg.room_scenes, cfg.seed, cfg.silence_floor_db)
         scene = tomllib.loads((data_dir() / "scenarios" / "paper-mapping.toml").read_text())
         test = room_training.separated_frames(scene)
-        clean = {}
-        for c, xs in clips.items():
-            ss = [pcms.frame_spectra(x) for x in xs]
-            clean[c] = np.abs(np.concatenate(
-                [s[pcms.spectrum_level_db(s) > cfg.silence_floor_db] for s in ss]))
-        frames = {"room": room, "test": test, "clean": clean}
+        frames = {"room": room, "test": test}
         cache.mkdir(parents=True, exist_ok=True)
         store.write_bytes(pickle.dumps(frames))
 
@@ -156,7 +135,8 @@ def separated(cache: Path) -> int:
         return (np.concatenate([d[c] for c in have]).astype(np.float32),
                 np.concatenate([np.full(len(d[c]), classes.index(c)) for c in have]))
 
-    xc, yc = stack(frames["clean"])
+    xc, yc, _, _ = _frames("train", cfg.silence_floor_db)  # the clean frames
+    xc = np.abs(xc)
     xr, yr = stack(frames["room"])
     xt, yt = stack(frames["test"])
     print(f"demo's separated frames: {len(yt)}; training: {len(yc)} clean + {len(yr)} room")

@@ -18,7 +18,7 @@ Each augmented copy draws every enabled perturbation at random from its range (`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -41,9 +41,8 @@ class AugmentSettings:
 
     @classmethod
     def from_config(cls, cfg) -> AugmentSettings:
-        return cls(cfg.augment_gain_db, cfg.augment_tilt_db_per_octave, cfg.augment_eq_db,
-                   cfg.augment_pitch_semitones, cfg.augment_stretch,
-                   cfg.augment_noise_min_snr_db, cfg.augment_noise_max_snr_db)
+        """From a PcmsConfig: each field is its ``augment_<field>`` key (matched by name)."""
+        return cls(**{f.name: getattr(cfg, f"augment_{f.name}") for f in fields(cls)})
 
     @property
     def active(self) -> bool:
